@@ -1,0 +1,1 @@
+"""ros layer of bodyfit_ros."""
