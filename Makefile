@@ -21,7 +21,7 @@ demo: $(STAMP)
 	$(BIN)/model_demo
 
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n 2 --dist loadfile
 
 lint: $(STAMP)
 	$(BIN)/ruff check bodyfit_ros test bench
