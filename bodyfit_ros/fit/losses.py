@@ -36,7 +36,7 @@ def _huber(z: np.ndarray) -> LossValue:
     root = np.sqrt(np.maximum(z, 1e-300))
     rho = np.where(inside, z, 2.0 * root - 1.0)
     drho = np.where(inside, 1.0, 1.0 / root)
-    d2rho = np.where(inside, 0.0, -0.5 / (root * np.maximum(z, 1e-300)))
+    d2rho = np.where(inside, 0.0, -0.5 / np.maximum(root * z, 1e-300))
     return LossValue(rho, drho, d2rho)
 
 

@@ -1,0 +1,223 @@
+"""The weighted least-squares problem of one fit: observation types, priors, bounds.
+
+Combines every observation type's residuals into the joint minimum of eq. 11::
+
+    Σ_type Σ_i ρ_type( (r_i / σ_type)² )  ⇒  min
+
+whitening each type by its a priori standard deviation (eq. 10, with σ₀ = 1) and applying
+its robust loss. The unknowns are the pose of one frame and, optionally, the shape
+(θw, θl of eq. 1); Gaussian priors tie them to a prediction (temporal smoothness) and to
+the previous shape (a weak pull), and box bounds keep the joint angles in their
+anatomical intervals (§1.1).
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bodyfit_ros.errors import InputError
+from bodyfit_ros.fit.lm import Linearization, LMOptions, LMResult, levenberg_marquardt
+from bodyfit_ros.fit.losses import evaluate_loss
+
+#: Bounds of the shape coefficients (1.0 = the default body).
+SHAPE_LOWER = 0.6
+SHAPE_UPPER = 1.6
+
+
+@dataclass(frozen=True)
+class GaussianPrior:
+    """A prior ``x[indices] ~ N(mean, sigma²)`` on some unknowns.
+
+    Attributes
+    ----------
+    mean : ndarray, shape (k,)
+    sigma : ndarray, shape (k,)
+        Standard deviations (> 0), in the unknowns' units (rad, m, or coefficient).
+    """
+
+    mean: np.ndarray
+    sigma: np.ndarray
+    name: str = 'prior'
+
+    def __post_init__(self):
+        mean = np.asarray(self.mean, dtype=float).reshape(-1)
+        sigma = np.broadcast_to(np.asarray(self.sigma, dtype=float), mean.shape).copy()
+        if not (np.all(np.isfinite(mean)) and np.all(sigma > 0)):
+            raise InputError(f'{self.name}: mean must be finite and sigma > 0')
+        object.__setattr__(self, 'mean', mean)
+        object.__setattr__(self, 'sigma', sigma)
+
+
+@dataclass(frozen=True)
+class TermStats:
+    """How one observation type fits at the solution.
+
+    Attributes
+    ----------
+    count : int
+        Observations.
+    explained : int
+        Observations the model's field reaches at all.
+    inliers : int
+        Explained observations within ``loss_scale`` σ.
+    rms : float
+        Root-mean-square raw residual of the inliers (metres for metric types).
+    cost : float
+        This type's share of the cost.
+    """
+
+    count: int
+    explained: int
+    inliers: int
+    rms: float
+    cost: float
+
+    @property
+    def inlier_ratio(self) -> float:
+        """Inliers over all observations (0 when there are none)."""
+        return self.inliers / self.count if self.count else 0.0
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """The outcome of :func:`fit_pose_and_shape`."""
+
+    pose: np.ndarray
+    shape: np.ndarray
+    lm: LMResult
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def success(self) -> bool:
+        """Whether the solver converged or improved within its iteration budget."""
+        return self.lm.success or (self.lm.iterations > 0 and self.lm.cost < self.lm.initial_cost)
+
+
+class FitProblem:
+    """Observations + priors over (pose[, shape]) for one frame.
+
+    Parameters
+    ----------
+    body : BodyModel
+    terms : sequence
+        Observation types with ``evaluate(body, pose, shape, want_shape)`` returning
+        :class:`bodyfit_ros.fit.observations.TermResiduals` and attributes ``sigma``,
+        ``loss``, ``loss_scale``, ``name``.
+    shape : ndarray, shape (n_shape,)
+        The shape when it is held, or the start when it is free.
+    free_shape : bool
+        Whether the shape is an unknown.
+    pose_prior, shape_prior : GaussianPrior, optional
+        Priors on the whole pose and the whole shape.
+    """
+
+    def __init__(self, body, terms, shape, free_shape: bool = False,
+                 pose_prior: GaussianPrior | None = None,
+                 shape_prior: GaussianPrior | None = None):
+        self.body = body
+        self.terms = tuple(terms)
+        self.shape = body.check_shape(shape)
+        self.free_shape = bool(free_shape)
+        self.pose_prior = pose_prior
+        self.shape_prior = shape_prior
+        n_dof, n_shape = body.n_dof, body.n_shape
+        if pose_prior is not None and pose_prior.mean.shape != (n_dof,):
+            raise InputError(f'pose prior must have {n_dof} entries, got {pose_prior.mean.size}')
+        if shape_prior is not None and shape_prior.mean.shape != (n_shape,):
+            raise InputError(f'shape prior must have {n_shape} entries, '
+                             f'got {shape_prior.mean.size}')
+        self.n = n_dof + (n_shape if free_shape else 0)
+        lower, upper = [np.asarray(body.lower, float)], [np.asarray(body.upper, float)]
+        if free_shape:
+            lower.append(np.full(n_shape, SHAPE_LOWER))
+            upper.append(np.full(n_shape, SHAPE_UPPER))
+        self.lower = np.concatenate(lower)
+        self.upper = np.concatenate(upper)
+
+    def split(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(pose, shape)`` of a vector of unknowns."""
+        n_dof = self.body.n_dof
+        return x[:n_dof], (x[n_dof:] if self.free_shape else self.shape)
+
+    def pack(self, pose: np.ndarray, shape: np.ndarray | None = None) -> np.ndarray:
+        """The vector of unknowns for a pose (and shape, when free)."""
+        pose = self.body.check_pose(pose)
+        if not self.free_shape:
+            return pose.copy()
+        return np.concatenate([pose, self.shape if shape is None else shape])
+
+    def linearize(self, x: np.ndarray) -> Linearization:
+        """Cost ½Σρ, gradient and Gauss–Newton normal matrix at ``x`` (eq. 11)."""
+        return self._linearize(x)[0]
+
+    def _linearize(self, x: np.ndarray) -> tuple[Linearization, dict]:
+        pose, shape = self.split(x)
+        n_dof = self.body.n_dof
+        cost = 0.0
+        gradient = np.zeros(self.n)
+        normal = np.zeros((self.n, self.n))
+        stats = {}
+        for term in self.terms:
+            res = term.evaluate(self.body, pose, shape, self.free_shape)
+            jac = res.jac_pose if not self.free_shape else np.hstack([res.jac_pose,
+                                                                       res.jac_shape])
+            z = res.residuals / term.sigma
+            value = evaluate_loss(term.loss, z * z, term.loss_scale)
+            weight = np.where(res.valid, value.drho, 0.0)
+            jw = jac / term.sigma
+            term_cost = 0.5 * float(np.sum(np.where(res.valid, value.rho, 0.0)))
+            cost += term_cost
+            gradient += jw.T @ (weight * z)
+            normal += (jw.T * weight) @ jw
+            inlier = res.valid & (np.abs(z) <= term.loss_scale)
+            rms = float(np.sqrt(np.mean(res.residuals[inlier] ** 2))) if inlier.any() else 0.0
+            stats[term.name] = TermStats(len(z), int(res.valid.sum()), int(inlier.sum()), rms,
+                                         term_cost)
+        for prior, offset in ((self.pose_prior, 0), (self.shape_prior, n_dof)):
+            if prior is None or (offset and not self.free_shape):
+                continue
+            values = x[offset:offset + prior.mean.size]
+            z = (values - prior.mean) / prior.sigma
+            cost += 0.5 * float(z @ z)
+            index = np.arange(offset, offset + prior.mean.size)
+            gradient[index] += z / prior.sigma
+            normal[index, index] += 1.0 / prior.sigma ** 2
+        return Linearization(cost, gradient, normal), stats
+
+    def statistics(self, x: np.ndarray) -> dict:
+        """Per-type :class:`TermStats` at ``x``."""
+        return self._linearize(x)[1]
+
+    def solve(self, x0: np.ndarray, options: LMOptions = LMOptions()) -> LMResult:
+        """Run bounded LM from ``x0``."""
+        return levenberg_marquardt(self.linearize, x0, self.lower, self.upper, options)
+
+
+def fit_pose_and_shape(body, terms, pose0, shape0, free_shape: bool = False,
+                       pose_prior: GaussianPrior | None = None,
+                       shape_prior: GaussianPrior | None = None,
+                       options: LMOptions = LMOptions()) -> FitResult:
+    """Fit one frame's pose (and optionally the shape) to observations.
+
+    Parameters
+    ----------
+    body : BodyModel
+    terms : sequence
+        Observation types (:mod:`bodyfit_ros.fit.observations`).
+    pose0 : ndarray, shape (n_dof,)
+        Starting pose (clipped into the joint limits).
+    shape0 : ndarray, shape (n_shape,)
+        The held shape, or the start when ``free_shape``.
+    free_shape : bool
+    pose_prior, shape_prior : GaussianPrior, optional
+    options : LMOptions
+
+    Returns
+    -------
+    FitResult
+        With per-type statistics at the solution.
+    """
+    problem = FitProblem(body, terms, shape0, free_shape, pose_prior, shape_prior)
+    lm = problem.solve(problem.pack(pose0, shape0), options)
+    pose, shape = problem.split(lm.x)
+    return FitResult(pose.copy(), np.array(shape, dtype=float), lm, problem.statistics(lm.x))
