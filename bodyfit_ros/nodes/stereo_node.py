@@ -1,0 +1,312 @@
+"""stereo_node: synchronized left/right images + camera infos → disparity and points2.
+
+Topics (relative; start with ``--ros-args -r __ns:=/stereo`` to match ``/stereo/...``):
+
+- subscribes ``left/image_raw``, ``right/image_raw`` (or ``left/image_rect``,
+  ``right/image_rect`` with ``use_rectified_input:=true``), ``left/camera_info``,
+  ``right/camera_info`` (the latest info of each camera is used; infos need not share the
+  images' stamps);
+- publishes ``disparity`` (stereo_msgs/DisparityImage, 32FC1, invalid = min_disparity - 1)
+  and ``points2`` (sensor_msgs/PointCloud2, x y z float32 [+ rgb], NaN invalid), both with
+  the left image's stamp and ``frame_id``. As in ``stereo_image_proc``, the points are in
+  the left RECTIFIED optical frame (the raw frame rotated by the left ``R``) although
+  they carry the left image's frame id;
+- publishes ``/diagnostics``.
+
+Slow frames are dropped, not queued (synchronizer + drop-stale worker, latest wins).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from bodyfit_ros.errors import BodyfitError, CalibrationError, ImageError
+from bodyfit_ros.ros.params import Param
+from bodyfit_ros.ros.qos import QOS_PARAMS
+from bodyfit_ros.vision.stereo import StereoConfig
+
+NODE_NAME = 'stereo_node'
+
+#: Parameters (stereo ones named as stereo_image_proc's disparity_node).
+PARAMS = (
+    Param('use_rectified_input', False,
+          'Subscribe to already rectified left/image_rect and right/image_rect instead of '
+          'image_raw (no undistortion/rectification here).', read_only=True),
+    Param('sync.tolerance_ms', 5.0,
+          'Largest stamp difference of a left/right pair, milliseconds; 0 = exact stamps.',
+          min=0.0, max=1000.0),
+    Param('sync.queue_size', 8, 'Images buffered per camera while waiting for a partner.',
+          min=1, max=100, read_only=True),
+    Param('stereo_algorithm', 1, 'Matcher: 0 = block matching (BM), 1 = semi-global (SGBM).',
+          choices=(0, 1)),
+    Param('prefilter_size', 9, 'BM pre-filter window side, pixels (odd).', min=5, max=255),
+    Param('prefilter_cap', 31, 'Pre-filter output clip.', min=1, max=63),
+    Param('correlation_window_size', 5, 'Matching block side, pixels (odd; BM: >= 5).',
+          min=1, max=255),
+    Param('min_disparity', 0, 'Smallest disparity searched, pixels.', min=-1024, max=1024),
+    Param('disparity_range', 64, 'Number of disparities searched, pixels (multiple of 16).',
+          min=16, max=1024),
+    Param('texture_threshold', 10, 'BM minimum texture.', min=0, max=10000),
+    Param('speckle_size', 100, 'Largest speckle region removed, pixels (0 = off).',
+          min=0, max=100000),
+    Param('speckle_range', 4, 'Disparity variation inside a speckle region, pixels.',
+          min=0, max=1024),
+    Param('disp12_max_diff', 1, 'Left-right check tolerance, pixels (-1 = off).',
+          min=-1, max=1024),
+    Param('uniqueness_ratio', 10, 'Best-vs-second-best cost margin, percent.', min=0, max=100),
+    Param('P1', 0, 'SGBM penalty for disparity steps of 1 (0 = 8 * block^2).',
+          min=0, max=100000000),
+    Param('P2', 0, 'SGBM penalty for larger steps (0 = 32 * block^2).', min=0, max=100000000),
+    Param('full_dp', False, 'SGBM full 8-direction dynamic programming (mode HH).'),
+    Param('sgbm_mode', 0, 'SGBM mode: 0 SGBM, 1 HH, 2 SGBM_3WAY, 3 HH4 (full_dp forces 1).',
+          choices=(0, 1, 2, 3)),
+    Param('points.organized', False,
+          'Publish points2 organized (height x width, NaN invalid) instead of valid points '
+          'only (height 1).'),
+    Param('points.color', True, 'Add the packed rgb field from the rectified left image.'),
+    Param('points.min_depth_m', 0.0, 'Points nearer than this become invalid, metres.',
+          min=0.0, max=1000.0),
+    Param('points.max_depth_m', 0.0, 'Points farther than this become invalid, metres '
+          '(0 = no limit).', min=0.0, max=1000.0),
+    Param('diagnostics.period_s', 1.0, 'Period of the /diagnostics status, seconds.',
+          min=0.0, max=60.0, read_only=True),
+    Param('log.throttle_s', 5.0, 'Repeated problems are logged once per this period, s.',
+          min=0.0, max=3600.0, read_only=True),
+) + QOS_PARAMS
+
+_SGBM_MODES = ('sgbm', 'hh', 'sgbm_3way', 'hh4')
+#: The parameters that configure the matcher (changing one rebuilds it).
+STEREO_PARAM_NAMES = ('stereo_algorithm', 'prefilter_size', 'prefilter_cap',
+                      'correlation_window_size', 'min_disparity', 'disparity_range',
+                      'texture_threshold', 'speckle_size', 'speckle_range', 'disp12_max_diff',
+                      'uniqueness_ratio', 'P1', 'P2', 'full_dp', 'sgbm_mode')
+
+
+def stereo_config_from(values: dict) -> StereoConfig:
+    """The core's StereoConfig from the node's parameter values."""
+    mode = 'hh' if values['full_dp'] else _SGBM_MODES[int(values['sgbm_mode'])]
+    return StereoConfig(
+        algorithm='sgbm' if values['stereo_algorithm'] == 1 else 'bm',
+        min_disparity=int(values['min_disparity']),
+        disparity_range=int(values['disparity_range']),
+        block_size=int(values['correlation_window_size']),
+        uniqueness_ratio=int(values['uniqueness_ratio']),
+        texture_threshold=int(values['texture_threshold']),
+        speckle_size=int(values['speckle_size']), speckle_range=int(values['speckle_range']),
+        disp12_max_diff=int(values['disp12_max_diff']),
+        prefilter_cap=int(values['prefilter_cap']),
+        prefilter_size=int(values['prefilter_size']),
+        p1=int(values['P1']), p2=int(values['P2']), sgbm_mode=mode)
+
+
+def make_node():
+    """Create the node (imports rclpy lazily so ``--help`` never needs it)."""
+    from rcl_interfaces.msg import SetParametersResult
+    from rclpy.node import Node
+    from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+    from stereo_msgs.msg import DisparityImage
+
+    from bodyfit_ros.ros import conversions as conv
+    from bodyfit_ros.ros.diagnostics import ERROR, WARN, Diagnostics
+    from bodyfit_ros.ros.params import declare_parameters
+    from bodyfit_ros.ros.qos import create_publisher, create_subscription, qos_from_parameters
+    from bodyfit_ros.ros.sync import LatestWorker, Synchronizer
+    from bodyfit_ros.vision.camera import StereoCameraModel
+    from bodyfit_ros.vision.stereo import StereoProcessor
+
+    class StereoNode(Node):
+        """Disparity and point cloud from a synchronized stereo pair."""
+
+        def __init__(self):
+            super().__init__(NODE_NAME)
+            self.values = declare_parameters(self, PARAMS)
+            v = self.values
+            self.diagnostics = Diagnostics(self, period_s=v['diagnostics.period_s'],
+                                           log_period_s=v['log.throttle_s'])
+            self.processor = StereoProcessor(stereo_config_from(v))
+            self._rig_key = None
+            self._rig = None
+            self.infos = {'left': conv.CameraInfoCache(), 'right': conv.CameraInfoCache()}
+            self.frames = 0
+            sub_qos = qos_from_parameters(v, 'subscriber')
+            pub_qos = qos_from_parameters(v, 'publisher')
+            kind = 'image_rect' if v['use_rectified_input'] else 'image_raw'
+            self.sync = Synchronizer(
+                2, self._on_pair, tolerance_ns=int(round(v['sync.tolerance_ms'] * 1e6)),
+                queue_size=v['sync.queue_size'], on_drop=self._on_sync_drop)
+            self.worker = LatestWorker(self._process, on_error=self._on_worker_error,
+                                       name='stereo-worker')
+            self.pub_disparity = create_publisher(self, DisparityImage, 'disparity', pub_qos)
+            self.pub_points = create_publisher(self, PointCloud2, 'points2', pub_qos)
+            self.subs = [
+                create_subscription(self, Image, f'left/{kind}',
+                                    self.sync.input(0, conv.stamp_to_ns), sub_qos),
+                create_subscription(self, Image, f'right/{kind}',
+                                    self.sync.input(1, conv.stamp_to_ns), sub_qos),
+                create_subscription(self, CameraInfo, 'left/camera_info',
+                                    lambda m: self._on_info('left', m), sub_qos),
+                create_subscription(self, CameraInfo, 'right/camera_info',
+                                    lambda m: self._on_info('right', m), sub_qos),
+            ]
+            self.add_on_set_parameters_callback(self._on_params)
+            self.get_logger().info(
+                f'stereo_node: {kind} → {self.resolve_topic_name("disparity")}, '
+                f'{self.resolve_topic_name("points2")}; {self.processor.config.algorithm} '
+                f'disparities [{self.processor.config.min_disparity}, '
+                f'{self.processor.config.max_disparity}], sync tolerance '
+                f'{v["sync.tolerance_ms"]} ms')
+
+        # -- parameters ---------------------------------------------------------------
+        def _on_params(self, params):
+            changed = {p.name: p.value for p in params}
+            stereo_names = set(STEREO_PARAM_NAMES)
+            merged = dict(self.values)
+            merged.update(changed)
+            try:
+                config = stereo_config_from(merged)
+            except BodyfitError as err:
+                return SetParametersResult(successful=False, reason=str(err))
+            self.values = merged
+            if stereo_names & set(changed):
+                self.processor = StereoProcessor(config)
+            if 'sync.tolerance_ms' in changed:
+                self.sync.tolerance_ns = int(round(changed['sync.tolerance_ms'] * 1e6))
+            return SetParametersResult(successful=True)
+
+        # -- callbacks -------------------------------------------------------------------
+        def _on_info(self, side: str, msg) -> None:
+            cache = self.infos[side]
+            before = cache.error
+            cache.update(msg)
+            if cache.error is not None and cache.error != before:
+                self.diagnostics.problem(
+                    'calibration', f'{side}/camera_info rejected: {cache.error}', ERROR)
+
+        def _on_sync_drop(self, event) -> None:
+            self.diagnostics.problem('sync', event.describe(['left image', 'right image']),
+                                     WARN)
+
+        def _on_pair(self, pair) -> None:
+            self.worker.submit(pair)
+
+        def _on_worker_error(self, err: BaseException) -> None:
+            self.diagnostics.problem('internal', f'frame failed: {type(err).__name__}: {err}',
+                                     ERROR)
+
+        def _rig_for(self, left_cal, right_cal):
+            key = (id(left_cal), id(right_cal))
+            if key != self._rig_key:
+                self._rig_key = key
+                try:
+                    self._rig = StereoCameraModel(left_cal, right_cal)
+                except CalibrationError as err:
+                    self._rig = err
+            if isinstance(self._rig, CalibrationError):
+                raise self._rig
+            return self._rig
+
+        # -- work ------------------------------------------------------------------------
+        def _process(self, pair) -> None:
+            left_msg, right_msg = pair
+            stamp = conv.stamp_to_ns(left_msg.header)
+            try:
+                rig = self._check_calibration()
+                left = conv.image_to_numpy(left_msg)
+                right = conv.image_to_numpy(right_msg)
+                self._check_images(left_msg, right_msg, left, right, rig)
+            except (ImageError, CalibrationError) as err:
+                key = 'encoding' if 'encoding' in str(err) else (
+                    'calibration' if isinstance(err, CalibrationError) else 'image')
+                self.diagnostics.problem(key, f'frame at {stamp / 1e9:.6f} s skipped: {err}',
+                                         ERROR)
+                return
+            v = self.values
+            order = 'bgr' if left_msg.encoding == 'bgr8' else 'rgb'
+            result = self.processor.process(rig, left, right,
+                                            rectified=v['use_rectified_input'],
+                                            color_order=order)
+            header_stamp = left_msg.header.stamp
+            frame_id = left_msg.header.frame_id
+            self.pub_disparity.publish(conv.disparity_to_msg(
+                result.disparity, rig.f_px, rig.baseline_m, result.min_disparity,
+                result.max_disparity, result.delta_d, result.valid_window,
+                stamp=header_stamp, frame_id=frame_id))
+            self.pub_points.publish(self._cloud(result, order, header_stamp, frame_id))
+            self.frames += 1
+            self.diagnostics.ok(f'serving: {self.frames} frames, density '
+                                f'{result.density:.2f}')
+            self.diagnostics.set_values(
+                frames=self.frames, sync_matched=self.sync.matched,
+                sync_dropped=sum(self.sync.dropped.values()),
+                worker_dropped=self.worker.dropped, density=f'{result.density:.3f}')
+
+        def _check_calibration(self):
+            for side in ('left', 'right'):
+                cache = self.infos[side]
+                if cache.calibration is None:
+                    if cache.received == 0:
+                        topic = self.resolve_topic_name(f'{side}/camera_info')
+                        raise CalibrationError(f'image arrived before any {topic}')
+                    raise CalibrationError(f'{side}/camera_info is invalid: {cache.error}')
+            return self._rig_for(self.infos['left'].calibration,
+                                 self.infos['right'].calibration)
+
+        def _check_images(self, left_msg, right_msg, left, right, rig) -> None:
+            if left_msg.encoding != right_msg.encoding:
+                raise ImageError(f'left and right encodings differ: {left_msg.encoding!r} vs '
+                                 f'{right_msg.encoding!r}')
+            if left_msg.encoding == '32FC1':
+                raise ImageError("unsupported image encoding '32FC1' for stereo; supported: "
+                                 'rgb8, bgr8, mono8, mono16')
+            if left.shape[:2] != right.shape[:2]:
+                raise ImageError(f'left and right images differ in size: '
+                                 f'{left.shape[1]}x{left.shape[0]} vs '
+                                 f'{right.shape[1]}x{right.shape[0]}')
+            width, height = rig.size
+            if left.shape[:2] != (height, width):
+                raise ImageError(f'image size {left.shape[1]}x{left.shape[0]} differs from '
+                                 f'camera_info size {width}x{height}')
+
+        def _cloud(self, result, order, stamp, frame_id):
+            v = self.values
+            points = result.points
+            valid = result.valid
+            z = points[..., 2]
+            if v['points.min_depth_m'] > 0 or v['points.max_depth_m'] > 0:
+                far = v['points.max_depth_m'] or np.inf
+                with np.errstate(invalid='ignore'):
+                    valid = valid & (z >= v['points.min_depth_m']) & (z <= far)
+                points = points.copy()
+                points[~valid] = np.nan
+            rgb = None
+            if v['points.color']:
+                image = result.left_rect
+                if image.ndim == 2:
+                    image = np.repeat((image if image.dtype == np.uint8
+                                       else (image // 257).astype(np.uint8))[..., None],
+                                      3, axis=2)
+                elif order == 'bgr':
+                    image = image[..., ::-1]
+                rgb = image
+            if v['points.organized']:
+                return conv.points_to_pointcloud2(points, rgb, stamp=stamp, frame_id=frame_id)
+            return conv.points_to_pointcloud2(points[valid], None if rgb is None else rgb[valid],
+                                              stamp=stamp, frame_id=frame_id)
+
+        def close(self) -> None:
+            self.worker.stop()
+
+    return StereoNode()
+
+
+def main(argv=None) -> int:
+    """Console entry point ``stereo_node``."""
+    from bodyfit_ros.ros.node_main import run_node
+
+    return run_node(NODE_NAME, __doc__.split('\n\n')[0], PARAMS, make_node, argv)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,94 @@
+"""The shared ``main()`` of the package's nodes.
+
+``--help`` is answered by argparse before ROS starts (so ``ros2 run bodyfit_ros X --help``
+and the colcon test work without a DDS participant); ROS arguments (``--ros-args ...``) are
+passed to ``rclpy.init`` untouched. The Fast DDS large-message profile is selected before
+``rclpy.init`` (see :mod:`bodyfit_ros.ros.fastdds`). Shutdown follows the Jazzy examples:
+Ctrl-C / SIGINT ends the spin, the node is destroyed, ``rclpy.try_shutdown()`` runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+
+from bodyfit_ros.errors import BodyfitError
+from bodyfit_ros.ros.params import Param, parameters_help
+
+
+def parse_node_args(prog: str, description: str, params: Sequence[Param],
+                    argv: Sequence[str] | None = None) -> tuple[argparse.Namespace, list[str]]:
+    """Parse the non-ROS command line of a node (exits after ``--help``).
+
+    Returns
+    -------
+    namespace : argparse.Namespace
+    ros_argv : list of str
+        The full argument vector (program name first) for ``rclpy.init``.
+    """
+    from rclpy.utilities import remove_ros_args
+
+    full = [prog] + list(sys.argv[1:] if argv is None else argv)
+    parser = argparse.ArgumentParser(
+        prog=prog, description=description, epilog=parameters_help(params),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    namespace = parser.parse_args(remove_ros_args(args=full)[1:])
+    return namespace, full
+
+
+def run_node(prog: str, description: str, params: Sequence[Param],
+             make_node: Callable[[], object], argv: Sequence[str] | None = None) -> int:
+    """Run a node until SIGINT or an external shutdown.
+
+    Parameters
+    ----------
+    prog : str
+        Executable name.
+    description : str
+        First paragraph of ``--help``.
+    params : sequence of Param
+        The node's parameters (listed in ``--help``).
+    make_node : callable
+        Creates the node (after ``rclpy.init``).
+    argv : sequence of str, optional
+        Arguments without the program name (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status: 0, or 2 when the node could not start (bad parameters).
+    """
+    _, full = parse_node_args(prog, description, params, argv)
+
+    from bodyfit_ros.ros.fastdds import use_large_message_profile
+
+    profile, ours = use_large_message_profile()
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    rclpy.init(args=full)
+    node = None
+    status = 0
+    try:
+        node = make_node()
+        node.get_logger().info(
+            f'Fast DDS profile: {profile or "none"}'
+            f' ({"shipped default" if ours else "from the environment"})')
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except BodyfitError as err:
+        print(f'{prog}: error: {err}', file=sys.stderr)
+        status = 2
+    finally:
+        if node is not None:
+            close = getattr(node, 'close', None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
