@@ -1,0 +1,198 @@
+"""Keep the model's projection inside the silhouettes (DESIGN.md §6, paper Figure 1).
+
+Tangency of the outline rays alone cannot stop the failure of the paper's Figure 1 — a
+model that drifts off the data and inflates — because a ray only constrains the skin where
+the model already comes near it. This term adds the converse: points of the model (every
+metaball's centre and four points across it) that project *outside* a silhouette are
+wrong. The residual of a model point X in camera c is the distance, in pixels, from its
+projection to the silhouette::
+
+    r = DT_c(π_c(X))                     0 inside the mask
+    ∂r/∂θ = ∇DT_c · ∂π_c/∂X · ∂X/∂θ
+
+with DT the Euclidean distance transform of the mask's complement (bilinear), π the
+rectified pinhole projection ``P`` and ``∂X/∂θ_j = a_j × (X − o_j)`` down the kinematic
+chain (eq. 13; for a point that moves with the model, no sign change).
+"""
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from bodyfit_ros.errors import InputError
+from bodyfit_ros.fit.observations import TermResiduals
+
+#: Fraction of a metaball's radius where its four "across" points sit.
+ACROSS_FRACTION = 0.6
+
+
+@dataclass(frozen=True)
+class SilhouetteView:
+    """One camera's rectified silhouette, ready for projection.
+
+    Attributes
+    ----------
+    P : ndarray, shape (3, 4)
+        Rectified projection of the camera, in the fit's world frame (the left rectified
+        optical frame; the right camera's ``P`` carries the baseline).
+    outside_distance : ndarray, shape (H, W), float32
+        Pixels to the nearest silhouette pixel (0 on the silhouette).
+    """
+
+    P: np.ndarray
+    outside_distance: np.ndarray
+
+    @classmethod
+    def from_mask(cls, P, mask_rectified) -> 'SilhouetteView':
+        """Build from a rectified boolean/mono8 mask (nonzero = person)."""
+        mask = np.asarray(mask_rectified)
+        if mask.ndim != 2:
+            raise InputError(f'silhouette mask must have shape (H, W), got {mask.shape}')
+        P = np.asarray(P, dtype=float)
+        if P.shape != (3, 4):
+            raise InputError(f'P must have shape (3, 4), got {P.shape}')
+        outside = (mask == 0).astype(np.uint8)
+        if not outside.all():
+            distance = cv2.distanceTransform(outside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        else:
+            distance = np.full(mask.shape, float(max(mask.shape)), np.float32)
+        return cls(P, distance)
+
+
+def attached_points(body, pose, shape):
+    """Model points rigid with their parts, and the kinematic chain of each.
+
+    Returns
+    -------
+    points : ndarray, shape (K, 3)
+        World positions: each metaball's centre and four points across it.
+    joints : ndarray of int, shape (K,)
+        Index of the joint (DoF) each point moves with.
+    """
+    ell = body.metaball_ellipsoids(pose, shape)
+    offsets = [np.zeros(3)]
+    for axis in (0, 1, 2):
+        for sign in (-1.0, 1.0):
+            e = np.zeros(3)
+            e[axis] = sign
+            offsets.append(e)
+    offsets = np.array(offsets)                                    # (7, 3) unit offsets
+    local = offsets[None, :, :] * (ACROSS_FRACTION * ell.radii)[:, None, :]   # (M, 7, 3)
+    # Keep the centre and the two axes across the part (the largest two radii).
+    order = np.argsort(ell.radii, axis=1)[:, 1:]                   # (M, 2) largest axes
+    keep = np.zeros((len(ell.centres), 7), bool)
+    keep[:, 0] = True
+    for column in (0, 1):
+        axis = order[:, column]
+        keep[np.arange(len(axis)), 1 + 2 * axis] = True
+        keep[np.arange(len(axis)), 2 + 2 * axis] = True
+    world = ell.centres[:, None, :] + np.einsum('mij,mkj->mki', ell.rotations, local)
+    part_joint = np.array([body.skeleton.index(part.joint) for part in body.parts])
+    joints = np.broadcast_to(part_joint[ell.part][:, None], keep.shape)
+    return world[keep], joints[keep]
+
+
+def point_jacobian(body, pose, shape, points, joints) -> np.ndarray:
+    """``∂X/∂pose`` of points rigid with joint frames, shape (K, 3, n_dof) (eq. 13)."""
+    frames = body.joint_frames(pose, shape)
+    skeleton = body.skeleton
+    axes_world = np.einsum('jab,jb->ja', frames.R, skeleton.axes)
+    jac = np.zeros((len(points), 3, body.n_dof))
+    for j in np.unique(joints):
+        rows = np.flatnonzero(joints == j)
+        for a in skeleton.chains[j]:
+            if skeleton.revolute[a]:
+                jac[rows, :, a] = np.cross(axes_world[a], points[rows] - frames.t[a])
+            else:
+                jac[rows, :, a] = axes_world[a]
+    return jac
+
+
+def _bilinear(image: np.ndarray, uv: np.ndarray):
+    """Bilinear value and gradient (d/du, d/dv) of an image at sub-pixel points."""
+    h, w = image.shape
+    u = np.clip(uv[:, 0], 0.0, w - 1.001)
+    v = np.clip(uv[:, 1], 0.0, h - 1.001)
+    u0, v0 = np.floor(u).astype(int), np.floor(v).astype(int)
+    fu, fv = u - u0, v - v0
+    a, b = image[v0, u0], image[v0, u0 + 1]
+    c, d = image[v0 + 1, u0], image[v0 + 1, u0 + 1]
+    value = (a * (1 - fu) + b * fu) * (1 - fv) + (c * (1 - fu) + d * fu) * fv
+    du = (b - a) * (1 - fv) + (d - c) * fv
+    dv = (c - a) * (1 - fu) + (d - b) * fu
+    # Beyond the border the distance keeps growing at one pixel per pixel.
+    outside = np.hypot(uv[:, 0] - u, uv[:, 1] - v)
+    return value + outside, du, dv
+
+
+@dataclass(frozen=True)
+class InsideSilhouette:
+    """Model points must project inside every silhouette (see the module doc).
+
+    Attributes
+    ----------
+    views : tuple of SilhouetteView
+    sigma : float
+        A priori standard deviation, pixels.
+    loss, loss_scale : str, float
+        Robust loss (a silhouette can miss a limb) and its threshold in σ.
+    """
+
+    views: tuple
+    sigma: float = 3.0
+    loss: str = 'huber'
+    loss_scale: float = 2.0
+    name: str = 'inside'
+
+    def __post_init__(self):
+        if not self.views:
+            raise InputError('InsideSilhouette needs at least one view')
+        if not self.sigma > 0:
+            raise InputError(f'sigma must be > 0, got {self.sigma}')
+
+    def evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
+        """Pixel distances outside the silhouettes, with pose (and shape) Jacobians."""
+        points, joints = attached_points(body, pose, shape)
+        jac_points = point_jacobian(body, pose, shape, points, joints)
+        residuals, jac_pose, valid = [], [], []
+        for view in self.views:
+            homogeneous = points @ view.P[:, :3].T + view.P[:, 3]
+            z = homogeneous[:, 2]
+            in_front = z > 1e-3
+            z_safe = np.where(in_front, z, 1.0)
+            uv = homogeneous[:, :2] / z_safe[:, None]
+            value, du, dv = _bilinear(view.outside_distance, uv)
+            # ∂(u, v)/∂X for u = (P₀·X)/(P₂·X): (P₀ − u P₂)/z, likewise v.
+            M = view.P[:, :3]
+            duv_dX = (M[None, :2, :] - uv[:, :, None] * M[None, 2:3, :]) / z_safe[:, None, None]
+            dr_dX = du[:, None] * duv_dX[:, 0, :] + dv[:, None] * duv_dX[:, 1, :]
+            residuals.append(np.where(in_front, value, 0.0))
+            jac_pose.append(np.einsum('ka,kad->kd', dr_dX, jac_points) * in_front[:, None])
+            valid.append(in_front)
+        jac_shape = None
+        if want_shape:
+            jac_shape = self._shape_jacobian(body, pose, shape)
+        return TermResiduals(np.concatenate(residuals), np.vstack(jac_pose), jac_shape,
+                             np.concatenate(valid))
+
+    def _residuals_only(self, body, pose, shape) -> np.ndarray:
+        points, _ = attached_points(body, pose, shape)
+        out = []
+        for view in self.views:
+            homogeneous = points @ view.P[:, :3].T + view.P[:, 3]
+            z = np.where(homogeneous[:, 2] > 1e-3, homogeneous[:, 2], 1.0)
+            out.append(np.where(homogeneous[:, 2] > 1e-3,
+                                _bilinear(view.outside_distance,
+                                          homogeneous[:, :2] / z[:, None])[0], 0.0))
+        return np.concatenate(out)
+
+    def _shape_jacobian(self, body, pose, shape, step: float = 1e-4) -> np.ndarray:
+        """Shape columns by central differences (used only when the shape is free)."""
+        columns = []
+        for k in range(body.n_shape):
+            ds = np.zeros(body.n_shape)
+            ds[k] = step
+            columns.append((self._residuals_only(body, pose, shape + ds)
+                            - self._residuals_only(body, pose, shape - ds)) / (2 * step))
+        return np.column_stack(columns)

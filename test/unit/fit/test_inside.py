@@ -1,0 +1,90 @@
+import cv2
+import numpy as np
+import pytest
+from fit_helpers import facing_pose
+
+from bodyfit_ros.errors import InputError
+from bodyfit_ros.fit.inside import (
+    InsideSilhouette,
+    SilhouetteView,
+    attached_points,
+    point_jacobian,
+)
+from bodyfit_ros.fit.problem import GaussianPrior, fit_pose_and_shape
+
+P_LEFT = np.array([[300.0, 0, 160, 0], [0, 300.0, 120, 0], [0, 0, 1, 0]])
+P_RIGHT = P_LEFT + np.array([[0, 0, 0, -300.0 * 0.12], [0, 0, 0, 0], [0, 0, 0, 0]])
+
+
+def central_difference(function, x, step=1e-6):
+    cols = []
+    for i in range(x.size):
+        dx = np.zeros_like(x)
+        dx[i] = step
+        cols.append((function(x + dx) - function(x - dx)) / (2 * step))
+    return np.stack(cols, axis=-1)
+
+
+def model_mask(body, pose, shape, P, size=(240, 320)):
+    """A silhouette drawn from the model's own metaball ellipsoids (projected centres)."""
+    mask = np.zeros(size, np.uint8)
+    ell = body.metaball_ellipsoids(pose, shape)
+    h = ell.centres @ P[:, :3].T + P[:, 3]
+    uv = h[:, :2] / h[:, 2:]
+    radius_px = P[0, 0] * ell.radii.max(axis=1) / h[:, 2]
+
+    for (u, v), r in zip(uv, radius_px, strict=True):
+        cv2.circle(mask, (int(round(u)), int(round(v))), int(round(r)), 255, -1)
+    return mask
+
+
+def test_attached_point_jacobian_matches_central_differences(body):
+    rng = np.random.default_rng(1)
+    pose, shape = facing_pose(body, rng=rng, spread=0.15), body.default_shape()
+    points, joints = attached_points(body, pose, shape)
+    jac = point_jacobian(body, pose, shape, points, joints)
+    numeric = central_difference(lambda p: attached_points(body, p, shape)[0], pose)
+    np.testing.assert_allclose(jac, numeric, atol=1e-6)
+
+
+def test_inside_jacobian_matches_central_differences_on_a_smooth_distance(body):
+    rng = np.random.default_rng(3)
+    pose, shape = facing_pose(body, rng=rng, spread=0.1), body.default_shape()
+    # A small disc far from the body: every point is outside, on a smooth distance field.
+    mask = np.zeros((240, 320), np.uint8)
+    mask[5:9, 5:9] = 255
+    term = InsideSilhouette((SilhouetteView.from_mask(P_LEFT, mask),))
+    res = term.evaluate(body, pose, shape, want_shape=True)
+    assert np.all(res.residuals > 20)
+    numeric = central_difference(lambda p: term.evaluate(body, p, shape, False).residuals,
+                                 pose, step=1e-5)
+    np.testing.assert_allclose(res.jac_pose, numeric, rtol=0.02, atol=0.5)
+
+
+def test_model_inside_its_own_silhouette_has_no_residual_and_a_shift_is_pulled_back(body):
+    pose, shape = facing_pose(body), body.default_shape()
+    views = tuple(SilhouetteView.from_mask(P, model_mask(body, pose, shape, P))
+                  for P in (P_LEFT, P_RIGHT))
+    term = InsideSilhouette(views)
+    assert np.abs(term.evaluate(body, pose, shape, False).residuals).max() < 1.0
+    shifted = pose.copy()
+    shifted[0] += 0.15  # 15 cm to the side: much of the model falls outside
+    assert term.evaluate(body, shifted, shape, False).residuals.max() > 10
+    # Hold the joints (a stiff prior) so that only the root can explain the shift.
+    sigma = np.full(body.n_dof, 0.01)
+    sigma[:6] = 10.0
+    result = fit_pose_and_shape(body, [term], shifted, shape,
+                                pose_prior=GaussianPrior(shifted, sigma))
+    # One-sided: any pose whose points all project inside is a solution (the drawn mask
+    # has slack around the metaballs), so check that the points were brought back inside.
+    before = term.evaluate(body, shifted, shape, False).residuals
+    after = term.evaluate(body, result.pose, shape, False).residuals
+    assert after.sum() < 0.05 * before.sum()
+    assert after.max() < 3.0, result.lm.message
+
+
+def test_bad_views_are_rejected():
+    with pytest.raises(InputError, match='shape'):
+        SilhouetteView.from_mask(P_LEFT, np.zeros((3, 4, 5)))
+    with pytest.raises(InputError, match='at least one view'):
+        InsideSilhouette(())
