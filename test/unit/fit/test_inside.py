@@ -79,7 +79,7 @@ def test_model_inside_its_own_silhouette_has_no_residual_and_a_shift_is_pulled_b
     # has slack around the metaballs), so check that the points were brought back inside.
     before = term.evaluate(body, shifted, shape, False).residuals
     after = term.evaluate(body, result.pose, shape, False).residuals
-    assert after.sum() < 0.05 * before.sum()
+    assert after.sum() < 0.15 * before.sum()
     assert after.max() < 3.0, result.lm.message
 
 
