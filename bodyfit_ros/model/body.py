@@ -1,0 +1,664 @@
+"""The articulated metaball body: skeleton + body parts of ellipsoidal metaballs.
+
+Field of metaball i of part b at a world point x (paper eq. 2-6)::
+
+    u    = R_b^T (x - t_b)                       x in the part's frame
+    d_i  = sum_a ((u_a - s_a c_ia) / (s_a l_ia))^2                     (5)
+    f_i  = exp(-2 d_i)      if d_i <= cutoff_d, else 0                 (6)
+    F(x) = sum_i f_i(x)                                                (2)
+    skin = {x : F(x) = T}                                              (3)
+
+``s = (s_x, s_y, s_z)`` is the part's scale: its width coefficient on the two axes across
+the segment and its length coefficient on ``segment_axis`` (paper §1.1). The same scale
+multiplies the offsets of the joints attached to the part, so lengths change the skeleton.
+
+The shape vector is ``[width_0 .. width_{B-1}, length_0 .. length_{B-1}]`` (eq. 1's
+``theta_w, theta_l``), parts in :attr:`BodyModel.part_names` order, 1.0 = default. The pose
+vector holds one value per DoF in :attr:`BodyModel.dof_names` order (root first).
+
+Jacobians (paper eq. 12-14): for a *fixed* data point x and a revolute joint j with world
+axis w_j through o_j, moving the model by dq is moving the point by -dq about the same
+axis, so ``dF/dq_j = -sum_{i below j} grad_x f_i . (w_j x (x - o_j))``; for a prismatic
+joint ``-sum grad_x f_i . w_j``. Shape derivatives add the metaballs' own scaling (eq. 14)
+and the translation of every part below a scaled joint offset.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bodyfit_ros.errors import InputError, ModelError
+from bodyfit_ros.keypoints import KEYPOINT_NAMES, SEGMENTS
+from bodyfit_ros.model.skeleton import Skeleton
+
+AXIS_NAMES = ('x', 'y', 'z')
+
+
+@dataclass(frozen=True)
+class Part:
+    """A body part: a group of metaballs attached to one joint frame.
+
+    Attributes
+    ----------
+    name : str
+    joint : str
+        The joint whose frame the part (and its metaballs) moves with.
+    segment_axis : int
+        Axis of the part frame (0=x, 1=y, 2=z) scaled by the length coefficient; the two
+        others are scaled by the width coefficient.
+    centres : ndarray, shape (m, 3)
+        Metaball centres ``c`` in the part frame at unit shape, metres.
+    radii : ndarray, shape (m, 3)
+        Metaball radii ``l`` along the part frame's axes at unit shape, metres (> 0).
+    """
+
+    name: str
+    joint: str
+    segment_axis: int
+    centres: np.ndarray
+    radii: np.ndarray
+
+    def __post_init__(self):
+        c = np.array(self.centres, dtype=float)
+        r = np.array(self.radii, dtype=float)
+        if c.ndim != 2 or c.shape[1] != 3 or c.shape[0] == 0:
+            raise ModelError(f'part {self.name!r}: centres must have shape (m>0, 3), '
+                             f'got {c.shape}')
+        if r.shape != c.shape:
+            raise ModelError(f'part {self.name!r}: radii must have shape {c.shape}, '
+                             f'got {r.shape}')
+        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(r))):
+            raise ModelError(f'part {self.name!r}: metaballs contain NaN or inf')
+        if np.any(r <= 0):
+            raise ModelError(f'part {self.name!r}: metaball radii must be > 0')
+        if self.segment_axis not in (0, 1, 2):
+            raise ModelError(f'part {self.name!r}: segment_axis must be 0, 1 or 2, '
+                             f'got {self.segment_axis!r}')
+        c.setflags(write=False)
+        r.setflags(write=False)
+        object.__setattr__(self, 'centres', c)
+        object.__setattr__(self, 'radii', r)
+
+
+@dataclass(frozen=True)
+class KeypointDef:
+    """A named keypoint: the mean of points fixed in joint frames.
+
+    Attributes
+    ----------
+    name : str
+    sources : tuple of (str, tuple of 3 float)
+        ``(joint, point)`` pairs; ``point`` is in that joint's frame at unit shape and is
+        scaled like the metaballs when the joint carries a part.
+    """
+
+    name: str
+    sources: tuple
+
+
+@dataclass(frozen=True)
+class FieldResult:
+    """Field value and derivatives at N points (:meth:`BodyModel.evaluate`).
+
+    Attributes
+    ----------
+    F : ndarray, shape (N,)
+        Field value (eq. 2); the skin is ``F = T``, inside is ``F > T``.
+    dF_dx : ndarray, shape (N, 3) or None
+        Gradient with respect to the world point, 1/m.
+    dF_dpose : ndarray, shape (N, n_dof) or None
+        Derivative with respect to every pose DoF (1/rad or 1/m).
+    dF_dshape : ndarray, shape (N, n_shape) or None
+        Derivative with respect to every shape coefficient.
+    """
+
+    F: np.ndarray
+    dF_dx: np.ndarray | None = None  # noqa: N815
+    dF_dpose: np.ndarray | None = None  # noqa: N815
+    dF_dshape: np.ndarray | None = None  # noqa: N815
+
+
+@dataclass(frozen=True)
+class KeypointResult:
+    """Keypoints and optional Jacobians (:meth:`BodyModel.keypoints`).
+
+    Attributes
+    ----------
+    positions : ndarray, shape (K, 3)
+        World positions in :data:`bodyfit_ros.keypoints.KEYPOINT_NAMES` order, metres.
+    d_dpose : ndarray, shape (K, 3, n_dof) or None
+    d_dshape : ndarray, shape (K, 3, n_shape) or None
+    """
+
+    positions: np.ndarray
+    d_dpose: np.ndarray | None = None
+    d_dshape: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Frames:
+    """World transforms of every joint frame for one pose (:meth:`BodyModel.joint_frames`).
+
+    Attributes
+    ----------
+    names : tuple of str
+        Joint names (``dof_names``).
+    R : ndarray, shape (n_dof, 3, 3)
+        World rotation of each joint frame (``R_world_joint``).
+    t : ndarray, shape (n_dof, 3)
+        World origin of each joint frame, metres.
+    part_R : ndarray, shape (B, 3, 3)
+        World rotation of each part frame.
+    part_t : ndarray, shape (B, 3)
+        World origin of each part frame.
+    """
+
+    names: tuple
+    R: np.ndarray
+    t: np.ndarray
+    part_R: np.ndarray  # noqa: N815
+    part_t: np.ndarray
+
+
+@dataclass(frozen=True)
+class Ellipsoids:
+    """World pose and size of every metaball (for RViz markers).
+
+    Attributes
+    ----------
+    part : ndarray of int, shape (M,)
+        Part index of each metaball.
+    centres : ndarray, shape (M, 3)
+        World centres, metres.
+    rotations : ndarray, shape (M, 3, 3)
+        World orientation of the ellipsoid axes (the part frame).
+    radii : ndarray, shape (M, 3)
+        Semi-axes of the ellipsoid where this metaball alone reaches T,
+        ``s * l * sqrt(-ln(T) / 2)``, metres (a Marker's scale is twice this).
+    """
+
+    part: np.ndarray
+    centres: np.ndarray
+    rotations: np.ndarray
+    radii: np.ndarray
+
+
+def _finite(name: str, value, shape: tuple) -> np.ndarray:
+    """``value`` as a float array of ``shape`` (``-1`` = any), or InputError."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise InputError(f'{name} must be numeric: {err}') from None
+    if arr.ndim != len(shape) or any(s not in (-1, a) for s, a in zip(shape, arr.shape,
+                                                                     strict=False)):
+        want = '(' + ', '.join('N' if s == -1 else str(s) for s in shape) + ')'
+        raise InputError(f'{name} must have shape {want}, got {arr.shape}')
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f'{name} contains NaN or inf')
+    return arr
+
+
+@dataclass(frozen=True)
+class BodyModel:
+    """An articulated metaball body (immutable).
+
+    Attributes
+    ----------
+    skeleton : Skeleton
+        Joints; the first six are the root's global DoF.
+    parts : tuple of Part
+        Body parts; each part's coefficients scale its metaballs and the offsets of the
+        joints whose parent is the part's joint.
+    keypoint_defs : tuple of KeypointDef
+        The 15 keypoints of :data:`bodyfit_ros.keypoints.KEYPOINT_NAMES`, in that order.
+    threshold : float
+        Skin level ``T`` of eq. 3, in (0, 1).
+    cutoff_d : float
+        Metaballs with ``d_i > cutoff_d`` contribute exactly 0 (skipped); at the cut-off
+        ``f_i = exp(-2 cutoff_d)``.
+    """
+
+    skeleton: Skeleton
+    parts: tuple
+    keypoint_defs: tuple
+    threshold: float = float(np.exp(-2.0))
+    cutoff_d: float = 8.0
+    _d: dict = field(init=False, repr=False, compare=False)
+
+    # ------------------------------------------------------------------ set-up
+    def __post_init__(self):
+        sk = self.skeleton
+        parts = tuple(self.parts)
+        object.__setattr__(self, 'parts', parts)
+        object.__setattr__(self, 'keypoint_defs', tuple(self.keypoint_defs))
+        if not 0.0 < float(self.threshold) < 1.0:
+            raise ModelError(f'threshold must be in (0, 1), got {self.threshold!r}')
+        if not (np.isfinite(self.cutoff_d) and float(self.cutoff_d) > 0):
+            raise ModelError(f'cutoff_d must be > 0, got {self.cutoff_d!r}')
+        if float(self.cutoff_d) < -0.5 * np.log(float(self.threshold)):
+            raise ModelError('cutoff_d must be beyond the skin: cutoff_d >= -ln(T)/2')
+        object.__setattr__(self, 'threshold', float(self.threshold))
+        object.__setattr__(self, 'cutoff_d', float(self.cutoff_d))
+        if sk.n < 6 or any(sk.revolute[:3]) or not all(sk.revolute[3:6]):
+            raise ModelError('the first six joints must be the root: 3 prismatic, '
+                             '3 revolute')
+        if not parts:
+            raise ModelError('body has no parts')
+        names = [p.name for p in parts]
+        if len(set(names)) != len(names):
+            raise ModelError(f'part names must be unique, got {names}')
+        n, B = sk.n, len(parts)
+        part_frame = np.array([sk.index(p.joint) for p in parts])
+        if len(set(part_frame.tolist())) != B:
+            raise ModelError('two parts share one joint frame')
+        part_of_joint = -np.ones(n, dtype=int)
+        part_of_joint[part_frame] = np.arange(B)
+        # Nearest part frame above each part (part tree) and the part of every offset.
+        parent_part = -np.ones(B, dtype=int)
+        for b in range(B):
+            for j in reversed(sk.chains[part_frame[b]][:-1]):
+                if part_of_joint[j] >= 0:
+                    parent_part[b] = part_of_joint[j]
+                    break
+        if np.count_nonzero(parent_part < 0) != 1:
+            raise ModelError('exactly one part (the root part) must have no part above it')
+        offset_part = np.array([part_of_joint[p] if p >= 0 else -1 for p in sk.parents])
+        order = np.argsort(part_frame)            # parts, parents before children
+        subtree = [set() for _ in range(B)]
+        for b in order[::-1]:
+            subtree[b].add(b)
+            if parent_part[b] >= 0:
+                subtree[parent_part[b]] |= subtree[b]
+        # For every DoF: the part whose subtree is exactly the set of parts it moves.
+        head = -np.ones(n, dtype=int)
+        for j in range(n):
+            moved = {b for b in range(B) if j in sk.chains[part_frame[b]]}
+            if not moved:
+                continue
+            top = min(moved, key=lambda b: len(sk.chains[part_frame[b]]))
+            if subtree[top] != moved:
+                raise ModelError(f'joint {sk.names[j]!r} moves parts that do not hang '
+                                 f'below one part; add a part frame')
+            head[j] = top
+        groups = []
+        for h in np.unique(head[head >= 0]):
+            idx = np.flatnonzero(head == h)
+            sel = (slice(int(idx[0]), int(idx[-1]) + 1)
+                   if np.all(np.diff(idx) == 1) else idx)
+            groups.append((int(h), sel))
+        # Pose Jacobian layout: DoF j reads slot (head index, k) of a (H, kmax) table.
+        heads = np.array(sorted({h for h, _ in groups}), dtype=int)
+        kmax = max(int(np.count_nonzero(head == h)) for h in heads)
+        head_cols = np.full((len(heads), kmax), n)                # n = the zero column
+        dof_slot = np.full(n, len(heads) * kmax)                  # past the end = zero
+        for hi, h in enumerate(heads):
+            js = np.flatnonzero(head == h)
+            head_cols[hi, :len(js)] = js
+            dof_slot[js] = hi * kmax + np.arange(len(js))
+        if np.any(dof_slot == len(heads) * kmax):
+            raise ModelError('every DoF must move at least one part')
+        # Scaled joint offsets (shape derivative of the skeleton).
+        offset_joints = [(j, int(offset_part[j]), int(head[j])) for j in range(n)
+                         if offset_part[j] >= 0 and np.any(sk.offsets[j] != 0) and head[j] >= 0]
+        # Metaballs, grouped by part.
+        ball_part = np.concatenate([np.full(len(p.centres), b) for b, p in enumerate(parts)])
+        axis = np.array([p.segment_axis for p in parts])
+        along = np.zeros((B, 3))
+        along[np.arange(B), axis] = 1.0
+        bound_centre = np.array([p.centres.mean(axis=0) for p in parts])
+        # Keypoints.
+        kp_names = tuple(k.name for k in self.keypoint_defs)
+        if kp_names != KEYPOINT_NAMES:
+            raise ModelError(f'keypoints must be {list(KEYPOINT_NAMES)} in that order, '
+                             f'got {list(kp_names)}')
+        kp_src = []
+        for k, kd in enumerate(self.keypoint_defs):
+            if not kd.sources:
+                raise ModelError(f'keypoint {kd.name!r} has no sources')
+            for joint, point in kd.sources:
+                pt = np.asarray(point, dtype=float)
+                if pt.shape != (3,) or not np.all(np.isfinite(pt)):
+                    raise ModelError(f'keypoint {kd.name!r}: point must be 3 finite numbers')
+                j = sk.index(joint)
+                kp_src.append((k, j, pt, int(part_of_joint[j]), 1.0 / len(kd.sources)))
+        self_d = dict(
+            n=n, B=B, part_frame=part_frame, part_of_joint=part_of_joint,
+            parent_part=parent_part, offset_part=offset_part, order=order, head=head,
+            groups=groups, offset_joints=offset_joints, ball_part=ball_part, along=along,
+            across=1.0 - along, axis=axis, bound_centre=bound_centre, kp_src=kp_src,
+            sqrt_cut=np.sqrt(float(self.cutoff_d)),
+            c_over_l=[p.centres / p.radii for p in parts],
+            c_over_l_flat=[(p.centres / p.radii).reshape(-1) for p in parts],
+            radii=[p.radii for p in parts], ones=[np.ones(len(p.centres)) for p in parts],
+            n_balls=[len(p.centres) for p in parts],
+            root_part=int(np.flatnonzero(parent_part < 0)[0]),
+            heads=heads, head_cols=head_cols, dof_slot=dof_slot,
+            ball_centres=np.concatenate([p.centres for p in parts]),
+            ball_radii=np.concatenate([p.radii for p in parts]),
+            ball_start=np.cumsum([0] + [len(p.centres) for p in parts[:-1]]))
+        object.__setattr__(self, '_d', self_d)
+
+    # ------------------------------------------------------------------ names and sizes
+    @property
+    def dof_names(self) -> tuple:
+        """Names of all DoF (= JointState and URDF joint names), root first."""
+        return self.skeleton.names
+
+    @property
+    def n_dof(self) -> int:
+        """Number of pose DoF (root included)."""
+        return self.skeleton.n
+
+    @property
+    def lower(self) -> np.ndarray:
+        """Lower bound of every DoF, shape (n_dof,)."""
+        return self.skeleton.lower
+
+    @property
+    def upper(self) -> np.ndarray:
+        """Upper bound of every DoF, shape (n_dof,)."""
+        return self.skeleton.upper
+
+    @property
+    def part_names(self) -> tuple:
+        """Body part names, the order of the shape vector's blocks."""
+        return tuple(p.name for p in self.parts)
+
+    @property
+    def n_parts(self) -> int:
+        """Number of body parts B."""
+        return len(self.parts)
+
+    @property
+    def n_shape(self) -> int:
+        """Length of the shape vector, ``2 * n_parts`` (widths, then lengths)."""
+        return 2 * len(self.parts)
+
+    @property
+    def shape_names(self) -> tuple:
+        """``width.<part>`` then ``length.<part>`` labels of the shape vector."""
+        return (tuple(f'width.{p}' for p in self.part_names)
+                + tuple(f'length.{p}' for p in self.part_names))
+
+    @property
+    def n_metaballs(self) -> int:
+        """Total number of metaballs M."""
+        return int(self._d['ball_part'].size)
+
+    def default_shape(self) -> np.ndarray:
+        """All coefficients 1.0, shape (n_shape,)."""
+        return np.ones(self.n_shape)
+
+    def rest_pose(self) -> np.ndarray:
+        """All DoF 0 (upright A-pose at the origin), shape (n_dof,)."""
+        return np.zeros(self.n_dof)
+
+    # ------------------------------------------------------------------ validation
+    def check_pose(self, pose, name: str = 'pose') -> np.ndarray:
+        """``pose`` as an array of shape (n_dof,), finite (bounds are not enforced)."""
+        return _finite(name, pose, (self.n_dof,))
+
+    def check_poses(self, poses, name: str = 'poses') -> np.ndarray:
+        """``poses`` as an array of shape (F, n_dof), finite."""
+        return _finite(name, poses, (-1, self.n_dof))
+
+    def check_shape(self, shape, name: str = 'shape') -> np.ndarray:
+        """``shape`` as an array of shape (n_shape,), finite and > 0."""
+        arr = _finite(name, shape, (self.n_shape,))
+        if np.any(arr <= 0):
+            k = int(np.argmax(arr <= 0))
+            raise InputError(f'{name}[{k}] ({self.shape_names[k]}) must be > 0, '
+                             f'got {arr[k]!r}')
+        return arr
+
+    # ------------------------------------------------------------------ kinematics
+    def part_scales(self, shape) -> np.ndarray:
+        """Per-axis scale ``s_b`` of every part, shape (B, 3)."""
+        shape = self.check_shape(shape)
+        B = self._d['B']
+        return (shape[:B, None] * self._d['across'] + shape[B:, None] * self._d['along'])
+
+    def _offset_scale(self, scales: np.ndarray) -> np.ndarray:
+        op = self._d['offset_part']
+        out = np.ones((self.n_dof, 3))
+        has = op >= 0
+        out[has] = scales[op[has]]
+        return out
+
+    def _fk(self, pose: np.ndarray, scales: np.ndarray):
+        R, t = self.skeleton.forward(pose[None], self._offset_scale(scales))
+        return R[0], t[0]
+
+    def forward_kinematics(self, poses, shape):
+        """World frames of every joint for one pose or F poses.
+
+        Parameters
+        ----------
+        poses : ndarray, shape (n_dof,) or (F, n_dof)
+        shape : ndarray, shape (n_shape,)
+
+        Returns
+        -------
+        R : ndarray, shape (n_dof, 3, 3) or (F, n_dof, 3, 3)
+        t : ndarray, shape (n_dof, 3) or (F, n_dof, 3)
+        """
+        arr = np.asarray(poses, dtype=float)
+        single = arr.ndim == 1
+        q = self.check_pose(arr)[None] if single else self.check_poses(arr)
+        R, t = self.skeleton.forward(q, self._offset_scale(self.part_scales(shape)))
+        return (R[0], t[0]) if single else (R, t)
+
+    def joint_frames(self, pose, shape) -> Frames:
+        """World transforms of every joint and part frame for one pose."""
+        R, t = self.forward_kinematics(self.check_pose(pose), shape)
+        pf = self._d['part_frame']
+        return Frames(self.dof_names, R, t, R[pf].copy(), t[pf].copy())
+
+    def metaball_ellipsoids(self, pose, shape) -> Ellipsoids:
+        """World centre, orientation and iso-``T`` semi-axes of every metaball."""
+        scales = self.part_scales(shape)
+        R, t = self._fk(self.check_pose(pose), scales)
+        pf = self._d['part_frame']
+        k = np.sqrt(-0.5 * np.log(self.threshold))
+        cs, rots, rad = [], [], []
+        for b, p in enumerate(self.parts):
+            Rb, tb = R[pf[b]], t[pf[b]]
+            cs.append((p.centres * scales[b]) @ Rb.T + tb)
+            rots.append(np.broadcast_to(Rb, (len(p.centres), 3, 3)))
+            rad.append(p.radii * scales[b] * k)
+        return Ellipsoids(self._d['ball_part'].copy(), np.concatenate(cs),
+                          np.concatenate(rots), np.concatenate(rad))
+
+    # ------------------------------------------------------------------ field
+    def evaluate(self, points, pose, shape, want_grad_x: bool = True,
+                 want_jac_pose: bool = True, want_jac_shape: bool = True) -> FieldResult:
+        """Field F (eq. 2) at world points, with its derivatives (eq. 12-14).
+
+        Parameters
+        ----------
+        points : ndarray, shape (N, 3)
+            Fixed world points, metres.
+        pose : ndarray, shape (n_dof,)
+            Root and joint values (any finite value; bounds are not enforced here).
+        shape : ndarray, shape (n_shape,)
+            Width then length coefficients, all > 0.
+        want_grad_x, want_jac_pose, want_jac_shape : bool
+            Which derivatives to compute (the others are None).
+
+        Returns
+        -------
+        FieldResult
+            ``F`` (N,), ``dF_dx`` (N, 3), ``dF_dpose`` (N, n_dof), ``dF_dshape``
+            (N, n_shape).
+        """
+        x = _finite('points', points, (-1, 3))
+        q = self.check_pose(pose)
+        scales = self.part_scales(shape)
+        D = self._d
+        B, N = D['B'], x.shape[0]
+        R, t = self._fk(q, scales)
+        pf = D['part_frame']
+        need_g = want_grad_x or want_jac_pose or want_jac_shape
+        Fp = np.zeros((B, N))                     # per-part field sums
+        # Per part b: rows 3:6 = sum of grad_x f_i (world, component-major), later rows 0:3
+        # = x cross that, both summed over the part's subtree ([torque, force] of eq. 13).
+        Phi = np.zeros((B, 6, N)) if need_g else None
+        Gp = Phi[:, 3:] if need_g else None
+        dsh = np.zeros((2 * B, N)) if want_jac_shape else None
+        cut = self.cutoff_d
+        # Cull whole parts: outside a box (in the part frame) around the part's metaballs
+        # every d_i exceeds the cut-off, so those (point, part) pairs are skipped exactly.
+        Rp, tp = R[pf], t[pf]
+        bp, start = D['ball_part'], D['ball_start']
+        cs = D['ball_centres'] * scales[bp]
+        ls = D['ball_radii'] * scales[bp] * D['sqrt_cut']
+        lo = np.minimum.reduceat(cs - ls, start)
+        hi = np.maximum.reduceat(cs + ls, start)
+        U = x @ Rp.transpose(1, 0, 2).reshape(3, 3 * B)             # u_b = (x - t_b) @ R_b
+        U -= (np.einsum('bk,bka->ba', tp, Rp) + 0.5 * (lo + hi)).reshape(-1)
+        np.abs(U, out=U)
+        inside = (U <= 0.5 * (hi - lo).reshape(-1)).reshape(N, B, 3)
+        inside = inside[:, :, 0] & inside[:, :, 1] & inside[:, :, 2]
+        part_ix, point_ix = np.nonzero(inside.T)
+        splits = np.searchsorted(part_ix, np.arange(1, B))
+        want_torque = want_jac_pose
+        for b, idx in enumerate(np.split(point_ix, splits)):
+            if idx.size == 0:
+                continue
+            m = D['n_balls'][b]
+            inv = 1.0 / (D['radii'][b] * scales[b])                 # (m, 3)
+            A = (Rp[b][:, None, :] * inv[None]).reshape(3, 3 * m)  # z = (x - t) @ A - c/l
+            xb = x[idx]
+            Z = xb @ A
+            Z += -(tp[b] @ A) - D['c_over_l_flat'][b]
+            Z3 = Z.reshape(-1, m, 3)
+            d = np.einsum('nma,nma->nm', Z3, Z3)
+            far = d > cut
+            np.minimum(d, cut, out=d)             # no slow underflow path in exp
+            f = np.exp(-2.0 * d)
+            f[far] = 0.0
+            Fp[b, idx] = f @ D['ones'][b]
+            if not need_g:
+                continue
+            gz = Z3 * (-4.0 * f)[:, :, None]                       # df_i/dz, (n, m, 3)
+            blk = np.empty((6, idx.size))
+            g = blk[3:]
+            np.matmul(A, gz.reshape(-1, 3 * m).T, out=g)           # sum_i grad_x f_i
+            if want_torque:                                         # x cross g
+                xT = xb.T
+                blk[0] = xT[1] * g[2] - xT[2] * g[1]
+                blk[1] = xT[2] * g[0] - xT[0] * g[2]
+                blk[2] = xT[0] * g[1] - xT[1] * g[0]
+            else:
+                blk[:3] = 0.0
+            Phi[b][:, idx] = blk
+            if want_jac_shape:
+                # eq. 14: dz_a/ds_a = -(z_a + c_a/l_a) / s_a for the part's own scale
+                h = np.einsum('nma,nma->an', gz, Z3 + D['c_over_l'][b][None])
+                h /= -scales[b][:, None]
+                dsh[b, idx] += D['across'][b] @ h
+                dsh[B + b, idx] += h[D['axis'][b]]
+        Fv = Fp.sum(axis=0)
+        if not need_g:
+            return FieldResult(Fv)
+        for b in D['order'][::-1]:                                 # subtree sums
+            pp = D['parent_part'][b]
+            if pp >= 0:
+                Phi[pp] += Phi[b]
+        Gx = Gp[D['root_part']]
+        jac_pose = None
+        if want_jac_pose:
+            w = np.einsum('jab,jb->ja', R, self.skeleton.axes)     # world axes
+            rev = self.skeleton.revolute
+            Psi = np.zeros((self.n_dof, 6))                        # dF/dq_j = Psi_j . Phi
+            Psi[rev, :3] = -w[rev]
+            Psi[rev, 3:] = np.cross(w[rev], t[rev])
+            Psi[~rev, 3:] = -w[~rev]
+            jacT = np.zeros((self.n_dof, N))
+            for h, sel in D['groups']:
+                if isinstance(sel, slice):
+                    np.matmul(Psi[sel], Phi[h], out=jacT[sel])
+                else:
+                    jacT[sel] = Psi[sel] @ Phi[h]
+            jac_pose = jacT.T
+        if want_jac_shape:
+            par = self.skeleton.parents
+            for j, P, h in D['offset_joints']:
+                Rpar = R[par[j]]
+                off = self.skeleton.offsets[j]
+                dsh[P] -= (Rpar @ (off * D['across'][P])) @ Gp[h]
+                dsh[B + P] -= (Rpar @ (off * D['along'][P])) @ Gp[h]
+            dsh = dsh.T
+        return FieldResult(Fv, Gx.T.copy() if want_grad_x else None, jac_pose, dsh)
+
+    def field(self, points, pose, shape) -> np.ndarray:
+        """Field value only, shape (N,) (see :meth:`evaluate`)."""
+        return self.evaluate(points, pose, shape, False, False, False).F
+
+    # ------------------------------------------------------------------ keypoints
+    def keypoints(self, pose, shape, jac: bool = False) -> KeypointResult:
+        """The 15 keypoints of DESIGN.md §5 in world coordinates, optionally with Jacobians.
+
+        Parameters
+        ----------
+        pose : ndarray, shape (n_dof,)
+        shape : ndarray, shape (n_shape,)
+        jac : bool
+            Also return ``d_dpose`` (15, 3, n_dof) and ``d_dshape`` (15, 3, n_shape).
+
+        Returns
+        -------
+        KeypointResult
+        """
+        q = self.check_pose(pose)
+        scales = self.part_scales(shape)
+        R, t = self._fk(q, scales)
+        D = self._d
+        B, K = D['B'], len(self.keypoint_defs)
+        pos = np.zeros((K, 3))
+        Jp = np.zeros((K, 3, self.n_dof)) if jac else None
+        Js = np.zeros((K, 3, 2 * B)) if jac else None
+        sk = self.skeleton
+        if jac:
+            w = np.einsum('jab,jb->ja', R, sk.axes)
+        for k, j, pt, part, weight in D['kp_src']:
+            local = pt * scales[part] if part >= 0 else pt
+            p = t[j] + R[j] @ local
+            pos[k] += weight * p
+            if not jac:
+                continue
+            for a in sk.chains[j]:
+                Jp[k, :, a] += weight * (np.cross(w[a], p - t[a]) if sk.revolute[a] else w[a])
+                P = D['offset_part'][a]
+                if P >= 0:
+                    Rpar = R[sk.parents[a]]
+                    Js[k, :, P] += weight * (Rpar @ (sk.offsets[a] * D['across'][P]))
+                    Js[k, :, B + P] += weight * (Rpar @ (sk.offsets[a] * D['along'][P]))
+            if part >= 0:
+                Js[k, :, part] += weight * (R[j] @ (pt * D['across'][part]))
+                Js[k, :, B + part] += weight * (R[j] @ (pt * D['along'][part]))
+        return KeypointResult(pos, Jp, Js)
+
+    def keypoints_batch(self, poses, shape) -> np.ndarray:
+        """Keypoints for F poses, shape (F, 15, 3) (no Jacobians)."""
+        q = self.check_poses(poses)
+        scales = self.part_scales(shape)
+        R, t = self.skeleton.forward(q, self._offset_scale(scales))
+        out = np.zeros((q.shape[0], len(self.keypoint_defs), 3))
+        for k, j, pt, part, weight in self._d['kp_src']:
+            local = pt * scales[part] if part >= 0 else pt
+            out[:, k] += weight * (t[:, j] + R[:, j] @ local)
+        return out
+
+    def segment_lengths(self, shape) -> dict:
+        """Lengths of :data:`bodyfit_ros.keypoints.SEGMENTS` in metres (pose-invariant)."""
+        pos = self.keypoints(self.rest_pose(), shape).positions
+        index = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
+        return {name: float(np.linalg.norm(pos[index[a]] - pos[index[b]]))
+                for name, (a, b) in SEGMENTS.items()}
+
+    def bone_lengths(self, shape) -> np.ndarray:
+        """Length of every scaled joint offset, shape (n_dof,), metres."""
+        return np.linalg.norm(self.skeleton.offsets
+                              * self._offset_scale(self.part_scales(shape)), axis=1)
+
