@@ -34,7 +34,9 @@ SUPPORTED_ENCODINGS_TEXT = ', '.join(IMAGE_ENCODINGS)
 
 # -- stamps -------------------------------------------------------------------------------
 def stamp_to_ns(stamp) -> int:
-    """A ``builtin_interfaces/Time`` (or a Header) as integer nanoseconds."""
+    """A ``builtin_interfaces/Time``, a Header or a message with a header, as integer ns."""
+    if hasattr(stamp, 'header'):
+        stamp = stamp.header
     if hasattr(stamp, 'stamp'):
         stamp = stamp.stamp
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
@@ -57,7 +59,7 @@ def make_header(stamp, frame_id: str) -> Header:
 
 def _fill(data_owner_array: np.ndarray) -> array.array:
     buffer = array.array('B')
-    buffer.frombytes(np.ascontiguousarray(data_owner_array))
+    buffer.frombytes(np.ascontiguousarray(data_owner_array).reshape(-1).view(np.uint8))
     return buffer
 
 

@@ -25,7 +25,7 @@ def shipped_profile() -> Path | None:
         from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
         try:
             share = Path(get_package_share_directory('bodyfit_ros'))
-        except PackageNotFoundError:
+        except (PackageNotFoundError, OSError):  # OSError: AMENT_PREFIX_PATH unset
             share = None
         if share is not None and (share / 'config' / PROFILE_NAME).is_file():
             return share / 'config' / PROFILE_NAME

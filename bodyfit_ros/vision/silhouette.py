@@ -66,34 +66,40 @@ class CleanupConfig:
     min_area_fraction : float
         Drop components smaller than this fraction of the image.
     fill_holes : bool
-        Fill holes not connected to the image border.
+        Fill holes (background regions not connected to the image border).
+    max_hole_area_fraction : float
+        Only holes smaller than this fraction of the image are filled (a real gap, such
+        as between a hand on the hip and the body, stays open); 0 = fill all holes.
     """
 
-    open_radius_px: int = 2
-    close_radius_px: int = 4
+    open_radius_px: int = 1
+    close_radius_px: int = 0
     max_components: int = 1
     min_area_fraction: float = 0.002
     fill_holes: bool = True
+    max_hole_area_fraction: float = 0.001
 
     def __post_init__(self):
         for name in ('open_radius_px', 'close_radius_px', 'max_components'):
             if getattr(self, name) < 0:
                 raise InputError(f'{name} must be >= 0, got {getattr(self, name)}')
-        if not 0.0 <= self.min_area_fraction < 1.0:
-            raise InputError(f'min_area_fraction must be in [0, 1), '
-                             f'got {self.min_area_fraction}')
+        for name in ('min_area_fraction', 'max_hole_area_fraction'):
+            if not 0.0 <= getattr(self, name) < 1.0:
+                raise InputError(f'{name} must be in [0, 1), got {getattr(self, name)}')
 
 
 def _disk(radius: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
 
-def fill_holes(mask) -> np.ndarray:
+def fill_holes(mask, max_area_px: int = 0) -> np.ndarray:
     """Fill the holes of a mask (background regions not connected to the border).
 
     Parameters
     ----------
     mask : ndarray, shape (H, W), bool
+    max_area_px : int
+        Only fill holes with fewer pixels (0 = every hole).
 
     Returns
     -------
@@ -101,12 +107,16 @@ def fill_holes(mask) -> np.ndarray:
     """
     m = _mask(mask)
     background = (~m).astype(np.uint8)
-    n, labels = cv2.connectedComponents(background, connectivity=4)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(background, connectivity=4)
     if n <= 1:
         return m.copy()
     border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
-    outside = np.isin(labels, border[border > 0])
-    return ~outside
+    fill = np.ones(n, dtype=bool)
+    fill[0] = False
+    fill[border] = False
+    if max_area_px:
+        fill &= stats[:, cv2.CC_STAT_AREA] < max_area_px
+    return m | fill[labels]
 
 
 def largest_components(mask, max_components: int = 1, min_area_px: int = 0) -> np.ndarray:
@@ -164,7 +174,7 @@ def clean_mask(mask, config: CleanupConfig | None = None) -> np.ndarray:
     if c.max_components or min_area:
         out = largest_components(out, c.max_components, min_area)
     if c.fill_holes:
-        out = fill_holes(out)
+        out = fill_holes(out, int(np.ceil(c.max_hole_area_fraction * out.size)))
     return out
 
 
@@ -188,8 +198,8 @@ class ColorBackgroundConfig:
         Largest chromaticity difference (of ``rgb / sum``) still counted as a shadow.
     """
 
-    threshold: float = 4.0
-    min_spread: float = 8.0
+    threshold: float = 3.0
+    min_spread: float = 4.0
     shadow_min_ratio: float = 1.0
     shadow_max_chroma: float = 0.03
 

@@ -1,0 +1,321 @@
+"""silhouette_node: per-camera person silhouettes (mono8, 255 = person).
+
+Topics (relative, so ``--ros-args -r __ns:=/stereo`` places them):
+
+- ``method:=background`` (default) or ``median``: subscribes ``left/image_raw`` and
+  ``right/image_raw``; each image gives a silhouette with the image's stamp and
+  ``frame_id`` on ``left/silhouette`` / ``right/silhouette``, in raw image pixels.
+  ``background`` learns the empty scene from the first ``background.learn_frames`` images
+  of each camera (nobody may be in view then) or reads ``background.left_image`` /
+  ``background.right_image``; ``median`` keeps a running temporal median of recent frames.
+- ``method:=disparity``: subscribes ``disparity`` (from stereo_node) and both camera infos;
+  foreground = what stands in front of the background disparity learned from the first
+  ``background.learn_frames`` disparity images (or inside the depth band); the left mask is
+  carried to the right image through the disparity; both are resampled onto the raw
+  images; stamps = the disparity's, frames = the camera infos'.
+- publishes ``/diagnostics``.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections import deque
+
+import numpy as np
+
+from bodyfit_ros.errors import BodyfitError, CalibrationError, ImageError
+from bodyfit_ros.ros.params import Param
+from bodyfit_ros.ros.qos import QOS_PARAMS
+from bodyfit_ros.vision import silhouette as sil
+
+NODE_NAME = 'silhouette_node'
+
+PARAMS = (
+    Param('method', 'background', 'How the person is found.',
+          choices=('background', 'median', 'disparity'), read_only=True),
+    Param('background.learn_frames', 10,
+          'Frames with nobody in view learned as the background at start-up.',
+          min=1, max=1000, read_only=True),
+    Param('background.left_image', '', 'Background image file of the left camera (PNG/JPG '
+          'of the raw image size); empty = learn from the first frames.', read_only=True),
+    Param('background.right_image', '', 'Background image file of the right camera.',
+          read_only=True),
+    Param('median.window', 25, 'Frames in the running median background.',
+          min=3, max=200, read_only=True),
+    Param('median.every_n', 5, 'Add every n-th frame to the median window.',
+          min=1, max=1000, read_only=True),
+    Param('color.threshold', 3.0, 'Foreground when the RMS colour difference exceeds this '
+          'many per-pixel spreads.', min=0.1, max=100.0),
+    Param('color.min_spread', 4.0, 'Floor of the per-pixel spread, intensity units.',
+          min=0.1, max=255.0),
+    Param('color.shadow_min_ratio', 1.0, 'Darker pixels with the background chromaticity '
+          'down to this brightness ratio count as shadow (1 = off).', min=0.05, max=1.0),
+    Param('disparity.margin_px', 2.0, 'Foreground when the disparity exceeds the '
+          'background disparity by this, pixels.', min=0.01, max=1000.0),
+    Param('disparity.min_depth_m', 0.3, 'Nearest foreground depth, metres.',
+          min=0.0, max=1000.0),
+    Param('disparity.max_depth_m', 0.0, 'Farthest foreground depth, metres (0 = no limit).',
+          min=0.0, max=1000.0),
+    Param('cleanup.open_radius_px', 1, 'Opening radius (speckle removal), pixels.',
+          min=0, max=50),
+    Param('cleanup.close_radius_px', 0, 'Closing radius (gap bridging), pixels.',
+          min=0, max=50),
+    Param('cleanup.max_components', 1, 'Largest components kept (0 = all).', min=0, max=100),
+    Param('cleanup.min_area_fraction', 0.002, 'Smallest component kept, fraction of the '
+          'image.', min=0.0, max=0.99),
+    Param('cleanup.fill_holes', True, 'Fill small holes inside the silhouette.'),
+    Param('cleanup.max_hole_area_fraction', 0.001, 'Largest hole filled, fraction of the '
+          'image (0 = all).', min=0.0, max=0.99),
+    Param('diagnostics.period_s', 1.0, 'Period of the /diagnostics status, seconds.',
+          min=0.0, max=60.0, read_only=True),
+    Param('log.throttle_s', 5.0, 'Repeated problems are logged once per this period, s.',
+          min=0.0, max=3600.0, read_only=True),
+) + QOS_PARAMS
+
+SIDES = ('left', 'right')
+
+
+def configs_from(values: dict):
+    """Core configs ``(color, disparity, cleanup)`` from the node's parameter values."""
+    color = sil.ColorBackgroundConfig(threshold=values['color.threshold'],
+                                      min_spread=values['color.min_spread'],
+                                      shadow_min_ratio=values['color.shadow_min_ratio'])
+    disparity = sil.DisparityForegroundConfig(
+        margin_px=values['disparity.margin_px'], min_depth_m=values['disparity.min_depth_m'],
+        max_depth_m=values['disparity.max_depth_m'] or float('inf'))
+    cleanup = sil.CleanupConfig(
+        open_radius_px=values['cleanup.open_radius_px'],
+        close_radius_px=values['cleanup.close_radius_px'],
+        max_components=values['cleanup.max_components'],
+        min_area_fraction=values['cleanup.min_area_fraction'],
+        fill_holes=values['cleanup.fill_holes'],
+        max_hole_area_fraction=values['cleanup.max_hole_area_fraction'])
+    return color, disparity, cleanup
+
+
+def load_background(path: str, encoding: str) -> np.ndarray:
+    """A background image file as an array in the images' channel order."""
+    import cv2
+
+    image = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ImageError(f'cannot read background image {path!r}')
+    if image.ndim == 3 and image.shape[2] == 4:
+        image = image[..., :3]
+    if encoding == 'rgb8' and image.ndim == 3:
+        image = image[..., ::-1].copy()
+    return image
+
+
+def make_node():
+    """Create the node (imports rclpy lazily so ``--help`` never needs it)."""
+    from rcl_interfaces.msg import SetParametersResult
+    from rclpy.node import Node
+    from sensor_msgs.msg import CameraInfo, Image
+    from stereo_msgs.msg import DisparityImage
+
+    from bodyfit_ros.ros import conversions as conv
+    from bodyfit_ros.ros.diagnostics import ERROR, WARN, Diagnostics
+    from bodyfit_ros.ros.params import declare_parameters
+    from bodyfit_ros.ros.qos import create_publisher, create_subscription, qos_from_parameters
+    from bodyfit_ros.ros.sync import LatestWorker
+    from bodyfit_ros.vision.camera import StereoCameraModel
+
+    class SilhouetteNode(Node):
+        """Person masks per camera."""
+
+        def __init__(self):
+            super().__init__(NODE_NAME)
+            self.values = declare_parameters(self, PARAMS)
+            v = self.values
+            self.color_cfg, self.disp_cfg, self.cleanup_cfg = configs_from(v)
+            self.diagnostics = Diagnostics(self, period_s=v['diagnostics.period_s'],
+                                           log_period_s=v['log.throttle_s'])
+            self.method = v['method']
+            sub_qos = qos_from_parameters(v, 'subscriber')
+            pub_qos = qos_from_parameters(v, 'publisher')
+            self.pubs = {s: create_publisher(self, Image, f'{s}/silhouette', pub_qos)
+                         for s in SIDES}
+            self.published = dict.fromkeys(SIDES, 0)
+            self.subs = []
+            if self.method == 'disparity':
+                self.infos = {s: conv.CameraInfoCache() for s in SIDES}
+                self._rig_key, self._rig = None, None
+                self.disp_model = None
+                self.worker = LatestWorker(self._process_disparity,
+                                           on_error=self._on_worker_error,
+                                           name='silhouette-disparity')
+                self.subs.append(create_subscription(self, DisparityImage, 'disparity',
+                                                     self.worker.submit, sub_qos))
+                for s in SIDES:
+                    self.subs.append(create_subscription(
+                        self, CameraInfo, f'{s}/camera_info',
+                        lambda m, s=s: self._on_info(s, m), sub_qos))
+            else:
+                self.models = dict.fromkeys(SIDES)
+                self.windows = {s: deque(maxlen=v['median.window']) for s in SIDES}
+                self.seen = dict.fromkeys(SIDES, 0)
+                self.workers = {s: LatestWorker(lambda m, s=s: self._process_image(s, m),
+                                                on_error=self._on_worker_error,
+                                                name=f'silhouette-{s}') for s in SIDES}
+                for s in SIDES:
+                    self.subs.append(create_subscription(
+                        self, Image, f'{s}/image_raw', self.workers[s].submit, sub_qos))
+            self.add_on_set_parameters_callback(self._on_params)
+            self.get_logger().info(
+                f'silhouette_node: method {self.method} → '
+                f'{self.resolve_topic_name("left/silhouette")}, '
+                f'{self.resolve_topic_name("right/silhouette")}')
+
+        def _on_params(self, params):
+            merged = dict(self.values)
+            merged.update({p.name: p.value for p in params})
+            try:
+                configs = configs_from(merged)
+            except BodyfitError as err:
+                return SetParametersResult(successful=False, reason=str(err))
+            self.values = merged
+            self.color_cfg, self.disp_cfg, self.cleanup_cfg = configs
+            return SetParametersResult(successful=True)
+
+        def _on_worker_error(self, err: BaseException) -> None:
+            self.diagnostics.problem('internal', f'frame failed: {type(err).__name__}: {err}',
+                                     ERROR)
+
+        def _publish(self, side: str, mask: np.ndarray, stamp, frame_id: str) -> None:
+            self.pubs[side].publish(conv.numpy_to_image(sil.to_mono8(mask), 'mono8',
+                                                        stamp=stamp, frame_id=frame_id))
+            self.published[side] += 1
+            self.diagnostics.ok(f'serving: {self.published["left"]} left, '
+                                f'{self.published["right"]} right silhouettes')
+            self.diagnostics.set_values(published_left=self.published['left'],
+                                        published_right=self.published['right'])
+
+        # -- colour methods ------------------------------------------------------------
+        def _process_image(self, side: str, msg) -> None:
+            stamp_s = conv.stamp_to_ns(msg) / 1e9
+            try:
+                if msg.encoding == '32FC1':
+                    raise ImageError("unsupported image encoding '32FC1' for silhouettes; "
+                                     'supported: rgb8, bgr8, mono8, mono16')
+                image = conv.image_to_numpy(msg)
+                mask = self._color_mask(side, image, msg.encoding)
+            except ImageError as err:
+                key = 'encoding' if 'encoding' in str(err) else 'image'
+                self.diagnostics.problem(key, f'{side} image at {stamp_s:.6f} s skipped: '
+                                         f'{err}', ERROR)
+                return
+            if mask is not None:
+                self._publish(side, mask, msg.header.stamp, msg.header.frame_id)
+
+        def _color_mask(self, side: str, image: np.ndarray, encoding: str):
+            v = self.values
+            model = self.models[side]
+            if model is not None and model.mean.shape[:2] != image.shape[:2]:
+                self.diagnostics.problem(
+                    'image', f'{side} image size changed to {image.shape[1]}x'
+                    f'{image.shape[0]}; relearning the background', WARN)
+                model = self.models[side] = None
+                self.windows[side].clear()
+                self.seen[side] = 0
+            self.seen[side] += 1
+            if self.method == 'median':
+                if (self.seen[side] - 1) % v['median.every_n'] == 0:
+                    self.windows[side].append(image.copy())
+                if len(self.windows[side]) < 3:
+                    return None
+                model = sil.ColorBackground.from_image(
+                    sil.median_background(list(self.windows[side])), self.color_cfg)
+            else:
+                if model is None:
+                    path = v[f'background.{side}_image']
+                    model = sil.ColorBackground(self.color_cfg)
+                    if path:
+                        model.learn(load_background(path, encoding))
+                    self.models[side] = model
+                if not v[f'background.{side}_image'] and \
+                        model.frames_learned < v['background.learn_frames']:
+                    model.learn(image)
+                    return None
+                model.config = self.color_cfg
+            return sil.clean_mask(model.foreground(image), self.cleanup_cfg)
+
+        # -- disparity method ----------------------------------------------------------
+        def _on_info(self, side: str, msg) -> None:
+            cache = self.infos[side]
+            before = cache.error
+            cache.update(msg)
+            if cache.error is not None and cache.error != before:
+                self.diagnostics.problem(
+                    'calibration', f'{side}/camera_info rejected: {cache.error}', ERROR)
+
+        def _stereo(self):
+            for s in SIDES:
+                cache = self.infos[s]
+                if cache.calibration is None:
+                    raise CalibrationError(
+                        f'disparity arrived before any valid {s}/camera_info'
+                        + (f' ({cache.error})' if cache.error else ''))
+            key = (id(self.infos['left'].calibration), id(self.infos['right'].calibration))
+            if key != self._rig_key:
+                self._rig_key = key
+                try:
+                    self._rig = StereoCameraModel(self.infos['left'].calibration,
+                                                  self.infos['right'].calibration)
+                except CalibrationError as err:
+                    self._rig = err
+            if isinstance(self._rig, CalibrationError):
+                raise self._rig
+            return self._rig
+
+        def _process_disparity(self, msg) -> None:
+            stamp_s = conv.stamp_to_ns(msg) / 1e9
+            try:
+                rig = self._stereo()
+                disparity = conv.msg_to_disparity(msg)
+                width, height = rig.size
+                if disparity.shape != (height, width):
+                    raise ImageError(f'disparity is {disparity.shape[1]}x{disparity.shape[0]}'
+                                     f' but camera_info is {width}x{height}')
+            except (ImageError, CalibrationError) as err:
+                key = 'calibration' if isinstance(err, CalibrationError) else 'image'
+                self.diagnostics.problem(key, f'disparity at {stamp_s:.6f} s skipped: {err}',
+                                         ERROR)
+                return
+            if self.disp_model is None or self.disp_model.focal_baseline != \
+                    rig.f_px * rig.baseline_m:
+                self.disp_model = sil.DisparityForeground(rig.f_px * rig.baseline_m,
+                                                          self.disp_cfg)
+            model = self.disp_model
+            model.config = self.disp_cfg
+            if model.frames_learned < self.values['background.learn_frames']:
+                model.learn(disparity)
+                return
+            left = sil.clean_mask(model.foreground(disparity), self.cleanup_cfg)
+            right = sil.clean_mask(sil.warp_left_to_right(left, disparity, rig.delta_cx),
+                                   self.cleanup_cfg)
+            masks = {'left': rig.left.unrectify(left.astype(np.uint8)).astype(bool),
+                     'right': rig.right.unrectify(right.astype(np.uint8)).astype(bool)}
+            for s in SIDES:
+                self._publish(s, masks[s], msg.header.stamp,
+                              self.infos[s].calibration.frame_id)
+
+        def close(self) -> None:
+            if self.method == 'disparity':
+                self.worker.stop()
+            else:
+                for w in self.workers.values():
+                    w.stop()
+
+    return SilhouetteNode()
+
+
+def main(argv=None) -> int:
+    """Console entry point ``silhouette_node``."""
+    from bodyfit_ros.ros.node_main import run_node
+
+    return run_node(NODE_NAME, __doc__.split('\n\n')[0], PARAMS, make_node, argv)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,120 @@
+# Defaults of every bodyfit_ros node, one section per node name; pass with
+#   ros2 run bodyfit_ros <node> --ros-args --params-file config/bodyfit.yaml
+# Keys are "/**/<node>" so the file applies in any namespace (e.g. __ns:=/stereo).
+# Every value equals the default declared in the node (checked by the unit tests).
+/**/stereo_node:
+  ros__parameters:
+    # Subscribe to already rectified left/image_rect and right/image_rect instead of image_raw (no undistortion/rectification here).
+    use_rectified_input: false
+    # Largest stamp difference of a left/right pair, milliseconds; 0 = exact stamps.
+    sync.tolerance_ms: 5.0
+    # Images buffered per camera while waiting for a partner.
+    sync.queue_size: 8
+    # Matcher: 0 = block matching (BM), 1 = semi-global (SGBM).
+    stereo_algorithm: 1
+    # BM pre-filter window side, pixels (odd).
+    prefilter_size: 9
+    # Pre-filter output clip.
+    prefilter_cap: 31
+    # Matching block side, pixels (odd; BM: >= 5).
+    correlation_window_size: 5
+    # Smallest disparity searched, pixels.
+    min_disparity: 0
+    # Number of disparities searched, pixels (multiple of 16).
+    disparity_range: 64
+    # BM minimum texture.
+    texture_threshold: 10
+    # Largest speckle region removed, pixels (0 = off).
+    speckle_size: 100
+    # Disparity variation inside a speckle region, pixels.
+    speckle_range: 4
+    # Left-right check tolerance, pixels (-1 = off).
+    disp12_max_diff: 1
+    # Best-vs-second-best cost margin, percent.
+    uniqueness_ratio: 10
+    # SGBM penalty for disparity steps of 1 (0 = 8 * block^2).
+    P1: 0
+    # SGBM penalty for larger steps (0 = 32 * block^2).
+    P2: 0
+    # SGBM full 8-direction dynamic programming (mode HH).
+    full_dp: false
+    # SGBM mode: 0 SGBM, 1 HH, 2 SGBM_3WAY, 3 HH4 (full_dp forces 1).
+    sgbm_mode: 0
+    # Publish points2 organized (height x width, NaN invalid) instead of valid points only (height 1).
+    points.organized: false
+    # Add the packed rgb field from the rectified left image.
+    points.color: true
+    # Points nearer than this become invalid, metres.
+    points.min_depth_m: 0.0
+    # Points farther than this become invalid, metres (0 = no limit).
+    points.max_depth_m: 0.0
+    # Period of the /diagnostics status, seconds.
+    diagnostics.period_s: 1.0
+    # Repeated problems are logged once per this period, s.
+    log.throttle_s: 5.0
+    # Reliability of the subscriptions (sensor data: best_effort).
+    qos.subscriber.reliability: 'best_effort'
+    # History depth of the subscriptions, messages.
+    qos.subscriber.depth: 5
+    # Durability of the subscriptions.
+    qos.subscriber.durability: 'volatile'
+    # Reliability of the publishers (system default: reliable).
+    qos.publisher.reliability: 'reliable'
+    # History depth of the publishers, messages.
+    qos.publisher.depth: 10
+    # Durability of the publishers.
+    qos.publisher.durability: 'volatile'
+/**/silhouette_node:
+  ros__parameters:
+    # How the person is found.
+    method: 'background'
+    # Frames with nobody in view learned as the background at start-up.
+    background.learn_frames: 10
+    # Background image file of the left camera (PNG/JPG of the raw image size); empty = learn from the first frames.
+    background.left_image: ''
+    # Background image file of the right camera.
+    background.right_image: ''
+    # Frames in the running median background.
+    median.window: 25
+    # Add every n-th frame to the median window.
+    median.every_n: 5
+    # Foreground when the RMS colour difference exceeds this many per-pixel spreads.
+    color.threshold: 3.0
+    # Floor of the per-pixel spread, intensity units.
+    color.min_spread: 4.0
+    # Darker pixels with the background chromaticity down to this brightness ratio count as shadow (1 = off).
+    color.shadow_min_ratio: 1.0
+    # Foreground when the disparity exceeds the background disparity by this, pixels.
+    disparity.margin_px: 2.0
+    # Nearest foreground depth, metres.
+    disparity.min_depth_m: 0.3
+    # Farthest foreground depth, metres (0 = no limit).
+    disparity.max_depth_m: 0.0
+    # Opening radius (speckle removal), pixels.
+    cleanup.open_radius_px: 1
+    # Closing radius (gap bridging), pixels.
+    cleanup.close_radius_px: 0
+    # Largest components kept (0 = all).
+    cleanup.max_components: 1
+    # Smallest component kept, fraction of the image.
+    cleanup.min_area_fraction: 0.002
+    # Fill small holes inside the silhouette.
+    cleanup.fill_holes: true
+    # Largest hole filled, fraction of the image (0 = all).
+    cleanup.max_hole_area_fraction: 0.001
+    # Period of the /diagnostics status, seconds.
+    diagnostics.period_s: 1.0
+    # Repeated problems are logged once per this period, s.
+    log.throttle_s: 5.0
+    # Reliability of the subscriptions (sensor data: best_effort).
+    qos.subscriber.reliability: 'best_effort'
+    # History depth of the subscriptions, messages.
+    qos.subscriber.depth: 5
+    # Durability of the subscriptions.
+    qos.subscriber.durability: 'volatile'
+    # Reliability of the publishers (system default: reliable).
+    qos.publisher.reliability: 'reliable'
+    # History depth of the publishers, messages.
+    qos.publisher.depth: 10
+    # Durability of the publishers.
+    qos.publisher.durability: 'volatile'
