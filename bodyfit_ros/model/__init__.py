@@ -1,1 +1,95 @@
-"""model layer of bodyfit_ros."""
+"""The articulated metaball body model (paper §1, §3): pure numpy, no ROS.
+
+Public API (everything the fitter, the nodes and the tools use)::
+
+    from bodyfit_ros.model import default_body, pack_state, unpack_state, ...
+
+    body = default_body()                     # BodyModel, immutable
+    body.dof_names      (n_dof,)  root_tx, root_ty, root_tz, root_yaw, root_pitch,
+                                  root_roll, then the joints (= JointState/URDF names)
+    body.lower, body.upper (n_dof,)  anatomical intervals (rad; m for root_t*)
+    body.part_names     (B,)      pelvis, torso, head, l_upper_arm, ... r_foot
+    body.n_dof, body.n_parts, body.n_shape (= 2 B), body.n_metaballs
+    body.threshold      T of eq. 3 (exp(-2) for the default body)
+    body.cutoff_d       metaballs with d_i > cutoff_d contribute exactly 0
+    body.default_shape() -> (n_shape,) ones      body.rest_pose() -> (n_dof,) zeros
+    body.check_pose(p), body.check_poses(P), body.check_shape(s)  -> validated arrays
+
+    body.evaluate(points (N,3), pose (n_dof,), shape (n_shape,),
+                  want_grad_x=True, want_jac_pose=True, want_jac_shape=True)
+        -> FieldResult(F (N,), dF_dx (N,3), dF_dpose (N,n_dof), dF_dshape (N,n_shape))
+           (dF_dpose / dF_dshape may be Fortran-ordered views)
+    body.field(points, pose, shape) -> F (N,)
+    body.keypoints(pose, shape, jac=False)
+        -> KeypointResult(positions (15,3), d_dpose (15,3,n_dof), d_dshape (15,3,n_shape))
+    body.keypoints_batch(poses (F,n_dof), shape) -> (F,15,3)
+    body.forward_kinematics(pose or poses, shape) -> R (..,n_dof,3,3), t (..,n_dof,3)
+    body.joint_frames(pose, shape) -> Frames(names, R, t, part_R, part_t)
+    body.metaball_ellipsoids(pose, shape) -> Ellipsoids(part, centres, rotations, radii)
+    body.segment_lengths(shape) -> {segment name of keypoints.SEGMENTS: metres}
+    body.part_scales(shape) -> (B,3) per-axis scale of each part
+
+    State(shape, poses), pack_state(body, shape, pose|poses) -> vector,
+    unpack_state(body, vector, n_frames=None) -> State, state_size, pose_slice,
+    shape_slice                                       (eq. 1 layout, see state.py)
+
+    save_body(path, body, shape=None), load_body(path) -> (body, shape|None)   (YAML)
+    to_urdf(body, shape=None, robot_name=..., root_link=...) -> str, write_urdf(...)
+    skin_mesh(body, shape=None, pose=None, spacing_m=0.01) -> (vertices, faces)
+    write_ply(path, vertices, faces), read_ply(path), mesh_report(faces, n_vertices)
+
+Conventions:
+
+* World = the camera's optical frame (x right, y down, z forward), metres. Body frame
+  (rest pose): x forward, y the person's left, z up, origin at the midpoint of the hip
+  centres. ``T_world_pelvis = Trans(root_tx, root_ty, root_tz) @ R_UP @ Rz(root_yaw)
+  @ Ry(root_pitch) @ Rx(root_roll)``, where ``R_UP`` (the fixed ``rest_rpy`` of
+  ``root_yaw``) stands the body upright in the optical frame: zero angles = upright,
+  facing away from the camera; ``root_yaw = pi`` faces the camera.
+  ``default_body(upright_in_optical_frame=False)`` drops ``R_UP`` for z-up worlds.
+* Revolute joints: one DoF each about a fixed axis of its own frame; a 2-/3-DoF joint is a
+  chain of 1-DoF joints at one position (the order and axes are listed in
+  :mod:`bodyfit_ros.model.default_body`).
+* Shape vector: widths of all parts, then lengths, 1.0 = default. A part's width scales
+  its metaballs (centres and radii) across its segment axis, its length along it, and
+  both scale the offsets of the joints attached to it.
+* Field: ``F = sum_i exp(-2 d_i)``, inside the body ``F > T``; ``T = exp(-2)`` makes a
+  lone metaball's skin exactly its ellipsoid.
+"""
+
+from bodyfit_ros.model.body import (
+                                    BodyModel,
+                                    Ellipsoids,
+                                    FieldResult,
+                                    Frames,
+                                    KeypointDef,
+                                    KeypointResult,
+                                    Part,
+)
+from bodyfit_ros.model.default_body import default_body
+from bodyfit_ros.model.io import (
+                                    body_from_dict,
+                                    body_to_dict,
+                                    load_body,
+                                    save_body,
+                                    to_urdf,
+                                    write_urdf,
+)
+from bodyfit_ros.model.mesh import mesh_report, read_ply, skin_mesh, write_ply
+from bodyfit_ros.model.skeleton import Skeleton
+from bodyfit_ros.model.state import (
+                                    State,
+                                    pack_state,
+                                    pose_slice,
+                                    shape_slice,
+                                    state_size,
+                                    unpack_state,
+)
+
+__all__ = [
+    'BodyModel', 'Ellipsoids', 'FieldResult', 'Frames', 'KeypointDef', 'KeypointResult',
+    'Part', 'Skeleton', 'State', 'body_from_dict', 'body_to_dict', 'default_body',
+    'load_body', 'mesh_report', 'pack_state', 'pose_slice', 'read_ply', 'save_body',
+    'shape_slice', 'skin_mesh', 'state_size', 'to_urdf', 'unpack_state', 'write_ply',
+    'write_urdf',
+]

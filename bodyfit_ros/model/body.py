@@ -381,6 +381,11 @@ class BodyModel:
                 + tuple(f'length.{p}' for p in self.part_names))
 
     @property
+    def root_part(self) -> int:
+        """Index of the root part (the pelvis: the part no other part is above)."""
+        return int(self._d['root_part'])
+
+    @property
     def n_metaballs(self) -> int:
         """Total number of metaballs M."""
         return int(self._d['ball_part'].size)
