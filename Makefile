@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.bodyfit-installed
 PIP := $(BIN)/python -m pip --disable-pip-version-check -q
 
-.PHONY: demo test lint bench venv clean
+.PHONY: demo demo-bag test lint bench venv clean
 
 venv: $(STAMP)
 
@@ -19,6 +19,10 @@ $(STAMP): requirements.txt constraints.txt setup.py setup.cfg package.xml
 
 demo: $(STAMP)
 	$(BIN)/model_demo
+
+# Regenerate the bundled demo bag (deterministic: the same bytes every time).
+demo-bag: $(STAMP)
+	$(BIN)/make_demo_bag --output bags/demo --seed 0 --overwrite
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 --dist loadfile

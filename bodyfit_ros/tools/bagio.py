@@ -1,0 +1,521 @@
+"""rosbag2 (MCAP) bag input and output with ``rosbags``, as plain numpy records.
+
+Reading: :func:`open_bag` opens a rosbag2 directory or a single ``.mcap`` file;
+:meth:`BagReader.stereo_pairs` yields synchronized :class:`StereoPair` records (numpy
+images, :class:`~bodyfit_ros.vision.calibration.CameraCalibration`, stamp, index of the
+left image message), with no rosbags type leaking out. Writing: :class:`BagWriter` writes
+Jazzy-compatible bags (metadata version 8, MCAP storage, indexed, zstd-compressed chunks)
+of images, camera infos and joint states.
+
+Every failure is a :class:`~bodyfit_ros.errors.BagFormatError` (or an
+:class:`~bodyfit_ros.errors.ImageError` for an unsupported image encoding) with one line
+naming what is wrong.
+"""
+
+import os
+import shutil
+import tempfile
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from rosbags.rosbag2 import Reader, Writer
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
+from rosbags.typesys import Stores, get_typestore
+
+from bodyfit_ros.errors import BagFormatError, BodyfitError, ImageError
+from bodyfit_ros.vision.calibration import CameraCalibration
+
+IMAGE = 'sensor_msgs/msg/Image'
+CAMERA_INFO = 'sensor_msgs/msg/CameraInfo'
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+
+#: Image encodings the reader converts (to RGB, or to one channel for mono8).
+SUPPORTED_ENCODINGS = ('rgb8', 'bgr8', 'rgba8', 'bgra8', 'mono8')
+
+_TYPESTORE = None
+
+
+def typestore():
+    """The shared ROS 2 Jazzy typestore of rosbags."""
+    global _TYPESTORE
+    if _TYPESTORE is None:
+        _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+    return _TYPESTORE
+
+
+@dataclass(frozen=True)
+class StereoTopics:
+    """Names of the four topics of a stereo pair (the layout of ``bags/demo``)."""
+
+    left_image: str = '/stereo/left/image_raw'
+    right_image: str = '/stereo/right/image_raw'
+    left_info: str = '/stereo/left/camera_info'
+    right_info: str = '/stereo/right/camera_info'
+
+    @classmethod
+    def under(cls, namespace: str) -> 'StereoTopics':
+        """The topics ``<namespace>/left/image_raw`` etc."""
+        ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
+        return cls(f'{ns}/left/image_raw', f'{ns}/right/image_raw',
+                   f'{ns}/left/camera_info', f'{ns}/right/camera_info')
+
+    def as_tuple(self) -> tuple[str, str, str, str]:
+        """``(left_image, right_image, left_info, right_info)``."""
+        return self.left_image, self.right_image, self.left_info, self.right_info
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    """A topic of a bag: message type and message count."""
+
+    name: str
+    msgtype: str
+    count: int
+
+
+@dataclass(frozen=True, eq=False)
+class StereoPair:
+    """One synchronized stereo pair read from a bag.
+
+    Attributes
+    ----------
+    index : int
+        0-based index of the left image message on its topic (``frame`` of
+        ``keypoints.csv``).
+    stamp_ns : int
+        Header stamp of the left image.
+    left, right : ndarray, shape (H, W, 3) uint8 RGB, or (H, W) uint8 for mono8
+    left_info, right_info : CameraCalibration
+        The latest camera info of each camera at that stamp.
+    right_stamp_ns : int
+        Header stamp of the right image (equal to ``stamp_ns`` up to the tolerance).
+    """
+
+    index: int
+    stamp_ns: int
+    left: np.ndarray
+    right: np.ndarray
+    left_info: CameraCalibration
+    right_info: CameraCalibration
+    right_stamp_ns: int
+
+
+def stamp_to_ns(stamp) -> int:
+    """``builtin_interfaces/Time`` → integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(stamp_ns: int):
+    """Integer nanoseconds → a rosbags ``builtin_interfaces/msg/Time``."""
+    Time = typestore().types['builtin_interfaces/msg/Time']
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nsec)
+
+
+def image_to_array(msg) -> np.ndarray:
+    """A deserialized sensor_msgs/Image → numpy (RGB for colour encodings).
+
+    Returns
+    -------
+    ndarray, shape (H, W, 3) or (H, W), uint8
+
+    Raises
+    ------
+    ImageError
+        Unsupported encoding, or data inconsistent with width/height/step.
+    """
+    enc = str(msg.encoding).lower()
+    if enc not in SUPPORTED_ENCODINGS:
+        raise ImageError(f'unsupported image encoding {msg.encoding!r}; supported: '
+                         f'{", ".join(SUPPORTED_ENCODINGS)}')
+    channels = {'mono8': 1, 'rgb8': 3, 'bgr8': 3, 'rgba8': 4, 'bgra8': 4}[enc]
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    data = np.asarray(msg.data, dtype=np.uint8)
+    if h <= 0 or w <= 0 or step < w * channels or data.size < h * step:
+        raise ImageError(f'image data inconsistent: {w}x{h} {enc}, step {step}, '
+                         f'{data.size} bytes (need {h * max(step, w * channels)})')
+    rows = data[:h * step].reshape(h, step)[:, :w * channels]
+    img = rows.reshape(h, w, channels) if channels > 1 else rows.reshape(h, w)
+    if enc in ('bgr8', 'bgra8'):
+        img = img[:, :, 2::-1]
+    elif enc == 'rgba8':
+        img = img[:, :, :3]
+    return np.ascontiguousarray(img)
+
+
+def camera_info_to_calibration(msg) -> CameraCalibration:
+    """A deserialized sensor_msgs/CameraInfo → :class:`CameraCalibration`."""
+    return CameraCalibration(
+        width=int(msg.width), height=int(msg.height), K=np.asarray(msg.k, dtype=float),
+        D=np.asarray(msg.d, dtype=float), R=np.asarray(msg.r, dtype=float),
+        P=np.asarray(msg.p, dtype=float), distortion_model=str(msg.distortion_model),
+        frame_id=str(msg.header.frame_id))
+
+
+class BagReader:
+    """An open rosbag2 bag (directory with metadata.yaml, or a bare ``.mcap`` file).
+
+    Use as a context manager, or call :meth:`close`.
+
+    Parameters
+    ----------
+    path : path-like
+
+    Raises
+    ------
+    BagFormatError
+        The path does not exist or is not a readable rosbag2 bag.
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        if not self.path.exists():
+            raise BagFormatError(f'bag not found: {self.path}')
+        try:
+            self._reader = Reader(self.path)
+            self._reader.open()
+        except BodyfitError:
+            raise
+        except Exception as err:  # rosbags raises several types for broken bags
+            raise BagFormatError(f'cannot open bag {self.path}: {err}') from err
+        self._store = typestore()
+
+    def __enter__(self) -> 'BagReader':
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close the bag."""
+        if self._reader is not None:
+            self._reader.close()
+            self._reader = None
+
+    @property
+    def topics(self) -> dict[str, TopicInfo]:
+        """Topics of the bag by name."""
+        return {name: TopicInfo(name, info.msgtype or '', int(info.msgcount))
+                for name, info in self._reader.topics.items()}
+
+    @property
+    def message_count(self) -> int:
+        """Total number of messages."""
+        return int(self._reader.message_count)
+
+    @property
+    def start_time_ns(self) -> int:
+        """Log time of the first message."""
+        return int(self._reader.start_time)
+
+    def require_topics(self, names: Iterable[str], msgtype: str | None = None) -> None:
+        """Raise :class:`BagFormatError` naming the topics that are missing (or mistyped)."""
+        topics = self.topics
+        missing = [n for n in names if n not in topics]
+        if missing:
+            raise BagFormatError(f'bag {self.path} lacks topic(s) {", ".join(missing)}; it has '
+                                 f'{", ".join(sorted(topics)) or "no topics"}')
+        if msgtype is not None:
+            wrong = [n for n in names if topics[n].msgtype != msgtype]
+            if wrong:
+                raise BagFormatError(f'topic(s) {", ".join(wrong)} are not {msgtype} in '
+                                     f'{self.path}')
+
+    def raw_messages(self, topics: Sequence[str] | None = None,
+                     ) -> Iterator[tuple[str, str, int, bytes]]:
+        """Stored messages in log-time order.
+
+        Yields
+        ------
+        topic : str
+        msgtype : str
+        log_time_ns : int
+        data : bytes
+            The CDR bytes as stored.
+        """
+        conns = [c for c in self._reader.connections if topics is None or c.topic in topics]
+        try:
+            for conn, timestamp, data in self._reader.messages(connections=conns):
+                yield conn.topic, conn.msgtype, int(timestamp), bytes(data)
+        except BodyfitError:
+            raise
+        except Exception as err:
+            raise BagFormatError(f'cannot read messages of {self.path}: {err}') from err
+
+    def deserialize(self, data: bytes, msgtype: str):
+        """CDR bytes → a rosbags message object."""
+        try:
+            return self._store.deserialize_cdr(data, msgtype)
+        except Exception as err:
+            raise BagFormatError(f'cannot deserialize a {msgtype} message: {err}') from err
+
+    def messages(self, topics: Sequence[str] | None = None):
+        """Deserialized messages: ``(topic, log_time_ns, message)`` in log-time order."""
+        for topic, msgtype, timestamp, data in self.raw_messages(topics):
+            yield topic, timestamp, self.deserialize(data, msgtype)
+
+    def stereo_pairs(self, topics: StereoTopics = StereoTopics(), tolerance_ns: int = 0,
+                     start: int = 0, stop: int | None = None) -> Iterator[StereoPair]:
+        """Synchronized stereo pairs from the four topics.
+
+        A left image is paired with the unpaired right image whose header stamp is
+        closest to its own, if within ``tolerance_ns`` (greedily, in log-time order), and
+        with the latest camera info of each camera received up to then. Images without a
+        partner are skipped (a left image's index is still counted).
+
+        Parameters
+        ----------
+        topics : StereoTopics
+        tolerance_ns : int
+            Largest accepted stamp difference between the two images (0 = exact).
+        start, stop : int
+            Range of left-image indices to yield (``stop`` exclusive, ``None`` = to the
+            end).
+
+        Raises
+        ------
+        BagFormatError
+            A topic is missing or has the wrong type, or no camera info precedes an image.
+        ImageError
+            An image has an unsupported encoding.
+        """
+        self.require_topics((topics.left_image, topics.right_image), IMAGE)
+        self.require_topics((topics.left_info, topics.right_info), CAMERA_INFO)
+        info: dict[str, CameraCalibration] = {}
+        lefts: list[tuple[int, int, object]] = []  # (index, stamp, msg) without a partner
+        rights: list[tuple[int, object]] = []  # (stamp, msg) without a partner
+        index = -1
+        horizon_ns = 2_000_000_000 + int(tolerance_ns)  # forget unpaired images after 2 s
+        for topic, _t, msg in self.messages(topics.as_tuple()):
+            if topic in (topics.left_info, topics.right_info):
+                info[topic] = camera_info_to_calibration(msg)
+                continue
+            stamp = stamp_to_ns(msg.header.stamp)
+            if topic == topics.left_image:
+                index += 1
+                if stop is not None and index >= stop:
+                    return
+                if index < start:
+                    continue
+                match = min(rights, key=lambda r: abs(r[0] - stamp), default=None)
+                if match is not None and abs(match[0] - stamp) <= tolerance_ns:
+                    rights.remove(match)
+                    yield self._pair(index, stamp, msg, match, info, topics)
+                else:
+                    lefts.append((index, stamp, msg))
+            else:
+                match = min(lefts, key=lambda x: abs(x[1] - stamp), default=None)
+                if match is not None and abs(match[1] - stamp) <= tolerance_ns:
+                    lefts.remove(match)
+                    yield self._pair(match[0], match[1], match[2], (stamp, msg), info, topics)
+                else:
+                    rights.append((stamp, msg))
+            lefts = [x for x in lefts if x[1] > stamp - horizon_ns]
+            rights = [x for x in rights if x[0] > stamp - horizon_ns]
+
+    def _pair(self, li, ls, lmsg, right, info, topics):
+        rs, rmsg = right
+        for name in (topics.left_info, topics.right_info):
+            if name not in info:
+                raise BagFormatError(f'no {name} message before stereo pair {li} in '
+                                     f'{self.path}')
+        return StereoPair(index=li, stamp_ns=ls, left=image_to_array(lmsg),
+                          right=image_to_array(rmsg), left_info=info[topics.left_info],
+                          right_info=info[topics.right_info], right_stamp_ns=rs)
+
+
+def open_bag(path: str | os.PathLike) -> BagReader:
+    """Open a rosbag2 directory or ``.mcap`` file for reading (see :class:`BagReader`)."""
+    return BagReader(path)
+
+
+def list_topics(path: str | os.PathLike) -> dict[str, TopicInfo]:
+    """Topics of the bag at ``path``."""
+    with BagReader(path) as bag:
+        return bag.topics
+
+
+def iter_stereo_pairs(path: str | os.PathLike, topics: StereoTopics = StereoTopics(),
+                      tolerance_ns: int = 0, start: int = 0,
+                      stop: int | None = None) -> Iterator[StereoPair]:
+    """Open ``path`` and yield its stereo pairs (see :meth:`BagReader.stereo_pairs`)."""
+    with BagReader(path) as bag:
+        yield from bag.stereo_pairs(topics, tolerance_ns, start, stop)
+
+
+class BagWriter:
+    """Write a rosbag2 bag: metadata version 8, MCAP storage, indexed.
+
+    The bag is built under a temporary name beside ``path`` and moved into place on
+    :meth:`close`; an exception inside the ``with`` block leaves nothing at ``path``.
+
+    Parameters
+    ----------
+    path : path-like
+        The bag directory to create (must not exist); the MCAP file inside is
+        ``<name>.mcap``.
+    compress : bool
+        zstd-compress the MCAP chunks (read transparently by rosbag2, rosbags, mcap).
+    compression_level : int
+        zstd level of the chunks (rosbags' own default is 3; 19 is ~12 % smaller on noisy
+        images and deterministic too).
+    """
+
+    def __init__(self, path: str | os.PathLike, compress: bool = True,
+                 compression_level: int = 3):
+        self.path = Path(path)
+        if self.path.exists():
+            raise BagFormatError(f'output bag exists: {self.path}')
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp = Path(tempfile.mkdtemp(prefix=f'.{self.path.name}.', suffix='.partial',
+                                          dir=self.path.parent))
+        self._store = typestore()
+        self._writer = Writer(self._tmp / self.path.name, version=8,
+                              storage_plugin=StoragePlugin.MCAP)
+        if compress:
+            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        self._writer.open()
+        if compress and compression_level != 3:
+            _set_chunk_compression_level(self._writer, compression_level)
+        self._connections: dict[str, object] = {}
+        self._types: dict[str, str] = {}
+
+    def __enter__(self) -> 'BagWriter':
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+    def _connection(self, topic: str, msgtype: str):
+        conn = self._connections.get(topic)
+        if conn is None:
+            conn = self._writer.add_connection(topic, msgtype, typestore=self._store)
+            self._connections[topic] = conn
+            self._types[topic] = msgtype
+        elif self._types[topic] != msgtype:
+            raise BagFormatError(f'topic {topic} already holds {self._types[topic]}, not '
+                                 f'{msgtype}')
+        return conn
+
+    def write_raw(self, topic: str, msgtype: str, log_time_ns: int, data: bytes) -> None:
+        """Store already serialized CDR bytes."""
+        self._writer.write(self._connection(topic, msgtype), int(log_time_ns), data)
+
+    def write_message(self, topic: str, msgtype: str, log_time_ns: int, msg) -> None:
+        """Serialize a rosbags message object and store it."""
+        self.write_raw(topic, msgtype, log_time_ns, self._store.serialize_cdr(msg, msgtype))
+
+    def _header(self, stamp_ns: int, frame_id: str):
+        Header = self._store.types['std_msgs/msg/Header']
+        return Header(stamp=ns_to_stamp(stamp_ns), frame_id=str(frame_id))
+
+    def write_image(self, topic: str, stamp_ns: int, image: np.ndarray, frame_id: str,
+                    encoding: str | None = None) -> None:
+        """Write a sensor_msgs/Image (``rgb8`` for (H, W, 3), ``mono8`` for (H, W)).
+
+        Parameters
+        ----------
+        image : ndarray, shape (H, W, 3) or (H, W), uint8
+        """
+        img = np.asarray(image)
+        if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3
+                                                                and img.shape[2] != 3):
+            raise ImageError(f'expected a uint8 (H, W, 3) or (H, W) image, got '
+                             f'{img.dtype} {img.shape}')
+        enc = encoding or ('rgb8' if img.ndim == 3 else 'mono8')
+        Image = self._store.types[IMAGE]
+        h, w = img.shape[:2]
+        channels = 1 if img.ndim == 2 else 3
+        msg = Image(header=self._header(stamp_ns, frame_id), height=h, width=w, encoding=enc,
+                    is_bigendian=0, step=w * channels,
+                    data=np.ascontiguousarray(img).reshape(-1))
+        self.write_message(topic, IMAGE, stamp_ns, msg)
+
+    def write_camera_info(self, topic: str, stamp_ns: int, cal: CameraCalibration) -> None:
+        """Write a sensor_msgs/CameraInfo with the full K, D, R, P of ``cal``."""
+        types = self._store.types
+        roi = types['sensor_msgs/msg/RegionOfInterest'](x_offset=0, y_offset=0, height=0,
+                                                       width=0, do_rectify=False)
+        msg = types[CAMERA_INFO](
+            header=self._header(stamp_ns, cal.frame_id), height=cal.height, width=cal.width,
+            distortion_model=cal.distortion_model, d=np.asarray(cal.D, dtype=np.float64),
+            k=cal.K.reshape(-1).astype(np.float64), r=cal.R.reshape(-1).astype(np.float64),
+            p=cal.P.reshape(-1).astype(np.float64), binning_x=0, binning_y=0, roi=roi)
+        self.write_message(topic, CAMERA_INFO, stamp_ns, msg)
+
+    def write_stereo_pair(self, stamp_ns: int, left: np.ndarray, right: np.ndarray,
+                          calibration: tuple[CameraCalibration, CameraCalibration],
+                          topics: StereoTopics = StereoTopics()) -> None:
+        """Write the four messages of one stereo pair, all with header stamp ``stamp_ns``."""
+        left_cal, right_cal = calibration
+        self.write_camera_info(topics.left_info, stamp_ns, left_cal)
+        self.write_image(topics.left_image, stamp_ns, left, left_cal.frame_id)
+        self.write_camera_info(topics.right_info, stamp_ns, right_cal)
+        self.write_image(topics.right_image, stamp_ns, right, right_cal.frame_id)
+
+    def write_joint_state(self, topic: str, stamp_ns: int, names: Sequence[str],
+                          positions: Sequence[float], velocities: Sequence[float] = (),
+                          efforts: Sequence[float] = (), frame_id: str = '') -> None:
+        """Write a sensor_msgs/JointState (positions in radians or metres)."""
+        pos = np.asarray(positions, dtype=np.float64).reshape(-1)
+        if len(pos) != len(names):
+            raise BagFormatError(f'JointState needs one position per name: {len(names)} '
+                                 f'names, {len(pos)} positions')
+        msg = self._store.types[JOINT_STATE](
+            header=self._header(stamp_ns, frame_id), name=[str(n) for n in names],
+            position=pos, velocity=np.asarray(velocities, dtype=np.float64).reshape(-1),
+            effort=np.asarray(efforts, dtype=np.float64).reshape(-1))
+        self.write_message(topic, JOINT_STATE, stamp_ns, msg)
+
+    def close(self) -> Path:
+        """Finish the bag (index, metadata.yaml) and move it into place."""
+        if self._writer is None:
+            return self.path
+        self._writer.close()
+        self._writer = None
+        os.replace(self._tmp / self.path.name, self.path)
+        shutil.rmtree(self._tmp, ignore_errors=True)
+        return self.path
+
+    def abort(self) -> None:
+        """Drop the partial bag."""
+        if self._writer is not None:
+            try:
+                self._writer.close()
+            except Exception:  # noqa: BLE001 - the bag is discarded anyway
+                pass
+            self._writer = None
+        shutil.rmtree(self._tmp, ignore_errors=True)
+
+
+def _set_chunk_compression_level(writer, level: int) -> None:
+    # rosbags' MCAP storage compresses chunks with zstd.compress at the default level and
+    # offers no option for it; its (pinned) McapWriter keeps the function in `compressor`.
+    storage = getattr(writer, 'storage', None)
+    if storage is None or not hasattr(storage, 'compressor'):
+        raise BagFormatError('this rosbags version does not allow a chunk compression level')
+    from rosbags.rosbag2.storage_mcap import zstd
+
+    storage.compressor = lambda data: zstd.compress(data, level=int(level))
+
+
+def write_joint_states(path: str | os.PathLike,
+                       states: Iterable[tuple[int, Sequence[str], Sequence[float]]],
+                       topic: str = '/joint_states', frame_id: str = '',
+                       compress: bool = True) -> Path:
+    """Write a bag of ``sensor_msgs/JointState``, one per ``(stamp_ns, names, positions)``.
+
+    Returns
+    -------
+    pathlib.Path
+        The bag directory.
+    """
+    with BagWriter(path, compress=compress) as bag:
+        for stamp_ns, names, positions in states:
+            bag.write_joint_state(topic, stamp_ns, names, positions, frame_id=frame_id)
+    return Path(path)
