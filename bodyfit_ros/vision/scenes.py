@@ -164,7 +164,7 @@ def default_person() -> list[Ellipsoid]:
     """A crude upright "person" of ellipsoids about 2.5 m in front of the rig."""
     return [Ellipsoid((0.0, 0.05, 2.5), (0.22, 0.45, 0.15), seed=11),
             Ellipsoid((0.0, -0.52, 2.5), (0.11, 0.13, 0.11), seed=12),
-            Ellipsoid((-0.3, 0.0, 2.45), (0.06, 0.35, 0.06), seed=13)]
+            Ellipsoid((-0.25, 0.0, 2.45), (0.06, 0.35, 0.06), seed=13)]
 
 
 def render_pair(rig: StereoCameraModel, objects=None, background_depth_m: float = 4.0,

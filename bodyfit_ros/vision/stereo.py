@@ -171,7 +171,9 @@ def valid_window(config: StereoConfig, width: int, height: int) -> tuple[int, in
 
     Outside it every disparity is invalid, so the window is the ``valid_window`` of
     ``stereo_msgs/DisparityImage``. For BM it is ``cv2.getValidDisparityROI``: the full
-    search range and the whole matching window fit in both images. SGBM pads the image
+    search range and the whole matching window fit in both images (values OpenCV's BM
+    returns outside it, for ``min_disparity > 0``, are discarded by
+    :meth:`StereoProcessor.match`). SGBM pads the image
     borders and searches partial ranges, so it also returns values in the top and bottom
     rows; its window starts at ``x = min_disparity + disparity_range`` and ends where
     ``x - min_disparity`` leaves the right image (measured on random texture and verified by
@@ -332,7 +334,16 @@ class StereoProcessor:
             raise ImageError(f'matching needs (H, W) uint8 images, got {left_gray.shape} '
                              f'{left_gray.dtype}')
         raw = self._matcher.compute(left_gray, right_gray)
-        return disparity_to_float(raw, self.config.min_disparity)
+        d = disparity_to_float(raw, self.config.min_disparity)
+        # OpenCV's BM with min_disparity > 0 returns values left of the window, where the
+        # match would lie outside the right image; everything outside is made invalid
+        # (a no-op for SGBM and for BM with min_disparity <= 0, as the tests check).
+        x, y, w, h = valid_window(self.config, d.shape[1], d.shape[0])
+        d[:y] = np.nan
+        d[y + h:] = np.nan
+        d[:, :x] = np.nan
+        d[:, x + w:] = np.nan
+        return d
 
     def process(self, model: StereoCameraModel, left: np.ndarray, right: np.ndarray,
                 rectified: bool = False, color_order: str = 'rgb') -> StereoResult:

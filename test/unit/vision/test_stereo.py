@@ -1,0 +1,146 @@
+"""Stereo core: equals a bare OpenCV call on Middlebury, valid window, exact-geometry scenes."""
+
+import cv2
+import numpy as np
+import pytest
+from skimage import data
+
+from bodyfit_ros.errors import ImageError, InputError
+from bodyfit_ros.vision.calibration import CameraCalibration
+from bodyfit_ros.vision.camera import StereoCameraModel
+from bodyfit_ros.vision.scenes import make_rig, render_pair
+from bodyfit_ros.vision.stereo import (
+    StereoConfig,
+    StereoProcessor,
+    bad_pixel_rate,
+    create_matcher,
+    valid_window,
+)
+
+
+@pytest.fixture(scope='module')
+def motorcycle():
+    left, right, truth = data.stereo_motorcycle()
+    return left, right, truth
+
+
+def identity_rig(width, height, f=3979.911, baseline_m=0.193):
+    K = np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]])
+    P_left = np.hstack([K, np.zeros((3, 1))])
+    P_right = P_left.copy()
+    P_right[0, 3] = -f * baseline_m
+    return StereoCameraModel(CameraCalibration(width, height, K, np.zeros(5), P=P_left),
+                             CameraCalibration(width, height, K, np.zeros(5), P=P_right))
+
+
+def bare_opencv(config, left, right):
+    """What a user would write with OpenCV alone (same parameters)."""
+    gl = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY)
+    gr = cv2.cvtColor(right, cv2.COLOR_RGB2GRAY)
+    raw = create_matcher(config).compute(gl, gr)
+    d = raw.astype(np.float32) / 16.0
+    d[raw < config.min_disparity * 16] = np.nan
+    return d
+
+
+@pytest.mark.parametrize('config', [
+    StereoConfig(algorithm='sgbm', disparity_range=64, block_size=5),
+    StereoConfig(algorithm='sgbm', disparity_range=64, block_size=7, sgbm_mode='hh'),
+    StereoConfig(algorithm='bm', disparity_range=64, block_size=15),
+], ids=['sgbm5', 'sgbm7hh', 'bm15'])
+def test_middlebury_scores_equal_a_bare_opencv_call(motorcycle, config):
+    left, right, truth = motorcycle
+    rig = identity_rig(left.shape[1], left.shape[0])
+    result = StereoProcessor(config).process(rig, left, right)
+    ours = bad_pixel_rate(result.disparity, truth)
+    bare = bad_pixel_rate(bare_opencv(config, left, right), truth)
+    assert ours == bare
+    # and the matcher is doing real work on this real pair
+    assert ours[0] < 0.15 and ours[1] > 0.7
+
+
+def test_middlebury_points_follow_the_disparity(motorcycle):
+    left, right, _ = motorcycle
+    rig = identity_rig(left.shape[1], left.shape[0])
+    result = StereoProcessor(StereoConfig()).process(rig, left, right)
+    z = result.points[..., 2][result.valid]
+    d = result.disparity[result.valid]
+    np.testing.assert_allclose(z, rig.f_px * rig.baseline_m / d, rtol=1e-5)
+    assert result.valid_points().shape == (result.valid.sum(), 3)
+    colors = result.valid_colors()
+    np.testing.assert_array_equal(colors, left[result.valid])
+
+
+@pytest.mark.parametrize('algorithm,min_d,num,block', [
+    ('sgbm', 0, 64, 5), ('sgbm', 8, 32, 7), ('sgbm', -8, 32, 5), ('bm', 0, 64, 9),
+    ('bm', 4, 32, 15)])
+def test_valid_pixels_lie_inside_the_valid_window(algorithm, min_d, num, block):
+    rng = np.random.default_rng(5)
+    h, w = 120, 200
+    base = cv2.GaussianBlur((rng.random((h, w + 80)) * 255).astype(np.uint8), (3, 3), 0)
+    shift = min_d + 6
+    left = base[:, 40:40 + w].copy()
+    right = base[:, 40 + shift:40 + shift + w].copy() if shift >= 0 else \
+        base[:, 40 + shift:40 + shift + w].copy()
+    config = StereoConfig(algorithm=algorithm, min_disparity=min_d, disparity_range=num,
+                          block_size=block, uniqueness_ratio=0, speckle_size=0)
+    d = StereoProcessor(config).match(left, right)
+    x, y, ww, hh = valid_window(config, w, h)
+    inside = np.zeros((h, w), bool)
+    inside[y:y + hh, x:x + ww] = True
+    valid = np.isfinite(d)
+    assert valid.any()
+    assert not (valid & ~inside).any()
+    # the window is tight: valid values reach its first and last columns
+    cols = np.nonzero(valid.any(axis=0))[0]
+    assert cols.min() == x and cols.max() == x + ww - 1
+    np.testing.assert_allclose(np.nanmedian(d), shift, atol=0.1)
+
+
+@pytest.mark.parametrize('distortion,rotate', [((), 0.0), ((-0.1, 0.02, 0, 0, 0), 0.03)],
+                         ids=['pinhole', 'distorted-rotated'])
+def test_plane_at_integer_disparity_gives_its_depth(distortion, rotate):
+    rig = StereoCameraModel(*make_rig(320, 240, distortion=distortion, rotate_rad=rotate))
+    depth = rig.f_px * rig.baseline_m / 12.0
+    scene = render_pair(rig, objects=[], background_depth_m=depth)
+    result = StereoProcessor(StereoConfig()).process(rig, scene['left'], scene['right'])
+    assert result.density > 0.6
+    z = result.points[..., 2][result.valid]
+    assert abs(np.median(z) - depth) < 0.005 * depth
+    # x and y follow the rays: the points lie on the plane Z = depth everywhere
+    assert np.mean(np.abs(z - depth) < 0.02 * depth) > 0.95
+
+
+def test_person_depth_on_the_ray_cast_scene():
+    rig = StereoCameraModel(*make_rig(320, 240, distortion=(-0.08, 0.01, 0, 0, 0),
+                                      rotate_rad=0.02))
+    scene = render_pair(rig, noise_sigma=2.0)
+    result = StereoProcessor(StereoConfig()).process(rig, scene['left'], scene['right'])
+    truth = rig.left.rectify(scene['left_depth'].astype(np.float32), cv2.INTER_NEAREST)
+    person = rig.left.rectify(scene['left_mask'].astype(np.uint8), cv2.INTER_NEAREST) > 0
+    z = result.points[..., 2]
+    ok = person & np.isfinite(z) & (truth > 0)
+    assert ok.sum() > 0.9 * person.sum()
+    assert np.median(np.abs(z[ok] - truth[ok])) < 0.05  # metres at 2.5 m, d ≈ 14 px
+
+
+def test_bad_pixel_rate_known_answer():
+    truth = np.array([[1.0, 2.0, np.inf, 4.0]])
+    est = np.array([[1.5, 5.0, 3.0, np.nan]])
+    bad, density = bad_pixel_rate(est, truth)
+    assert bad == 0.5 and density == pytest.approx(2 / 3)
+
+
+def test_config_and_image_errors():
+    with pytest.raises(InputError, match='multiple of 16'):
+        StereoConfig(disparity_range=50)
+    with pytest.raises(InputError, match='odd'):
+        StereoConfig(block_size=4)
+    with pytest.raises(InputError, match='algorithm'):
+        StereoConfig(algorithm='gpu')
+    rig = StereoCameraModel(*make_rig(64, 48))
+    proc = StereoProcessor()
+    with pytest.raises(ImageError, match='calibration is 64x48'):
+        proc.process(rig, np.zeros((40, 64), np.uint8), np.zeros((48, 64), np.uint8))
+    with pytest.raises(ImageError, match='differ in size'):
+        proc.match(np.zeros((48, 64), np.uint8), np.zeros((48, 60), np.uint8))
