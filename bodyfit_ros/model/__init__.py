@@ -11,7 +11,8 @@ Public API (everything the fitter, the nodes and the tools use)::
     body.part_names     (B,)      pelvis, torso, head, l_upper_arm, ... r_foot
     body.n_dof, body.n_parts, body.n_shape (= 2 B), body.n_metaballs
     body.threshold      T of eq. 3 (exp(-2) for the default body)
-    body.cutoff_d       metaballs with d_i > cutoff_d contribute exactly 0
+    body.cutoff_d       metaballs with d_i >= cutoff_d contribute exactly 0 (eq. 6 shifted
+                                  by exp(-2 cutoff_d) so F is continuous)
     body.default_shape() -> (n_shape,) ones      body.rest_pose() -> (n_dof,) zeros
     body.check_pose(p), body.check_poses(P), body.check_shape(s)  -> validated arrays
 
@@ -53,8 +54,8 @@ Conventions:
 * Shape vector: widths of all parts, then lengths, 1.0 = default. A part's width scales
   its metaballs (centres and radii) across its segment axis, its length along it, and
   both scale the offsets of the joints attached to it.
-* Field: ``F = sum_i exp(-2 d_i)``, inside the body ``F > T``; ``T = exp(-2)`` makes a
-  lone metaball's skin exactly its ellipsoid.
+* Field: ``F = sum_i max(exp(-2 d_i) - exp(-2 cutoff_d), 0)``, inside the body ``F > T``;
+  ``T = exp(-2)`` makes a lone metaball's skin (almost exactly) its ellipsoid.
 """
 
 from bodyfit_ros.model.body import (

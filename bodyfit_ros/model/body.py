@@ -4,10 +4,13 @@ Field of metaball i of part b at a world point x (paper eq. 2-6)::
 
     u    = R_b^T (x - t_b)                       x in the part's frame
     d_i  = sum_a ((u_a - s_a c_ia) / (s_a l_ia))^2                     (5)
-    f_i  = exp(-2 d_i)      if d_i <= cutoff_d, else 0                 (6)
+    f_i  = exp(-2 d_i) - exp(-2 cutoff_d)   if d_i < cutoff_d, else 0  (6')
     F(x) = sum_i f_i(x)                                                (2)
     skin = {x : F(x) = T}                                              (3)
 
+Eq. 6 is shifted down by its value at the cut-off (``exp(-16)`` = 1.1e-7 for the default
+``cutoff_d = 8``, i.e. 1e-6 T) so that skipping far metaballs keeps F continuous; the
+skipping itself is exact.
 ``s = (s_x, s_y, s_z)`` is the part's scale: its width coefficient on the two axes across
 the segment and its length coefficient on ``segment_axis`` (paper §1.1). The same scale
 multiplies the offsets of the joints attached to the part, so lengths change the skeleton.
@@ -214,8 +217,8 @@ class BodyModel:
     threshold : float
         Skin level ``T`` of eq. 3, in (0, 1).
     cutoff_d : float
-        Metaballs with ``d_i > cutoff_d`` contribute exactly 0 (skipped); at the cut-off
-        ``f_i = exp(-2 cutoff_d)``.
+        Metaballs with ``d_i >= cutoff_d`` contribute exactly 0 and are skipped; eq. 6 is
+        shifted by ``exp(-2 cutoff_d)`` so that F stays continuous there.
     """
 
     skeleton: Skeleton
@@ -511,6 +514,7 @@ class BodyModel:
         Gp = Phi[:, 3:] if need_g else None
         dsh = np.zeros((2 * B, N)) if want_jac_shape else None
         cut = self.cutoff_d
+        f_cut = np.exp(-2.0 * cut)
         # Cull whole parts: outside a box (in the part frame) around the part's metaballs
         # every d_i exceeds the cut-off, so those (point, part) pairs are skipped exactly.
         Rp, tp = R[pf], t[pf]
@@ -538,14 +542,16 @@ class BodyModel:
             Z += -(tp[b] @ A) - D['c_over_l_flat'][b]
             Z3 = Z.reshape(-1, m, 3)
             d = np.einsum('nma,nma->nm', Z3, Z3)
-            far = d > cut
+            far = d >= cut
             np.minimum(d, cut, out=d)             # no slow underflow path in exp
-            f = np.exp(-2.0 * d)
+            e = np.exp(-2.0 * d)
+            e[far] = 0.0
+            f = e - f_cut                          # continuous at the cut-off (eq. 6')
             f[far] = 0.0
             Fp[b, idx] = f @ D['ones'][b]
             if not need_g:
                 continue
-            gz = Z3 * (-4.0 * f)[:, :, None]                       # df_i/dz, (n, m, 3)
+            gz = Z3 * (-4.0 * e)[:, :, None]                       # df_i/dz, (n, m, 3)
             blk = np.empty((6, idx.size))
             g = blk[3:]
             np.matmul(A, gz.reshape(-1, 3 * m).T, out=g)           # sum_i grad_x f_i
@@ -656,7 +662,11 @@ class BodyModel:
         return out
 
     def segment_lengths(self, shape) -> dict:
-        """Lengths of :data:`bodyfit_ros.keypoints.SEGMENTS` in metres (pose-invariant)."""
+        """Lengths of :data:`bodyfit_ros.keypoints.SEGMENTS` in metres, at the rest pose.
+
+        All are rigid (pose-invariant) except ``spine`` (pelvis to neck), which crosses the
+        waist joint.
+        """
         pos = self.keypoints(self.rest_pose(), shape).positions
         index = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
         return {name: float(np.linalg.norm(pos[index[a]] - pos[index[b]]))

@@ -47,7 +47,7 @@ from bodyfit_ros.model.skeleton import Skeleton
 #: A-pose: the arms hang abducted by this angle at rest, radians (about 23 degrees).
 ARM_ABDUCTION_RAD = 0.40
 #: Rest rotation of the root that stands the body frame upright in a camera optical frame.
-R_UP_RPY = (-np.pi / 2, 0.0, -np.pi / 2)
+R_UP_RPY = (0.0, -np.pi / 2, np.pi / 2)
 
 _ROOT_LIMIT_M = 50.0
 
