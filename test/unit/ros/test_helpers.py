@@ -1,0 +1,95 @@
+"""Throttled log, parameter specs vs config/bodyfit.yaml, Fast DDS profile selection."""
+
+import xml.etree.ElementTree as ET
+
+import pytest
+import yaml
+
+from bodyfit_ros.errors import InputError
+from bodyfit_ros.nodes import silhouette_node, stereo_node
+from bodyfit_ros.ros import fastdds
+from bodyfit_ros.ros.params import Param, parameters_help
+from bodyfit_ros.ros.throttle import ThrottledLog
+from bodyfit_ros.vision.stereo import StereoConfig
+
+
+class FakeLogger:
+    def __init__(self):
+        self.lines = []
+
+    def warning(self, message):
+        self.lines.append(('warning', message))
+
+    def error(self, message):
+        self.lines.append(('error', message))
+
+
+def test_throttled_log_once_per_period_per_key():
+    now = [0.0]
+    logger = FakeLogger()
+    log = ThrottledLog(logger, period_s=5.0, clock=lambda: now[0])
+    assert log.warning('encoding', 'bad encoding')
+    assert not log.warning('encoding', 'bad encoding')
+    assert log.error('size', 'bad size')        # another key is independent
+    now[0] = 5.1
+    assert log.warning('encoding', 'bad encoding')
+    assert logger.lines[-1] == ('warning', 'bad encoding [1 similar message(s) suppressed]')
+    assert len(logger.lines) == 3
+
+
+def test_param_specs_check_ranges_and_choices():
+    p = Param('x', 1.0, 'x', min=0.0, max=2.0)
+    assert p.check(1.5) is None
+    assert 'above its maximum' in p.check(3.0)
+    assert 'not one of' in Param('m', 'a', 'm', choices=('a', 'b')).check('c')
+    assert 'must be a bool' in Param('b', True, 'b').check(1)
+    with pytest.raises(InputError, match='default'):
+        Param('y', 5, 'y', min=0, max=2)
+    d = p.descriptor()
+    assert d.floating_point_range[0].to_value == 2.0 and d.description == 'x'
+
+
+@pytest.mark.parametrize('module', [stereo_node, silhouette_node])
+def test_yaml_defaults_equal_the_declared_defaults(repo_root, module):
+    config = yaml.safe_load((repo_root / 'config' / 'bodyfit.yaml').read_text())
+    section = config[f'/**/{module.NODE_NAME}']['ros__parameters']
+    declared = {p.name: p.default for p in module.PARAMS}
+    assert section == declared
+    for p in module.PARAMS:
+        assert p.description and type(section[p.name]) is type(p.default)
+    assert all(p.name in parameters_help(module.PARAMS) for p in module.PARAMS)
+
+
+def test_stereo_node_defaults_make_a_valid_matcher():
+    values = {p.name: p.default for p in stereo_node.PARAMS}
+    config = stereo_node.stereo_config_from(values)
+    assert config == StereoConfig(algorithm='sgbm', block_size=5)
+    values.update(stereo_algorithm=0, correlation_window_size=15, full_dp=True)
+    assert stereo_node.stereo_config_from(values).algorithm == 'bm'
+
+
+def test_help_works_without_ros(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        stereo_node.main(['--help'])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    assert 'usage' in out and 'sync.tolerance_ms' in out
+
+
+def test_fastdds_profile_selection(repo_root):
+    env = {}
+    path, ours = fastdds.use_large_message_profile(env)
+    assert ours and env['FASTRTPS_DEFAULT_PROFILES_FILE'] == path
+    assert path == str(repo_root / 'config' / fastdds.PROFILE_NAME)
+    user = {'FASTRTPS_DEFAULT_PROFILES_FILE': '/etc/mine.xml'}
+    assert fastdds.use_large_message_profile(user) == ('/etc/mine.xml', False)
+    assert user['FASTRTPS_DEFAULT_PROFILES_FILE'] == '/etc/mine.xml'
+
+
+def test_fastdds_profile_is_well_formed(repo_root):
+    root = ET.parse(repo_root / 'config' / fastdds.PROFILE_NAME).getroot()
+    ns = {'f': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+    shm = root.find('.//f:transport_descriptor[f:type="SHM"]', ns)
+    assert int(shm.find('f:segment_size', ns).text) >= 16 * 2**20
+    participant = root.find('f:participant', ns)
+    assert participant.get('is_default_profile') == 'true'
