@@ -194,7 +194,8 @@ def _finite(name: str, value, shape: tuple) -> np.ndarray:
         raise InputError(f'{name} must be numeric: {err}') from None
     if arr.ndim != len(shape) or any(s not in (-1, a) for s, a in zip(shape, arr.shape,
                                                                      strict=False)):
-        want = '(' + ', '.join('N' if s == -1 else str(s) for s in shape) + ')'
+        dims = ['N' if s == -1 else str(s) for s in shape]
+        want = f'({dims[0]},)' if len(dims) == 1 else '(' + ', '.join(dims) + ')'
         raise InputError(f'{name} must have shape {want}, got {arr.shape}')
     if not np.all(np.isfinite(arr)):
         raise InputError(f'{name} contains NaN or inf')

@@ -33,6 +33,7 @@ import yaml
 
 from bodyfit_ros.atomic import write_text_atomic
 from bodyfit_ros.errors import InputError, ModelError
+from bodyfit_ros.keypoints import KEYPOINT_NAMES
 from bodyfit_ros.model.body import AXIS_NAMES, BodyModel, KeypointDef, Part
 from bodyfit_ros.model.skeleton import Skeleton
 
@@ -185,8 +186,13 @@ def body_from_dict(data: dict):
     kps = _get(data, 'keypoints', 'model')
     if not isinstance(kps, dict):
         raise ModelError('keypoints: expected a mapping name -> sources')
+    missing = [k for k in KEYPOINT_NAMES if k not in kps]
+    unknown = [k for k in kps if k not in KEYPOINT_NAMES]
+    if missing or unknown:
+        raise ModelError(f'keypoints: missing {missing}, unknown {unknown}')
     defs = []
-    for kname, sources in kps.items():
+    for kname in KEYPOINT_NAMES:
+        sources = kps[kname]
         w = f'keypoints.{kname}'
         if not isinstance(sources, list) or not sources:
             raise ModelError(f'{w}: expected a non-empty list of {{joint, point}}')
