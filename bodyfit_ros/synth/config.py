@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from bodyfit_ros.errors import InputError
 
 #: Motion kinds understood by :class:`MotionSegment`.
-MOTION_KINDS = ('stand', 'arms', 'walk_turn', 'bend_squat')
+MOTION_KINDS = ('stand', 'arms', 'walk_turn', 'bend_squat', 'walk_wave')
 
 
 @dataclass(frozen=True)
@@ -73,14 +73,15 @@ class MotionSegment:
         ``'stand'`` (idle sway), ``'arms'`` (both arms raised sideways over the head, then a
         right-hand wave), ``'walk_turn'`` (walking in place while turning away and back) or
         ``'bend_squat'`` (bending forward, then a squat with the right arm across the
-        chest).
+        chest) or ``'walk_wave'`` (walking in place with a half turn while the right arm
+        waves, all at once and at a gentler pace: the bundled demo's first part).
     duration_s : float
         Length of the segment in seconds.
     amplitude : float
         Multiplier of the segment's joint-angle amplitudes (1 = the nominal motion).
     turn_rad : float
         For ``'walk_turn'``: the largest yaw reached (positive = turning to the person's
-        left).
+        left); ``'walk_wave'`` turns half as far.
     """
 
     kind: str

@@ -272,6 +272,22 @@ def segment_pose(segment: MotionSegment, t_s: float) -> tuple[dict[str, float], 
         ang['l_elbow'] = ang['r_elbow'] = d(20.0) * env
         ang['lumbar_twist'] = d(5.0) * np.sin(phase) * env
         yaw = segment.turn_rad * np.sin(np.pi * u) ** 2 * (1.0 if amp > 0 else 0.0)
+    elif segment.kind == 'walk_wave':
+        # Several motions at once, each at a gentle pace: walking in place with a half
+        # turn away and back, the right arm raised sideways into a slow wave, the left arm
+        # swinging.
+        env = _bump(u, 0.15) * amp
+        phase = 2 * np.pi * 0.6 * t_s
+        for side, step in (('l', max(0.0, np.sin(phase))), ('r', max(0.0, -np.sin(phase)))):
+            ang[f'{side}_hip_flex'] = d(30.0) * step * env
+            ang[f'{side}_knee'] = d(55.0) * step * env
+        arm = _bump(u, 0.45) * amp
+        ang['r_sh_abd'] = d(95.0) * arm
+        ang['r_sh_twist'] = d(90.0) * arm
+        ang['r_elbow'] = arm * (d(70.0) + d(20.0) * np.sin(2 * np.pi * 0.8 * t_s))
+        ang['l_sh_flex'] = -d(18.0) * np.sin(phase) * env
+        ang['l_elbow'] = d(15.0) * env
+        yaw = segment.turn_rad * 0.5 * np.sin(np.pi * u) ** 2 * (1.0 if amp > 0 else 0.0)
     elif segment.kind == 'bend_squat':
         # Bending forward (a hip hinge plus a rounded back, arms hanging), then a squat
         # with the left arm forward for balance and the right arm across the chest.
@@ -285,7 +301,7 @@ def segment_pose(segment: MotionSegment, t_s: float) -> tuple[dict[str, float], 
         ang['l_sh_flex'] = ang['r_sh_flex'] = d(70.0) * bend
         u2 = _window(u, 0.42, 1.0)
         squat = np.sin(np.pi * u2) ** 2 * amp
-        cross = _bump(u2, 0.3) * amp
+        cross = _bump(u2, 0.45) * amp
         ang['root_pitch'] += d(25.0) * squat
         ang['l_hip_flex'] += d(110.0) * squat
         ang['r_hip_flex'] += d(110.0) * squat

@@ -39,10 +39,11 @@ from bodyfit_ros.tools.cli import run_tool
 #: Standard deviation of the simulated click noise, pixels.
 CLICK_NOISE_PX = 2.0
 
-#: The bundled demo (bags/demo): 320x240 at 10 fps, 4 empty frames, 4.2 s of mixed motion.
+#: The bundled demo (bags/demo): 320x240 at 10 fps, 4 empty frames, 4.4 s of mixed motion.
 #: Raw rgb8 pairs with sensor noise barely compress (~0.3 MB a pair with zstd 19), so the
-#: 15 MB budget of the repository allows ~45 pairs.
-DEMO_MOTION = 'arms:1.4,walk_turn:1.4,bend_squat:1.4'
+#: 15 MB budget of the repository allows ~48 pairs; the motions overlap ('walk_wave') to
+#: keep the change from frame to frame moderate.
+DEMO_MOTION = 'walk_wave:2.4,bend_squat:2.0:0.7'
 DEMO_FPS = 10.0
 DEMO_EMPTY_FRAMES = 4
 DEMO_NOISE_SIGMA = 1.0
@@ -151,12 +152,15 @@ def contact_sheet(config: SequenceConfig, every: int | None = None,
 def _motion(text: str) -> tuple[MotionSegment, ...]:
     segments = []
     for item in text.split(','):
-        kind, _, duration = item.strip().partition(':')
+        kind, _, rest = item.strip().partition(':')
         try:
-            segments.append(MotionSegment(kind, float(duration)))
+            numbers = [float(v) for v in rest.split(':')]
+            if not 1 <= len(numbers) <= 2:
+                raise ValueError(item)
+            segments.append(MotionSegment(kind, *numbers))
         except ValueError as err:
-            raise InputError(f'bad --motion item {item!r}: expected KIND:SECONDS with KIND '
-                             f'in {", ".join(MOTION_KINDS)}') from err
+            raise InputError(f'bad --motion item {item!r}: expected KIND:SECONDS[:AMPLITUDE] '
+                             f'with KIND in {", ".join(MOTION_KINDS)}') from err
     return tuple(segments)
 
 
@@ -172,7 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--overwrite', action='store_true', help='replace an existing output')
     p.add_argument('--seed', type=int, default=0, help='texture and noise seed (default 0)')
     p.add_argument('--motion', default=default_motion,
-                   help=f'comma list of KIND:SECONDS (default {default_motion})')
+                   help=f'comma list of KIND:SECONDS[:AMPLITUDE] (default {default_motion})')
     p.add_argument('--fps', type=float, default=DEMO_FPS,
                    help=f'frame rate (default {DEMO_FPS:g})')
     p.add_argument('--empty-frames', type=int, default=DEMO_EMPTY_FRAMES,

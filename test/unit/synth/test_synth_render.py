@@ -19,9 +19,10 @@ from bodyfit_ros.synth.body import ELLIPSOID, body_primitives
 
 # One frame of each motion kind, plus the rest pose (frame 2 = first person frame).
 MOTION = (MotionSegment('stand', 0.4), MotionSegment('arms', 1.2),
-          MotionSegment('walk_turn', 1.2), MotionSegment('bend_squat', 1.2))
+          MotionSegment('walk_turn', 1.2), MotionSegment('bend_squat', 1.2),
+          MotionSegment('walk_wave', 1.2))
 CONFIG = SequenceConfig(motion=MOTION, empty_frames=2, fps=10.0)
-FRAMES = (2, 6, 10, 13, 17, 19, 22, 24, 27, 31, 36, 40)
+FRAMES = (2, 6, 10, 13, 17, 19, 22, 24, 27, 31, 36, 40, 45, 49)
 
 
 @pytest.fixture(scope='module')

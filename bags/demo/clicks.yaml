@@ -1,0 +1,36 @@
+# Simulated clicks (Gaussian noise, sigma 2.0 px) on the raw images of
+# stereo pair `frame` (0-based left image index), pixel coordinates [u, v].
+frame: 4
+stamp_ns: 1700000000400000000
+left:
+  pelvis: [162.0, 139.4]
+  neck: [161.9, 91.4]
+  head: [158.3, 74.7]
+  l_shoulder: [178.4, 90.9]
+  l_elbow: [177.9, 122.0]
+  l_wrist: [181.8, 143.7]
+  r_shoulder: [142.3, 92.0]
+  r_elbow: [138.4, 122.7]
+  r_wrist: [136.9, 143.1]
+  l_hip: [165.0, 138.5]
+  l_knee: [169.9, 176.2]
+  l_ankle: [171.1, 216.0]
+  r_hip: [151.4, 138.8]
+  r_knee: [148.9, 177.9]
+  r_ankle: [149.8, 220.6]
+right:
+  pelvis: [148.6, 141.4]
+  neck: [150.3, 86.4]
+  head: [151.9, 77.0]
+  l_shoulder: [172.8, 95.3]
+  l_elbow: [172.3, 118.4]
+  l_wrist: [176.4, 141.6]
+  r_shoulder: [132.9, 92.7]
+  r_elbow: [131.1, 119.4]
+  r_wrist: [130.3, 143.6]
+  l_hip: [160.4, 141.8]
+  l_knee: [159.2, 181.8]
+  l_ankle: [165.1, 217.1]
+  r_hip: [141.9, 137.9]
+  r_knee: [141.3, 181.0]
+  r_ankle: [143.8, 218.9]
