@@ -60,7 +60,16 @@ class ThrottledLog:
             self._last[key] = now
         if suppressed:
             message = f'{message} [{suppressed} similar message(s) suppressed]'
-        getattr(self.logger, level)(message)
+        # One call site per severity: rclpy's logger refuses a call site whose severity
+        # changes between calls.
+        if level == 'error':
+            self.logger.error(message)
+        elif level == 'warning':
+            self.logger.warning(message)
+        elif level == 'info':
+            self.logger.info(message)
+        else:
+            self.logger.debug(message)
         return True
 
     def warning(self, key: str, message: str) -> bool:

@@ -1,0 +1,252 @@
+"""stereo_node over loopback in its own process: outputs, synchronizer, bad inputs, QoS."""
+
+import time
+
+import numpy as np
+import pytest
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from nodes_util import NodeProcess, TestNode, wait_until
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+from stereo_msgs.msg import DisparityImage
+
+from bodyfit_ros.ros import conversions as conv
+from bodyfit_ros.ros.qos import make_qos
+from bodyfit_ros.vision.calibration import CameraCalibration
+from bodyfit_ros.vision.camera import StereoCameraModel
+from bodyfit_ros.vision.scenes import make_rig, render_pair
+from bodyfit_ros.vision.stereo import StereoConfig, valid_window
+
+pytestmark = pytest.mark.ros
+
+W, H = 320, 240
+TOPICS = ('left/image_raw', 'right/image_raw', 'left/camera_info', 'right/camera_info')
+
+
+class Stamps:
+    """Strictly increasing stamps for the whole module (30 Hz)."""
+
+    def __init__(self):
+        self.k = 0
+
+    def next(self):
+        self.k += 1
+        return 1_700_000_000_000_000_000 + self.k * 33_333_333
+
+
+@pytest.fixture(scope='module')
+def scene():
+    left, right = make_rig(W, H, distortion=(-0.05, 0.01, 0, 0, 0), rotate_rad=0.01)
+    rig = StereoCameraModel(left, right)
+    depth = rig.f_px * rig.baseline_m / 12.0
+    images = render_pair(rig, objects=[], background_depth_m=depth)
+    return {'left_cal': left, 'right_cal': right, 'depth': depth, **images}
+
+
+@pytest.fixture(scope='module')
+def ros():
+    with NodeProcess('stereo_node', ['-r', '__ns:=/stereo', '-p', 'log.throttle_s:=0.1']) \
+            as proc, TestNode() as test:
+        pubs = {t: test.publisher(Image if 'image' in t else CameraInfo, f'/stereo/{t}')
+                for t in TOPICS}
+        boxes = {
+            'disparity': test.collect(DisparityImage, '/stereo/disparity'),
+            'points2': test.collect(PointCloud2, '/stereo/points2'),
+            'diagnostics': test.collect(DiagnosticArray, '/diagnostics'),
+        }
+        assert test.wait_for_subscribers(pubs.values()), proc.output()
+        assert wait_until(lambda: all(
+            test.node.count_publishers(f'/stereo/{t}') for t in ('disparity', 'points2')), 20)
+        yield {'proc': proc, 'test': test, 'pubs': pubs, 'stamps': Stamps(), **boxes}
+
+
+def send(ros, scene, stamp, left=None, right=None, encoding='rgb8', infos=True,
+         left_cal=None, right_cal=None, right_stamp=None):
+    pubs = ros['pubs']
+    if infos:
+        pubs['left/camera_info'].publish(conv.calibration_to_camera_info(
+            left_cal or scene['left_cal'], stamp))
+        pubs['right/camera_info'].publish(conv.calibration_to_camera_info(
+            right_cal or scene['right_cal'], stamp))
+        time.sleep(0.05)
+    left = scene['left'] if left is None else left
+    right = scene['right'] if right is None else right
+    for side, image, s in (('left', left, stamp), ('right', right, right_stamp or stamp)):
+        msg = conv.numpy_to_image(image, 'rgb8', stamp=s, frame_id=f'{side}_optical')
+        msg.encoding = encoding
+        pubs[f'{side}/image_raw'].publish(msg)
+
+
+def served(ros, stamp, timeout_s=15.0) -> bool:
+    return wait_until(lambda: any(conv.stamp_to_ns(m) == stamp for m in ros['points2'])
+                      and any(conv.stamp_to_ns(m) == stamp for m in ros['disparity']),
+                      timeout_s)
+
+
+def diagnosed(ros, text: str, timeout_s=10.0) -> bool:
+    def found():
+        return any(s.level[0] >= 1 and text in s.message
+                   for array in list(ros['diagnostics']) for s in array.status)
+    return wait_until(found, timeout_s)
+
+
+def serve_good_frame(ros, scene):
+    stamp = ros['stamps'].next()
+    send(ros, scene, stamp)
+    assert served(ros, stamp), ros['proc'].output()[-3000:]
+
+
+def test_image_before_any_camera_info_is_reported(ros, scene):
+    send(ros, scene, ros['stamps'].next(), infos=False)
+    assert ros['proc'].wait_output('image arrived before any /stereo/left/camera_info')
+    assert diagnosed(ros, 'image arrived before any')
+    serve_good_frame(ros, scene)
+
+
+def test_pair_gives_disparity_and_points(ros, scene):
+    stamp = ros['stamps'].next()
+    send(ros, scene, stamp)
+    assert served(ros, stamp)
+    disparity = next(m for m in ros['disparity'] if conv.stamp_to_ns(m) == stamp)
+    cloud = next(m for m in ros['points2'] if conv.stamp_to_ns(m) == stamp)
+    assert disparity.header.frame_id == cloud.header.frame_id == 'left_optical'
+    rig = StereoCameraModel(scene['left_cal'], scene['right_cal'])
+    assert disparity.f == pytest.approx(rig.f_px)
+    assert disparity.t == pytest.approx(rig.baseline_m)
+    assert (disparity.min_disparity, disparity.max_disparity) == (0.0, 63.0)
+    assert disparity.delta_d == pytest.approx(1 / 16)
+    window = disparity.valid_window
+    assert (window.x_offset, window.y_offset, window.width, window.height) == \
+        valid_window(StereoConfig(), W, H)
+    d = conv.msg_to_disparity(disparity)
+    assert np.nanmedian(d) == pytest.approx(12.0, abs=0.1)
+    xyz, rgb = conv.pointcloud2_to_numpy(cloud)
+    assert cloud.height == 1 and np.isfinite(xyz).all() and rgb is not None
+    assert len(xyz) == np.isfinite(d).sum()
+    assert np.median(xyz[:, 2]) == pytest.approx(scene['depth'], rel=0.005)
+
+
+def bad_calibration(kind, scene):
+    right = scene['right_cal']
+    if kind == 'baseline':
+        P = right.P.copy()
+        P[0, 3] = -P[0, 3]
+        return None, CameraCalibration(W, H, right.K, right.D, right.R, P,
+                                       frame_id='right_optical')
+    return None, None
+
+
+BAD_CASES = {
+    'unsupported encoding': 'unsupported image encoding',
+    'image size differs from camera_info': 'differs from camera_info size',
+    'left and right sizes differ': 'left and right images differ in size',
+    'P all zero': 'P is all zero',
+    'K NaN': 'K contains NaN',
+    'baseline not positive': 'baseline must be positive',
+    'stamps never within tolerance': 'no partner within the 5 ms tolerance',
+    'duplicate stamps': 'duplicate stamp',
+    'out-of-order stamps': 'out of order',
+}
+
+
+@pytest.mark.parametrize('case', list(BAD_CASES))
+def test_bad_input_is_reported_and_the_next_good_frame_served(ros, scene, case):
+    stamps, pubs = ros['stamps'], ros['pubs']
+    stamp = stamps.next()
+    if case == 'unsupported encoding':
+        send(ros, scene, stamp, encoding='yuv422')
+    elif case == 'image size differs from camera_info':
+        small = scene['left'][::2, ::2].copy()
+        send(ros, scene, stamp, left=small, right=scene['right'][::2, ::2].copy())
+    elif case == 'left and right sizes differ':
+        send(ros, scene, stamp, right=scene['right'][::2, ::2].copy())
+    elif case in ('P all zero', 'K NaN'):
+        msg = conv.calibration_to_camera_info(scene['right_cal'], stamp)
+        if case == 'P all zero':
+            msg.p = np.zeros(12)
+        else:
+            msg.k = np.full(9, np.nan)
+        pubs['left/camera_info'].publish(conv.calibration_to_camera_info(scene['left_cal']))
+        pubs['right/camera_info'].publish(msg)
+        time.sleep(0.1)
+        send(ros, scene, stamp, infos=False)
+    elif case == 'baseline not positive':
+        _, right = bad_calibration('baseline', scene)
+        send(ros, scene, stamp, right_cal=right)
+    elif case == 'stamps never within tolerance':
+        send(ros, scene, stamp, right_stamp=stamp + 20_000_000)
+        stamps.next()
+    elif case == 'duplicate stamps':
+        send(ros, scene, stamp)
+        assert served(ros, stamp)
+        send(ros, scene, stamp, infos=False)
+    elif case == 'out-of-order stamps':
+        send(ros, scene, stamp)
+        assert served(ros, stamp)
+        send(ros, scene, stamp - 10_000_000, infos=False)
+    text = BAD_CASES[case]
+    if case == 'stamps never within tolerance':
+        serve_good_frame(ros, scene)  # the unmatched image is dropped when this set matches
+    assert ros['proc'].wait_output(text), ros['proc'].output()[-3000:]
+    assert diagnosed(ros, text)
+    serve_good_frame(ros, scene)
+    assert ros['proc'].process.poll() is None
+
+
+def test_incompatible_qos_is_logged(ros):
+    qos = make_qos('reliable', 1, 'transient_local')  # the node offers volatile
+    ros['test'].node.create_subscription(DisparityImage, '/stereo/disparity', lambda m: None,
+                                         qos)
+    assert ros['proc'].wait_output('incompatible QoS on publisher /stereo/disparity')
+    assert 'DURABILITY' in ros['proc'].output()
+
+
+def test_slow_consumer_gets_the_latest_frames(ros, scene):
+    """A burst faster than the matcher: frames are skipped, the newest is served."""
+    before = len(ros['points2'])
+    sent = [ros['stamps'].next() for _ in range(15)]
+    send(ros, scene, sent[0])
+    for stamp in sent[1:]:
+        send(ros, scene, stamp, infos=False)
+    assert served(ros, sent[-1])
+    got = [conv.stamp_to_ns(m) for m in ros['points2'][before:]]
+    assert got == sorted(got) and len(set(got)) == len(got)
+    assert got[-1] == sent[-1] and set(got) <= set(sent)
+
+
+def test_rectified_input_organized_cloud_from_a_params_file(tmp_path, repo_root, scene):
+    config = yaml.safe_load((repo_root / 'config' / 'bodyfit.yaml').read_text())
+    params = config['/**/stereo_node']['ros__parameters']
+    params.update({'use_rectified_input': True, 'points.organized': True,
+                   'points.color': False, 'sync.tolerance_ms': 0.0})
+    path = tmp_path / 'params.yaml'
+    path.write_text(yaml.safe_dump({'/**/stereo_node': {'ros__parameters': params}}))
+    rig = StereoCameraModel(scene['left_cal'], scene['right_cal'])
+    left_rect, right_rect = rig.left.rectify(scene['left']), rig.right.rectify(scene['right'])
+    with NodeProcess('stereo_node', ['-r', '__ns:=/rect', '--params-file', str(path)]) \
+            as proc, TestNode('rect_test') as test:
+        pubs = {t: test.publisher(Image if 'image' in t else CameraInfo, f'/rect/{t}')
+                for t in ('left/image_rect', 'right/image_rect', 'left/camera_info',
+                          'right/camera_info')}
+        clouds = test.collect(PointCloud2, '/rect/points2')
+        assert test.wait_for_subscribers(pubs.values()), proc.output()
+        assert wait_until(lambda: test.node.count_publishers('/rect/points2'), 20)
+        stamp = 1_700_000_000_500_000_000
+        for _ in range(50):
+            pubs['left/camera_info'].publish(conv.calibration_to_camera_info(scene['left_cal']))
+            pubs['right/camera_info'].publish(conv.calibration_to_camera_info(
+                scene['right_cal']))
+            for side, image in (('left', left_rect), ('right', right_rect)):
+                pubs[f'{side}/image_rect'].publish(conv.numpy_to_image(
+                    image, 'rgb8', stamp=stamp, frame_id=f'{side}_optical'))
+            if wait_until(lambda: clouds, 0.5):
+                break
+            stamp += 33_000_000
+        assert clouds, proc.output()
+        assert 'sync tolerance 0.0 ms' in proc.output()
+    cloud = clouds[0]
+    assert (cloud.height, cloud.width, cloud.point_step) == (H, W, 12)
+    xyz, rgb = conv.pointcloud2_to_numpy(cloud, organized=True)
+    assert xyz.shape == (H, W, 3) and rgb is None
+    assert np.isnan(xyz[:, :10]).all()          # left of the valid window
+    assert np.nanmedian(xyz[..., 2]) == pytest.approx(scene['depth'], rel=0.005)
