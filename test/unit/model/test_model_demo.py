@@ -1,0 +1,30 @@
+"""The interim `make demo` program: a real fit on a synthetic cloud of the model's skin."""
+
+import re
+
+import pytest
+
+from bodyfit_ros.tools import model_demo
+
+
+def test_demo_recovers_shape_and_pose(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        model_demo.main(['--seed', '1', '--points', '1500'])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    mpjpe = float(re.search(r'-> fit ([0-9.]+) mm', out).group(1))
+    median_seg = float(re.search(r'median error ([0-9.]+) %', out).group(1))
+    assert mpjpe < 25.0 and median_seg < 5.0, out
+    assert 'l_thigh' in out and 'shoulder_width' in out
+
+
+def test_demo_help_and_bad_options(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        model_demo.main(['--help'])
+    assert exit_info.value.code == 0
+    assert 'usage' in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exit_info:
+        model_demo.main(['--points', '5'])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith('model_demo: error:') and '--points' in err
