@@ -30,6 +30,7 @@ setup(
             'evaluate = bodyfit_ros.tools.evaluate:main',
             'make_demo_bag = bodyfit_ros.tools.make_demo_bag:main',
             'model_demo = bodyfit_ros.tools.model_demo:main',
+            'track_bag = bodyfit_ros.tools.track_bag:main',
         ],
     },
 )

@@ -1,0 +1,148 @@
+"""One frame's data turned into observations: stereo points, outline rays, silhouettes.
+
+This is the glue between the vision core and the fitter, shared by the tracker node and
+the offline tools so both fit exactly the same observations. Everything is in the fit's
+world frame: the left *rectified* optical frame, the frame of the point cloud.
+"""
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from bodyfit_ros.errors import InputError
+from bodyfit_ros.fit.inside import SilhouetteView
+from bodyfit_ros.vision.camera import Rays, StereoCameraModel
+from bodyfit_ros.vision.silhouette import outline_pixels
+
+
+@dataclass(frozen=True)
+class FrameConfig:
+    """How much of a frame's data to use.
+
+    Attributes
+    ----------
+    max_points : int
+        Stereo points kept (an even subsample), the paper's "about 4000".
+    max_rays_per_camera : int
+        Outline pixels kept per silhouette (evenly along the contour).
+    mask_points : bool
+        Keep only stereo points whose left pixel lies on the (dilated) silhouette.
+    mask_dilation_px : int
+        Dilation of the silhouette for ``mask_points``, pixels.
+    min_depth_m, max_depth_m : float
+        Stereo points outside this depth band are dropped.
+    """
+
+    max_points: int = 4000
+    max_rays_per_camera: int = 300
+    mask_points: bool = True
+    mask_dilation_px: int = 3
+    min_depth_m: float = 0.3
+    max_depth_m: float = 8.0
+
+
+@dataclass(frozen=True)
+class FrameObservations:
+    """The data of one stereo frame, in the fit's world frame.
+
+    Attributes
+    ----------
+    points : ndarray, shape (N, 3)
+        Finite stereo points, metres.
+    rays : tuple of Rays
+        Outline rays per camera with a silhouette.
+    views : tuple of SilhouetteView
+        Rectified silhouettes per camera (for the inside term).
+    masks_rectified : tuple of ndarray
+        The rectified masks (bool), for diagnostics and re-initialisation.
+    """
+
+    points: np.ndarray
+    rays: tuple = ()
+    views: tuple = ()
+    masks_rectified: tuple = ()
+
+    @property
+    def has_silhouettes(self) -> bool:
+        """Whether any silhouette came with the frame."""
+        return bool(self.views)
+
+
+def _even_subsample(count: int, keep: int) -> np.ndarray:
+    """Indices of an even (deterministic) subsample of ``keep`` out of ``count``."""
+    if count <= keep:
+        return np.arange(count)
+    return np.round(np.linspace(0, count - 1, keep)).astype(int)
+
+
+def build_frame_observations(stereo: StereoCameraModel, points, left_mask=None,
+                             right_mask=None, config: FrameConfig = FrameConfig(),
+                             masks_rectified: bool = False) -> FrameObservations:
+    """Turn a point cloud and silhouettes into observations for the fitter.
+
+    Parameters
+    ----------
+    stereo : StereoCameraModel
+        The pair's calibration.
+    points : ndarray, shape (N, 3) or (H, W, 3)
+        Stereo points in the left rectified optical frame (NaN = invalid); an organised
+        cloud (H, W, 3) lets ``mask_points`` gate by pixel.
+    left_mask, right_mask : ndarray, shape (H, W), optional
+        Silhouettes (nonzero = person) of the raw images, or of the rectified images when
+        ``masks_rectified``.
+    config : FrameConfig
+    masks_rectified : bool
+
+    Returns
+    -------
+    FrameObservations
+    """
+    cloud = np.asarray(points, dtype=float)
+    if cloud.ndim not in (2, 3) or cloud.shape[-1] != 3:
+        raise InputError(f'points must have shape (N, 3) or (H, W, 3), got {cloud.shape}')
+    masks = []
+    for mask, camera in ((left_mask, stereo.left), (right_mask, stereo.right)):
+        if mask is None:
+            masks.append(None)
+            continue
+        mask = np.asarray(mask)
+        if mask.shape != (camera.height, camera.width):
+            raise InputError(f'silhouette is {mask.shape[1]}x{mask.shape[0]}, the camera '
+                             f'{camera.width}x{camera.height}')
+        mask = mask.astype(bool)
+        masks.append(mask if masks_rectified else
+                     camera.rectify(mask.astype(np.uint8), cv2.INTER_NEAREST).astype(bool))
+    organised = cloud.ndim == 3
+    if organised and config.mask_points and masks[0] is not None:
+        if cloud.shape[:2] != masks[0].shape:
+            raise InputError(f'organised cloud is {cloud.shape[1]}x{cloud.shape[0]}, the '
+                             f'silhouette {masks[0].shape[1]}x{masks[0].shape[0]}')
+        gate = masks[0]
+        if config.mask_dilation_px > 0:
+            size = 2 * config.mask_dilation_px + 1
+            gate = cv2.dilate(gate.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
+        cloud = cloud[gate]
+    cloud = cloud.reshape(-1, 3)
+    good = np.all(np.isfinite(cloud), axis=1)
+    good[good] &= (cloud[good, 2] >= config.min_depth_m) & (cloud[good, 2] <= config.max_depth_m)
+    cloud = cloud[good]
+    cloud = cloud[_even_subsample(len(cloud), config.max_points)]
+
+    rays, views, rectified = [], [], []
+    for mask, camera in zip(masks, (stereo.left, stereo.right), strict=True):
+        if mask is None or not mask.any():
+            continue
+        uv = outline_pixels(mask)
+        uv = uv[_even_subsample(len(uv), config.max_rays_per_camera)]
+        rays.append(camera.rays(uv, rectified=True))
+        views.append(SilhouetteView.from_mask(camera.calibration.P, mask))
+        rectified.append(mask)
+    return FrameObservations(cloud, tuple(rays), tuple(views), tuple(rectified))
+
+
+def merge_rays(rays: tuple) -> Rays:
+    """All cameras' outline rays as one set."""
+    if not rays:
+        return Rays(np.zeros((0, 3)), np.zeros((0, 3)))
+    return Rays(np.vstack([r.origins for r in rays]), np.vstack([r.directions for r in rays]))

@@ -1,0 +1,150 @@
+"""Fit pose and shape to named 3-D keypoints (the start of every initialisation).
+
+The paper initialises from "a few key-points" clicked in one image pair. Whatever gives
+the 3-D positions (triangulated clicks, :mod:`bodyfit_ros.fit.initialize`), this module
+finds the pose and a first shape whose keypoints (DESIGN.md §5) match them::
+
+    Σ_k |kp_k(θ) − target_k|² / σ_k²  +  priors  ⇒  min
+
+with the joints pulled weakly toward the rest pose (so unseen joints stay plausible) and
+the shape toward 1. The root's orientation is started from a grid search against the
+targets, the translation from their pelvis, so LM starts near the right basin.
+"""
+
+import numpy as np
+
+from bodyfit_ros.errors import FitError
+from bodyfit_ros.fit.lm import Linearization, LMOptions, LMResult, levenberg_marquardt
+from bodyfit_ros.fit.problem import SHAPE_LOWER, SHAPE_UPPER
+from bodyfit_ros.keypoints import KEYPOINT_INDEX
+
+
+def initial_root(body, targets: dict) -> np.ndarray:
+    """A rest pose at the targets' pelvis, turned to best match their directions.
+
+    The root orientation is searched on a grid of the three root angles (evaluated in one
+    batch of forward kinematics), comparing the pelvis-relative keypoints of the rest pose
+    with the targets, so that the result does not depend on the root's angle convention.
+
+    Parameters
+    ----------
+    body : BodyModel
+    targets : dict of str to ndarray, shape (3,)
+        Keypoint positions in the world (camera) frame, metres.
+
+    Returns
+    -------
+    ndarray, shape (n_dof,)
+    """
+    names = list(body.dof_names)
+    pelvis = _pelvis(targets)
+    translation = slice(names.index('root_tx'), names.index('root_tz') + 1)
+    angles = [names.index(n) for n in ('root_yaw', 'root_pitch', 'root_roll')]
+    lower, upper = np.asarray(body.lower), np.asarray(body.upper)
+    grids = [np.linspace(max(lower[i], -np.pi), min(upper[i], np.pi), count, endpoint=False)
+             for i, count in zip(angles, (24, 9, 24), strict=True)]
+    mesh = np.stack(np.meshgrid(*grids, indexing='ij'), axis=-1).reshape(-1, 3)
+    poses = np.tile(body.rest_pose(), (len(mesh), 1))
+    poses[:, angles] = mesh
+    rows = [KEYPOINT_INDEX[n] for n in targets]
+    goal = np.array([targets[n] for n in targets], dtype=float) - pelvis
+    kp = body.keypoints_batch(poses, body.default_shape())
+    kp = kp[:, rows] - kp[:, [KEYPOINT_INDEX['pelvis']]]
+    best = int(np.argmin(np.sum((kp - goal) ** 2, axis=(1, 2))))
+    pose = poses[best].copy()
+    # Translate so that the model's pelvis keypoint lands on the target pelvis.
+    pose[translation] = 0.0
+    model_pelvis = body.keypoints(pose, body.default_shape()).positions[KEYPOINT_INDEX['pelvis']]
+    pose[translation] = pelvis - model_pelvis
+    return pose
+
+
+def _pelvis(targets: dict) -> np.ndarray:
+    if 'pelvis' in targets:
+        return np.asarray(targets['pelvis'], dtype=float)
+    hips = [targets[k] for k in ('l_hip', 'r_hip') if k in targets]
+    if hips:
+        return np.mean(hips, axis=0)
+    raise FitError('keypoint fit needs the pelvis (or both hips)')
+
+
+def fit_to_keypoints(body, targets: dict, sigma_m: float | dict = 0.03,
+                     pose0: np.ndarray | None = None, shape0: np.ndarray | None = None,
+                     free_shape: bool = True, joint_sigma_rad: float = 0.6,
+                     shape_sigma: float = 0.15, options: LMOptions = LMOptions(60)):
+    """Pose (and shape) whose keypoints match 3-D targets.
+
+    Parameters
+    ----------
+    body : BodyModel
+    targets : dict of str to ndarray, shape (3,)
+        Any subset of the keypoint names (at least the pelvis or both hips).
+    sigma_m : float or dict
+        A priori standard deviation of each target, metres (one for all, or by name).
+    pose0 : ndarray, shape (n_dof,), optional
+        Start; by default :func:`initial_root`.
+    shape0 : ndarray, shape (n_shape,), optional
+        Start (and prior mean) of the shape; by default all ones.
+    free_shape : bool
+        Fit the shape too.
+    joint_sigma_rad, shape_sigma : float
+        Weak priors toward the rest pose and toward ``shape0``.
+    options : LMOptions
+
+    Returns
+    -------
+    pose : ndarray, shape (n_dof,)
+    shape : ndarray, shape (n_shape,)
+    lm : LMResult
+    """
+    unknown = sorted(set(targets) - set(KEYPOINT_INDEX))
+    if unknown:
+        raise FitError(f'unknown keypoint names: {", ".join(unknown)}; '
+                       f'known: {", ".join(KEYPOINT_INDEX)}')
+    names = [n for n in KEYPOINT_INDEX if n in targets]
+    rows = np.array([KEYPOINT_INDEX[n] for n in names])
+    goal = np.array([np.asarray(targets[n], dtype=float) for n in names])
+    if goal.shape != (len(names), 3) or not np.all(np.isfinite(goal)):
+        raise FitError('keypoint targets must be finite 3-vectors')
+    sigma = np.array([sigma_m.get(n, 0.03) if isinstance(sigma_m, dict) else sigma_m
+                      for n in names], dtype=float)
+    shape0 = body.default_shape() if shape0 is None else body.check_shape(shape0)
+    pose0 = initial_root(body, targets) if pose0 is None else body.check_pose(pose0)
+    n_dof, n_shape = body.n_dof, body.n_shape
+    rest = body.rest_pose()
+
+    def split(x):
+        return x[:n_dof], (x[n_dof:] if free_shape else shape0)
+
+    def linearize(x) -> Linearization:
+        pose, shape = split(x)
+        kp = body.keypoints(pose, shape, jac=True)
+        r = ((kp.positions[rows] - goal) / sigma[:, None]).reshape(-1)
+        J = kp.d_dpose[rows] / sigma[:, None, None]
+        if free_shape:
+            J = np.concatenate([J, kp.d_dshape[rows] / sigma[:, None, None]], axis=2)
+        J = J.reshape(-1, J.shape[2])
+        g = J.T @ r
+        H = J.T @ J
+        cost = 0.5 * float(r @ r)
+        z = (pose[6:] - rest[6:]) / joint_sigma_rad
+        cost += 0.5 * float(z @ z)
+        g[6:n_dof] += z / joint_sigma_rad
+        H[np.arange(6, n_dof), np.arange(6, n_dof)] += 1.0 / joint_sigma_rad ** 2
+        if free_shape:
+            zs = (shape - shape0) / shape_sigma
+            cost += 0.5 * float(zs @ zs)
+            g[n_dof:] += zs / shape_sigma
+            H[np.arange(n_dof, n_dof + n_shape), np.arange(n_dof, n_dof + n_shape)] += \
+                1.0 / shape_sigma ** 2
+        return Linearization(cost, g, H)
+
+    lower, upper = np.asarray(body.lower, float), np.asarray(body.upper, float)
+    x0 = pose0
+    if free_shape:
+        lower = np.concatenate([lower, np.full(n_shape, SHAPE_LOWER)])
+        upper = np.concatenate([upper, np.full(n_shape, SHAPE_UPPER)])
+        x0 = np.concatenate([pose0, shape0])
+    lm: LMResult = levenberg_marquardt(linearize, x0, lower, upper, options)
+    pose, shape = split(lm.x)
+    return pose.copy(), np.array(shape, dtype=float), lm

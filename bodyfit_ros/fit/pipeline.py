@@ -1,0 +1,167 @@
+"""The whole per-frame chain on raw stereo pairs: stereo, silhouettes, tracking.
+
+Nodes split this chain over three processes (stereo_node → silhouette_node →
+tracker_node); offline tools run it in one, through the very same core functions:
+:class:`bodyfit_ros.vision.stereo.StereoProcessor` for the points, a colour background
+(:class:`bodyfit_ros.vision.silhouette.ColorBackground`, learned from the first frames
+with nobody in view, or a temporal median) cleaned by
+:func:`bodyfit_ros.vision.silhouette.clean_mask` for the silhouettes,
+:func:`bodyfit_ros.fit.frame.build_frame_observations` and
+:class:`bodyfit_ros.fit.tracker.Tracker` for the fit.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bodyfit_ros.errors import FitError
+from bodyfit_ros.fit.frame import FrameConfig, FrameObservations, build_frame_observations
+from bodyfit_ros.fit.initialize import Clicks, click_targets
+from bodyfit_ros.fit.keypoint_fit import fit_to_keypoints
+from bodyfit_ros.fit.lm import LMOptions
+from bodyfit_ros.fit.problem import GaussianPrior, fit_pose_and_shape
+from bodyfit_ros.fit.tracker import FrameEstimate, Tracker, TrackerConfig, TrackState
+from bodyfit_ros.vision.calibration import CameraCalibration
+from bodyfit_ros.vision.camera import StereoCameraModel
+from bodyfit_ros.vision.silhouette import (
+    CleanupConfig,
+    ColorBackground,
+    ColorBackgroundConfig,
+    clean_mask,
+)
+from bodyfit_ros.vision.stereo import StereoConfig, StereoProcessor, StereoResult
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Settings of every stage.
+
+    Attributes
+    ----------
+    stereo : StereoConfig
+    background_frames : int
+        Leading frames learned as the empty background (nobody in view) when no
+        background images are given.
+    color : ColorBackgroundConfig
+    cleanup : CleanupConfig
+    use_silhouettes : bool
+        Extract silhouettes at all (off: points only).
+    frame : FrameConfig
+    tracker : TrackerConfig
+    """
+
+    stereo: StereoConfig = field(default_factory=StereoConfig)
+    background_frames: int = 3
+    color: ColorBackgroundConfig = field(default_factory=ColorBackgroundConfig)
+    cleanup: CleanupConfig = field(default_factory=CleanupConfig)
+    use_silhouettes: bool = True
+    frame: FrameConfig = field(default_factory=FrameConfig)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+
+
+@dataclass(frozen=True)
+class PipelineResult:
+    """What one stereo pair gave.
+
+    Attributes
+    ----------
+    estimate : FrameEstimate
+    stereo : StereoResult
+    left_mask, right_mask : ndarray, shape (H, W), bool, or None
+        Silhouettes of the raw images (None while the background is being learned).
+    observations : FrameObservations or None
+    """
+
+    estimate: FrameEstimate
+    stereo: StereoResult
+    left_mask: np.ndarray | None
+    right_mask: np.ndarray | None
+    observations: FrameObservations | None
+
+
+class StereoTrackingPipeline:
+    """Raw stereo pairs in, tracked body out (one frame at a time).
+
+    Parameters
+    ----------
+    body : BodyModel
+    left, right : CameraCalibration
+    config : PipelineConfig
+    backgrounds : (ndarray, ndarray), optional
+        Empty-scene images of the left and right camera (raw, RGB); otherwise the first
+        ``config.background_frames`` frames are learned as background.
+    """
+
+    def __init__(self, body, left: CameraCalibration, right: CameraCalibration,
+                 config: PipelineConfig = PipelineConfig(), backgrounds=None):
+        self.body = body
+        self.config = config
+        self.stereo_model = StereoCameraModel(left, right)
+        self.stereo = StereoProcessor(config.stereo)
+        self.tracker = Tracker(body, config.tracker)
+        self.backgrounds = {side: ColorBackground(config.color) for side in ('left', 'right')}
+        if backgrounds is not None:
+            for side, image in zip(('left', 'right'), backgrounds, strict=True):
+                self.backgrounds[side].learn(np.asarray(image))
+
+    def silhouettes(self, left_raw, right_raw):
+        """Masks of both raw images, or ``(None, None)`` while learning the background."""
+        if not self.config.use_silhouettes:
+            return None, None
+        learning = self.backgrounds['left'].frames_learned < self.config.background_frames
+        if learning:
+            self.backgrounds['left'].learn(left_raw)
+            self.backgrounds['right'].learn(right_raw)
+            return None, None
+        return tuple(clean_mask(self.backgrounds[side].foreground(image), self.config.cleanup)
+                     for side, image in (('left', left_raw), ('right', right_raw)))
+
+    def observe(self, left_raw, right_raw):
+        """Stereo, silhouettes and observations of one raw pair."""
+        stereo = self.stereo.process(self.stereo_model, left_raw, right_raw)
+        left_mask, right_mask = self.silhouettes(left_raw, right_raw)
+        learning = self.config.use_silhouettes and left_mask is None
+        observations = None
+        if not learning:
+            observations = build_frame_observations(self.stereo_model, stereo.points,
+                                                    left_mask, right_mask, self.config.frame)
+        return stereo, left_mask, right_mask, observations
+
+    def process(self, left_raw, right_raw, stamp_ns: int) -> PipelineResult:
+        """Track one raw stereo pair."""
+        stereo, left_mask, right_mask, observations = self.observe(left_raw, right_raw)
+        if observations is None:
+            estimate = FrameEstimate(int(stamp_ns), TrackState.NO_PERSON,
+                                     message='learning the background')
+        else:
+            estimate = self.tracker.step(observations, int(stamp_ns))
+        return PipelineResult(estimate, stereo, left_mask, right_mask, observations)
+
+    def initialize_from_clicks(self, clicks: Clicks, left_raw, right_raw,
+                               stamp_ns: int) -> PipelineResult:
+        """Start the track on the clicked pair (DESIGN.md §5) and return its estimate.
+
+        The clicks give 3-D key points (depth from the stereo points around each click),
+        those a pose and a first shape; then pose and shape are fitted to the pair's data.
+        """
+        stereo, left_mask, right_mask, observations = self.observe(left_raw, right_raw)
+        targets = click_targets(clicks, self.stereo_model, stereo.points)
+        pose, shape, _ = fit_to_keypoints(self.body, targets)
+        if observations is None:
+            raise FitError('clicked pair arrived while the background is still being '
+                           'learned; give background images or fewer background frames')
+        terms = self.tracker.terms(observations)
+        result = fit_pose_and_shape(
+            self.body, terms, pose, shape, free_shape=True,
+            pose_prior=GaussianPrior(pose, np.r_[np.full(6, 0.2), np.full(pose.size - 6, 0.5)]),
+            shape_prior=GaussianPrior(shape, 0.1, name='shape'),
+            options=LMOptions(max_iterations=30))
+        self.tracker.initialize(result.pose, result.shape)
+        keypoints = self.body.keypoints(result.pose, result.shape).positions
+        stats = result.stats.get('points')
+        estimate = FrameEstimate(int(stamp_ns), TrackState.INITIALIZED, result.pose,
+                                 result.shape, keypoints, result.lm.iterations,
+                                 float(result.lm.cost),
+                                 stats.inlier_ratio if stats else 0.0,
+                                 message=f'initialised from {len(targets)} clicks')
+        return PipelineResult(estimate, stereo, left_mask, right_mask, observations)

@@ -1,0 +1,319 @@
+"""Incremental tracking: one weighted LM fit per frame (paper §2, DESIGN.md §6).
+
+Each frame starts from the previous pose, or a constant-velocity prediction, and solves
+the pose with the shape held, under a temporal-smoothness prior centred on the
+prediction. After the fit, the track's health is judged from the fraction of stereo
+points the model explains and from how far the model projects outside the silhouettes; a
+frame that fails both is *lost*, and the tracker re-initialises on it automatically (the
+heading hypotheses of :mod:`bodyfit_ros.fit.initialize`), keeping whichever fits better.
+Every frame returns a :class:`FrameEstimate` with a :class:`TrackState` and a message.
+"""
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bodyfit_ros.fit.frame import FrameObservations, merge_rays
+from bodyfit_ros.fit.initialize import guess_placement, heading_hypotheses
+from bodyfit_ros.fit.inside import InsideSilhouette
+from bodyfit_ros.fit.lm import LMOptions
+from bodyfit_ros.fit.observations import PointObservations, SilhouetteObservations
+from bodyfit_ros.fit.problem import FitResult, GaussianPrior, fit_pose_and_shape
+
+
+class TrackState(enum.Enum):
+    """Health of the track after a frame."""
+
+    NO_PERSON = 'no_person'            #: not initialised yet, and no person in view
+    INITIALIZED = 'initialized'        #: this frame started the track
+    TRACKING = 'tracking'              #: fitted from the previous frame
+    REINITIALIZED = 'reinitialized'    #: the track was lost and restarted on this frame
+    LOST = 'lost'                      #: the fit is poor and re-initialisation failed
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Weights (eq. 10), priors and thresholds of the tracker.
+
+    Attributes
+    ----------
+    point_kind : str
+        Residual of stereo points: ``'metric'`` or ``'algebraic'``
+        (:mod:`bodyfit_ros.fit.observations`).
+    point_sigma_m, point_loss, point_loss_scale
+        A priori σ of stereo points (metres; field units for ``'algebraic'``) and their
+        robust loss.
+    use_silhouettes : bool
+        Outline rays must graze the skin (paper §2.3).
+    silhouette_sigma_m : float
+    use_inside : bool
+        Model points must project inside the silhouettes.
+    inside_sigma_px : float
+    motion_sigma_m, motion_sigma_rad, joint_sigma_rad : float
+        Temporal smoothness: σ of the root translation (m), root rotation (rad) and the
+        joints (rad) around the prediction, per frame.
+    constant_velocity : bool
+        Predict with the last frame-to-frame change.
+    max_iterations : int
+        LM iterations per frame.
+    shape_frames : int
+        For the first frames after (re-)initialisation the shape is fitted too, with a
+        weak pull toward the previous shape (σ ``shape_sigma``).
+    shape_sigma : float
+    lost_inlier_ratio : float
+        Below this fraction of explained stereo points ...
+    lost_outside_px : float
+        ... and with the model's points this far outside the silhouettes on average
+        (pixels) — or with no silhouettes, on the inlier ratio alone — the frame is lost.
+    min_points : int
+        Fewer stereo points than this: the frame has no person.
+    """
+
+    point_kind: str = 'metric'
+    point_sigma_m: float = 0.015
+    point_loss: str = 'cauchy'
+    point_loss_scale: float = 2.0
+    use_silhouettes: bool = True
+    silhouette_sigma_m: float = 0.015
+    use_inside: bool = True
+    inside_sigma_px: float = 3.0
+    motion_sigma_m: float = 0.05
+    motion_sigma_rad: float = 0.15
+    joint_sigma_rad: float = 0.35
+    constant_velocity: bool = True
+    max_iterations: int = 10
+    shape_frames: int = 3
+    shape_sigma: float = 0.05
+    lost_inlier_ratio: float = 0.3
+    lost_outside_px: float = 6.0
+    min_points: int = 150
+
+
+@dataclass(frozen=True)
+class FrameEstimate:
+    """The tracker's answer for one frame.
+
+    Attributes
+    ----------
+    stamp_ns : int
+    state : TrackState
+    pose : ndarray, shape (n_dof,) or None
+    shape : ndarray, shape (n_shape,) or None
+    keypoints : ndarray, shape (15, 3) or None
+        In the fit's world frame (the point cloud's), metres.
+    iterations : int
+        LM iterations spent on this frame (all attempts).
+    cost : float
+    inlier_ratio : float
+        Fraction of stereo points within ``point_loss_scale`` σ of the skin.
+    outside_px : float
+        Mean distance of the model's points outside the silhouettes, pixels.
+    message : str
+    """
+
+    stamp_ns: int
+    state: TrackState
+    pose: np.ndarray | None = None
+    shape: np.ndarray | None = None
+    keypoints: np.ndarray | None = None
+    iterations: int = 0
+    cost: float = float('nan')
+    inlier_ratio: float = 0.0
+    outside_px: float = 0.0
+    message: str = ''
+
+    @property
+    def has_pose(self) -> bool:
+        """Whether this frame produced a body pose."""
+        return self.pose is not None
+
+
+@dataclass
+class _Track:
+    poses: list = field(default_factory=list)   # last two poses, newest last
+    shape: np.ndarray | None = None
+    frames_since_init: int = 0
+
+
+class Tracker:
+    """Frame-by-frame tracker of one person (not thread safe; one caller at a time).
+
+    Parameters
+    ----------
+    body : BodyModel
+    config : TrackerConfig
+    """
+
+    def __init__(self, body, config: TrackerConfig = TrackerConfig()):
+        self.body = body
+        self.config = config
+        self._track = _Track()
+
+    @property
+    def initialized(self) -> bool:
+        """Whether a track is running."""
+        return bool(self._track.poses)
+
+    @property
+    def shape(self) -> np.ndarray | None:
+        """The current shape estimate."""
+        return self._track.shape
+
+    def reset(self) -> None:
+        """Forget the track (the next frame initialises automatically)."""
+        self._track = _Track()
+
+    def initialize(self, pose: np.ndarray, shape: np.ndarray) -> None:
+        """Start the track from a known pose and shape (e.g. from clicks)."""
+        self._track = _Track([self.body.check_pose(pose).copy()],
+                             self.body.check_shape(shape).copy())
+
+    # ---------------------------------------------------------------- observations
+    def terms(self, frame: FrameObservations) -> list:
+        """The observation types of a frame under this configuration."""
+        c = self.config
+        terms = [PointObservations(frame.points, sigma=c.point_sigma_m, kind=c.point_kind,
+                                   loss=c.point_loss, loss_scale=c.point_loss_scale)]
+        if c.use_silhouettes and frame.rays:
+            rays = merge_rays(frame.rays)
+            if len(rays):
+                terms.append(SilhouetteObservations(rays, sigma=c.silhouette_sigma_m,
+                                                    kind=c.point_kind))
+        if c.use_inside and frame.views:
+            terms.append(InsideSilhouette(frame.views, sigma=c.inside_sigma_px))
+        return terms
+
+    def _motion_prior(self, mean: np.ndarray) -> GaussianPrior:
+        c = self.config
+        sigma = np.full(self.body.n_dof, c.joint_sigma_rad)
+        sigma[:3] = c.motion_sigma_m
+        sigma[3:6] = c.motion_sigma_rad
+        return GaussianPrior(mean, sigma, name='motion')
+
+    def _fit(self, frame, terms, pose0, shape, prior_mean, free_shape) -> FitResult:
+        c = self.config
+        shape_prior = (GaussianPrior(shape, c.shape_sigma, name='shape')
+                       if free_shape else None)
+        return fit_pose_and_shape(self.body, terms, pose0, shape, free_shape=free_shape,
+                                  pose_prior=self._motion_prior(prior_mean),
+                                  shape_prior=shape_prior,
+                                  options=LMOptions(max_iterations=c.max_iterations))
+
+    def _quality(self, result: FitResult) -> tuple[float, float]:
+        points = result.stats.get('points')
+        inlier = points.inlier_ratio if points else 0.0
+        inside = result.stats.get('inside')
+        outside = float('nan')
+        if inside is not None:
+            # An rms distance outside the silhouettes, pixels, from the term's robust cost.
+            outside = float(np.sqrt(2.0 * inside.cost / max(inside.count, 1))
+                            * self.config.inside_sigma_px)
+        return inlier, outside
+
+    def _is_lost(self, inlier: float, outside: float) -> bool:
+        c = self.config
+        bad_points = inlier < c.lost_inlier_ratio
+        if np.isnan(outside):
+            return bad_points
+        return bad_points or outside > c.lost_outside_px
+
+    def _initialize_on(self, frame, terms):
+        """Best of the heading hypotheses, fitted with the shape free."""
+        guess = guess_placement(frame.points, self.config.min_points)
+        if guess is None:
+            return None, 0
+        best, iterations = None, 0
+        for pose0, shape0 in heading_hypotheses(self.body, guess):
+            result = self._fit(frame, terms, pose0, shape0, pose0, free_shape=False)
+            iterations += result.lm.iterations
+            if best is None or result.lm.cost < best.lm.cost:
+                best = result
+        # Settle the shape on the winner.
+        refined = fit_pose_and_shape(
+            self.body, terms, best.pose, best.shape, free_shape=True,
+            pose_prior=self._motion_prior(best.pose),
+            shape_prior=GaussianPrior(best.shape, 0.15, name='shape'),
+            options=LMOptions(max_iterations=2 * self.config.max_iterations))
+        return refined, iterations + refined.lm.iterations
+
+    # ---------------------------------------------------------------- the frame loop
+    def step(self, frame: FrameObservations, stamp_ns: int) -> FrameEstimate:
+        """Track one frame.
+
+        Parameters
+        ----------
+        frame : FrameObservations
+        stamp_ns : int
+            The frame's stamp (returned in the estimate).
+
+        Returns
+        -------
+        FrameEstimate
+        """
+        c = self.config
+        track = self._track
+        if len(frame.points) < c.min_points:
+            if not self.initialized:
+                return FrameEstimate(stamp_ns, TrackState.NO_PERSON,
+                                     message=f'{len(frame.points)} stereo points (need '
+                                     f'{c.min_points}): no person')
+            return self._coast(stamp_ns, f'only {len(frame.points)} stereo points: '
+                               'pose predicted, not fitted')
+        terms = self.terms(frame)
+        if not self.initialized:
+            result, iterations = self._initialize_on(frame, terms)
+            if result is None:
+                return FrameEstimate(stamp_ns, TrackState.NO_PERSON, message='no person')
+            return self._accept(stamp_ns, result, iterations, TrackState.INITIALIZED,
+                                'initialised automatically')
+
+        prediction = self._predict()
+        free_shape = track.frames_since_init < c.shape_frames
+        result = self._fit(frame, terms, prediction, track.shape, prediction, free_shape)
+        iterations = result.lm.iterations
+        inlier, outside = self._quality(result)
+        if not self._is_lost(inlier, outside):
+            return self._accept(stamp_ns, result, iterations, TrackState.TRACKING,
+                                result.lm.message)
+        retry, more = self._initialize_on(frame, terms)
+        iterations += more
+        if retry is not None and retry.lm.cost < result.lm.cost \
+                and not self._is_lost(*self._quality(retry)):
+            return self._accept(stamp_ns, retry, iterations, TrackState.REINITIALIZED,
+                                f'track lost (inliers {inlier:.0%}, outside '
+                                f'{outside:.1f} px); re-initialised')
+        estimate = self._accept(stamp_ns, result, iterations, TrackState.LOST,
+                                f'track lost: inliers {inlier:.0%}, outside {outside:.1f} px')
+        return estimate
+
+    def _predict(self) -> np.ndarray:
+        poses = self._track.poses
+        if self.config.constant_velocity and len(poses) == 2:
+            prediction = 2 * poses[1] - poses[0]
+        else:
+            prediction = poses[-1].copy()
+        return np.clip(prediction, self.body.lower, self.body.upper)
+
+    def _accept(self, stamp_ns, result: FitResult, iterations: int, state: TrackState,
+                message: str) -> FrameEstimate:
+        track = self._track
+        if state in (TrackState.INITIALIZED, TrackState.REINITIALIZED):
+            track.poses = [result.pose.copy()]
+            track.frames_since_init = 0
+        else:
+            track.poses = (track.poses + [result.pose.copy()])[-2:]
+            track.frames_since_init += 1
+        track.shape = result.shape.copy()
+        inlier, outside = self._quality(result)
+        keypoints = self.body.keypoints(result.pose, result.shape).positions
+        return FrameEstimate(stamp_ns, state, result.pose.copy(), result.shape.copy(),
+                             keypoints, iterations, float(result.lm.cost), inlier,
+                             0.0 if np.isnan(outside) else outside, message)
+
+    def _coast(self, stamp_ns: int, message: str) -> FrameEstimate:
+        prediction = self._predict()
+        self._track.poses = (self._track.poses + [prediction])[-2:]
+        keypoints = self.body.keypoints(prediction, self._track.shape).positions
+        return FrameEstimate(stamp_ns, TrackState.LOST, prediction, self._track.shape.copy(),
+                             keypoints, 0, message=message)
