@@ -46,16 +46,22 @@ class NodeProcess:
                  env: dict | None = None):
         self.name = name
         self.command = node_command(name) + (['--ros-args', *ros_args] if ros_args else [])
-        environ = dict(os.environ)
-        environ.pop('_ROS_WHEELS_BOOTSTRAP_COMPLETE', None)
-        environ['PYTHONUNBUFFERED'] = '1'
-        environ['RCUTILS_LOGGING_BUFFERED_STREAM'] = '0'
-        environ.setdefault('PYTHONPATH', str(REPO))
+        environ = self.child_env()
         environ.update(env or {})
         self._log = tempfile.NamedTemporaryFile('w+b', prefix=f'{name}-', suffix='.log',
                                                 delete=False)
         self.process = subprocess.Popen(self.command, stdout=self._log,
                                         stderr=subprocess.STDOUT, env=environ, cwd=REPO)
+
+    @staticmethod
+    def child_env() -> dict:
+        """The environment for a child ROS process (same domain, its own bootstrap)."""
+        environ = dict(os.environ)
+        environ.pop('_ROS_WHEELS_BOOTSTRAP_COMPLETE', None)
+        environ['PYTHONUNBUFFERED'] = '1'
+        environ['RCUTILS_LOGGING_BUFFERED_STREAM'] = '0'
+        environ.setdefault('PYTHONPATH', str(REPO))
+        return environ
 
     def output(self) -> str:
         """Everything the node printed so far."""

@@ -97,8 +97,12 @@ def serve_good_frame(ros, scene):
 
 
 def test_image_before_any_camera_info_is_reported(ros, scene):
-    send(ros, scene, ros['stamps'].next(), infos=False)
-    assert ros['proc'].wait_output('image arrived before any /stereo/left/camera_info')
+    text = 'image arrived before any /stereo/left/camera_info'
+    for _ in range(20):  # the very first messages may go out before discovery settles
+        send(ros, scene, ros['stamps'].next(), infos=False)
+        if ros['proc'].wait_output(text, 0.5):
+            break
+    assert text in ros['proc'].output()
     assert diagnosed(ros, 'image arrived before any')
     serve_good_frame(ros, scene)
 

@@ -1,0 +1,158 @@
+"""silhouette_node over loopback: learned-background and disparity methods, bad input,
+and the Fast DDS large-message profile (640x480 rgb8 at 30 Hz without loss).
+"""
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from nodes_util import NodeProcess, TestNode, wait_until
+from sensor_msgs.msg import CameraInfo, Image
+
+from bodyfit_ros.ros import conversions as conv
+from bodyfit_ros.ros.qos import make_qos
+from bodyfit_ros.vision import silhouette as sil
+from bodyfit_ros.vision.camera import StereoCameraModel
+from bodyfit_ros.vision.scenes import default_person, make_rig, render_view
+from bodyfit_ros.vision.stereo import StereoConfig, StereoProcessor
+
+pytestmark = pytest.mark.ros
+
+W, H = 320, 240
+START = 1_700_000_000_000_000_000
+
+
+@pytest.fixture(scope='module')
+def rig():
+    return StereoCameraModel(*make_rig(W, H, distortion=(-0.05, 0.01, 0, 0, 0)))
+
+
+@pytest.fixture(scope='module')
+def frames(rig):
+    empty = [(render_view(rig.left, [], noise_sigma=2.0, seed=s)[0],
+              render_view(rig.right, [], noise_sigma=2.0, seed=s + 50)[0]) for s in range(3)]
+    left, left_mask, _ = render_view(rig.left, default_person(), noise_sigma=2.0, seed=7)
+    right, right_mask, _ = render_view(rig.right, default_person(), noise_sigma=2.0, seed=8)
+    return {'empty': empty, 'person': (left, right), 'masks': (left_mask, right_mask)}
+
+
+def publish_pair(pubs, left, right, stamp, encoding='rgb8'):
+    for side, image in (('left', left), ('right', right)):
+        msg = conv.numpy_to_image(image, 'rgb8', stamp=stamp, frame_id=f'{side}_optical')
+        msg.encoding = encoding
+        pubs[side].publish(msg)
+
+
+def test_learned_background_silhouettes(frames):
+    with NodeProcess('silhouette_node', ['-r', '__ns:=/stereo', '-p',
+                                         'background.learn_frames:=3', '-p',
+                                         'log.throttle_s:=0.1']) as proc, \
+            TestNode('sil_test') as test:
+        pubs = {s: test.publisher(Image, f'/stereo/{s}/image_raw', make_qos('reliable', 20))
+                for s in ('left', 'right')}
+        got = {s: test.collect(Image, f'/stereo/{s}/silhouette') for s in ('left', 'right')}
+        assert test.wait_for_subscribers(pubs.values()), proc.output()
+        assert wait_until(lambda: test.node.count_publishers('/stereo/left/silhouette'), 20)
+        stamp = START
+        # twice the frames to learn: the first ones may go out before discovery settles
+        for left, right in frames['empty'] * 2:
+            publish_pair(pubs, left, right, stamp)
+            stamp += 33_333_333
+            time.sleep(0.15)  # one at a time: every empty frame that arrives is learned
+        person_stamp = stamp
+        publish_pair(pubs, *frames['person'], person_stamp)
+
+        def person_masks():
+            return [next((m for m in got[s] if conv.stamp_to_ns(m) == person_stamp), None)
+                    for s in ('left', 'right')]
+        assert wait_until(lambda: all(person_masks()), 15), proc.output()
+        for side, truth, msg in zip(('left', 'right'), frames['masks'], person_masks(),
+                                    strict=True):
+            assert conv.stamp_to_ns(msg) == person_stamp
+            assert msg.header.frame_id == f'{side}_optical' and msg.encoding == 'mono8'
+            mask = conv.image_to_numpy(msg)
+            assert set(np.unique(mask)) <= {0, 255}
+            assert sil.iou(mask == 255, truth) >= 0.95
+        # bad input: unsupported encoding, reported, then the next good frame is served
+        publish_pair(pubs, *frames['person'], person_stamp + 33_333_333, encoding='yuv422')
+        assert proc.wait_output('unsupported image encoding'), proc.output()
+        good = person_stamp + 66_666_666
+        publish_pair(pubs, *frames['person'], good)
+        assert wait_until(lambda: any(conv.stamp_to_ns(m) == good for m in got['left']), 15)
+        assert proc.process.poll() is None
+
+
+def test_disparity_method(rig, frames):
+    proc_core = StereoProcessor(StereoConfig())
+    config = StereoConfig()
+
+    def disparity_msg(left, right, stamp):
+        result = proc_core.process(rig, left, right)
+        return conv.disparity_to_msg(result.disparity, rig.f_px, rig.baseline_m,
+                                     result.min_disparity, result.max_disparity,
+                                     result.delta_d, result.valid_window, stamp=stamp,
+                                     frame_id='left_optical')
+
+    with NodeProcess('silhouette_node', ['-r', '__ns:=/disp', '-p', 'method:=disparity',
+                                         '-p', 'background.learn_frames:=2']) as proc, \
+            TestNode('sil_disp_test') as test:
+        from stereo_msgs.msg import DisparityImage
+
+        pub = test.publisher(DisparityImage, '/disp/disparity', make_qos('reliable', 20))
+        infos = {s: test.publisher(CameraInfo, f'/disp/{s}/camera_info') for s in
+                 ('left', 'right')}
+        got = {s: test.collect(Image, f'/disp/{s}/silhouette') for s in ('left', 'right')}
+        assert test.wait_for_subscribers([pub, *infos.values()]), proc.output()
+        assert wait_until(lambda: test.node.count_publishers('/disp/right/silhouette'), 20)
+        # a disparity before any camera_info is reported
+        empty_msg = disparity_msg(*frames['empty'][0], START)
+        for _ in range(20):
+            pub.publish(empty_msg)
+            if proc.wait_output('disparity arrived before any valid left/camera_info', 0.5):
+                break
+        assert 'disparity arrived before any valid left/camera_info' in proc.output()
+        for side, cal in (('left', rig.left.calibration), ('right', rig.right.calibration)):
+            infos[side].publish(conv.calibration_to_camera_info(cal))
+        time.sleep(0.3)
+        stamp = START + 1
+        for left, right in frames['empty'][:2]:
+            pub.publish(disparity_msg(left, right, stamp))
+            stamp += 33_333_333
+            time.sleep(0.2)
+        person = disparity_msg(*frames['person'], stamp)
+        pub.publish(person)
+        assert wait_until(lambda: got['left'] and got['right'], 15), proc.output()
+        for side, truth in zip(('left', 'right'), frames['masks'], strict=True):
+            msg = got[side][-1]
+            assert conv.stamp_to_ns(msg) == stamp
+            assert msg.header.frame_id == f'{side}_optical'
+            assert sil.iou(conv.image_to_numpy(msg) == 255, truth) >= 0.8
+    assert config.max_disparity == 63
+
+
+def test_large_images_at_30_hz_arrive_without_loss():
+    """The shipped Fast DDS profile in effect: 60 rgb8 640x480 images, best effort, 30 Hz."""
+    counter = Path(__file__).with_name('image_counter.py')
+    env = NodeProcess.child_env()
+    child = subprocess.Popen([sys.executable, str(counter), '/big', '2.0', 'best_effort'],
+                             stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        assert child.stdout.readline().strip() == 'ready'
+        with TestNode('big_pub') as test:
+            pub = test.publisher(Image, '/big', make_qos('best_effort', 10))
+            assert test.wait_for_subscribers([pub])
+            time.sleep(0.5)
+            image = np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8)
+            t0 = time.monotonic()
+            for i in range(60):
+                pub.publish(conv.numpy_to_image(image, 'rgb8', stamp=time.time_ns()))
+                time.sleep(max(0.0, t0 + (i + 1) / 30 - time.monotonic()))
+            out = child.communicate(timeout=30)[0]
+    finally:
+        if child.poll() is None:
+            child.terminate()
+            child.wait(10)
+    assert out.split()[:2] == ['received', '60'], out
