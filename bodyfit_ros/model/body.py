@@ -543,12 +543,13 @@ class BodyModel:
             Z += -(tp[b] @ A) - D['c_over_l_flat'][b]
             Z3 = Z.reshape(-1, m, 3)
             d = np.einsum('nma,nma->nm', Z3, Z3)
-            far = d >= cut
+            near = d < cut
             np.minimum(d, cut, out=d)             # no slow underflow path in exp
-            e = np.exp(-2.0 * d)
-            e[far] = 0.0
+            np.multiply(d, -2.0, out=d)
+            e = np.exp(d, out=d)
+            e *= near                              # exp(-2 d_i), 0 beyond the cut-off
             f = e - f_cut                          # continuous at the cut-off (eq. 6')
-            f[far] = 0.0
+            np.maximum(f, 0.0, out=f)
             Fp[b, idx] = f @ D['ones'][b]
             if not need_g:
                 continue
