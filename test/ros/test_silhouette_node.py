@@ -1,6 +1,4 @@
-"""silhouette_node over loopback: learned-background and disparity methods, bad input,
-and the Fast DDS large-message profile (640x480 rgb8 at 30 Hz without loss).
-"""
+"""silhouette_node over loopback; the Fast DDS profile: 640x480 rgb8 at 30 Hz, no loss."""
 
 import subprocess
 import sys
