@@ -95,6 +95,44 @@ def segment_lengths(shape: BodyShape) -> dict[str, float]:
     return {seg: float(np.linalg.norm(kp[a] - kp[b])) for seg, (a, b) in SEGMENTS.items()}
 
 
+class _RayTiles:
+    """Square tiles of pixel rays with their bounding cones, for culling primitives.
+
+    A tile's cone (unit axis, half angle) contains all its rays, so a bounding sphere that
+    misses the cone misses every ray of the tile: culling by tiles first and by rays
+    second selects exactly the rays a per-ray test over the whole image would.
+    """
+
+    def __init__(self, unit: np.ndarray, shape: tuple[int, int], size: int = 8):
+        h, w = shape
+        self.shape, self.size = shape, size
+        th, tw = -(-h // size), -(-w // size)
+        rows = np.minimum(np.arange(h) // size, th - 1)
+        cols = np.minimum(np.arange(w) // size, tw - 1)
+        tile_of = (rows[:, None] * tw + cols[None, :]).ravel()
+        axis = np.zeros((th * tw, 3))
+        np.add.at(axis, tile_of, unit)
+        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        cos = np.ones(th * tw)
+        np.minimum.at(cos, tile_of, np.einsum('ij,ij->i', unit, axis[tile_of]))
+        self.axis = axis
+        self.half_angle = np.arccos(np.clip(cos, -1.0, 1.0)) + 1e-9
+        self.grid = (th, tw)
+
+    def candidates(self, centre: np.ndarray, radius: float) -> np.ndarray:
+        """Indices of the rays of tiles whose cone meets the sphere (camera-relative)."""
+        dist = float(np.linalg.norm(centre))
+        if dist <= radius:
+            return np.arange(self.shape[0] * self.shape[1])
+        beta = np.arcsin(radius / dist)
+        theta = np.arccos(np.clip(self.axis @ (centre / dist), -1.0, 1.0))
+        hit = (theta <= self.half_angle + beta).reshape(self.grid)
+        if not hit.any():
+            return np.zeros(0, dtype=np.int64)
+        pix = np.repeat(np.repeat(hit, self.size, axis=0), self.size, axis=1)
+        return np.flatnonzero(pix[:self.shape[0], :self.shape[1]])
+
+
 class _CameraView:
     """Per-camera constants: rays and the static background."""
 
@@ -104,6 +142,7 @@ class _CameraView:
         self.shape = (cal.height, cal.width)
         self.dirs = camera.pixel_rays()
         self.unit = self.dirs / np.linalg.norm(self.dirs, axis=1, keepdims=True)
+        self._tiles = _RayTiles(self.unit, self.shape)
         self.origin = camera.centre.astype(float)
         light = np.asarray(scene.light_direction, dtype=float)
         self.light = light / np.linalg.norm(light)
@@ -135,7 +174,8 @@ class _CameraView:
         best_t = np.full(n, np.inf)
         best_p = np.full(n, -1, dtype=np.int64)
         for k, prim in enumerate(prims):
-            idx = bounding_candidates(prim, self.origin, self.unit)
+            idx = self._tiles.candidates(prim.centre - self.origin, prim.radius)
+            idx = idx[bounding_candidates(prim, self.origin, self.unit[idx])]
             if idx.size == 0:
                 continue
             t = intersect(prim, self.origin, self.dirs[idx])
