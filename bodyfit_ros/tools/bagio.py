@@ -296,7 +296,9 @@ class BagReader:
             if topic == topics.left_image:
                 index += 1
                 if stop is not None and index >= stop:
-                    return
+                    if not lefts:
+                        return
+                    continue  # only the partners of waiting left images matter now
                 if index < start:
                     continue
                 match = min(rights, key=lambda r: abs(r[0] - stamp), default=None)
@@ -310,6 +312,8 @@ class BagReader:
                 if match is not None and abs(match[1] - stamp) <= tolerance_ns:
                     lefts.remove(match)
                     yield self._pair(match[0], match[1], match[2], (stamp, msg), info, topics)
+                    if stop is not None and index >= stop and not lefts:
+                        return
                 else:
                     rights.append((stamp, msg))
             lefts = [x for x in lefts if x[1] > stamp - horizon_ns]

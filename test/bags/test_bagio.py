@@ -230,3 +230,21 @@ def test_the_generator_is_byte_identical(tmp_path):
     assert set(a) == {'stereo/metadata.yaml', 'stereo/stereo.mcap', 'truth.csv',
                       'shape.yaml', 'clicks.yaml'}
     assert a == b
+
+
+def test_other_colour_encodings_read_as_rgb(tmp_path, small_frames):
+    renderer, frames = small_frames
+    topics = StereoTopics()
+    path = tmp_path / 'enc'
+    frame = frames[1]
+    with BagWriter(path) as bag:
+        left_cal, right_cal = renderer.calibration
+        bag.write_camera_info(topics.left_info, frame.stamp_ns, left_cal)
+        bag.write_camera_info(topics.right_info, frame.stamp_ns, right_cal)
+        bag.write_image(topics.left_image, frame.stamp_ns,
+                        np.ascontiguousarray(frame.left_raw[:, :, ::-1]), 'l', encoding='bgr8')
+        bag.write_image(topics.right_image, frame.stamp_ns, frame.right_raw[:, :, 1], 'r')
+    (pair,) = iter_stereo_pairs(path)
+    assert np.array_equal(pair.left, frame.left_raw)
+    assert pair.right.shape == frame.right_raw.shape[:2]
+    assert np.array_equal(pair.right, frame.right_raw[:, :, 1])
