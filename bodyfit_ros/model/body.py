@@ -339,6 +339,7 @@ class BodyModel:
             heads=heads, head_cols=head_cols, dof_slot=dof_slot,
             ball_centres=np.concatenate([p.centres for p in parts]),
             ball_radii=np.concatenate([p.radii for p in parts]),
+            ball_c_over_l=np.concatenate([(p.centres / p.radii).reshape(-1) for p in parts]),
             ball_start=np.cumsum([0] + [len(p.centres) for p in parts[:-1]]))
         object.__setattr__(self, '_d', self_d)
 
@@ -524,25 +525,37 @@ class BodyModel:
         ls = D['ball_radii'] * scales[bp] * D['sqrt_cut']
         lo = np.minimum.reduceat(cs - ls, start)
         hi = np.maximum.reduceat(cs + ls, start)
-        U = x @ Rp.transpose(1, 0, 2).reshape(3, 3 * B)             # u_b = (x - t_b) @ R_b
-        U -= (np.einsum('bk,bka->ba', tp, Rp) + 0.5 * (lo + hi)).reshape(-1)
+        # Homogeneous points, component-major (4, N): every product below runs along N.
+        xh = np.empty((4, N))
+        xh[:3] = x.T
+        xh[3] = 1.0
+        # u_b = R_b^T (x - t_b), shifted to the box centre: rows (3 B, N)
+        Ab = np.concatenate([Rp.transpose(0, 2, 1),
+                             (-np.einsum('bka,bk->ba', Rp, tp) - 0.5 * (lo + hi))[:, :, None]],
+                            axis=2).reshape(3 * B, 4)
+        U = Ab @ xh
         np.abs(U, out=U)
-        inside = (U <= 0.5 * (hi - lo).reshape(-1)).reshape(N, B, 3)
-        inside = inside[:, :, 0] & inside[:, :, 1] & inside[:, :, 2]
-        part_ix, point_ix = np.nonzero(inside.T)
-        splits = np.searchsorted(part_ix, np.arange(1, B))
+        inside = (U <= 0.5 * (hi - lo).reshape(-1, 1)).reshape(B, 3, N)
+        inside = inside[:, 0] & inside[:, 1] & inside[:, 2]
+        # z_i = diag(1/(s l_i)) R_b^T (x - t_b) - c_i/l_i  (eq. 5): rows (3 M, 4) acting on
+        # homogeneous points, three rows per metaball.
+        inv = 1.0 / (D['ball_radii'] * scales[bp])                          # (M, 3)
+        A_all = np.empty((3 * len(bp), 4))
+        A3 = (inv[:, :, None] * Rp.transpose(0, 2, 1)[bp]).reshape(-1, 3)
+        A_all[:, :3] = A3
+        A_all[:, 3] = (-np.einsum('ra,ra->r', A3, np.repeat(tp[bp], 3, axis=0))
+                       - D['ball_c_over_l'])
         want_torque = want_jac_pose
-        for b, idx in enumerate(np.split(point_ix, splits)):
+        for b in range(B):
+            idx = np.flatnonzero(inside[b])
             if idx.size == 0:
                 continue
             m = D['n_balls'][b]
-            inv = 1.0 / (D['radii'][b] * scales[b])                 # (m, 3)
-            A = (Rp[b][:, None, :] * inv[None]).reshape(3, 3 * m)  # z = (x - t) @ A - c/l
-            xb = x[idx]
-            Z = xb @ A
-            Z += -(tp[b] @ A) - D['c_over_l_flat'][b]
-            Z3 = Z.reshape(-1, m, 3)
-            d = np.einsum('nma,nma->nm', Z3, Z3)
+            A = A_all[3 * start[b]:3 * (start[b] + m)]
+            xb = xh[:, idx]
+            Z = A @ xb                                                      # (3 m, n)
+            Z3 = Z.reshape(m, 3, -1)
+            d = np.einsum('man,man->mn', Z3, Z3)
             near = d < cut
             np.minimum(d, cut, out=d)             # no slow underflow path in exp
             np.multiply(d, -2.0, out=d)
@@ -550,24 +563,25 @@ class BodyModel:
             e *= near                              # exp(-2 d_i), 0 beyond the cut-off
             f = e - f_cut                          # continuous at the cut-off (eq. 6')
             np.maximum(f, 0.0, out=f)
-            Fp[b, idx] = f @ D['ones'][b]
+            Fp[b, idx] = D['ones'][b] @ f
             if not need_g:
                 continue
-            gz = Z3 * (-4.0 * e)[:, :, None]                       # df_i/dz, (n, m, 3)
+            e *= -4.0
+            gz = Z3 * e[:, None, :]                                        # df_i/dz_i
             blk = np.empty((6, idx.size))
             g = blk[3:]
-            np.matmul(A, gz.reshape(-1, 3 * m).T, out=g)           # sum_i grad_x f_i
-            if want_torque:                                         # x cross g
-                xT = xb.T
-                blk[0] = xT[1] * g[2] - xT[2] * g[1]
-                blk[1] = xT[2] * g[0] - xT[0] * g[2]
-                blk[2] = xT[0] * g[1] - xT[1] * g[0]
+            np.matmul(A[:, :3].T, gz.reshape(3 * m, -1), out=g)             # sum_i grad_x f_i
+            if want_torque:                                                 # x cross g
+                blk[0] = xb[1] * g[2] - xb[2] * g[1]
+                blk[1] = xb[2] * g[0] - xb[0] * g[2]
+                blk[2] = xb[0] * g[1] - xb[1] * g[0]
             else:
                 blk[:3] = 0.0
             Phi[b][:, idx] = blk
             if want_jac_shape:
                 # eq. 14: dz_a/ds_a = -(z_a + c_a/l_a) / s_a for the part's own scale
-                h = np.einsum('nma,nma->an', gz, Z3 + D['c_over_l'][b][None])
+                Z += D['c_over_l_flat'][b][:, None]
+                h = np.einsum('man,man->an', gz, Z3)
                 h /= -scales[b][:, None]
                 dsh[b, idx] += D['across'][b] @ h
                 dsh[B + b, idx] += h[D['axis'][b]]

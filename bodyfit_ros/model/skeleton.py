@@ -159,6 +159,16 @@ class Skeleton:
                           * q[:, pris, None])
         R = np.empty((F, self.n, 3, 3))
         t = np.empty((F, self.n, 3))
+        if F == 1:                                  # one pose: plain 3x3 products
+            R1, t1, Rl, tl = R[0], t[0], Rloc[0], tloc[0]
+            for j, p in enumerate(self.parents.tolist()):
+                if p < 0:
+                    R1[j] = Rl[j]
+                    t1[j] = tl[j]
+                else:
+                    np.matmul(R1[p], Rl[j], out=R1[j])
+                    np.add(t1[p], R1[p] @ tl[j], out=t1[j])
+            return R, t
         for j, p in enumerate(self.parents.tolist()):
             if p < 0:
                 R[:, j] = Rloc[:, j]
