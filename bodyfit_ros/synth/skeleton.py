@@ -99,7 +99,8 @@ def local_rotations(angles: dict[str, float]) -> dict[str, np.ndarray]:
     ``l``/``r``: ``s_sh_flex`` (arm forward), ``s_sh_abd`` (arm sideways, on top of the
     rest abduction), ``s_sh_twist``, ``s_sh_hadd`` (arm across the body), ``s_elbow``
     (flexion), ``s_hip_flex`` (thigh forward), ``s_hip_abd``, ``s_knee`` (flexion),
-    ``s_ankle`` (toes up).
+    ``s_ankle`` (toes up; the scripted motions set it to keep the soles level). The
+    pelvis' forward tilt ``root_pitch`` is read by :func:`forward_kinematics`.
 
     Returns
     -------
