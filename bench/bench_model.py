@@ -3,7 +3,8 @@
 Single thread (BLAS/OpenMP pinned to one thread before numpy is imported). Points are
 sampled on the skin mesh of the default body in a camera-facing pose, 3 m in front of the
 camera, with 1 cm of noise, as stereo points would be. Prints the median, 10th and 90th
-percentile over the repeats of each variant of :meth:`BodyModel.evaluate`.
+percentile of the wall-clock time over the repeats of each variant of
+:meth:`BodyModel.evaluate`, and the median CPU time (robust to other processes).
 
 Run: ``.venv/bin/python bench/bench_model.py [--repeats 200] [--points 4000]``
 """
@@ -32,13 +33,14 @@ def _points(body, pose, shape, n, rng):
 
 
 def _time(fn, repeats):
+    """Wall-clock and CPU milliseconds of each call."""
     fn()
-    out = np.empty(repeats)
+    wall, cpu = np.empty(repeats), np.empty(repeats)
     for i in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        out[i] = time.perf_counter() - t0
-    return 1e3 * out
+        wall[i], cpu[i] = time.perf_counter() - t0, time.process_time() - c0
+    return 1e3 * wall, 1e3 * cpu
 
 
 def main():
@@ -69,9 +71,11 @@ def main():
           f'{body.cutoff_d:g}; numpy {np.__version__}, python {platform.python_version()}, '
           f'1 thread, {args.repeats} repeats, load average {os.getloadavg()[0]:.2f}')
     for label, flags in variants:
-        ms = _time(lambda flags=flags: body.evaluate(pts, pose, shape, **flags), args.repeats)
+        ms, cpu = _time(lambda flags=flags: body.evaluate(pts, pose, shape, **flags),
+                        args.repeats)
         p10, p50, p90 = np.percentile(ms, [10, 50, 90])
-        print(f'  {label:32s} median {p50:6.2f} ms  (p10 {p10:.2f}, p90 {p90:.2f})')
+        print(f'  {label:30s} median {p50:5.2f} ms  (p10 {p10:.2f}, p90 {p90:.2f}; '
+              f'CPU median {np.median(cpu):.2f} ms)')
 
 
 if __name__ == '__main__':
