@@ -11,17 +11,24 @@ metaball it is ``d - d_T``, zero on the skin, negative inside, and its gradient 
 vanish away from the skin as F's does); smooth wherever F > 0.
 """
 
-import argparse
-import sys
-import time
+import os
 
-import numpy as np
-from scipy.optimize import least_squares
+# The problem is small: one BLAS thread is faster than several fighting over 2 cores.
+# (Takes effect when this module imports numpy first, as the console script does.)
+for _var in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS'):
+    os.environ.setdefault(_var, '1')
 
-from bodyfit_ros.errors import InputError
-from bodyfit_ros.keypoints import SEGMENTS
-from bodyfit_ros.model import default_body, skin_mesh
-from bodyfit_ros.tools.cli import run_tool
+import argparse  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+from scipy.optimize import least_squares  # noqa: E402
+
+from bodyfit_ros.errors import InputError  # noqa: E402
+from bodyfit_ros.keypoints import SEGMENTS  # noqa: E402
+from bodyfit_ros.model import default_body, skin_mesh  # noqa: E402
+from bodyfit_ros.tools.cli import run_tool  # noqa: E402
 
 #: Joint DoF the random pose moves, with the half-range (rad) of the draw around 0.
 _POSE_SPREAD = {'waist': 0.3, 'r_waist': 0.15, 'y_waist': 0.3, 'p_head': 0.3,
