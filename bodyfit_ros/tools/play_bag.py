@@ -9,7 +9,7 @@ Examples::
 
     play_bag bags/demo/stereo
     play_bag bags/demo/stereo --rate 0.5 --loop --topics /stereo/left/image_raw
-    play_bag bags/demo/stereo --ros-args -r __ns:=/replay    # remaps apply as usual
+    play_bag bags/demo/stereo --ros-args -r /stereo/left/image_raw:=/cam/left/image_raw
 """
 
 import argparse

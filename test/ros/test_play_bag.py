@@ -125,6 +125,23 @@ def test_loop_repeats_until_sigint(bag):
     assert stamps[:n] == stamps[n:2 * n] == [f.stamp_ns for f in frames]
 
 
+def test_ros_remapping_applies(bag):
+    path, frames = bag
+    sub = Subscriber(['/cam/left/image_raw'])
+    player = _player(path, '--rate', '10', '--wait-subscribers', '30', '--delay', '0.3',
+                     '--topics', '/stereo/left/image_raw', '--ros-args', '-r',
+                     '/stereo/left/image_raw:=/cam/left/image_raw')
+    try:
+        assert sub.spin_until(lambda: len(sub.received['/cam/left/image_raw']) == len(frames))
+        out, _ = player.communicate(timeout=30)
+    finally:
+        if player.poll() is None:
+            player.send_signal(signal.SIGINT)
+            player.wait(15)
+        sub.close()
+    assert player.returncode == 0, out.decode(errors='replace')
+
+
 def test_bad_arguments_exit_2_with_one_line(bag, tmp_path):
     path, _ = bag
     for args, message in (([tmp_path / 'none'], 'bag not found'),
