@@ -405,7 +405,9 @@ def build_parser() -> argparse.ArgumentParser:
                     'are paired by stamp_ns.')
     p.add_argument('truth', type=Path,
                    help='truth.csv, or the directory holding truth.csv (and shape.yaml)')
-    p.add_argument('pred', type=Path, help='predicted keypoints.csv')
+    p.add_argument('pred', type=Path,
+                   help='predicted keypoints.csv, or a directory holding one (a refine_shape '
+                        'output)')
     p.add_argument('--shape', type=Path, default=None,
                    help='shape.yaml with the true segment lengths (default: beside truth)')
     p.add_argument('--json', action='store_true', help='print the result as JSON')
@@ -417,12 +419,13 @@ def _main(argv=None) -> int:
     truth_csv, shape = resolve_truth(args.truth)
     shape = args.shape or shape
     lengths = read_shape_yaml(shape) if shape is not None else None
-    result = evaluate_keypoints(read_keypoints_csv(truth_csv), read_keypoints_csv(args.pred),
+    pred = args.pred / 'keypoints.csv' if args.pred.is_dir() else args.pred
+    result = evaluate_keypoints(read_keypoints_csv(truth_csv), read_keypoints_csv(pred),
                                 segment_truth=lengths)
     if args.json:
         print(json.dumps(result.to_json(), indent=2, sort_keys=True))
     else:
-        print(format_report(result, str(truth_csv), str(args.pred)))
+        print(format_report(result, str(truth_csv), str(pred)))
     return 0
 
 

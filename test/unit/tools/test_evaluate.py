@@ -147,8 +147,9 @@ def test_cli_report_ends_with_one_summary_line(tmp_path, truth, truth_dir, capsy
     assert out[-1] == (f'summary: MPJPE 20.0 mm, PA-MPJPE 0.0 mm, limb-length error 0.0 %, '
                        f'coverage {100.0 * (n - 2) / n:.1f} % ({n - 2}/{n} frames)')
     assert sum(line.startswith('summary:') for line in out) == 1
+    write_keypoints_csv(tmp_path / 'keypoints.csv', _with(truth, pred, keep=slice(0, -2)))
     with pytest.raises(SystemExit):
-        main([str(truth_dir / 'truth.csv'), str(tmp_path / 'pred.csv'), '--json'])
+        main([str(truth_dir / 'truth.csv'), str(tmp_path), '--json'])
     doc = json.loads(capsys.readouterr().out)
     assert doc['mpjpe_mm'] == pytest.approx(20.0) and doc['matched_frames'] == n - 2
 
