@@ -39,6 +39,12 @@ Public API (everything the fitter, the nodes and the tools use)::
     skin_mesh(body, shape=None, pose=None, spacing_m=0.01) -> (vertices, faces)
     write_ply(path, vertices, faces), read_ply(path), mesh_report(faces, n_vertices)
 
+    bodyfit_ros.model.rotations: rpy_to_matrix, matrix_to_rpy, axis_angle_matrix,
+    matrix_to_quaternion (x, y, z, w: for Marker.pose), quaternion_to_matrix, skew
+
+    A different cut-off: ``dataclasses.replace(body, cutoff_d=12.5)`` (a longer reach for
+    far points at a small cost in speed).
+
 Conventions:
 
 * World = the camera's optical frame (x right, y down, z forward), metres. Body frame

@@ -290,17 +290,9 @@ class BodyModel:
             sel = (slice(int(idx[0]), int(idx[-1]) + 1)
                    if np.all(np.diff(idx) == 1) else idx)
             groups.append((int(h), sel))
-        # Pose Jacobian layout: DoF j reads slot (head index, k) of a (H, kmax) table.
-        heads = np.array(sorted({h for h, _ in groups}), dtype=int)
-        kmax = max(int(np.count_nonzero(head == h)) for h in heads)
-        head_cols = np.full((len(heads), kmax), n)                # n = the zero column
-        dof_slot = np.full(n, len(heads) * kmax)                  # past the end = zero
-        for hi, h in enumerate(heads):
-            js = np.flatnonzero(head == h)
-            head_cols[hi, :len(js)] = js
-            dof_slot[js] = hi * kmax + np.arange(len(js))
-        if np.any(dof_slot == len(heads) * kmax):
-            raise ModelError('every DoF must move at least one part')
+        if np.any(head < 0):
+            raise ModelError(f'every DoF must move at least one part: '
+                             f'{[sk.names[j] for j in np.flatnonzero(head < 0)]} move none')
         # Scaled joint offsets (shape derivative of the skeleton).
         offset_joints = [(j, int(offset_part[j]), int(head[j])) for j in range(n)
                          if offset_part[j] >= 0 and np.any(sk.offsets[j] != 0) and head[j] >= 0]
@@ -309,7 +301,6 @@ class BodyModel:
         axis = np.array([p.segment_axis for p in parts])
         along = np.zeros((B, 3))
         along[np.arange(B), axis] = 1.0
-        bound_centre = np.array([p.centres.mean(axis=0) for p in parts])
         # Keypoints.
         kp_names = tuple(k.name for k in self.keypoint_defs)
         if kp_names != KEYPOINT_NAMES:
@@ -326,17 +317,14 @@ class BodyModel:
                 j = sk.index(joint)
                 kp_src.append((k, j, pt, int(part_of_joint[j]), 1.0 / len(kd.sources)))
         self_d = dict(
-            n=n, B=B, part_frame=part_frame, part_of_joint=part_of_joint,
-            parent_part=parent_part, offset_part=offset_part, order=order, head=head,
-            groups=groups, offset_joints=offset_joints, ball_part=ball_part, along=along,
-            across=1.0 - along, axis=axis, bound_centre=bound_centre, kp_src=kp_src,
+            B=B, part_frame=part_frame, parent_part=parent_part, offset_part=offset_part,
+            order=order, groups=groups, offset_joints=offset_joints, ball_part=ball_part,
+            along=along, across=1.0 - along, axis=axis, kp_src=kp_src,
             sqrt_cut=np.sqrt(float(self.cutoff_d)),
-            c_over_l=[p.centres / p.radii for p in parts],
             c_over_l_flat=[(p.centres / p.radii).reshape(-1) for p in parts],
-            radii=[p.radii for p in parts], ones=[np.ones(len(p.centres)) for p in parts],
+            ones=[np.ones(len(p.centres)) for p in parts],
             n_balls=[len(p.centres) for p in parts],
             root_part=int(np.flatnonzero(parent_part < 0)[0]),
-            heads=heads, head_cols=head_cols, dof_slot=dof_slot,
             ball_centres=np.concatenate([p.centres for p in parts]),
             ball_radii=np.concatenate([p.radii for p in parts]),
             ball_c_over_l=np.concatenate([(p.centres / p.radii).reshape(-1) for p in parts]),

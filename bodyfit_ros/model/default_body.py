@@ -3,8 +3,8 @@
 Body frame (rest pose, all DoF 0): x forward (the facing direction), y the person's left,
 z up, metres, origin at the midpoint of the hip centres (the ``pelvis`` keypoint). The
 person stands upright with the arms down and abducted by :data:`ARM_ABDUCTION_RAD` (an
-A-pose, so arm and torso skin stay apart); soles at z = -0.915 m, top of the head at
-z = +0.835 m.
+A-pose, so arm and torso skin stay apart); soles at z = -0.92 m, top of the head at
+z = +0.835 m (1.755 m tall).
 
 Root (the six global DoF, in this chain order)::
 
@@ -31,7 +31,7 @@ same on both sides)::
     l_knee (+y, flex: shin backward), l_p_ankle (+y, toes down), l_r_ankle (+x)
     r_*: axes mirrored (x -> -x, z -> -z), same ranges.
 
-Segment lengths at unit shape: spine (pelvis-neck) 0.555 m, neck-head 0.17 m, upper arm
+Segment lengths at unit shape: spine (pelvis-neck) 0.557 m, neck-head 0.171 m, upper arm
 0.31 m, forearm 0.25 m, thigh 0.42 m, shin 0.42 m, shoulder width 0.37 m, hip width
 0.176 m.
 

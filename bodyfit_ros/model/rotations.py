@@ -134,22 +134,17 @@ def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
                   1 - m[:, 0, 0] - m[:, 1, 1] + m[:, 2, 2],
                   1 + m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]], axis=1)
     k = np.argmax(t, axis=1)
-    q = np.empty((m.shape[0], 4))
-    for i in range(m.shape[0]):
-        a = m[i]
-        s = 0.5 / np.sqrt(max(t[i, k[i]], 1e-300))
-        if k[i] == 0:
-            q[i] = [0.25 / s, (a[0, 1] + a[1, 0]) * s, (a[0, 2] + a[2, 0]) * s,
-                    (a[2, 1] - a[1, 2]) * s]
-        elif k[i] == 1:
-            q[i] = [(a[0, 1] + a[1, 0]) * s, 0.25 / s, (a[1, 2] + a[2, 1]) * s,
-                    (a[0, 2] - a[2, 0]) * s]
-        elif k[i] == 2:
-            q[i] = [(a[0, 2] + a[2, 0]) * s, (a[1, 2] + a[2, 1]) * s, 0.25 / s,
-                    (a[1, 0] - a[0, 1]) * s]
-        else:
-            q[i] = [(a[2, 1] - a[1, 2]) * s, (a[0, 2] - a[2, 0]) * s,
-                    (a[1, 0] - a[0, 1]) * s, 0.25 / s]
+    s = 0.5 / np.sqrt(np.maximum(t[np.arange(len(m)), k], 1e-300))
+    a01, a10 = m[:, 0, 1], m[:, 1, 0]
+    a02, a20 = m[:, 0, 2], m[:, 2, 0]
+    a12, a21 = m[:, 1, 2], m[:, 2, 1]
+    big = 0.25 / s
+    cand = np.stack([
+        np.stack([big, (a01 + a10) * s, (a02 + a20) * s, (a21 - a12) * s], 1),
+        np.stack([(a01 + a10) * s, big, (a12 + a21) * s, (a02 - a20) * s], 1),
+        np.stack([(a02 + a20) * s, (a12 + a21) * s, big, (a10 - a01) * s], 1),
+        np.stack([(a21 - a12) * s, (a02 - a20) * s, (a10 - a01) * s, big], 1)])
+    q = cand[k, np.arange(len(m))]
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     q *= np.where(q[:, 3:4] < 0, -1.0, 1.0)
     return q.reshape(R.shape[:-2] + (4,))

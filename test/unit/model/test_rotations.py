@@ -64,3 +64,14 @@ def test_skew_is_the_cross_product(a, b):
 def test_zero_axis_is_rejected():
     with pytest.raises(InputError, match='axis'):
         axis_angle_matrix([0, 0, 0], 1.0)
+
+
+def test_quaternion_edge_cases_and_batches():
+    mats = np.stack([np.eye(3)] + [axis_angle_matrix(a, np.pi) for a in np.eye(3)]
+                    + [axis_angle_matrix([1, 1, 0], 3.0)])
+    q = matrix_to_quaternion(mats)
+    assert q.shape == (5, 4)
+    np.testing.assert_allclose(q[0], [0, 0, 0, 1], atol=1e-15)
+    np.testing.assert_allclose(np.abs(q[1:4, :3]), np.eye(3), atol=1e-15)
+    np.testing.assert_allclose(quaternion_to_matrix(q), mats, atol=1e-12)
+    assert matrix_to_quaternion(np.eye(3)).shape == (4,)
