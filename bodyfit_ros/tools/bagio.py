@@ -263,7 +263,8 @@ class BagReader:
         A left image is paired with the unpaired right image whose header stamp is
         closest to its own, if within ``tolerance_ns`` (greedily, in log-time order), and
         with the latest camera info of each camera received up to then. Images without a
-        partner are skipped (a left image's index is still counted).
+        partner, and pairs before the first camera info of both cameras, are skipped (a
+        left image's index is still counted).
 
         Parameters
         ----------
@@ -277,7 +278,7 @@ class BagReader:
         Raises
         ------
         BagFormatError
-            A topic is missing or has the wrong type, or no camera info precedes an image.
+            A topic is missing or has the wrong type, or no pair has camera info.
         ImageError
             An image has an unsupported encoding.
         """
@@ -287,44 +288,54 @@ class BagReader:
         lefts: list[tuple[int, int, object]] = []  # (index, stamp, msg) without a partner
         rights: list[tuple[int, object]] = []  # (stamp, msg) without a partner
         index = -1
+        yielded = skipped = 0
+        missing: list[str] = []  # camera infos absent at the first skipped pair
         horizon_ns = 2_000_000_000 + int(tolerance_ns)  # forget unpaired images after 2 s
         for topic, _t, msg in self.messages(topics.as_tuple()):
             if topic in (topics.left_info, topics.right_info):
                 info[topic] = camera_info_to_calibration(msg)
                 continue
             stamp = stamp_to_ns(msg.header.stamp)
+            pair = None
             if topic == topics.left_image:
                 index += 1
                 if stop is not None and index >= stop:
                     if not lefts:
-                        return
+                        break
                     continue  # only the partners of waiting left images matter now
                 if index < start:
                     continue
                 match = min(rights, key=lambda r: abs(r[0] - stamp), default=None)
                 if match is not None and abs(match[0] - stamp) <= tolerance_ns:
                     rights.remove(match)
-                    yield self._pair(index, stamp, msg, match, info, topics)
+                    pair = (index, stamp, msg, match)
                 else:
                     lefts.append((index, stamp, msg))
             else:
                 match = min(lefts, key=lambda x: abs(x[1] - stamp), default=None)
                 if match is not None and abs(match[1] - stamp) <= tolerance_ns:
                     lefts.remove(match)
-                    yield self._pair(match[0], match[1], match[2], (stamp, msg), info, topics)
-                    if stop is not None and index >= stop and not lefts:
-                        return
+                    pair = (*match, (stamp, msg))
                 else:
                     rights.append((stamp, msg))
+            if pair is not None:
+                if topics.left_info in info and topics.right_info in info:
+                    yielded += 1
+                    yield self._pair(*pair, info, topics)
+                elif not skipped:
+                    skipped = 1  # no calibration yet (recording started mid-stream)
+                    missing = [n for n in (topics.left_info, topics.right_info)
+                               if n not in info]
+                if stop is not None and index >= stop and not lefts:
+                    break
             lefts = [x for x in lefts if x[1] > stamp - horizon_ns]
             rights = [x for x in rights if x[0] > stamp - horizon_ns]
+        if skipped and not yielded:
+            raise BagFormatError(f'no stereo pair of {self.path} has camera info of both '
+                                 f'cameras before it (missing {", ".join(missing)})')
 
     def _pair(self, li, ls, lmsg, right, info, topics):
         rs, rmsg = right
-        for name in (topics.left_info, topics.right_info):
-            if name not in info:
-                raise BagFormatError(f'no {name} message before stereo pair {li} in '
-                                     f'{self.path}')
         return StereoPair(index=li, stamp_ns=ls, left=image_to_array(lmsg),
                           right=image_to_array(rmsg), left_info=info[topics.left_info],
                           right_info=info[topics.right_info], right_stamp_ns=rs)

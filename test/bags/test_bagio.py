@@ -248,3 +248,27 @@ def test_other_colour_encodings_read_as_rgb(tmp_path, small_frames):
     assert np.array_equal(pair.left, frame.left_raw)
     assert pair.right.shape == frame.right_raw.shape[:2]
     assert np.array_equal(pair.right, frame.right_raw[:, :, 1])
+
+
+def test_pairs_before_the_first_camera_info_are_skipped(tmp_path, small_frames):
+    renderer, frames = small_frames
+    topics = StereoTopics()
+    path = tmp_path / 'late_info'
+    with BagWriter(path) as bag:
+        for i, frame in enumerate(frames):
+            bag.write_image(topics.left_image, frame.stamp_ns, frame.left_raw, 'l')
+            bag.write_image(topics.right_image, frame.stamp_ns, frame.right_raw, 'r')
+            if i == 1:
+                bag.write_camera_info(topics.left_info, frame.stamp_ns, renderer.calibration[0])
+                bag.write_camera_info(topics.right_info, frame.stamp_ns,
+                                      renderer.calibration[1])
+    assert [p.index for p in iter_stereo_pairs(path)] == list(range(2, len(frames)))
+    only_left = tmp_path / 'no_right_info'
+    with BagWriter(only_left) as bag:
+        frame = frames[0]
+        bag.write_camera_info(topics.left_info, frame.stamp_ns, renderer.calibration[0])
+        bag.write_image(topics.left_image, frame.stamp_ns, frame.left_raw, 'l')
+        bag.write_image(topics.right_image, frame.stamp_ns, frame.right_raw, 'r')
+        bag.write_camera_info(topics.right_info, frame.stamp_ns + 1, renderer.calibration[1])
+    with pytest.raises(BagFormatError, match='missing /stereo/right/camera_info'):
+        list(iter_stereo_pairs(only_left))
