@@ -12,6 +12,7 @@ from bodyfit_ros.synth import (
     SceneConfig,
     SequenceConfig,
     StereoRenderer,
+    StereoRigConfig,
     render_sequence,
     segment_lengths,
 )
@@ -261,3 +262,26 @@ def test_bad_parts_raise():
         BodyShape(height_m=3.0)
     with pytest.raises(InputError, match='frame index'):
         StereoRenderer(CONFIG).render_frame(10_000)
+
+
+def test_proportions_rig_and_scene_are_configurable():
+    motion = (MotionSegment('stand', 0.2),)
+    base = StereoRenderer(SequenceConfig(motion=motion, empty_frames=0)).render_frame(0)
+    wide = StereoRenderer(SequenceConfig(
+        motion=motion, empty_frames=0,
+        body=BodyShape(limb_width_scale=1.3, torso_width_scale=1.2))).render_frame(0)
+    assert wide.left_mask.sum() > 1.15 * base.left_mask.sum()
+    assert np.array_equal(wide.keypoints, base.keypoints)  # girth leaves the joints alone
+    short = StereoRenderer(SequenceConfig(motion=motion, empty_frames=0,
+                                          body=BodyShape(height_m=1.5))).render_frame(0)
+    ix = KEYPOINT_INDEX['head']
+    assert short.keypoints[ix, 1] - base.keypoints[ix, 1] == pytest.approx(0.25 * 0.933,
+                                                                           abs=0.01)
+    rig = StereoRigConfig(width_px=160, height_px=120, focal_length_px=150.0, baseline_m=0.2)
+    small = StereoRenderer(SequenceConfig(motion=motion, empty_frames=0, rig=rig,
+                                          scene=SceneConfig(person_distance_m=3.2)))
+    left, right = small.calibration
+    assert left.K[0, 0] == 150.0 and right.baseline_m == pytest.approx(0.2)
+    frame = small.render_frame(0)
+    assert frame.left_raw.shape == (120, 160, 3) and frame.right_mask.shape == (120, 160)
+    assert frame.keypoints[KEYPOINT_INDEX['pelvis'], 2] == pytest.approx(3.2, abs=0.02)
