@@ -26,6 +26,7 @@ setup(
         'console_scripts': [
             'stereo_node = bodyfit_ros.nodes.stereo_node:main',
             'silhouette_node = bodyfit_ros.nodes.silhouette_node:main',
+            'tracker_node = bodyfit_ros.nodes.tracker_node:main',
             'play_bag = bodyfit_ros.tools.play_bag:main',
             'evaluate = bodyfit_ros.tools.evaluate:main',
             'make_demo_bag = bodyfit_ros.tools.make_demo_bag:main',

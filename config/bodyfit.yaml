@@ -118,3 +118,89 @@
     qos.publisher.depth: 10
     # Durability of the publishers.
     qos.publisher.durability: 'volatile'
+/**/tracker_node:
+  ros__parameters:
+    # Largest stamp difference between points2 and the silhouettes, milliseconds; 0 = exact stamps.
+    sync.tolerance_ms: 5.0
+    # Messages buffered per input while waiting for partners.
+    sync.queue_size: 8
+    # Synchronize points2 with left/right silhouettes (false: points only).
+    silhouettes.enabled: true
+    # A cloud whose silhouettes have not come after this long is tracked with its points only (0 = wait for them forever), seconds.
+    silhouettes.timeout_s: 1.0
+    # clicks.yaml (DESIGN.md §5): start the track at the clicked pair (first frame with stamp >= stamp_ns); empty = /clicked_point or automatic.
+    init.clicks_file: ''
+    # Keypoints to click with RViz Publish Point (/clicked_point), in this order.
+    init.click_order: ['pelvis', 'neck', 'head', 'l_wrist', 'r_wrist', 'l_ankle', 'r_ankle']
+    # Also publish joint_states/markers for frames whose state is lost.
+    publish.lost_frames: true
+    # Opacity of the metaball ellipsoids.
+    markers.alpha: 0.6
+    # Diameter of the keypoint spheres, metres.
+    keypoints.diameter_m: 0.05
+    # robot_description is republished when a shape coefficient changes by more.
+    description.shape_tolerance: 0.002
+    # Period of the /diagnostics status, seconds.
+    diagnostics.period_s: 1.0
+    # Repeated problems are logged once per this period, s.
+    log.throttle_s: 5.0
+    # Residual of stereo points: metric pseudo-distance (metres) or the paper's algebraic field distance.
+    tracker.point_kind: 'metric'
+    # A priori standard deviation of a stereo point (eq. 10), metres (field units for algebraic).
+    tracker.point_sigma_m: 0.015
+    # Robust loss of the stereo points.
+    tracker.point_loss: 'cauchy'
+    # Scale of the robust loss, in standard deviations.
+    tracker.point_loss_scale: 2.0
+    # Outline rays must graze the skin (paper §2.3).
+    tracker.use_silhouettes: true
+    # A priori standard deviation of an outline ray, metres.
+    tracker.silhouette_sigma_m: 0.015
+    # Model points must project inside the silhouettes.
+    tracker.use_inside: true
+    # A priori standard deviation of the inside term, pixels.
+    tracker.inside_sigma_px: 3.0
+    # Temporal smoothness: root translation sigma per frame, metres.
+    tracker.motion_sigma_m: 0.05
+    # Temporal smoothness: root rotation sigma per frame, radians.
+    tracker.motion_sigma_rad: 0.15
+    # Temporal smoothness: joint angle sigma per frame, radians.
+    tracker.joint_sigma_rad: 0.35
+    # Predict each frame with the last frame-to-frame change.
+    tracker.constant_velocity: true
+    # LM iterations per frame.
+    tracker.max_iterations: 10
+    # Frames after (re-)initialisation in which the shape is fitted too.
+    tracker.shape_frames: 3
+    # Pull toward the previous shape while it is fitted (relative).
+    tracker.shape_sigma: 0.05
+    # Track lost below this fraction of explained stereo points ...
+    tracker.lost_inlier_ratio: 0.3
+    # ... and with the model this far outside the silhouettes, pixels.
+    tracker.lost_outside_px: 6.0
+    # Fewer stereo points than this: no person in the frame.
+    tracker.min_points: 150
+    # Stereo points kept per frame (even subsample).
+    frame.max_points: 4000
+    # Outline pixels kept per silhouette.
+    frame.max_rays_per_camera: 300
+    # Keep only stereo points on the (dilated) left silhouette.
+    frame.mask_points: true
+    # Dilation of the silhouette for mask_points, pixels.
+    frame.mask_dilation_px: 3
+    # Stereo points nearer than this are dropped, metres.
+    frame.min_depth_m: 0.3
+    # Stereo points farther than this are dropped, metres.
+    frame.max_depth_m: 8.0
+    # Reliability of the subscriptions (sensor data: best_effort).
+    qos.subscriber.reliability: 'best_effort'
+    # History depth of the subscriptions, messages.
+    qos.subscriber.depth: 5
+    # Durability of the subscriptions.
+    qos.subscriber.durability: 'volatile'
+    # Reliability of the publishers (system default: reliable).
+    qos.publisher.reliability: 'reliable'
+    # History depth of the publishers, messages.
+    qos.publisher.depth: 10
+    # Durability of the publishers.
+    qos.publisher.durability: 'volatile'

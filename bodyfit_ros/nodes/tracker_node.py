@@ -1,0 +1,745 @@
+"""tracker_node: point clouds + silhouettes → body pose per frame (incremental LM tracking).
+
+Topics (relative; ``--ros-args -r __ns:=/stereo`` places them beside stereo_node's):
+
+- subscribes ``points2`` (sensor_msgs/PointCloud2 in the left rectified optical frame, as
+  stereo_node publishes it, organized or not), ``left/silhouette`` and
+  ``right/silhouette`` (mono8, nonzero = person, raw image pixels), ``left/camera_info``,
+  ``right/camera_info`` (the latest of each is used) and ``/clicked_point``
+  (geometry_msgs/PointStamped, RViz's Publish Point tool);
+- publishes, for every processed frame with a pose, ``joint_states``
+  (sensor_msgs/JointState, the cloud's stamp, names = the body's DoF = the URDF's joint
+  names), ``markers`` (visualization_msgs/MarkerArray: one ellipsoid per metaball, ``ns``
+  = its body part) and ``keypoints`` (MarkerArray: one SPHERE per keypoint, ``ns`` = its
+  name), both in the cloud's frame; ``robot_description`` (std_msgs/String,
+  transient-local: the URDF of the current fitted body hanging from the cloud's frame,
+  republished when the shape changes); ``/diagnostics`` (tracking state, cost,
+  iterations, inlier ratio, outside px, latency, dropped frames).
+
+Synchronization: ``points2`` is matched with both silhouettes (approximate, tolerance
+``sync.tolerance_ms``; latest wins). With ``silhouettes.enabled:=false`` only ``points2``
+is used. When a cloud's silhouettes have not come after ``silhouettes.timeout_s`` (or no
+silhouette arrived for that long), the cloud is tracked with its points only and a
+warning is logged; as soon as silhouettes flow again they are used. All work runs in one
+drop-stale worker thread, so callbacks return at once and slow frames are skipped, never
+queued.
+
+Initialisation (first that applies): ``init.clicks_file`` (clicks.yaml, DESIGN.md §5: the
+track starts at the first synchronized frame with stamp >= ``stamp_ns``; earlier frames
+are skipped); ``/clicked_point``: 3-D points clicked in the order ``init.click_order``
+(the node logs which keypoint to click next; a complete set (re-)initialises the track at
+the next frame); otherwise automatically on the first frame with a person. Bad clicks
+(unknown names, outside the image, no depth) are reported and automatic initialisation
+takes over.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import threading
+import time
+from collections import deque
+
+import numpy as np
+
+from bodyfit_ros.errors import BodyfitError, CalibrationError, ImageError, InputError
+from bodyfit_ros.fit.frame import FrameConfig
+from bodyfit_ros.fit.losses import LOSSES
+from bodyfit_ros.fit.observations import POINT_RESIDUALS
+from bodyfit_ros.fit.tracker import TrackerConfig
+from bodyfit_ros.keypoints import KEYPOINT_NAMES, REQUIRED_CLICKS
+from bodyfit_ros.ros.params import Param
+from bodyfit_ros.ros.qos import QOS_PARAMS
+
+NODE_NAME = 'tracker_node'
+
+# -- parameters -----------------------------------------------------------------------------
+#: Description and range of every TrackerConfig field, by field name:
+#: (description, min, max, choices). A field added to TrackerConfig later still becomes a
+#: parameter (generic description, no range) — see :func:`config_params`.
+_TRACKER_FIELDS = {
+    'point_kind': ('Residual of stereo points: metric pseudo-distance (metres) or the '
+                   "paper's algebraic field distance.", None, None, POINT_RESIDUALS),
+    'point_sigma_m': ('A priori standard deviation of a stereo point (eq. 10), metres '
+                      '(field units for algebraic).', 1e-5, 10.0, None),
+    'point_loss': ('Robust loss of the stereo points.', None, None, tuple(LOSSES)),
+    'point_loss_scale': ('Scale of the robust loss, in standard deviations.', 1e-3, 1000.0,
+                         None),
+    'use_silhouettes': ('Outline rays must graze the skin (paper §2.3).', None, None, None),
+    'silhouette_sigma_m': ('A priori standard deviation of an outline ray, metres.',
+                           1e-5, 10.0, None),
+    'use_inside': ("Model points must project inside the silhouettes.", None, None, None),
+    'inside_sigma_px': ('A priori standard deviation of the inside term, pixels.',
+                        1e-3, 1000.0, None),
+    'motion_sigma_m': ('Temporal smoothness: root translation sigma per frame, metres.',
+                       1e-5, 100.0, None),
+    'motion_sigma_rad': ('Temporal smoothness: root rotation sigma per frame, radians.',
+                         1e-5, 100.0, None),
+    'joint_sigma_rad': ('Temporal smoothness: joint angle sigma per frame, radians.',
+                        1e-5, 100.0, None),
+    'constant_velocity': ('Predict each frame with the last frame-to-frame change.',
+                          None, None, None),
+    'max_iterations': ('LM iterations per frame.', 1, 10000, None),
+    'shape_frames': ('Frames after (re-)initialisation in which the shape is fitted too.',
+                     0, 100000, None),
+    'shape_sigma': ('Pull toward the previous shape while it is fitted (relative).',
+                    1e-5, 100.0, None),
+    'lost_inlier_ratio': ('Track lost below this fraction of explained stereo points ...',
+                          0.0, 1.0, None),
+    'lost_outside_px': ('... and with the model this far outside the silhouettes, pixels.',
+                        0.0, 100000.0, None),
+    'min_points': ('Fewer stereo points than this: no person in the frame.', 1, 10000000,
+                   None),
+}
+_FRAME_FIELDS = {
+    'max_points': ('Stereo points kept per frame (even subsample).', 1, 10000000, None),
+    'max_rays_per_camera': ('Outline pixels kept per silhouette.', 0, 1000000, None),
+    'mask_points': ('Keep only stereo points on the (dilated) left silhouette.',
+                    None, None, None),
+    'mask_dilation_px': ('Dilation of the silhouette for mask_points, pixels.', 0, 1000,
+                         None),
+    'min_depth_m': ('Stereo points nearer than this are dropped, metres.', 0.0, 1000.0,
+                    None),
+    'max_depth_m': ('Stereo points farther than this are dropped, metres.', 0.0, 1000.0,
+                    None),
+}
+
+
+def config_params(config_cls, prefix: str, table: dict) -> tuple[Param, ...]:
+    """One parameter ``<prefix>.<field>`` per scalar field of a frozen config dataclass.
+
+    Defaults are the dataclass's own, so the node always starts with the core's current
+    defaults; ``table`` adds descriptions and ranges.
+    """
+    out = []
+    for f in dataclasses.fields(config_cls):
+        default = getattr(config_cls(), f.name)
+        if not isinstance(default, (bool, int, float, str)):
+            continue  # not expressible as a scalar ROS parameter
+        description, lo, hi, choices = table.get(
+            f.name, (f'{config_cls.__name__}.{f.name} (see {config_cls.__module__}).',
+                     None, None, None))
+        if isinstance(default, bool):
+            lo = hi = None
+        out.append(Param(f'{prefix}.{f.name}', default, description, min=lo, max=hi,
+                         choices=choices))
+    return tuple(out)
+
+
+TRACKER_PARAMS = config_params(TrackerConfig, 'tracker', _TRACKER_FIELDS)
+FRAME_PARAMS = config_params(FrameConfig, 'frame', _FRAME_FIELDS)
+
+PARAMS = (
+    Param('sync.tolerance_ms', 5.0,
+          'Largest stamp difference between points2 and the silhouettes, milliseconds; '
+          '0 = exact stamps.', min=0.0, max=1000.0),
+    Param('sync.queue_size', 8, 'Messages buffered per input while waiting for partners.',
+          min=1, max=100, read_only=True),
+    Param('silhouettes.enabled', True,
+          'Synchronize points2 with left/right silhouettes (false: points only).',
+          read_only=True),
+    Param('silhouettes.timeout_s', 1.0,
+          'A cloud whose silhouettes have not come after this long is tracked with its '
+          'points only (0 = wait for them forever), seconds.', min=0.0, max=3600.0),
+    Param('init.clicks_file', '',
+          'clicks.yaml (DESIGN.md §5): start the track at the clicked pair (first frame '
+          'with stamp >= stamp_ns); empty = /clicked_point or automatic.', read_only=True),
+    Param('init.click_order', list(REQUIRED_CLICKS),
+          'Keypoints to click with RViz Publish Point (/clicked_point), in this order.',
+          read_only=True),
+    Param('publish.lost_frames', True,
+          'Also publish joint_states/markers for frames whose state is lost.'),
+    Param('markers.alpha', 0.6, 'Opacity of the metaball ellipsoids.', min=0.0, max=1.0),
+    Param('keypoints.diameter_m', 0.05, 'Diameter of the keypoint spheres, metres.',
+          min=0.001, max=1.0),
+    Param('description.shape_tolerance', 0.002,
+          'robot_description is republished when a shape coefficient changes by more.',
+          min=0.0, max=10.0),
+    Param('diagnostics.period_s', 1.0, 'Period of the /diagnostics status, seconds.',
+          min=0.0, max=60.0, read_only=True),
+    Param('log.throttle_s', 5.0, 'Repeated problems are logged once per this period, s.',
+          min=0.0, max=3600.0, read_only=True),
+) + TRACKER_PARAMS + FRAME_PARAMS + QOS_PARAMS
+
+
+def _section(values: dict, prefix: str) -> dict:
+    n = len(prefix) + 1
+    return {k[n:]: v for k, v in values.items() if k.startswith(prefix + '.')}
+
+
+def _typed(config_cls, kwargs: dict) -> dict:
+    """Cast ints given for float fields (a params file may say ``1`` for ``1.0``)."""
+    defaults = config_cls()
+    return {k: (float(v) if isinstance(getattr(defaults, k), float)
+                and not isinstance(v, bool) else v) for k, v in kwargs.items()}
+
+
+def tracker_config_from(values: dict) -> TrackerConfig:
+    """The core's TrackerConfig from the node's ``tracker.*`` parameter values."""
+    try:
+        return TrackerConfig(**_typed(TrackerConfig, _section(values, 'tracker')))
+    except (TypeError, ValueError) as err:
+        raise InputError(f'tracker.* parameters: {err}') from err
+
+
+def frame_config_from(values: dict) -> FrameConfig:
+    """The core's FrameConfig from the node's ``frame.*`` parameter values."""
+    try:
+        return FrameConfig(**_typed(FrameConfig, _section(values, 'frame')))
+    except (TypeError, ValueError) as err:
+        raise InputError(f'frame.* parameters: {err}') from err
+
+
+def check_click_order(order) -> tuple[str, ...]:
+    """Validate ``init.click_order``: known, distinct names including the pelvis or hips."""
+    order = tuple(str(n) for n in order)
+    unknown = [n for n in order if n not in KEYPOINT_NAMES]
+    if unknown:
+        raise InputError(f'init.click_order: unknown keypoint names {unknown}; known: '
+                         f'{", ".join(KEYPOINT_NAMES)}')
+    if len(set(order)) != len(order):
+        raise InputError(f'init.click_order names a keypoint twice: {list(order)}')
+    if 'pelvis' not in order and not {'l_hip', 'r_hip'} <= set(order):
+        raise InputError('init.click_order must include the pelvis (or both hips)')
+    return order
+
+
+class ClickCollector:
+    """3-D points clicked one after the other, named by a fixed order (no ROS).
+
+    Parameters
+    ----------
+    order : sequence of str
+        Keypoint names in click order.
+    """
+
+    def __init__(self, order):
+        self.order = check_click_order(order)
+        self.points: list[np.ndarray] = []
+        self.frame_id: str | None = None
+
+    @property
+    def next_name(self) -> str:
+        """The keypoint to click next."""
+        return self.order[len(self.points)]
+
+    def prompt(self) -> str:
+        """One line telling the user what to click next."""
+        k = len(self.points)
+        return (f'/clicked_point: click the {self.order[k]} next ({k + 1} of '
+                f'{len(self.order)}; order: {", ".join(self.order)})')
+
+    def add(self, point, frame_id: str) -> dict | None:
+        """Take one click; returns ``{name: (3,)}`` when the set is complete.
+
+        Raises
+        ------
+        InputError
+            A non-finite point, or a frame differing from the set's first click.
+        """
+        p = np.asarray(point, dtype=float).reshape(3)
+        if not np.all(np.isfinite(p)):
+            raise InputError(f'clicked point {p.tolist()} is not finite')
+        if self.points and frame_id != self.frame_id:
+            raise InputError(f'clicked point in frame {frame_id!r}, the previous ones in '
+                             f'{self.frame_id!r}; click all in one frame')
+        if not self.points:
+            self.frame_id = frame_id
+        self.points.append(p)
+        if len(self.points) < len(self.order):
+            return None
+        targets = dict(zip(self.order, self.points, strict=True))
+        self.points = []
+        return targets
+
+
+def organize_cloud(points: np.ndarray, stereo) -> np.ndarray:
+    """An unorganized stereo cloud laid out on the left rectified image grid.
+
+    A point of the stereo frame projects through the left ``P`` onto the pixel it was
+    triangulated from, so the organized cloud is rebuilt exactly (points off the image
+    are dropped; of two points on one pixel the later wins). This lets the silhouette gate
+    of :func:`bodyfit_ros.fit.frame.build_frame_observations` (which needs pixels) work on
+    stereo_node's default, unorganized ``points2``.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3), metres, left rectified optical frame (NaN = invalid)
+    stereo : StereoCameraModel
+
+    Returns
+    -------
+    ndarray, shape (H, W, 3), NaN where no point
+    """
+    width, height = stereo.size
+    grid = np.full((height, width, 3), np.nan, dtype=float)
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if not len(pts):
+        return grid
+    uv = np.rint(stereo.left.project(pts, rectified=True))
+    with np.errstate(invalid='ignore'):
+        inside = np.all(np.isfinite(uv), axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] < width) \
+            & (uv[:, 1] >= 0) & (uv[:, 1] < height)
+    u, v = uv[inside, 0].astype(int), uv[inside, 1].astype(int)
+    grid[v, u] = pts[inside]
+    return grid
+
+
+# -- the node -------------------------------------------------------------------------------
+def make_node():
+    """Create the node (imports rclpy lazily so ``--help`` never needs it)."""
+    from geometry_msgs.msg import PointStamped
+    from rcl_interfaces.msg import SetParametersResult
+    from rclpy.node import Node
+    from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
+    from std_msgs.msg import String
+    from visualization_msgs.msg import MarkerArray
+
+    from bodyfit_ros.fit.frame import build_frame_observations
+    from bodyfit_ros.fit.initialize import click_targets, load_clicks
+    from bodyfit_ros.fit.keypoint_fit import fit_to_keypoints
+    from bodyfit_ros.fit.tracker import Tracker, TrackState
+    from bodyfit_ros.model import default_body, to_urdf
+    from bodyfit_ros.ros import conversions as conv
+    from bodyfit_ros.ros import markers
+    from bodyfit_ros.ros.diagnostics import ERROR, WARN, Diagnostics
+    from bodyfit_ros.ros.params import declare_parameters
+    from bodyfit_ros.ros.qos import (
+        create_publisher,
+        create_subscription,
+        make_qos,
+        qos_from_parameters,
+    )
+    from bodyfit_ros.ros.sync import LatestWorker, Synchronizer
+    from bodyfit_ros.vision.camera import StereoCameraModel
+
+    state_level = {TrackState.LOST: WARN, TrackState.REINITIALIZED: WARN}
+
+    class TrackerNode(Node):
+        """Body pose per frame from points2 and silhouettes."""
+
+        def __init__(self):
+            super().__init__(NODE_NAME)
+            self.values = declare_parameters(self, PARAMS)
+            v = self.values
+            self.body = default_body()
+            self.tracker = Tracker(self.body, tracker_config_from(v))
+            self.frame_config = frame_config_from(v)
+            self.click_collector = ClickCollector(v['init.click_order'])
+            self.diagnostics = Diagnostics(self, period_s=v['diagnostics.period_s'],
+                                           log_period_s=v['log.throttle_s'])
+            self.infos = {'left': conv.CameraInfoCache(), 'right': conv.CameraInfoCache()}
+            self._rig_key, self._rig = None, None
+            self._lock = threading.Lock()
+            self._pending_configs = None          # (TrackerConfig, FrameConfig) to apply
+            self._click_targets = None            # (targets, frame_id) from /clicked_point
+            self._pending_cloud = None            # (msg, monotonic arrival) awaiting sils
+            self._last_sil_time = None
+            self._first_cloud_time = None
+            self._last_stamp = None               # newest frame stamp processed
+            self._published_shape = None
+            self._published_frame = None
+            self.frames = 0
+            self.stale = 0
+            self.points_only = 0
+            self.latencies_ms = deque(maxlen=100)
+            self.clicks = self._load_clicks(v['init.clicks_file'])
+
+            sub_qos = qos_from_parameters(v, 'subscriber')
+            pub_qos = qos_from_parameters(v, 'publisher')
+            self.pub_joints = create_publisher(self, JointState, 'joint_states', pub_qos)
+            self.pub_markers = create_publisher(self, MarkerArray, 'markers', pub_qos)
+            self.pub_keypoints = create_publisher(self, MarkerArray, 'keypoints', pub_qos)
+            self.pub_description = create_publisher(
+                self, String, 'robot_description', make_qos('reliable', 1, 'transient_local'))
+            self.worker = LatestWorker(self._process, on_error=self._on_worker_error,
+                                       name='tracker-worker')
+            self.use_silhouettes = v['silhouettes.enabled']
+            self.subs = [
+                create_subscription(self, CameraInfo, f'{s}/camera_info',
+                                    lambda m, s=s: self._on_info(s, m), sub_qos)
+                for s in ('left', 'right')]
+            self.subs.append(create_subscription(self, PointStamped, '/clicked_point',
+                                                 self._on_clicked_point, sub_qos))
+            if self.use_silhouettes:
+                self.sync = Synchronizer(
+                    3, self._on_set, tolerance_ns=int(round(v['sync.tolerance_ms'] * 1e6)),
+                    queue_size=v['sync.queue_size'], on_drop=self._on_sync_drop)
+                self._feed_cloud = self.sync.input(0, conv.stamp_to_ns)
+                for i, s in ((1, 'left'), (2, 'right')):
+                    self.subs.append(create_subscription(
+                        self, Image, f'{s}/silhouette',
+                        self._silhouette_callback(self.sync.input(i, conv.stamp_to_ns)),
+                        sub_qos))
+                timeout = v['silhouettes.timeout_s']
+                self._timer = self.create_timer(min(0.1, max(timeout / 4, 0.01)),
+                                                self._check_silhouette_timeout)
+            else:
+                self.sync = None
+            self.subs.append(create_subscription(self, PointCloud2, 'points2',
+                                                 self._on_cloud, sub_qos))
+            self.add_on_set_parameters_callback(self._on_params)
+            self.get_logger().info(
+                f'tracker_node: {self.resolve_topic_name("points2")}'
+                + (f' + {self.resolve_topic_name("left/silhouette")}, '
+                   f'{self.resolve_topic_name("right/silhouette")} (sync tolerance '
+                   f'{v["sync.tolerance_ms"]} ms, points only after '
+                   f'{v["silhouettes.timeout_s"]} s without them)'
+                   if self.use_silhouettes else ' (points only)')
+                + f' → {self.resolve_topic_name("joint_states")}; body with '
+                f'{self.body.n_dof} DoF, {self.body.n_metaballs} metaballs')
+            if self.clicks is not None:
+                self.get_logger().info(
+                    f'initialisation: from {v["init.clicks_file"]} at the first frame with '
+                    f'stamp >= {self.clicks.stamp_ns} ns ({self.clicks.stamp_ns / 1e9:.6f} s)')
+            else:
+                self.get_logger().info('initialisation: automatic, or ' +
+                                       self.click_collector.prompt())
+
+        # -- parameters -----------------------------------------------------------------
+        def _on_params(self, params):
+            merged = dict(self.values)
+            merged.update({p.name: p.value for p in params})
+            try:
+                configs = (tracker_config_from(merged), frame_config_from(merged))
+            except BodyfitError as err:
+                return SetParametersResult(successful=False, reason=str(err))
+            self.values = merged
+            with self._lock:
+                self._pending_configs = configs
+            if self.sync is not None:
+                self.sync.tolerance_ns = int(round(merged['sync.tolerance_ms'] * 1e6))
+            return SetParametersResult(successful=True)
+
+        # -- initialisation inputs --------------------------------------------------------
+        def _load_clicks(self, path: str):
+            if not path:
+                return None
+            try:
+                clicks = load_clicks(path)
+                clicks.validate(math.inf, math.inf)   # names now; pixels with the camera
+            except BodyfitError as err:
+                self.diagnostics.problem('clicks', f'{err}; initialising automatically '
+                                         'instead', ERROR)
+                return None
+            return clicks
+
+        def _on_clicked_point(self, msg) -> None:
+            p = msg.point
+            try:
+                targets = self.click_collector.add((p.x, p.y, p.z), msg.header.frame_id)
+            except InputError as err:
+                self.diagnostics.problem('clicks', f'{err}; click ignored', WARN)
+                return
+            if targets is None:
+                self.get_logger().info(self.click_collector.prompt())
+                return
+            with self._lock:
+                self._click_targets = (targets, self.click_collector.frame_id)
+            self.get_logger().info(
+                f'/clicked_point: all {len(targets)} keypoints clicked; initialising at the '
+                f'next frame (click again to restart: {self.click_collector.prompt()})')
+
+        # -- inputs -----------------------------------------------------------------------
+        def _on_info(self, side: str, msg) -> None:
+            cache = self.infos[side]
+            before = cache.error
+            cache.update(msg)
+            if cache.error is not None and cache.error != before:
+                self.diagnostics.problem(
+                    'calibration', f'{side}/camera_info rejected: {cache.error}', ERROR)
+
+        def _silhouette_callback(self, feed):
+            def on_silhouette(msg):
+                with self._lock:
+                    self._last_sil_time = time.monotonic()
+                feed(msg)
+            return on_silhouette
+
+        def _on_cloud(self, msg) -> None:
+            now = time.monotonic()
+            if self.sync is None:
+                self.worker.submit((msg, None, None, now))
+                return
+            timeout = self.values['silhouettes.timeout_s']
+            with self._lock:
+                if self._first_cloud_time is None:
+                    self._first_cloud_time = now
+                last = self._last_sil_time if self._last_sil_time is not None \
+                    else self._first_cloud_time
+                # Starved: no silhouette at all for a timeout; do not wait for each cloud.
+                starved = timeout > 0 and now - last > timeout
+                self._pending_cloud = None if starved else (msg, now)
+            if starved:
+                self._points_only(msg, now, f'no silhouette for {now - last:.1f} s')
+            else:
+                self._feed_cloud(msg)
+
+        def _on_set(self, messages) -> None:
+            cloud = messages[0]
+            with self._lock:
+                pending = self._pending_cloud
+                if pending is not None and \
+                        conv.stamp_to_ns(pending[0]) <= conv.stamp_to_ns(cloud):
+                    self._pending_cloud = None
+            self.worker.submit((cloud, messages[1], messages[2], time.monotonic()))
+
+        def _check_silhouette_timeout(self) -> None:
+            timeout = self.values['silhouettes.timeout_s']
+            if timeout <= 0:
+                return
+            now = time.monotonic()
+            with self._lock:
+                pending = self._pending_cloud
+                due = pending is not None and now - pending[1] >= timeout
+                if due:
+                    self._pending_cloud = None
+            if due:
+                self._points_only(pending[0], pending[1],
+                                  f'its silhouettes did not come within {timeout:g} s')
+
+        def _points_only(self, msg, arrival: float, why: str) -> None:
+            stamp = conv.stamp_to_ns(msg)
+            self.points_only += 1
+            self.diagnostics.problem(
+                'silhouettes', f'cloud at {stamp / 1e9:.6f} s: {why} '
+                f'({self.resolve_topic_name("left/silhouette")}, '
+                f'{self.resolve_topic_name("right/silhouette")}); tracking with points only',
+                WARN)
+            self.worker.submit((msg, None, None, arrival))
+
+        def _on_sync_drop(self, event) -> None:
+            if event.reason == 'stale' and event.input_index == 0:
+                return  # a cloud tracked points-only meanwhile: not a problem
+            self.diagnostics.problem('sync', event.describe(
+                ['points2', 'left/silhouette', 'right/silhouette']), WARN)
+
+        def _on_worker_error(self, err: BaseException) -> None:
+            self.diagnostics.problem('internal', f'frame failed: {type(err).__name__}: {err}',
+                                     ERROR)
+
+        # -- work (worker thread) ---------------------------------------------------------
+        def _stereo(self):
+            for side in ('left', 'right'):
+                cache = self.infos[side]
+                if cache.calibration is None:
+                    if cache.received == 0:
+                        topic = self.resolve_topic_name(f'{side}/camera_info')
+                        raise CalibrationError(f'cloud arrived before any {topic}')
+                    raise CalibrationError(f'{side}/camera_info is invalid: {cache.error}')
+            key = (id(self.infos['left'].calibration), id(self.infos['right'].calibration))
+            if key != self._rig_key:
+                self._rig_key = key
+                try:
+                    self._rig = StereoCameraModel(self.infos['left'].calibration,
+                                                  self.infos['right'].calibration)
+                except CalibrationError as err:
+                    self._rig = err
+            if isinstance(self._rig, CalibrationError):
+                raise self._rig
+            return self._rig
+
+        def _mask(self, side: str, msg, rig, stamp_s: float):
+            """A silhouette as a bool array, or None (reported) when unusable."""
+            if msg is None:
+                return None
+            try:
+                if msg.encoding not in ('mono8', '8UC1'):
+                    raise ImageError(f'silhouette encoding {msg.encoding!r} is not supported;'
+                                     ' supported: mono8')
+                if msg.encoding == '8UC1':
+                    msg.encoding = 'mono8'
+                mask = conv.image_to_numpy(msg) > 0
+            except ImageError as err:
+                self.diagnostics.problem('silhouette', f'{side} silhouette at {stamp_s:.6f} s'
+                                         f' ignored: {err}', ERROR)
+                return None
+            width, height = rig.size
+            if mask.shape != (height, width):
+                self.diagnostics.problem(
+                    'silhouette', f'{side} silhouette at {stamp_s:.6f} s ignored: size '
+                    f'{mask.shape[1]}x{mask.shape[0]} differs from camera_info size '
+                    f'{width}x{height}', ERROR)
+                return None
+            return mask
+
+        def _apply_pending(self):
+            with self._lock:
+                configs, self._pending_configs = self._pending_configs, None
+                clicked, self._click_targets = self._click_targets, None
+            if configs is not None:
+                self.tracker.config, self.frame_config = configs
+            return clicked
+
+        def _process(self, item) -> None:
+            cloud_msg, left_msg, right_msg, arrival = item
+            stamp = conv.stamp_to_ns(cloud_msg)
+            stamp_s = stamp / 1e9
+            if self._last_stamp is not None and stamp <= self._last_stamp:
+                self.stale += 1
+                return
+            clicked = self._apply_pending()
+            try:
+                rig = self._stereo()
+            except CalibrationError as err:
+                self.diagnostics.problem('calibration', f'cloud at {stamp_s:.6f} s skipped: '
+                                         f'{err}', ERROR)
+                return
+            frame_id = cloud_msg.header.frame_id
+            expected = rig.left.calibration.frame_id
+            if frame_id != expected:
+                self.diagnostics.problem(
+                    'frame', f'cloud at {stamp_s:.6f} s skipped: its frame {frame_id!r} is not '
+                    f'the left camera_info frame {expected!r} (no tf here; publish points2 in '
+                    'the left optical frame)', ERROR)
+                return
+            try:
+                organized = cloud_msg.height > 1
+                points, _ = conv.pointcloud2_to_numpy(cloud_msg, organized=organized)
+            except InputError as err:
+                self.diagnostics.problem('cloud', f'cloud at {stamp_s:.6f} s skipped: {err}',
+                                         ERROR)
+                return
+            n_total = points.size // 3
+            n_valid = int(np.count_nonzero(np.all(np.isfinite(points.reshape(-1, 3)),
+                                                  axis=1)))
+            if n_valid == 0:
+                what = 'is empty' if n_total == 0 else f'has no valid point ({n_total} NaN)'
+                self.diagnostics.problem('cloud', f'cloud at {stamp_s:.6f} s {what}; '
+                                         'skipped, track kept', WARN)
+                return
+            self._last_stamp = stamp
+            left = self._mask('left', left_msg, rig, stamp_s)
+            right = self._mask('right', right_msg, rig, stamp_s)
+            width, height = rig.size
+            fit_points = points
+            if left is not None and self.frame_config.mask_points and \
+                    points.shape[:2] != (height, width):
+                fit_points = organize_cloud(points, rig)
+            try:
+                observations = build_frame_observations(rig, fit_points, left, right,
+                                                        self.frame_config)
+            except InputError as err:
+                self.diagnostics.problem('cloud', f'cloud at {stamp_s:.6f} s skipped: {err}',
+                                         ERROR)
+                return
+            how = self._initialise(clicked, rig, points, stamp)
+            if how == 'wait':
+                self.diagnostics.ok(f'waiting for the clicked pair at '
+                                    f'{self.clicks.stamp_ns / 1e9:.6f} s (frame at '
+                                    f'{stamp_s:.6f} s skipped)')
+                return
+            started = time.monotonic()
+            estimate = self.tracker.step(observations, stamp)
+            fit_ms = (time.monotonic() - started) * 1e3
+            self._publish(estimate, cloud_msg, how)
+            latency_ms = (time.monotonic() - arrival) * 1e3
+            self.latencies_ms.append(latency_ms)
+            self._report(estimate, observations, how, fit_ms, latency_ms)
+
+        def _initialise(self, clicked, rig, points, stamp: int) -> str | None:
+            """Start the track from clicks when they apply; 'wait' before the clicked pair."""
+            targets, source = None, None
+            if clicked is not None:
+                targets, click_frame = clicked
+                source = '/clicked_point'
+                expected = rig.left.calibration.frame_id
+                if click_frame and click_frame != expected:
+                    self.diagnostics.problem(
+                        'clicks', f'/clicked_point points are in frame {click_frame!r}, not '
+                        f'the cloud frame {expected!r}; ignored (set RViz\'s fixed frame to '
+                        f'{expected!r})', ERROR)
+                    targets = None
+            elif self.clicks is not None:
+                if stamp < self.clicks.stamp_ns:
+                    return 'wait'
+                clicks, self.clicks = self.clicks, None
+                source = 'clicks file'
+                try:
+                    targets = click_targets(clicks, rig, points)
+                except BodyfitError as err:
+                    self.diagnostics.problem('clicks', f'clicks file: {err}; initialising '
+                                             'automatically instead', ERROR)
+            if targets is None:
+                return None
+            try:
+                pose, shape, _ = fit_to_keypoints(self.body, targets)
+            except BodyfitError as err:
+                self.diagnostics.problem('clicks', f'{source}: {err}; initialising '
+                                         'automatically instead', ERROR)
+                return None
+            self.tracker.initialize(pose, shape)
+            self.get_logger().info(f'track initialised from {len(targets)} keypoints of the '
+                                   f'{source} at {stamp / 1e9:.6f} s')
+            return source
+
+        def _publish(self, estimate, cloud_msg, how) -> None:
+            if not estimate.has_pose:
+                return
+            if estimate.state == TrackState.LOST and not self.values['publish.lost_frames']:
+                return
+            v = self.values
+            stamp = cloud_msg.header.stamp
+            frame_id = cloud_msg.header.frame_id
+            self.pub_joints.publish(markers.joint_state_msg(self.body.dof_names,
+                                                            estimate.pose, stamp, frame_id))
+            e = self.body.metaball_ellipsoids(estimate.pose, estimate.shape)
+            self.pub_markers.publish(markers.ellipsoid_markers(
+                e.centres, e.rotations, e.radii, stamp, frame_id, part=e.part,
+                part_names=self.body.part_names, alpha=v['markers.alpha']))
+            if estimate.keypoints is not None:
+                self.pub_keypoints.publish(markers.keypoint_markers(
+                    estimate.keypoints, KEYPOINT_NAMES, stamp, frame_id,
+                    diameter_m=v['keypoints.diameter_m']))
+            shape = np.asarray(estimate.shape, dtype=float)
+            changed = (self._published_shape is None or frame_id != self._published_frame
+                       or np.max(np.abs(shape - self._published_shape))
+                       > v['description.shape_tolerance'])
+            if changed:
+                self.pub_description.publish(String(data=to_urdf(self.body, shape,
+                                                                 root_link=frame_id)))
+                self._published_shape, self._published_frame = shape.copy(), frame_id
+            self.frames += 1
+
+        def _report(self, estimate, observations, how, fit_ms, latency_ms) -> None:
+            state = estimate.state
+            message = f'{state.value}: {estimate.message}'
+            if how is not None:
+                message = f'{state.value} (initialised from the {how}): {estimate.message}'
+            level = state_level.get(state)
+            if level is not None:
+                self.diagnostics.problem('track', f'frame at {estimate.stamp_ns / 1e9:.6f} s '
+                                         f'{message}', level)
+            else:
+                self.diagnostics.ok(message)
+            p50 = float(np.median(self.latencies_ms))
+            self.diagnostics.set_values(
+                state=state.value, cost=f'{estimate.cost:.6g}',
+                iterations=estimate.iterations, inlier_ratio=f'{estimate.inlier_ratio:.3f}',
+                outside_px=f'{estimate.outside_px:.2f}', fit_ms=f'{fit_ms:.1f}',
+                latency_ms=f'{latency_ms:.1f}', latency_p50_ms=f'{p50:.1f}',
+                stamp_age_ms=f'{(time.time_ns() - estimate.stamp_ns) / 1e6:.1f}',
+                points=len(observations.points), rays=sum(len(r) for r in observations.rays),
+                silhouettes=len(observations.views), frames_published=self.frames,
+                frames_points_only=self.points_only,
+                dropped_worker=self.worker.dropped, dropped_stale=self.stale,
+                dropped_sync=sum(self.sync.dropped.values()) if self.sync else 0)
+
+        def close(self) -> None:
+            self.worker.stop()
+
+    return TrackerNode()
+
+
+def main(argv=None) -> int:
+    """Console entry point ``tracker_node``."""
+    from bodyfit_ros.ros.node_main import run_node
+
+    return run_node(NODE_NAME, __doc__.split('\n\n')[0], PARAMS, make_node, argv)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

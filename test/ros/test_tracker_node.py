@@ -1,0 +1,384 @@
+"""tracker_node over loopback: rendered frames in, joint states/markers out, bad inputs.
+
+The node runs as its own process (``.venv/bin/tracker_node``, stopped with SIGINT); what it
+publishes is read by ``topic_echo.py`` in yet another process, as ``ros2 topic echo``
+would. The frames are rendered by :mod:`bodyfit_ros.synth` (a body that is not the
+metaball model), turned into stereo points by the same StereoProcessor stereo_node uses;
+silhouettes are the renderer's true masks.
+"""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from geometry_msgs.msg import PointStamped
+from nodes_util import REPO, NodeProcess, TestNode, wait_until
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+
+from bodyfit_ros.fit.frame import FrameConfig
+from bodyfit_ros.fit.tracker import TrackerConfig
+from bodyfit_ros.keypoints import KEYPOINT_NAMES, REQUIRED_CLICKS
+from bodyfit_ros.model import default_body
+from bodyfit_ros.model.rotations import quaternion_to_matrix
+from bodyfit_ros.nodes import tracker_node
+from bodyfit_ros.ros import conversions as conv
+from bodyfit_ros.ros import markers
+from bodyfit_ros.ros.params import parameters_help
+from bodyfit_ros.synth import MotionSegment, SequenceConfig, render_sequence
+from bodyfit_ros.vision.camera import StereoCameraModel
+from bodyfit_ros.vision.stereo import StereoProcessor
+
+pytestmark = pytest.mark.ros
+
+NS = '/stereo'
+ECHO = Path(__file__).with_name('topic_echo.py')
+#: Generous: the tracker takes up to seconds per frame (automatic initialisation more).
+FRAME_TIMEOUT_S = 90.0
+N_FRAMES = 4
+
+
+# -- data ---------------------------------------------------------------------------------
+@pytest.fixture(scope='module')
+def data(tmp_path_factory):
+    seq = render_sequence(SequenceConfig(motion=(MotionSegment('arms', 1.0),),
+                                         empty_frames=1))
+    left_cal, right_cal = seq.calibration
+    rig = StereoCameraModel(left_cal, right_cal)
+    stereo = StereoProcessor()
+    frames = []
+    for frame in seq.frames[:N_FRAMES]:
+        points = stereo.process(rig, frame.left_raw, frame.right_raw).points
+        frames.append({'stamp': frame.stamp_ns, 'organized': points,
+                       'points': points[np.all(np.isfinite(points), axis=2)],
+                       'left_mask': frame.left_mask, 'right_mask': frame.right_mask,
+                       'keypoints': frame.keypoints})
+    assert frames[0]['keypoints'] is None and frames[1]['keypoints'] is not None
+    directory = tmp_path_factory.mktemp('clicks')
+
+    def clicks_file(name: str, index: int = 1, edit=None) -> Path:
+        """clicks.yaml of frame ``index``: exact raw pixels of the truth keypoints."""
+        kp = frames[index]['keypoints']
+        doc = {'frame': index, 'stamp_ns': frames[index]['stamp']}
+        for side, camera in (('left', rig.left), ('right', rig.right)):
+            uv = camera.project(kp)
+            doc[side] = {n: [float(u), float(v)] for n, (u, v) in
+                         zip(KEYPOINT_NAMES, uv, strict=True)}
+        if edit is not None:
+            edit(doc)
+        path = directory / name
+        path.write_text(yaml.safe_dump(doc))
+        return path
+
+    return {'seq': seq, 'rig': rig, 'left_cal': left_cal, 'right_cal': right_cal,
+            'frames': frames, 'clicks_file': clicks_file, 'body': default_body(),
+            'frame_id': left_cal.frame_id}
+
+
+# -- processes ----------------------------------------------------------------------------
+class Echo:
+    """``topic_echo.py`` in its own process; its JSON lines parsed on demand."""
+
+    def __init__(self, *specs: str, transient_local: bool = False):
+        env = dict(os.environ)
+        env.pop('_ROS_WHEELS_BOOTSTRAP_COMPLETE', None)
+        env['PYTHONUNBUFFERED'] = '1'
+        env.setdefault('PYTHONPATH', str(REPO))
+        self._out = tempfile.NamedTemporaryFile('w+b', prefix='echo-', suffix='.log',
+                                                delete=False)
+        command = [sys.executable, str(ECHO), *specs]
+        if transient_local:
+            command.append('--transient-local')
+        self.process = subprocess.Popen(command, stdout=self._out, stderr=subprocess.STDOUT,
+                                        env=env, cwd=REPO)
+        assert wait_until(lambda: 'ready' in self.text(), 30), self.text()
+
+    def text(self) -> str:
+        return Path(self._out.name).read_text(errors='replace')
+
+    def messages(self, topic: str | None = None) -> list[dict]:
+        out = []
+        for line in self.text().splitlines():
+            if line.startswith('{'):
+                try:
+                    msg = json.loads(line)
+                except json.JSONDecodeError:
+                    continue  # a line being written
+                if topic is None or msg['topic'] == topic:
+                    out.append(msg)
+        return out
+
+    def stop(self) -> int:
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(15)
+            except subprocess.TimeoutExpired:
+                self.process.terminate()
+                self.process.wait(15)
+        self._out.close()
+        return self.process.returncode
+
+
+OUTPUTS = (f'JointState:{NS}/joint_states', f'MarkerArray:{NS}/keypoints',
+           f'MarkerArray:{NS}/markers', 'DiagnosticArray:/diagnostics')
+
+
+class Rig:
+    """The node, the echo process and the test's publishers."""
+
+    def __init__(self, data, ros_args, name):
+        self.data = data
+        self.proc = NodeProcess('tracker_node', ['-r', f'__ns:={NS}', *ros_args])
+        self.test = TestNode(name)
+        self.echo = None
+        try:
+            t = self.test
+            self.pubs = {
+                'points2': t.publisher(PointCloud2, f'{NS}/points2'),
+                'left/silhouette': t.publisher(Image, f'{NS}/left/silhouette'),
+                'right/silhouette': t.publisher(Image, f'{NS}/right/silhouette'),
+                'left/camera_info': t.publisher(CameraInfo, f'{NS}/left/camera_info'),
+                'right/camera_info': t.publisher(CameraInfo, f'{NS}/right/camera_info'),
+                'clicked': t.publisher(PointStamped, '/clicked_point'),
+            }
+            assert t.wait_for_subscribers(self.pubs.values(), 30), self.proc.output()
+            self.echo = Echo(*OUTPUTS)
+            assert wait_until(lambda: t.node.count_subscribers(f'{NS}/joint_states') > 0
+                              and t.node.count_publishers(f'{NS}/joint_states') > 0, 30)
+            time.sleep(0.5)  # let the echo process match the node's publishers
+        except BaseException:
+            self.close()
+            raise
+
+    def send(self, index: int, stamp: int | None = None, cloud=None, left='mask',
+             right='mask', frame_id=None, infos=True, organized=False) -> int:
+        """Publish frame ``index`` (infos, silhouettes, then the cloud); returns its stamp."""
+        d, f = self.data, self.data['frames'][index]
+        stamp = f['stamp'] if stamp is None else stamp
+        if infos:
+            for side in ('left', 'right'):
+                self.pubs[f'{side}/camera_info'].publish(
+                    conv.calibration_to_camera_info(d[f'{side}_cal'], stamp))
+        for side, mask in (('left', left), ('right', right)):
+            if mask is None:
+                continue
+            if isinstance(mask, str):
+                mask = f[f'{side}_mask']
+            image = np.where(mask, 255, 0).astype(np.uint8)
+            self.pubs[f'{side}/silhouette'].publish(conv.numpy_to_image(
+                image, 'mono8', stamp=stamp, frame_id=d[f'{side}_cal'].frame_id))
+        time.sleep(0.05)
+        if cloud is None:
+            cloud = f['organized'] if organized else f['points']
+        self.pubs['points2'].publish(conv.points_to_pointcloud2(
+            cloud, stamp=stamp, frame_id=d['frame_id'] if frame_id is None else frame_id))
+        return stamp
+
+    def joint_states(self) -> list[dict]:
+        return self.echo.messages(f'{NS}/joint_states')
+
+    def served(self, stamp: int, timeout_s: float = FRAME_TIMEOUT_S) -> bool:
+        return wait_until(lambda: any(m['stamp_ns'] == stamp for m in self.joint_states()),
+                          timeout_s, 0.1)
+
+    def statuses(self) -> list[dict]:
+        return [s for m in self.echo.messages('/diagnostics') for s in m['status']
+                if s['name'].endswith('tracker_node')]
+
+    def diagnosed(self, text: str, timeout_s: float = 30.0, min_level: int = 1) -> bool:
+        return wait_until(lambda: any(s['level'] >= min_level and text in s['message']
+                                      for s in self.statuses()), timeout_s, 0.1)
+
+    def close(self) -> None:
+        if self.echo is not None:
+            self.echo.stop()
+        self.test.close()
+        self.proc.stop()
+
+
+# -- no-node checks -------------------------------------------------------------------------
+def test_every_core_config_field_is_a_parameter_with_the_core_default():
+    declared = {p.name: p for p in tracker_node.PARAMS}
+    for prefix, config in (('tracker', TrackerConfig()), ('frame', FrameConfig())):
+        for name, value in vars(config).items():
+            p = declared[f'{prefix}.{name}']
+            assert p.default == value and type(p.default) is type(value), p
+            assert p.description and 'see bodyfit_ros' not in p.description, p
+    values = {p.name: p.default for p in tracker_node.PARAMS}
+    assert tracker_node.tracker_config_from(values) == TrackerConfig()
+    assert tracker_node.frame_config_from(values) == FrameConfig()
+    values['tracker.max_iterations'] = 3
+    values['frame.min_depth_m'] = 1    # an int from a params file for a float field
+    assert tracker_node.tracker_config_from(values).max_iterations == 3
+    assert tracker_node.frame_config_from(values).min_depth_m == 1.0
+
+
+def test_yaml_section_equals_the_declared_defaults(repo_root):
+    config = yaml.safe_load((repo_root / 'config' / 'bodyfit.yaml').read_text())
+    assert {'/**/stereo_node', '/**/silhouette_node'} <= set(config)
+    section = config['/**/tracker_node']['ros__parameters']
+    declared = {p.name: p.default for p in tracker_node.PARAMS}
+    stale = {k: (section.get(k), v) for k, v in declared.items() if section.get(k) != v}
+    assert not stale and set(section) == set(declared), \
+        f'config/bodyfit.yaml tracker_node section out of date (yaml, declared): {stale}'
+    assert all(type(section[k]) is type(v) for k, v in declared.items())
+    assert all(p.name in parameters_help(tracker_node.PARAMS) for p in tracker_node.PARAMS)
+
+
+def test_help_prints_usage_without_starting_ros():
+    result = subprocess.run([str(Path(sys.executable).parent / 'tracker_node'), '--help'],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0 and 'usage' in result.stdout
+    assert 'init.clicks_file' in result.stdout and 'tracker.max_iterations' in result.stdout
+
+
+def test_click_collector_names_clicks_in_order():
+    c = tracker_node.ClickCollector(REQUIRED_CLICKS)
+    assert 'click the pelvis next (1 of 7' in c.prompt()
+    points = np.arange(21, dtype=float).reshape(7, 3)
+    for k, p in enumerate(points[:-1]):
+        assert c.add(p, 'cam') is None
+        assert c.next_name == REQUIRED_CLICKS[k + 1]
+    with pytest.raises(Exception, match='previous ones in'):
+        c.add(points[-1], 'other_frame')
+    targets = c.add(points[-1], 'cam')
+    assert list(targets) == list(REQUIRED_CLICKS)
+    assert np.array_equal(targets['r_ankle'], points[-1])
+    assert c.next_name == 'pelvis'            # a new set starts
+    for bad in (['pelvis', 'nose'], ['neck', 'head'], ['pelvis', 'pelvis']):
+        with pytest.raises(Exception, match='init.click_order'):
+            tracker_node.ClickCollector(bad)
+
+
+def test_organize_cloud_restores_the_stereo_grid(data):
+    organized = data['frames'][1]['organized']
+    rebuilt = tracker_node.organize_cloud(data['frames'][1]['points'], data['rig'])
+    assert rebuilt.shape == organized.shape
+    np.testing.assert_array_equal(np.isnan(rebuilt[..., 2]), np.isnan(organized[..., 2]))
+    valid = np.isfinite(organized[..., 2])
+    np.testing.assert_allclose(rebuilt[valid], organized[valid], atol=1e-6)
+
+
+def test_marker_builders_match_the_body(data):
+    body = data['body']
+    rng = np.random.default_rng(3)
+    pose = np.clip(body.rest_pose() + rng.normal(0, 0.2, body.n_dof), body.lower, body.upper)
+    pose[:3] = (0.1, 0.2, 3.0)
+    shape = body.default_shape() * 1.05
+    e = body.metaball_ellipsoids(pose, shape)
+    array = markers.ellipsoid_markers(e.centres, e.rotations, e.radii, 123, 'cam', part=e.part,
+                                      part_names=body.part_names)
+    assert len(array.markers) == body.n_metaballs
+    for i, m in enumerate(array.markers):
+        assert (m.id, m.type, m.header.frame_id) == (i, m.SPHERE, 'cam')
+        assert m.ns == body.part_names[e.part[i]]
+        np.testing.assert_allclose([m.scale.x, m.scale.y, m.scale.z], 2 * e.radii[i])
+        q = [m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
+             m.pose.orientation.w]
+        np.testing.assert_allclose(quaternion_to_matrix(np.array(q)), e.rotations[i],
+                                   atol=1e-9)
+    kp = body.keypoints(pose, shape).positions
+    array = markers.keypoint_markers(kp, KEYPOINT_NAMES, 123, 'cam')
+    assert [m.ns for m in array.markers] == list(KEYPOINT_NAMES)
+    np.testing.assert_allclose([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
+                                for m in array.markers], kp)
+    js = markers.joint_state_msg(body.dof_names, pose, 123)
+    assert list(js.name) == list(body.dof_names) and conv.stamp_to_ns(js) == 123
+
+
+# -- the main run: clicks file, four rendered frames ---------------------------------------
+@pytest.fixture(scope='module')
+def clicked_run(data, repo_root):
+    clicks = data['clicks_file']('clicks.yaml', 1)
+    rig = Rig(data, ['--params-file', str(repo_root / 'config' / 'bodyfit.yaml'), '-p',
+                     f'init.clicks_file:={clicks}', '-p', 'log.throttle_s:=0.1'], 'clicked')
+    try:
+        # frame 0 precedes the clicked pair: skipped while waiting for it
+        rig.send(0)
+        assert wait_until(lambda: any('waiting for the clicked pair' in s['message']
+                                      for s in rig.statuses()), 30), rig.proc.output()
+        sent = []
+        for index in range(1, N_FRAMES):
+            sent.append(rig.send(index))
+            assert rig.served(sent[-1]), rig.proc.output()[-4000:]
+        time.sleep(0.5)
+        late = Echo(f'String:{NS}/robot_description', transient_local=True)
+        try:
+            assert wait_until(lambda: late.messages(), 30), late.text()
+            description = late.messages()
+        finally:
+            late.stop()
+        yield {'rig': rig, 'sent': sent, 'description': description,
+               'output': rig.proc.output()}
+    finally:
+        rig.close()
+
+
+def test_joint_states_for_every_frame_fed(clicked_run, data):
+    rig, sent = clicked_run['rig'], clicked_run['sent']
+    got = rig.joint_states()
+    assert [m['stamp_ns'] for m in got] == sent       # frame 0 (before the clicks) skipped
+    for m in got:
+        assert m['names'] == list(data['body'].dof_names)
+        assert len(m['position']) == data['body'].n_dof
+        assert m['frame_id'] == data['frame_id']
+        assert all(math.isfinite(p) for p in m['position'])
+    assert 'track initialised from 15 keypoints of the clicks file' in clicked_run['output']
+
+
+def test_keypoints_and_markers_in_the_cloud_frame(clicked_run, data):
+    rig, sent = clicked_run['rig'], clicked_run['sent']
+    keypoints = rig.echo.messages(f'{NS}/keypoints')
+    balls = rig.echo.messages(f'{NS}/markers')
+    assert [m['stamps_ns'] for m in keypoints] == [[s] for s in sent]
+    assert [m['stamps_ns'] for m in balls] == [[s] for s in sent]
+    for m in keypoints:
+        assert m['ns'] == list(KEYPOINT_NAMES) and m['types'] == [2]   # SPHERE
+        assert m['frame_ids'] == [data['frame_id']]
+    for m in balls:
+        assert m['count'] == data['body'].n_metaballs
+        assert m['frame_ids'] == [data['frame_id']] and m['types'] == [2]
+        assert set(m['ns']) == set(data['body'].part_names)
+        scales = np.array(m['scales'])
+        assert np.all(scales > 0) and np.ptp(scales, axis=1).max() > 0.01   # ellipsoids
+        np.testing.assert_allclose(np.linalg.norm(m['orientations'], axis=1), 1.0, atol=1e-6)
+    # The person is where the clicks and the stereo points put them (loose: the tracker's
+    # accuracy is tested in the core; this checks units, frame and order of the output).
+    for m, index in zip(keypoints, range(1, N_FRAMES), strict=True):
+        truth = data['frames'][index]['keypoints']
+        got = np.array(m['positions'])
+        assert np.linalg.norm(got[0] - truth[0]) < 0.25, (got[0], truth[0])   # pelvis
+        assert np.median(np.linalg.norm(got - truth, axis=1)) < 0.35
+
+
+def test_robot_description_reaches_a_late_subscriber(clicked_run, data):
+    description = clicked_run['description']
+    root = ET.fromstring(description[-1]['data'])
+    joints = {j.get('name') for j in root.iter('joint')}
+    assert set(data['body'].dof_names) <= joints
+    links = {link.get('name') for link in root.iter('link')}
+    assert data['frame_id'] in links          # the body hangs from the cloud's frame
+
+
+def test_diagnostics_report_the_fit(clicked_run):
+    rig = clicked_run['rig']
+    served = [s for s in rig.statuses() if 'state' in s['values']]
+    assert served, rig.statuses()[-3:]
+    values = served[-1]['values']
+    for key in ('state', 'cost', 'iterations', 'inlier_ratio', 'outside_px', 'latency_ms',
+                'fit_ms', 'dropped_worker', 'dropped_sync', 'frames_published'):
+        assert key in values, values
+    assert values['state'] in ('tracking', 'initialized', 'reinitialized', 'lost')
+    assert int(values['frames_published']) >= len(clicked_run['sent']) - 1
+    latencies = [float(s['values']['latency_ms']) for s in served]
+    print(f'tracker_node latency per frame (ms): {sorted(set(latencies))}')
