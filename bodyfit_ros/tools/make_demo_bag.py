@@ -100,6 +100,9 @@ def write_sequence(config: SequenceConfig, output: Path, overwrite: bool = False
     """
     from bodyfit_ros.tools.bagio import BagWriter
 
+    if config.frame_count <= config.empty_frames:
+        raise InputError(f'the sequence has no frame with the person in view '
+                         f'({config.frame_count} frames, {config.empty_frames} empty)')
     renderer = StereoRenderer(config)
     calibration = renderer.calibration
     rows = []
@@ -114,8 +117,6 @@ def write_sequence(config: SequenceConfig, output: Path, overwrite: bool = False
                     rows.append((index, frame.stamp_ns, frame.keypoints))
                 if progress is not None:
                     progress(index + 1, config.frame_count)
-        if not rows:
-            raise InputError('the sequence has no frame with the person in view')
         (tmp / 'truth.csv').write_text(truth_csv_text(rows))
         (tmp / 'shape.yaml').write_text(shape_yaml_text(config.body))
         first, stamp, kp = rows[0]
