@@ -154,8 +154,40 @@ def camera_info_to_calibration(msg) -> CameraCalibration:
         frame_id=str(msg.header.frame_id))
 
 
+def resolve_bag_path(path: str | os.PathLike) -> Path:
+    """The bag at ``path``, which may also be a directory holding exactly one bag.
+
+    A rosbag2 directory or a ``.mcap`` file is returned as it is; a directory without
+    metadata.yaml holding one rosbag2 directory gives that one (``bags/demo`` →
+    ``bags/demo/stereo``).
+
+    Raises
+    ------
+    BagFormatError
+        Nothing is there, or the directory holds no (or several) bags.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise BagFormatError(f'bag not found: {path}')
+    if path.is_dir() and not (path / 'metadata.yaml').is_file():
+        inner = sorted(d for d in path.iterdir() if (d / 'metadata.yaml').is_file())
+        if len(inner) == 1:
+            return inner[0]
+        if len(inner) > 1:
+            raise BagFormatError(f'{path} holds several bags: '
+                                 f'{", ".join(d.name for d in inner)}; name one')
+        mcaps = sorted(path.glob('*.mcap'))
+        if len(mcaps) == 1:
+            return mcaps[0]
+        raise BagFormatError(f'cannot open bag {path}: no metadata.yaml (not a rosbag2 '
+                             f'directory)')
+    return path
+
+
 class BagReader:
-    """An open rosbag2 bag (directory with metadata.yaml, or a bare ``.mcap`` file).
+    """An open rosbag2 bag: a directory with metadata.yaml or a bare ``.mcap`` file.
+
+    The path is resolved with :func:`resolve_bag_path`.
 
     Use as a context manager, or call :meth:`close`.
 
@@ -170,9 +202,7 @@ class BagReader:
     """
 
     def __init__(self, path: str | os.PathLike):
-        self.path = Path(path)
-        if not self.path.exists():
-            raise BagFormatError(f'bag not found: {self.path}')
+        self.path = resolve_bag_path(path)
         try:
             self._reader = Reader(self.path)
             self._reader.open()

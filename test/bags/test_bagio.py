@@ -272,3 +272,13 @@ def test_pairs_before_the_first_camera_info_are_skipped(tmp_path, small_frames):
         bag.write_camera_info(topics.right_info, frame.stamp_ns + 1, renderer.calibration[1])
     with pytest.raises(BagFormatError, match='missing /stereo/right/camera_info'):
         list(iter_stereo_pairs(only_left))
+
+
+def test_a_directory_holding_one_bag_opens_that_bag(tmp_path, stereo_bag):
+    assert open_bag(stereo_bag.parent).path == stereo_bag  # like bags/demo → bags/demo/stereo
+    (tmp_path / 'two').mkdir()
+    for name in ('a', 'b'):
+        (tmp_path / 'two' / name).mkdir()
+        (tmp_path / 'two' / name / 'metadata.yaml').write_text('x')
+    with pytest.raises(BagFormatError, match='several bags: a, b'):
+        open_bag(tmp_path / 'two')
