@@ -136,8 +136,12 @@ def make_node():
             self.sync = Synchronizer(
                 2, self._on_pair, tolerance_ns=int(round(v['sync.tolerance_ms'] * 1e6)),
                 queue_size=v['sync.queue_size'], on_drop=self._on_sync_drop)
+            # two pipeline stages (matching, then messages), each drop-stale: matching
+            # (OpenCV, GIL released) of one frame overlaps building the previous' messages
             self.worker = LatestWorker(self._process, on_error=self._on_worker_error,
-                                       name='stereo-worker')
+                                       name='stereo-match')
+            self.publisher = LatestWorker(self._publish, on_error=self._on_worker_error,
+                                          name='stereo-publish')
             self.pub_disparity = create_publisher(self, DisparityImage, 'disparity', pub_qos)
             self.pub_points = create_publisher(self, PointCloud2, 'points2', pub_qos)
             self.subs = [
@@ -227,6 +231,11 @@ def make_node():
             result = self.processor.process(rig, left, right,
                                             rectified=v['use_rectified_input'],
                                             color_order=order)
+            self.publisher.submit((result, rig, order, left_msg))
+
+        def _publish(self, item) -> None:
+            """Second pipeline stage: messages of frame k while frame k+1 is matched."""
+            result, rig, order, left_msg = item
             header_stamp = left_msg.header.stamp
             frame_id = left_msg.header.frame_id
             self.pub_disparity.publish(conv.disparity_to_msg(
@@ -240,7 +249,8 @@ def make_node():
             self.diagnostics.set_values(
                 frames=self.frames, sync_matched=self.sync.matched,
                 sync_dropped=sum(self.sync.dropped.values()),
-                worker_dropped=self.worker.dropped, density=f'{result.density:.3f}')
+                worker_dropped=self.worker.dropped + self.publisher.dropped,
+                density=f'{result.density:.3f}')
 
         def _check_calibration(self):
             for side in ('left', 'right'):
@@ -292,11 +302,12 @@ def make_node():
                 rgb = image
             if v['points.organized']:
                 return conv.points_to_pointcloud2(points, rgb, stamp=stamp, frame_id=frame_id)
-            return conv.points_to_pointcloud2(points[valid], None if rgb is None else rgb[valid],
-                                              stamp=stamp, frame_id=frame_id)
+            return conv.points_to_pointcloud2(points, rgb, stamp=stamp, frame_id=frame_id,
+                                              valid=valid)
 
         def close(self) -> None:
             self.worker.stop()
+            self.publisher.stop()
 
     return StereoNode()
 

@@ -153,14 +153,8 @@ def numpy_to_image(pixels: np.ndarray, encoding: str, stamp=None, frame_id: str 
 
 
 # -- PointCloud2 ----------------------------------------------------------------------------
-def _pack_rgb(rgb: np.ndarray) -> np.ndarray:
-    rgb = rgb.astype(np.uint32)
-    packed = (rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2]
-    return packed.view(np.float32)
-
-
 def points_to_pointcloud2(xyz: np.ndarray, rgb: np.ndarray | None = None, stamp=None,
-                          frame_id: str = '') -> PointCloud2:
+                          frame_id: str = '', valid: np.ndarray | None = None) -> PointCloud2:
     """A ``sensor_msgs/PointCloud2`` with float32 ``x, y, z`` (and packed ``rgb``).
 
     Parameters
@@ -172,6 +166,9 @@ def points_to_pointcloud2(xyz: np.ndarray, rgb: np.ndarray | None = None, stamp=
         uint32 ``0x00RRGGBB``.
     stamp : Time or int (ns), optional
     frame_id : str
+    valid : ndarray of bool, shape ``xyz.shape[:-1]``, optional
+        Keep only these points, as an unorganized cloud (one pass, no temporary copies of
+        the selected points: the fast path for a stereo cloud).
 
     Returns
     -------
@@ -181,16 +178,28 @@ def points_to_pointcloud2(xyz: np.ndarray, rgb: np.ndarray | None = None, stamp=
     xyz = np.asarray(xyz)
     if xyz.ndim not in (2, 3) or xyz.shape[-1] != 3:
         raise InputError(f'xyz must have shape (N, 3) or (H, W, 3), got {xyz.shape}')
-    height, width = (xyz.shape[0], xyz.shape[1]) if xyz.ndim == 3 else (1, xyz.shape[0])
     n_fields = 3 if rgb is None else 4
-    flat = np.empty((height * width, n_fields), dtype='<f4')
+    flat = np.empty((int(np.prod(xyz.shape[:-1])), n_fields), dtype='<f4')
     flat[:, :3] = xyz.reshape(-1, 3)
     if rgb is not None:
         rgb = np.asarray(rgb)
         if rgb.shape != xyz.shape or rgb.dtype != np.uint8:
             raise InputError(f'rgb must have shape {xyz.shape} uint8, got {rgb.shape} '
                              f'{rgb.dtype}')
-        flat[:, 3] = _pack_rgb(rgb.reshape(-1, 3))
+        colors = rgb.reshape(-1, 3)
+        packed = flat[:, 3].view(np.uint32)
+        np.left_shift(colors[:, 0], 16, out=packed, dtype=np.uint32)
+        packed |= colors[:, 1].astype(np.uint32) << 8
+        packed |= colors[:, 2]
+    if valid is not None:
+        valid = np.asarray(valid, dtype=bool)
+        if valid.shape != xyz.shape[:-1]:
+            raise InputError(f'valid must have shape {xyz.shape[:-1]}, got {valid.shape}')
+        rows = flat.view(np.dtype((np.void, 4 * n_fields))).reshape(-1)[valid.reshape(-1)]
+        flat = rows.view('<f4').reshape(-1, n_fields)
+        height, width = 1, flat.shape[0]
+    else:
+        height, width = (xyz.shape[0], xyz.shape[1]) if xyz.ndim == 3 else (1, xyz.shape[0])
     msg = PointCloud2()
     msg.header = make_header(stamp if stamp is not None else 0, frame_id)
     msg.height, msg.width = int(height), int(width)
@@ -420,7 +429,8 @@ class CameraInfoCache:
         """Take a new message; returns the calibration or None (see :attr:`error`)."""
         self.received += 1
         key = (msg.width, msg.height, msg.distortion_model, msg.header.frame_id,
-               tuple(msg.d), tuple(msg.k), tuple(msg.r), tuple(msg.p), msg.binning_x,
+               np.asarray(msg.d, dtype=float).tobytes(), np.asarray(msg.k).tobytes(),
+               np.asarray(msg.r).tobytes(), np.asarray(msg.p).tobytes(), msg.binning_x,
                msg.binning_y, msg.roi.x_offset, msg.roi.y_offset, msg.roi.width,
                msg.roi.height)
         if key == self._key:

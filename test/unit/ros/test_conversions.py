@@ -151,3 +151,17 @@ def test_stamps():
     assert conv.stamp_to_ns(t) == 1_700_000_000_123_456_789
     with pytest.raises(InputError):
         conv.ns_to_stamp(-1)
+
+
+def test_pointcloud_valid_selection_equals_boolean_indexing():
+    rng = np.random.default_rng(3)
+    xyz = rng.normal(size=(6, 7, 3)).astype(np.float32)
+    rgb = rng.integers(0, 256, size=(6, 7, 3)).astype(np.uint8)
+    valid = rng.random((6, 7)) > 0.4
+    msg = conv.points_to_pointcloud2(xyz, rgb, valid=valid)
+    assert (msg.height, msg.width) == (1, valid.sum())
+    back, back_rgb = conv.pointcloud2_to_numpy(msg)
+    np.testing.assert_array_equal(back, xyz[valid])
+    np.testing.assert_array_equal(back_rgb, rgb[valid])
+    with pytest.raises(InputError, match='valid must have shape'):
+        conv.points_to_pointcloud2(xyz, valid=valid[:, :3])

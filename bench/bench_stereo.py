@@ -1,0 +1,171 @@
+"""Stereo node frame rate vs a bare OpenCV call, and silhouette cost per frame.
+
+Run: .venv/bin/python bench/bench_stereo.py [--seconds 6] [--sizes 320x240,640x480]
+
+For each size, on the same ray-cast images (textured person in front of a textured wall,
+distorted raw cameras), in the same run:
+
+- bare: what a user writes with OpenCV alone — remap both raw images, grey, SGBM compute;
+- core: ``StereoProcessor.process`` + the points2 and disparity messages (the node's work
+  without DDS);
+- node: ``stereo_node`` in its own process fed pairs faster than it can match (latest wins),
+  rate of points2 received;
+- silhouettes: colour background test + clean-up, and the disparity path, per frame.
+"""
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / 'test' / 'ros'))
+
+from bodyfit_ros.vision import silhouette as sil  # noqa: E402
+from bodyfit_ros.vision.camera import StereoCameraModel  # noqa: E402
+from bodyfit_ros.vision.scenes import make_rig, render_pair, render_view  # noqa: E402
+from bodyfit_ros.vision.stereo import StereoConfig, StereoProcessor, create_matcher  # noqa: E402
+
+
+def rate(fn, seconds: float) -> float:
+    fn()
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        fn()
+        n += 1
+    return n / (time.perf_counter() - t0)
+
+
+def bench_size(width, height, seconds, with_node=True):
+    rig = StereoCameraModel(*make_rig(width, height, distortion=(-0.06, 0.015, 0, 0, 0),
+                                      rotate_rad=0.01))
+    scene = render_pair(rig, noise_sigma=2.0)
+    left, right = scene['left'], scene['right']
+    config = StereoConfig()
+    matcher = create_matcher(config)
+    lm1, lm2 = rig.left.rectify_maps()
+    rm1, rm2 = rig.right.rectify_maps()
+
+    def bare():
+        lr = cv2.remap(left, lm1, lm2, cv2.INTER_LINEAR)
+        rr = cv2.remap(right, rm1, rm2, cv2.INTER_LINEAR)
+        matcher.compute(cv2.cvtColor(lr, cv2.COLOR_RGB2GRAY), cv2.cvtColor(rr, cv2.COLOR_RGB2GRAY))
+
+    from bodyfit_ros.ros import conversions as conv
+
+    proc = StereoProcessor(config)
+
+    def core():
+        r = proc.process(rig, left, right)
+        conv.disparity_to_msg(r.disparity, rig.f_px, rig.baseline_m, r.min_disparity,
+                              r.max_disparity, r.delta_d, r.valid_window, stamp=1, frame_id='l')
+        conv.points_to_pointcloud2(r.points, r.left_rect, stamp=1, frame_id='l',
+                                   valid=r.valid)
+
+    out = {'size': f'{width}x{height}', 'bare_hz': rate(bare, seconds),
+           'core_hz': rate(core, seconds)}
+    if with_node:
+        out['node_hz'] = node_rate(rig, left, right, seconds, out['bare_hz'])
+
+    # silhouettes
+    empties = [render_view(rig.left, [], noise_sigma=2.0, seed=s)[0] for s in range(3)]
+    model = sil.ColorBackground.from_frames(empties)
+    mask_truth = scene['left_mask']
+    t0 = time.perf_counter()
+    reps = 0
+    while time.perf_counter() - t0 < seconds / 2:
+        mask = sil.clean_mask(model.foreground(left))
+        reps += 1
+    out['sil_color_ms'] = 1000 * (time.perf_counter() - t0) / reps
+    out['sil_color_iou'] = sil.iou(mask, mask_truth)
+    result = proc.process(rig, left, right)
+    dfg = sil.DisparityForeground(rig.f_px * rig.baseline_m)
+    dfg.learn(proc.process(rig, empties[0], render_view(rig.right, [], seed=9)[0]).disparity)
+    t0 = time.perf_counter()
+    reps = 0
+    while time.perf_counter() - t0 < seconds / 2:
+        m = sil.clean_mask(dfg.foreground(result.disparity))
+        rig.left.unrectify(m.astype(np.uint8))
+        rig.right.unrectify(sil.clean_mask(sil.warp_left_to_right(
+            m, result.disparity)).astype(np.uint8))
+        reps += 1
+    out['sil_disparity_ms'] = 1000 * (time.perf_counter() - t0) / reps
+    return out
+
+
+def node_rate(rig, left, right, seconds, bare_hz):
+    from nodes_util import NodeProcess, TestNode, wait_until
+    from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+
+    from bodyfit_ros.ros import conversions as conv
+
+    os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 50))
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    with NodeProcess('stereo_node', ['-r', '__ns:=/bench']) as proc, TestNode('bench') as t:
+        pubs = {k: t.publisher(Image if 'image' in k else CameraInfo, f'/bench/{k}')
+                for k in ('left/image_raw', 'right/image_raw', 'left/camera_info',
+                          'right/camera_info')}
+        clouds = t.collect(PointCloud2, '/bench/points2')
+        assert t.wait_for_subscribers(pubs.values()), proc.output()
+        assert wait_until(lambda: t.node.count_publishers('/bench/points2'), 20)
+        period = 1.0 / (1.1 * bare_hz)  # offered a little faster than the matcher can go
+        infos = [conv.calibration_to_camera_info(c) for c in (rig.left.calibration,
+                                                              rig.right.calibration)]
+        lmsg = conv.numpy_to_image(left, 'rgb8', frame_id='left')
+        rmsg = conv.numpy_to_image(right, 'rgb8', frame_id='right')
+
+        # serialized once per frame: the publisher's own cost stays small
+        from rclpy.serialization import serialize_message
+
+        def publish(k):
+            stamp = conv.ns_to_stamp(1_700_000_000_000_000_000 + k * 1_000_000)
+            for msg in infos:
+                msg.header.stamp = stamp
+            lmsg.header.stamp = rmsg.header.stamp = stamp
+            if k % 10 == 0:
+                pubs['left/camera_info'].publish(infos[0])
+                pubs['right/camera_info'].publish(infos[1])
+            pubs['left/image_raw'].publish(serialize_message(lmsg))
+            pubs['right/image_raw'].publish(serialize_message(rmsg))
+
+        k = 0
+        warm = time.monotonic() + 1.0
+        while time.monotonic() < warm:
+            publish(k)
+            k += 1
+            time.sleep(period)
+        start_count, t0 = len(clouds), time.monotonic()
+        while time.monotonic() - t0 < seconds:
+            publish(k)
+            k += 1
+            time.sleep(period)
+        return (len(clouds) - start_count) / (time.monotonic() - t0)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--seconds', type=float, default=6.0)
+    parser.add_argument('--sizes', default='320x240,640x480')
+    parser.add_argument('--no-node', action='store_true')
+    args = parser.parse_args()
+    print(f'cv2 threads {cv2.getNumThreads()}, cpus {os.cpu_count()}, load average '
+          f'{os.getloadavg()[0]:.2f}')
+    for size in args.sizes.split(','):
+        w, h = (int(v) for v in size.split('x'))
+        r = bench_size(w, h, args.seconds, not args.no_node)
+        line = (f"{r['size']}: bare OpenCV {r['bare_hz']:.1f} Hz, core {r['core_hz']:.1f} Hz "
+                f"({r['core_hz'] / r['bare_hz']:.2f} x bare)")
+        if 'node_hz' in r:
+            line += f", node {r['node_hz']:.1f} Hz ({r['node_hz'] / r['bare_hz']:.2f} x bare)"
+        line += (f"; silhouette colour {r['sil_color_ms']:.2f} ms/frame (IoU "
+                 f"{r['sil_color_iou']:.3f}), disparity {r['sil_disparity_ms']:.2f} ms/frame")
+        print(line, flush=True)
+
+
+if __name__ == '__main__':
+    main()
