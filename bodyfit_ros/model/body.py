@@ -316,10 +316,19 @@ class BodyModel:
                     raise ModelError(f'keypoint {kd.name!r}: point must be 3 finite numbers')
                 j = sk.index(joint)
                 kp_src.append((k, j, pt, int(part_of_joint[j]), 1.0 / len(kd.sources)))
+        n_src = len(kp_src)
+        kp = dict(joint=np.array([j for _, j, _, _, _ in kp_src]),
+                  point=np.array([pt for _, _, pt, _, _ in kp_src]).reshape(n_src, 3),
+                  part=np.array([pa for _, _, _, pa, _ in kp_src]),
+                  weights=np.zeros((len(self.keypoint_defs), n_src)),
+                  chain=np.zeros((n_src, n)))
+        for i, (k, j, _, _, weight) in enumerate(kp_src):
+            kp['weights'][k, i] = weight
+            kp['chain'][i, list(sk.chains[j])] = 1.0
         self_d = dict(
-            B=B, part_frame=part_frame, parent_part=parent_part, offset_part=offset_part,
+            B=B, kp=kp, part_frame=part_frame, parent_part=parent_part, offset_part=offset_part,
             order=order, groups=groups, offset_joints=offset_joints, ball_part=ball_part,
-            along=along, across=1.0 - along, axis=axis, kp_src=kp_src,
+            along=along, across=1.0 - along, axis=axis,
             sqrt_cut=np.sqrt(float(self.cutoff_d)),
             c_over_l_flat=[(p.centres / p.radii).reshape(-1) for p in parts],
             ones=[np.ones(len(p.centres)) for p in parts],
@@ -629,41 +638,53 @@ class BodyModel:
         scales = self.part_scales(shape)
         R, t = self._fk(q, scales)
         D = self._d
-        B, K = D['B'], len(self.keypoint_defs)
-        pos = np.zeros((K, 3))
-        Jp = np.zeros((K, 3, self.n_dof)) if jac else None
-        Js = np.zeros((K, 3, 2 * B)) if jac else None
+        B = D['B']
+        S = D['kp']                                     # the keypoints' source points
+        has = S['part'] >= 0
+        local = S['point'].copy()
+        local[has] *= scales[S['part'][has]]
+        p = t[S['joint']] + np.einsum('sab,sb->sa', R[S['joint']], local)   # (n_src, 3)
+        pos = S['weights'] @ p                                              # (K, 3)
+        if not jac:
+            return KeypointResult(pos)
         sk = self.skeleton
-        if jac:
-            w = np.einsum('jab,jb->ja', R, sk.axes)
-        for k, j, pt, part, weight in D['kp_src']:
-            local = pt * scales[part] if part >= 0 else pt
-            p = t[j] + R[j] @ local
-            pos[k] += weight * p
-            if not jac:
-                continue
-            for a in sk.chains[j]:
-                Jp[k, :, a] += weight * (np.cross(w[a], p - t[a]) if sk.revolute[a] else w[a])
-                P = D['offset_part'][a]
-                if P >= 0:
-                    Rpar = R[sk.parents[a]]
-                    Js[k, :, P] += weight * (Rpar @ (sk.offsets[a] * D['across'][P]))
-                    Js[k, :, B + P] += weight * (Rpar @ (sk.offsets[a] * D['along'][P]))
-            if part >= 0:
-                Js[k, :, part] += weight * (R[j] @ (pt * D['across'][part]))
-                Js[k, :, B + part] += weight * (R[j] @ (pt * D['along'][part]))
-        return KeypointResult(pos, Jp, Js)
+        w = np.einsum('jab,jb->ja', R, sk.axes)                             # world axes
+        # eq. 13 for every (source, DoF above it): w_a x (p - o_a), or w_a if prismatic
+        mv = np.where(sk.revolute[None, :, None],
+                      np.cross(w[None], p[:, None] - t[None]), w[None])     # (n_src, n, 3)
+        mv *= S['chain'][:, :, None]
+        d_pose = np.einsum('ks,sna->kan', S['weights'], mv)
+        # Shape: every scaled offset above the source, and the source's own local point.
+        op = D['offset_part']
+        par = np.maximum(sk.parents, 0)
+        off_w = np.einsum('jab,jb->ja', R[par], sk.offsets * D['across'][op])  # (n, 3)
+        off_l = np.einsum('jab,jb->ja', R[par], sk.offsets * D['along'][op])
+        onehot = np.zeros((self.n_dof, B))
+        onehot[op >= 0, op[op >= 0]] = 1.0
+        chain = S['chain']
+        d_src = np.zeros((len(p), 3, 2 * B))
+        d_src[:, :, :B] = np.einsum('sj,ja,jb->sab', chain, off_w, onehot)
+        d_src[:, :, B:] = np.einsum('sj,ja,jb->sab', chain, off_l, onehot)
+        Rs = R[S['joint'][has]]
+        pt = S['point'][has]
+        sp = S['part'][has]
+        rows = np.flatnonzero(has)
+        d_src[rows, :, sp] += np.einsum('sab,sb->sa', Rs, pt * D['across'][sp])
+        d_src[rows, :, B + sp] += np.einsum('sab,sb->sa', Rs, pt * D['along'][sp])
+        d_shape = np.einsum('ks,sab->kab', S['weights'], d_src)
+        return KeypointResult(pos, d_pose, d_shape)
 
     def keypoints_batch(self, poses, shape) -> np.ndarray:
         """Keypoints for F poses, shape (F, 15, 3) (no Jacobians)."""
         q = self.check_poses(poses)
         scales = self.part_scales(shape)
         R, t = self.skeleton.forward(q, self._offset_scale(scales))
-        out = np.zeros((q.shape[0], len(self.keypoint_defs), 3))
-        for k, j, pt, part, weight in self._d['kp_src']:
-            local = pt * scales[part] if part >= 0 else pt
-            out[:, k] += weight * (t[:, j] + R[:, j] @ local)
-        return out
+        S = self._d['kp']
+        has = S['part'] >= 0
+        local = S['point'].copy()
+        local[has] *= scales[S['part'][has]]
+        p = t[:, S['joint']] + np.einsum('fsab,sb->fsa', R[:, S['joint']], local)
+        return np.einsum('ks,fsa->fka', S['weights'], p)
 
     def segment_lengths(self, shape) -> dict:
         """Lengths of :data:`bodyfit_ros.keypoints.SEGMENTS` in metres, at the rest pose.
