@@ -465,16 +465,12 @@ class BodyModel:
         """World centre, orientation and iso-``T`` semi-axes of every metaball."""
         scales = self.part_scales(shape)
         R, t = self._fk(self.check_pose(pose), scales)
-        pf = self._d['part_frame']
-        k = np.sqrt(-0.5 * np.log(self.threshold))
-        cs, rots, rad = [], [], []
-        for b, p in enumerate(self.parts):
-            Rb, tb = R[pf[b]], t[pf[b]]
-            cs.append((p.centres * scales[b]) @ Rb.T + tb)
-            rots.append(np.broadcast_to(Rb, (len(p.centres), 3, 3)))
-            rad.append(p.radii * scales[b] * k)
-        return Ellipsoids(self._d['ball_part'].copy(), np.concatenate(cs),
-                          np.concatenate(rots), np.concatenate(rad))
+        D = self._d
+        bp = D['ball_part']
+        Rb, tb = R[D['part_frame'][bp]], t[D['part_frame'][bp]]
+        centres = np.einsum('mab,mb->ma', Rb, D['ball_centres'] * scales[bp]) + tb
+        radii = D['ball_radii'] * scales[bp] * np.sqrt(-0.5 * np.log(self.threshold))
+        return Ellipsoids(bp.copy(), centres, Rb, radii)
 
     # ------------------------------------------------------------------ field
     def evaluate(self, points, pose, shape, want_grad_x: bool = True,
