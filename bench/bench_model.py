@@ -15,6 +15,7 @@ for _var in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS'):
     os.environ[_var] = '1'
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import platform  # noqa: E402
 import time  # noqa: E402
 
@@ -49,9 +50,13 @@ def main():
     p.add_argument('--repeats', type=int, default=200)
     p.add_argument('--points', type=int, default=4000)
     p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--cutoff-d', type=float, default=None,
+                   help='metaball cut-off d (default: the model default)')
     args = p.parse_args()
     rng = np.random.default_rng(args.seed)
     body = default_body()
+    if args.cutoff_d is not None:
+        body = dataclasses.replace(body, cutoff_d=args.cutoff_d)
     pose = body.rest_pose()
     pose[:6] = [0.1, 0.0, 3.0, np.pi, 0.0, 0.0]
     for name, value in (('l_p_shoulder', 0.6), ('r_r_shoulder', 0.5), ('l_elbow', 0.8),
