@@ -26,6 +26,7 @@ class FrameConfig:
         Stereo points kept (an even subsample), the paper's "about 4000".
     max_rays_per_camera : int
         Outline pixels kept per silhouette (evenly along the contour).
+
     mask_points : bool
         Keep only stereo points whose left pixel lies on the (dilated) silhouette.
     mask_dilation_px : int
@@ -69,7 +70,7 @@ class FrameObservations:
         return bool(self.views)
 
 
-def _even_subsample(count: int, keep: int) -> np.ndarray:
+def even_subsample(count: int, keep: int) -> np.ndarray:
     """Indices of an even (deterministic) subsample of ``keep`` out of ``count``."""
     if count <= keep:
         return np.arange(count)
@@ -127,14 +128,14 @@ def build_frame_observations(stereo: StereoCameraModel, points, left_mask=None,
     good = np.all(np.isfinite(cloud), axis=1)
     good[good] &= (cloud[good, 2] >= config.min_depth_m) & (cloud[good, 2] <= config.max_depth_m)
     cloud = cloud[good]
-    cloud = cloud[_even_subsample(len(cloud), config.max_points)]
+    cloud = cloud[even_subsample(len(cloud), config.max_points)]
 
     rays, views, rectified = [], [], []
     for mask, camera in zip(masks, (stereo.left, stereo.right), strict=True):
         if mask is None or not mask.any():
             continue
         uv = outline_pixels(mask)
-        uv = uv[_even_subsample(len(uv), config.max_rays_per_camera)]
+        uv = uv[even_subsample(len(uv), config.max_rays_per_camera)]
         rays.append(camera.rays(uv, rectified=True))
         views.append(SilhouetteView.from_mask(camera.calibration.P, mask))
         rectified.append(mask)

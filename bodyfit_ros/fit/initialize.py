@@ -38,6 +38,14 @@ _STANDING = {
 }
 _STANDING_HEIGHT_M = 1.75
 
+#: How far behind the visible skin each joint centre lies, metres (about the radius of
+#: the body there): the depth stereo gives at a click is the skin's.
+JOINT_DEPTH_BEHIND_SURFACE_M = {
+    'pelvis': 0.08, 'neck': 0.06, 'head': 0.08, 'l_shoulder': 0.06, 'r_shoulder': 0.06,
+    'l_hip': 0.07, 'r_hip': 0.07, 'l_knee': 0.05, 'r_knee': 0.05, 'l_elbow': 0.04,
+    'r_elbow': 0.04, 'l_wrist': 0.03, 'r_wrist': 0.03, 'l_ankle': 0.04, 'r_ankle': 0.04,
+}
+
 
 @dataclass(frozen=True)
 class Clicks:
@@ -107,7 +115,8 @@ def load_clicks(path) -> Clicks:
 
 
 def click_targets(clicks: Clicks, stereo: StereoCameraModel, points=None,
-                  window_px: float = 4.0, min_support: int = 5) -> dict:
+                  window_px: float = 4.0, min_support: int = 5,
+                  max_depth_spread_m: float = 0.5) -> dict:
     """3-D positions of clicked key points, in the left rectified optical frame.
 
     Parameters
@@ -120,6 +129,9 @@ def click_targets(clicks: Clicks, stereo: StereoCameraModel, points=None,
         Radius around a left click whose stereo points give its depth, pixels.
     min_support : int
         Stereo points needed there; otherwise the click pair is triangulated.
+    max_depth_spread_m : float
+        A click deeper or nearer than this from the clicks' median depth takes the median
+        (a click at the body's edge that hit the background).
 
     Returns
     -------
@@ -135,20 +147,31 @@ def click_targets(clicks: Clicks, stereo: StereoCameraModel, points=None,
         P = stereo.left.calibration.P
         h = cloud @ P[:, :3].T + P[:, 3]
         cloud_uv = h[:, :2] / h[:, 2:]
-    targets = {}
+    depths = {}
     for i, name in enumerate(names):
-        depth = None
         if cloud is not None and len(cloud):
             near = np.hypot(*(cloud_uv - uv_left[i]).T) <= window_px
             if np.count_nonzero(near) >= min_support:
-                depth = float(np.median(cloud[near, 2]))
-        if depth is None and name in clicks.right:
+                # The nearest third: at a body's edge the window also holds background.
+                depths[name] = float(np.percentile(cloud[near, 2], 33))
+        if name not in depths and name in clicks.right:
             uv_right = stereo.right.raw_to_rectified_pixels(np.array([clicks.right[name]]))[0]
             disparity = uv_left[i, 0] - uv_right[0] - stereo.delta_cx
             if disparity > 0.5:
-                depth = stereo.f_px * stereo.baseline_m / disparity
-        if depth is None:
+                depths[name] = stereo.f_px * stereo.baseline_m / disparity
+    if depths:
+        # A click whose depth is far from the others' (a miss onto the background, or a
+        # triangulation thrown off by click noise) takes the person's median depth.
+        person = float(np.median(list(depths.values())))
+        for name, depth in depths.items():
+            if abs(depth - person) > max_depth_spread_m:
+                depths[name] = person
+    targets = {}
+    for i, name in enumerate(names):
+        if name not in depths:
             continue
+        # Stereo sees the skin; the keypoint is a joint centre behind it.
+        depth = depths[name] + JOINT_DEPTH_BEHIND_SURFACE_M.get(name, 0.04)
         targets[name] = stereo.left.back_project(uv_left[i:i + 1], depth, rectified=True)[0]
     if 'pelvis' not in targets and not {'l_hip', 'r_hip'} <= set(targets):
         raise FitError('clicks: no depth for the pelvis (no stereo points near it and no '

@@ -22,6 +22,7 @@ import numpy as np
 
 from bodyfit_ros.errors import InputError
 from bodyfit_ros.fit.observations import TermResiduals
+from bodyfit_ros.vision.camera import Rays
 
 #: Fraction of a metaball's radius where its four "across" points sit.
 ACROSS_FRACTION = 0.6
@@ -38,10 +39,13 @@ class SilhouetteView:
         optical frame; the right camera's ``P`` carries the baseline).
     outside_distance : ndarray, shape (H, W), float32
         Pixels to the nearest silhouette pixel (0 on the silhouette).
+    mask : ndarray, shape (H, W), bool
+        The rectified silhouette.
     """
 
     P: np.ndarray
     outside_distance: np.ndarray
+    mask: np.ndarray
 
     @classmethod
     def from_mask(cls, P, mask_rectified) -> 'SilhouetteView':
@@ -57,7 +61,43 @@ class SilhouetteView:
             distance = cv2.distanceTransform(outside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         else:
             distance = np.full(mask.shape, float(max(mask.shape)), np.float32)
-        return cls(P, distance)
+        return cls(P, distance, mask != 0)
+
+    def rays(self, uv) -> Rays:
+        """Rays of rectified pixels ``uv`` (N, 2) of this camera, in the world frame."""
+        M = self.P[:, :3]
+        M_inv = np.linalg.inv(M)
+        centre = -M_inv @ self.P[:, 3]
+        homogeneous = np.column_stack([np.asarray(uv, float), np.ones(len(uv))])
+        directions = homogeneous @ M_inv.T
+        directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+        return Rays(np.broadcast_to(centre, directions.shape).copy(), directions)
+
+
+#: Unit directions sampling an ellipsoid's surface for :func:`model_silhouette`.
+_SPHERE_DIRECTIONS = np.array([(x, y, z) for x in (-1, 0, 1) for y in (-1, 0, 1)
+                               for z in (-1, 0, 1) if (x, y, z) != (0, 0, 0)], float)
+_SPHERE_DIRECTIONS /= np.linalg.norm(_SPHERE_DIRECTIONS, axis=1, keepdims=True)
+
+
+def model_silhouette(body, pose, shape, P, size: tuple[int, int]) -> np.ndarray:
+    """The model's silhouette in a rectified camera, approximately (bool, (H, W)).
+
+    Every metaball's skin ellipsoid is projected as the convex hull of 26 of its surface
+    points; the blended skin is slightly larger, which this ignores.
+    """
+    height, width = size
+    mask = np.zeros((height, width), np.uint8)
+    ell = body.metaball_ellipsoids(pose, shape)
+    local = _SPHERE_DIRECTIONS[None, :, :] * ell.radii[:, None, :]          # (M, 26, 3)
+    surface = ell.centres[:, None, :] + np.einsum('mij,mkj->mki', ell.rotations, local)
+    h = surface @ P[:, :3].T + P[:, 3]
+    in_front = np.all(h[..., 2] > 1e-3, axis=1)
+    uv = h[..., :2] / np.where(h[..., 2:] > 1e-3, h[..., 2:], 1.0)
+    for polygon in uv[in_front]:
+        hull = cv2.convexHull(np.round(polygon).astype(np.int32))
+        cv2.fillConvexPoly(mask, hull, 1)
+    return mask.astype(bool)
 
 
 def attached_points(body, pose, shape):

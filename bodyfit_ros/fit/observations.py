@@ -152,6 +152,10 @@ class SilhouetteObservations:
         Newton steps of the 1-D search for ``x*`` after the analytic initial guess.
     candidates : int
         Metaballs nearest to the ray whose closest approach starts the search.
+    must_hit : bool
+        One-sided *coverage* rays through the inside of a silhouette: they must meet the
+        skin (``F(x*) >= T``), so only a ray that misses the model has a residual. These
+        pull a model part toward silhouette pixels it does not explain.
     """
 
     rays: Rays
@@ -161,6 +165,7 @@ class SilhouetteObservations:
     loss_scale: float = 2.0
     refine_steps: int = 3
     candidates: int = 4
+    must_hit: bool = False
     name: str = 'silhouette'
 
     def __post_init__(self):
@@ -219,4 +224,13 @@ class SilhouetteObservations:
     def evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
         """Residuals and Jacobians of the tangency constraint at ``x*`` (envelope theorem)."""
         points = self.closest_points(body, pose, shape)
-        return _skin_residual(body, points, pose, shape, self.kind, want_shape)
+        result = _skin_residual(body, points, pose, shape, self.kind, want_shape)
+        if not self.must_hit:
+            return result
+        # A ray that meets the skin is inside it at x* (F > T): satisfied, no residual.
+        miss = result.residuals > 0 if self.kind == 'metric' else result.residuals < 0
+        return TermResiduals(np.where(miss, result.residuals, 0.0),
+                             result.jac_pose * miss[:, None],
+                             None if result.jac_shape is None
+                             else result.jac_shape * miss[:, None],
+                             result.valid)

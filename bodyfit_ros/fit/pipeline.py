@@ -10,7 +10,7 @@ with nobody in view, or a temporal median) cleaned by
 :class:`bodyfit_ros.fit.tracker.Tracker` for the fit.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -29,7 +29,8 @@ from bodyfit_ros.vision.silhouette import (
     ColorBackgroundConfig,
     clean_mask,
 )
-from bodyfit_ros.vision.stereo import StereoConfig, StereoProcessor, StereoResult
+from bodyfit_ros.vision.stereo import StereoConfig, StereoProcessor, StereoResult, to_gray
+from bodyfit_ros.vision.subpixel import SubpixelConfig, refine_disparity
 
 
 @dataclass(frozen=True)
@@ -39,6 +40,9 @@ class PipelineConfig:
     Attributes
     ----------
     stereo : StereoConfig
+    subpixel : SubpixelConfig or None
+        Sub-pixel refinement of the disparity (:mod:`bodyfit_ros.vision.subpixel`);
+        None = the matcher's own.
     background_frames : int
         Leading frames learned as the empty background (nobody in view) when no
         background images are given.
@@ -51,6 +55,7 @@ class PipelineConfig:
     """
 
     stereo: StereoConfig = field(default_factory=StereoConfig)
+    subpixel: SubpixelConfig | None = field(default_factory=SubpixelConfig)
     background_frames: int = 3
     color: ColorBackgroundConfig = field(default_factory=ColorBackgroundConfig)
     cleanup: CleanupConfig = field(default_factory=CleanupConfig)
@@ -116,9 +121,22 @@ class StereoTrackingPipeline:
         return tuple(clean_mask(self.backgrounds[side].foreground(image), self.config.cleanup)
                      for side, image in (('left', left_raw), ('right', right_raw)))
 
+    def stereo_points(self, left_raw, right_raw) -> StereoResult:
+        """Disparity and points of a raw pair, refined to sub-pixel when configured."""
+        result = self.stereo.process(self.stereo_model, left_raw, right_raw)
+        if self.config.subpixel is None:
+            return result
+        offset = np.float32(self.stereo_model.delta_cx)
+        matcher_disparity = result.disparity + offset
+        refined = refine_disparity(to_gray(result.left_rect), to_gray(result.right_rect),
+                                   matcher_disparity, self.config.subpixel) - offset
+        points = self.stereo_model.points_from_disparity(refined)
+        return replace(result, disparity=refined, points=points,
+                       valid=np.isfinite(points[..., 2]))
+
     def observe(self, left_raw, right_raw):
         """Stereo, silhouettes and observations of one raw pair."""
-        stereo = self.stereo.process(self.stereo_model, left_raw, right_raw)
+        stereo = self.stereo_points(left_raw, right_raw)
         left_mask, right_mask = self.silhouettes(left_raw, right_raw)
         learning = self.config.use_silhouettes and left_mask is None
         observations = None
@@ -150,7 +168,7 @@ class StereoTrackingPipeline:
         if observations is None:
             raise FitError('clicked pair arrived while the background is still being '
                            'learned; give background images or fewer background frames')
-        terms = self.tracker.terms(observations)
+        terms = self.tracker.terms(observations, pose, shape)
         result = fit_pose_and_shape(
             self.body, terms, pose, shape, free_shape=True,
             pose_prior=GaussianPrior(pose, np.r_[np.full(6, 0.2), np.full(pose.size - 6, 0.5)]),

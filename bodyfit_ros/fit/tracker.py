@@ -12,11 +12,12 @@ Every frame returns a :class:`FrameEstimate` with a :class:`TrackState` and a me
 import enum
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
-from bodyfit_ros.fit.frame import FrameObservations, merge_rays
+from bodyfit_ros.fit.frame import FrameObservations, even_subsample, merge_rays
 from bodyfit_ros.fit.initialize import guess_placement, heading_hypotheses
-from bodyfit_ros.fit.inside import InsideSilhouette
+from bodyfit_ros.fit.inside import InsideSilhouette, model_silhouette
 from bodyfit_ros.fit.lm import LMOptions
 from bodyfit_ros.fit.observations import PointObservations, SilhouetteObservations
 from bodyfit_ros.fit.problem import FitResult, GaussianPrior, fit_pose_and_shape
@@ -47,6 +48,12 @@ class TrackerConfig:
     use_silhouettes : bool
         Outline rays must graze the skin (paper §2.3).
     silhouette_sigma_m : float
+    use_coverage : bool
+        Rays through the inside of the silhouettes must meet the skin.
+    coverage_sigma_m : float
+    max_coverage_rays : int
+        Per camera, picked among the silhouette pixels the model (at the frame's start)
+        does not cover, so that they pull parts toward what is unexplained.
     use_inside : bool
         Model points must project inside the silhouettes.
     inside_sigma_px : float
@@ -76,6 +83,9 @@ class TrackerConfig:
     point_loss_scale: float = 2.0
     use_silhouettes: bool = True
     silhouette_sigma_m: float = 0.015
+    use_coverage: bool = True
+    coverage_sigma_m: float = 0.02
+    max_coverage_rays: int = 200
     use_inside: bool = True
     inside_sigma_px: float = 3.0
     motion_sigma_m: float = 0.05
@@ -170,8 +180,13 @@ class Tracker:
                              self.body.check_shape(shape).copy())
 
     # ---------------------------------------------------------------- observations
-    def terms(self, frame: FrameObservations) -> list:
-        """The observation types of a frame under this configuration."""
+    def terms(self, frame: FrameObservations, pose=None, shape=None) -> list:
+        """The observation types of a frame under this configuration.
+
+        ``pose`` and ``shape`` (the frame's starting state) select the coverage rays
+        among the silhouette pixels the model does not cover; without them they are
+        spread evenly over the silhouettes.
+        """
         c = self.config
         terms = [PointObservations(frame.points, sigma=c.point_sigma_m, kind=c.point_kind,
                                    loss=c.point_loss, loss_scale=c.point_loss_scale)]
@@ -180,9 +195,27 @@ class Tracker:
             if len(rays):
                 terms.append(SilhouetteObservations(rays, sigma=c.silhouette_sigma_m,
                                                     kind=c.point_kind))
+        if c.use_coverage and frame.views:
+            rays = merge_rays(tuple(self._coverage_rays(view, pose, shape)
+                                    for view in frame.views))
+            if len(rays):
+                terms.append(SilhouetteObservations(rays, sigma=c.coverage_sigma_m,
+                                                    kind=c.point_kind, loss='huber',
+                                                    must_hit=True, name='coverage'))
         if c.use_inside and frame.views:
             terms.append(InsideSilhouette(frame.views, sigma=c.inside_sigma_px))
         return terms
+
+    def _coverage_rays(self, view, pose, shape):
+        """Rays through silhouette pixels the model at ``pose`` leaves uncovered."""
+        inner = cv2.erode(view.mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        if pose is not None:
+            covered = model_silhouette(self.body, pose, shape, view.P, view.mask.shape)
+            covered = cv2.dilate(covered.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+            inner &= ~covered
+        rows, cols = np.nonzero(inner)
+        pick = even_subsample(len(rows), self.config.max_coverage_rays)
+        return view.rays(np.column_stack([cols[pick], rows[pick]]).astype(float))
 
     def _motion_prior(self, mean: np.ndarray) -> GaussianPrior:
         c = self.config
@@ -260,8 +293,8 @@ class Tracker:
                                      f'{c.min_points}): no person')
             return self._coast(stamp_ns, f'only {len(frame.points)} stereo points: '
                                'pose predicted, not fitted')
-        terms = self.terms(frame)
         if not self.initialized:
+            terms = self.terms(frame)
             result, iterations = self._initialize_on(frame, terms)
             if result is None:
                 return FrameEstimate(stamp_ns, TrackState.NO_PERSON, message='no person')
@@ -269,6 +302,7 @@ class Tracker:
                                 'initialised automatically')
 
         prediction = self._predict()
+        terms = self.terms(frame, prediction, track.shape)
         free_shape = track.frames_since_init < c.shape_frames
         result = self._fit(frame, terms, prediction, track.shape, prediction, free_shape)
         iterations = result.lm.iterations
