@@ -32,7 +32,8 @@ Public API (everything the fitter, the nodes and the tools use)::
 
     State(shape, poses), pack_state(body, shape, pose|poses) -> vector,
     unpack_state(body, vector, n_frames=None) -> State, state_size, pose_slice,
-    shape_slice                                       (eq. 1 layout, see state.py)
+    shape_slice, state_bounds(body, n_frames, 0.5, 2.0) -> (lower, upper)
+                                                      (eq. 1 layout, see state.py)
 
     save_body(path, body, shape=None), load_body(path) -> (body, shape|None)   (YAML)
     to_urdf(body, shape=None, robot_name=..., root_link=...) -> str, write_urdf(...)
@@ -89,6 +90,7 @@ from bodyfit_ros.model.state import (
                                     pack_state,
                                     pose_slice,
                                     shape_slice,
+                                    state_bounds,
                                     state_size,
                                     unpack_state,
 )
@@ -97,6 +99,6 @@ __all__ = [
     'BodyModel', 'Ellipsoids', 'FieldResult', 'Frames', 'KeypointDef', 'KeypointResult',
     'Part', 'Skeleton', 'State', 'body_from_dict', 'body_to_dict', 'default_body',
     'load_body', 'mesh_report', 'pack_state', 'pose_slice', 'read_ply', 'save_body',
-    'shape_slice', 'skin_mesh', 'state_size', 'to_urdf', 'unpack_state', 'write_ply',
-    'write_urdf',
+    'shape_slice', 'skin_mesh', 'state_bounds', 'state_size', 'to_urdf', 'unpack_state',
+    'write_ply', 'write_urdf',
 ]

@@ -93,3 +93,31 @@ def unpack_state(body, vector, n_frames: int | None = None) -> State:
     poses = body.check_poses(v[body.n_shape:].reshape(n, body.n_dof).copy(),
                              'state pose block')
     return State(shape, poses)
+
+
+def state_bounds(body, n_frames: int = 1, shape_lower: float = 0.5,
+                 shape_upper: float = 2.0):
+    """Box bounds of the state vector: shape coefficients and every frame's DoF limits.
+
+    Parameters
+    ----------
+    body : BodyModel
+    n_frames : int
+    shape_lower, shape_upper : float
+        Bounds of every width and length coefficient (0 < lower < 1 < upper).
+
+    Returns
+    -------
+    lower, upper : ndarray, shape (n_shape + n_frames * n_dof,)
+    """
+    if not 0.0 < shape_lower < 1.0 < shape_upper:
+        raise InputError(f'shape bounds must satisfy 0 < lower < 1 < upper, got '
+                         f'[{shape_lower}, {shape_upper}]')
+    if int(n_frames) < 1:
+        raise InputError(f'n_frames must be >= 1, got {n_frames}')
+    n = int(n_frames)
+    lower = np.concatenate([np.full(body.n_shape, float(shape_lower)),
+                            np.tile(body.lower, n)])
+    upper = np.concatenate([np.full(body.n_shape, float(shape_upper)),
+                            np.tile(body.upper, n)])
+    return lower, upper

@@ -130,3 +130,15 @@ def test_invalid_bodies(body):
                   body.keypoint_defs)
     with pytest.raises(ModelError, match='threshold'):
         BodyModel(body.skeleton, body.parts, body.keypoint_defs, threshold=0.0)
+
+
+def test_state_bounds(body):
+    from bodyfit_ros.model import state_bounds
+    lo, hi = state_bounds(body, 3)
+    assert lo.shape == hi.shape == (state_size(body, 3),)
+    np.testing.assert_array_equal(lo[pose_slice(body, 2)], body.lower)
+    np.testing.assert_array_equal(hi[shape_slice(body)], 2.0)
+    v = pack_state(body, body.default_shape(), np.zeros((3, body.n_dof)))
+    assert np.all((lo <= v) & (v <= hi))
+    with pytest.raises(InputError, match='shape bounds'):
+        state_bounds(body, 1, 1.5, 2.0)
