@@ -6,13 +6,13 @@ Public API (everything the fitter, the nodes and the tools use)::
 
     body = default_body()                     # BodyModel, immutable
     body.dof_names      (n_dof,)  root_tx, root_ty, root_tz, root_yaw, root_pitch,
-                                  root_roll, then the joints (= JointState/URDF names)
+    root_roll, then the joints (= JointState/URDF names)
     body.lower, body.upper (n_dof,)  anatomical intervals (rad; m for root_t*)
     body.part_names     (B,)      pelvis, torso, head, l_upper_arm, ... r_foot
     body.n_dof, body.n_parts, body.n_shape (= 2 B), body.n_metaballs
     body.threshold      T of eq. 3 (exp(-2) for the default body)
     body.cutoff_d       metaballs with d_i >= cutoff_d contribute exactly 0 (eq. 6 shifted
-                                  by exp(-2 cutoff_d) so F is continuous)
+    by exp(-2 cutoff_d) so F is continuous)
     body.default_shape() -> (n_shape,) ones      body.rest_pose() -> (n_dof,) zeros
     body.check_pose(p), body.check_poses(P), body.check_shape(s)  -> validated arrays
 
@@ -66,33 +66,33 @@ Conventions:
 """
 
 from bodyfit_ros.model.body import (
-                                    BodyModel,
-                                    Ellipsoids,
-                                    FieldResult,
-                                    Frames,
-                                    KeypointDef,
-                                    KeypointResult,
-                                    Part,
+    BodyModel,
+    Ellipsoids,
+    FieldResult,
+    Frames,
+    KeypointDef,
+    KeypointResult,
+    Part,
 )
 from bodyfit_ros.model.default_body import default_body
 from bodyfit_ros.model.io import (
-                                    body_from_dict,
-                                    body_to_dict,
-                                    load_body,
-                                    save_body,
-                                    to_urdf,
-                                    write_urdf,
+    body_from_dict,
+    body_to_dict,
+    load_body,
+    save_body,
+    to_urdf,
+    write_urdf,
 )
 from bodyfit_ros.model.mesh import mesh_report, read_ply, skin_mesh, write_ply
 from bodyfit_ros.model.skeleton import Skeleton
 from bodyfit_ros.model.state import (
-                                    State,
-                                    pack_state,
-                                    pose_slice,
-                                    shape_slice,
-                                    state_bounds,
-                                    state_size,
-                                    unpack_state,
+    State,
+    pack_state,
+    pose_slice,
+    shape_slice,
+    state_bounds,
+    state_size,
+    unpack_state,
 )
 
 __all__ = [
