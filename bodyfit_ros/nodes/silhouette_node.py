@@ -145,12 +145,13 @@ def make_node():
                 self.worker = LatestWorker(self._process_disparity,
                                            on_error=self._on_worker_error,
                                            name='silhouette-disparity')
+                guard = self.diagnostics.guard
                 self.subs.append(create_subscription(self, DisparityImage, 'disparity',
-                                                     self.worker.submit, sub_qos))
+                                                     guard(self.worker.submit), sub_qos))
                 for s in SIDES:
                     self.subs.append(create_subscription(
                         self, CameraInfo, f'{s}/camera_info',
-                        lambda m, s=s: self._on_info(s, m), sub_qos))
+                        guard(lambda m, s=s: self._on_info(s, m)), sub_qos))
             else:
                 self.models = dict.fromkeys(SIDES)
                 self.windows = {s: deque(maxlen=v['median.window']) for s in SIDES}

@@ -144,15 +144,16 @@ def make_node():
                                           name='stereo-publish')
             self.pub_disparity = create_publisher(self, DisparityImage, 'disparity', pub_qos)
             self.pub_points = create_publisher(self, PointCloud2, 'points2', pub_qos)
+            guard = self.diagnostics.guard
             self.subs = [
                 create_subscription(self, Image, f'left/{kind}',
-                                    self.sync.input(0, conv.stamp_to_ns), sub_qos),
+                                    guard(self.sync.input(0, conv.stamp_to_ns)), sub_qos),
                 create_subscription(self, Image, f'right/{kind}',
-                                    self.sync.input(1, conv.stamp_to_ns), sub_qos),
+                                    guard(self.sync.input(1, conv.stamp_to_ns)), sub_qos),
                 create_subscription(self, CameraInfo, 'left/camera_info',
-                                    lambda m: self._on_info('left', m), sub_qos),
+                                    guard(lambda m: self._on_info('left', m)), sub_qos),
                 create_subscription(self, CameraInfo, 'right/camera_info',
-                                    lambda m: self._on_info('right', m), sub_qos),
+                                    guard(lambda m: self._on_info('right', m)), sub_qos),
             ]
             self.add_on_set_parameters_callback(self._on_params)
             self.get_logger().info(

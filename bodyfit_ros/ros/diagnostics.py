@@ -79,6 +79,22 @@ class Diagnostics:
         if immediate:
             self.publish()
 
+    def guard(self, callback):
+        """Wrap a subscription callback so an unexpected exception cannot stop the spin.
+
+        The exception becomes an ERROR status and a throttled log line.
+        """
+
+        def guarded(*args):
+            try:
+                return callback(*args)
+            except Exception as err:  # noqa: BLE001 - reported; the node keeps serving
+                self.problem('internal', f'{getattr(callback, "__name__", "callback")} '
+                             f'failed: {type(err).__name__}: {err}', ERROR)
+                return None
+
+        return guarded
+
     def ok(self, message: str = 'ok') -> None:
         """Record that a frame was served correctly."""
         with self._lock:

@@ -130,6 +130,13 @@ def test_pair_gives_disparity_and_points(ros, scene):
     assert np.median(xyz[:, 2]) == pytest.approx(scene['depth'], rel=0.005)
 
 
+def test_approximate_sync_pairs_stamps_within_the_tolerance(ros, scene):
+    """Cameras without hardware sync: 3 ms apart is a pair under the 5 ms default."""
+    stamp = ros['stamps'].next()
+    send(ros, scene, stamp, right_stamp=stamp + 3_000_000)
+    assert served(ros, stamp)  # outputs carry the left image's stamp
+
+
 def bad_calibration(kind, scene):
     right = scene['right_cal']
     if kind == 'baseline':
