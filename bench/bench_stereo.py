@@ -67,10 +67,11 @@ def bench_size(width, height, seconds, with_node=True):
         conv.points_to_pointcloud2(r.points, r.left_rect, stamp=1, frame_id='l',
                                    valid=r.valid)
 
-    out = {'size': f'{width}x{height}', 'bare_hz': rate(bare, seconds),
-           'core_hz': rate(core, seconds)}
+    out = {'size': f'{width}x{height}'}
     if with_node:
-        out['node_hz'] = node_rate(rig, left, right, seconds, out['bare_hz'])
+        out.update(alternating_rates(rig, left, right, seconds, bare, core))
+    else:
+        out.update(bare_hz=rate(bare, seconds), core_hz=rate(core, seconds))
 
     # silhouettes
     empties = [render_view(rig.left, [], noise_sigma=2.0, seed=s)[0] for s in range(3)]
@@ -98,14 +99,22 @@ def bench_size(width, height, seconds, with_node=True):
     return out
 
 
-def node_rate(rig, left, right, seconds, bare_hz):
+def alternating_rates(rig, left, right, seconds, bare, core, rounds=3):
+    """Bare, core and node rates in alternating windows, medians over the rounds.
+
+    The load of a shared machine drifts; alternating cancels the drift. The node keeps
+    running between windows.
+    """
     from nodes_util import NodeProcess, TestNode, wait_until
+    from rclpy.serialization import serialize_message
     from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
     from bodyfit_ros.ros import conversions as conv
 
     os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 50))
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    window = seconds / rounds
+    rates = {'bare_hz': [], 'core_hz': [], 'node_hz': []}
     with NodeProcess('stereo_node', ['-r', '__ns:=/bench']) as proc, TestNode('bench') as t:
         pubs = {k: t.publisher(Image if 'image' in k else CameraInfo, f'/bench/{k}')
                 for k in ('left/image_raw', 'right/image_raw', 'left/camera_info',
@@ -113,38 +122,94 @@ def node_rate(rig, left, right, seconds, bare_hz):
         clouds = t.collect(PointCloud2, '/bench/points2')
         assert t.wait_for_subscribers(pubs.values()), proc.output()
         assert wait_until(lambda: t.node.count_publishers('/bench/points2'), 20)
-        period = 1.0 / (1.1 * bare_hz)  # offered a little faster than the matcher can go
         infos = [conv.calibration_to_camera_info(c) for c in (rig.left.calibration,
                                                               rig.right.calibration)]
         lmsg = conv.numpy_to_image(left, 'rgb8', frame_id='left')
         rmsg = conv.numpy_to_image(right, 'rgb8', frame_id='right')
+        counter = [0]
 
-        # serialized once per frame: the publisher's own cost stays small
-        from rclpy.serialization import serialize_message
-
-        def publish(k):
+        def publish():
+            # serialized once per frame: the publisher's own cost stays small
+            k = counter[0] = counter[0] + 1
             stamp = conv.ns_to_stamp(1_700_000_000_000_000_000 + k * 1_000_000)
             for msg in infos:
                 msg.header.stamp = stamp
             lmsg.header.stamp = rmsg.header.stamp = stamp
-            if k % 10 == 0:
+            if k % 10 == 1:
                 pubs['left/camera_info'].publish(infos[0])
                 pubs['right/camera_info'].publish(infos[1])
             pubs['left/image_raw'].publish(serialize_message(lmsg))
             pubs['right/image_raw'].publish(serialize_message(rmsg))
 
-        k = 0
-        warm = time.monotonic() + 1.0
-        while time.monotonic() < warm:
-            publish(k)
-            k += 1
-            time.sleep(period)
-        start_count, t0 = len(clouds), time.monotonic()
-        while time.monotonic() - t0 < seconds:
-            publish(k)
-            k += 1
-            time.sleep(period)
-        return (len(clouds) - start_count) / (time.monotonic() - t0)
+        def feed(duration, period):
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < duration:
+                publish()
+                time.sleep(period)
+
+        feed(1.0, 0.05)  # warm up
+        for _ in range(rounds):
+            rates['bare_hz'].append(rate(bare, window))
+            rates['core_hz'].append(rate(core, window))
+            period = 1.0 / (1.1 * rates['bare_hz'][-1])  # a little faster than bare
+            feed(0.5, period)
+            start, t0 = len(clouds), time.monotonic()
+            feed(window, period)
+            time.sleep(0.5 * period)
+            rates['node_hz'].append((len(clouds) - start) / (time.monotonic() - t0))
+    return {k: float(np.median(v)) for k, v in rates.items()}
+
+
+def synthetic_figures(width, height, frames=70, step=3):
+    """Depth error and silhouette IoU on a rendered sequence (bodyfit_ros.synth)."""
+    from bodyfit_ros.synth import SequenceConfig, StereoRigConfig, render_sequence
+
+    seq = render_sequence(SequenceConfig(
+        empty_frames=4, max_frames=frames,
+        rig=StereoRigConfig(width_px=width, height_px=height)))
+    rig = StereoCameraModel(*seq.calibration)
+    proc = StereoProcessor(StereoConfig())
+    empties = [f for f in seq.frames if f.keypoints is None]
+    people = [f for f in seq.frames if f.keypoints is not None][::step]
+    abs_err, signed, density = [], [], []
+    disparity_model = sil.DisparityForeground(rig.f_px * rig.baseline_m)
+    for f in empties:
+        disparity_model.learn(proc.process(rig, f.left_raw, f.right_raw).disparity)
+    ious = {k: {'left': [], 'right': []} for k in ('learned', 'given', 'median', 'disparity')}
+    models = {
+        'learned': {s: sil.ColorBackground.from_frames([getattr(f, f'{s}_raw') for f in empties])
+                    for s in ('left', 'right')},
+        'given': {s: sil.ColorBackground.from_image(getattr(seq, f'{s}_background'))
+                  for s in ('left', 'right')},
+        'median': {s: sil.ColorBackground.from_image(sil.median_background(
+            [getattr(f, f'{s}_raw') for f in seq.frames])) for s in ('left', 'right')},
+    }
+    for f in people:
+        result = proc.process(rig, f.left_raw, f.right_raw)
+        truth = rig.left.rectify(f.left_depth.astype(np.float32), cv2.INTER_NEAREST)
+        z = result.points[..., 2]
+        on = np.isfinite(truth)
+        ok = on & np.isfinite(z)
+        abs_err.append(np.median(np.abs(z[ok] - truth[ok])))
+        signed.append(np.median(z[ok] - truth[ok]))
+        density.append(ok.sum() / on.sum())
+        for kind, per_side in models.items():
+            for side, model in per_side.items():
+                mask = sil.clean_mask(model.foreground(getattr(f, f'{side}_raw')))
+                ious[kind][side].append(sil.iou(mask, getattr(f, f'{side}_mask')))
+        m = sil.clean_mask(disparity_model.foreground(result.disparity))
+        left = rig.left.unrectify(m.astype(np.uint8)).astype(bool)
+        right = rig.right.unrectify(sil.clean_mask(sil.warp_left_to_right(
+            m, result.disparity, rig.delta_cx)).astype(np.uint8)).astype(bool)
+        ious['disparity']['left'].append(sil.iou(left, f.left_mask))
+        ious['disparity']['right'].append(sil.iou(right, f.right_mask))
+    print(f'synthetic {width}x{height} ({len(people)} person frames of {len(seq.frames)}, '
+          f'f = {rig.f_px:.0f} px, B = {rig.baseline_m} m): person depth error median '
+          f'{np.median(abs_err) * 1000:.0f} mm (signed {np.median(signed) * 1000:+.0f} mm), '
+          f'density on the person {np.median(density):.3f}')
+    for kind, per_side in ious.items():
+        print(f'  silhouette IoU {kind:9s}: ' + ', '.join(
+            f'{side} min {min(v):.3f} mean {np.mean(v):.3f}' for side, v in per_side.items()))
 
 
 def main():
@@ -152,7 +217,13 @@ def main():
     parser.add_argument('--seconds', type=float, default=6.0)
     parser.add_argument('--sizes', default='320x240,640x480')
     parser.add_argument('--no-node', action='store_true')
+    parser.add_argument('--synthetic', action='store_true',
+                        help='only the depth error and silhouette IoU on rendered sequences')
     args = parser.parse_args()
+    if args.synthetic:
+        for size in args.sizes.split(','):
+            synthetic_figures(*(int(v) for v in size.split('x')))
+        return
     print(f'cv2 threads {cv2.getNumThreads()}, cpus {os.cpu_count()}, load average '
           f'{os.getloadavg()[0]:.2f}')
     for size in args.sizes.split(','):

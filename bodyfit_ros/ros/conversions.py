@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import array
 
+import cv2
 import numpy as np
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField, RegionOfInterest
@@ -186,11 +187,12 @@ def points_to_pointcloud2(xyz: np.ndarray, rgb: np.ndarray | None = None, stamp=
         if rgb.shape != xyz.shape or rgb.dtype != np.uint8:
             raise InputError(f'rgb must have shape {xyz.shape} uint8, got {rgb.shape} '
                              f'{rgb.dtype}')
-        colors = rgb.reshape(-1, 3)
-        packed = flat[:, 3].view(np.uint32)
-        np.left_shift(colors[:, 0], 16, out=packed, dtype=np.uint32)
-        packed |= colors[:, 1].astype(np.uint32) << 8
-        packed |= colors[:, 2]
+        # RGB → BGRA bytes with A = 0 are the little-endian uint32 0x00RRGGBB
+        if flat.shape[0]:
+            bgra = cv2.cvtColor(np.ascontiguousarray(rgb.reshape(1, -1, 3)),
+                                cv2.COLOR_RGB2BGRA)
+            bgra[..., 3] = 0
+            flat[:, 3] = bgra.reshape(-1).view('<f4')
     if valid is not None:
         valid = np.asarray(valid, dtype=bool)
         if valid.shape != xyz.shape[:-1]:
@@ -209,7 +211,8 @@ def points_to_pointcloud2(xyz: np.ndarray, rgb: np.ndarray | None = None, stamp=
     msg.is_bigendian = False
     msg.point_step = 4 * n_fields
     msg.row_step = msg.point_step * msg.width
-    msg.is_dense = bool(not np.isnan(flat[:, :3]).any())
+    # np.min propagates NaN: one reduction instead of a boolean temporary
+    msg.is_dense = bool(flat.shape[0] == 0 or not np.isnan(np.min(flat[:, :3])))
     msg.data = _fill(flat)
     return msg
 
