@@ -204,6 +204,31 @@ def test_bad_input_is_reported_and_the_next_good_frame_served(ros, scene, case):
     assert ros['proc'].process.poll() is None
 
 
+def test_parameters_are_validated_at_runtime(ros, scene):
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(ros['test'].node, '/stereo/stereo_node')
+    assert client.wait_for_services(timeout_sec=10.0)
+
+    def set_one(name, value):
+        future = client.set_parameters([Parameter(name, value=value)])
+        assert wait_until(future.done, 10)
+        return future.result().results[0]
+
+    result = set_one('disparity_range', 50)
+    assert not result.successful and 'multiple of 16' in result.reason
+    result = set_one('stereo_algorithm', 5)
+    assert not result.successful and 'not one of' in result.reason
+    assert set_one('disparity_range', 48).successful
+    stamp = ros['stamps'].next()
+    send(ros, scene, stamp)
+    assert served(ros, stamp)
+    msg = next(m for m in ros['disparity'] if conv.stamp_to_ns(m) == stamp)
+    assert msg.max_disparity == 47.0
+    assert set_one('disparity_range', 64).successful
+
+
 def test_incompatible_qos_is_logged(ros):
     qos = make_qos('reliable', 1, 'transient_local')  # the node offers volatile
     ros['test'].node.create_subscription(DisparityImage, '/stereo/disparity', lambda m: None,
