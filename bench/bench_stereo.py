@@ -212,15 +212,44 @@ def synthetic_figures(width, height, frames=70, step=3):
             f'{side} min {min(v):.3f} mean {np.mean(v):.3f}' for side, v in per_side.items()))
 
 
+def middlebury_figures():
+    """bad-2.0 and density on scikit-image's Middlebury pair: core vs a bare OpenCV call."""
+    from skimage import data
+
+    from bodyfit_ros.vision.calibration import CameraCalibration
+    from bodyfit_ros.vision.stereo import bad_pixel_rate
+
+    left, right, truth = data.stereo_motorcycle()
+    h, w = truth.shape
+    K = np.array([[3979.911, 0, w / 2], [0, 3979.911, h / 2], [0, 0, 1.0]])
+    P_right = np.hstack([K, [[-3979.911 * 0.193], [0], [0]]])
+    rig = StereoCameraModel(CameraCalibration(w, h, K, np.zeros(5)),
+                            CameraCalibration(w, h, K, np.zeros(5), P=P_right))
+    for config in (StereoConfig(), StereoConfig(block_size=7, sgbm_mode='hh'),
+                   StereoConfig(algorithm='bm', block_size=15)):
+        ours = bad_pixel_rate(StereoProcessor(config).process(rig, left, right).disparity,
+                              truth)
+        raw = create_matcher(config).compute(cv2.cvtColor(left, cv2.COLOR_RGB2GRAY),
+                                             cv2.cvtColor(right, cv2.COLOR_RGB2GRAY))
+        bare = raw.astype(np.float32) / 16
+        bare[raw < config.min_disparity * 16] = np.nan
+        theirs = bad_pixel_rate(bare, truth)
+        print(f'middlebury motorcycle {config.algorithm} block {config.block_size} mode '
+              f'{config.sgbm_mode}: core bad-2.0 {100 * ours[0]:.2f} %, density '
+              f'{100 * ours[1]:.2f} %; bare OpenCV bad-2.0 {100 * theirs[0]:.2f} %, density '
+              f'{100 * theirs[1]:.2f} %; equal: {ours == theirs}')
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--seconds', type=float, default=6.0)
     parser.add_argument('--sizes', default='320x240,640x480')
     parser.add_argument('--no-node', action='store_true')
     parser.add_argument('--synthetic', action='store_true',
-                        help='only the depth error and silhouette IoU on rendered sequences')
+                        help='only the quality figures: Middlebury, rendered depth error and IoU')
     args = parser.parse_args()
     if args.synthetic:
+        middlebury_figures()
         for size in args.sizes.split(','):
             synthetic_figures(*(int(v) for v in size.split('x')))
         return

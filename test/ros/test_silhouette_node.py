@@ -83,6 +83,36 @@ def test_learned_background_silhouettes(frames):
         assert proc.process.poll() is None
 
 
+def test_median_method_with_a_moving_person(rig):
+    from bodyfit_ros.vision.scenes import Ellipsoid
+
+    def person_at(x):
+        return [Ellipsoid((x + e.center[0], e.center[1], e.center[2]), e.radii, e.seed)
+                for e in default_person()]
+
+    views = [render_view(rig.left, person_at(x), noise_sigma=2.0, seed=i)
+             for i, x in enumerate(np.linspace(-1.2, 1.2, 9))]
+    with NodeProcess('silhouette_node', ['-r', '__ns:=/med', '-p', 'method:=median',
+                                         '-p', 'median.window:=9', '-p',
+                                         'median.every_n:=1']) as proc, \
+            TestNode('sil_median_test') as test:
+        pub = test.publisher(Image, '/med/left/image_raw', make_qos('reliable', 20))
+        got = test.collect(Image, '/med/left/silhouette')
+        assert test.wait_for_subscribers([pub]), proc.output()
+        assert wait_until(lambda: test.node.count_publishers('/med/left/silhouette'), 20)
+        stamp = START
+        for image, _, _ in views + views[:1]:  # the first again, once the window is full
+            pub.publish(conv.numpy_to_image(image, 'rgb8', stamp=stamp,
+                                            frame_id='left_optical'))
+            stamp += 33_333_333
+            time.sleep(0.15)
+        last = stamp - 33_333_333
+        assert wait_until(lambda: any(conv.stamp_to_ns(m) == last for m in got), 15), \
+            proc.output()
+        msg = next(m for m in got if conv.stamp_to_ns(m) == last)
+        assert sil.iou(conv.image_to_numpy(msg) == 255, views[0][1]) >= 0.95
+
+
 def test_disparity_method(rig, frames):
     proc_core = StereoProcessor(StereoConfig())
     config = StereoConfig()
