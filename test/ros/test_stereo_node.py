@@ -254,7 +254,8 @@ def test_rectified_input_organized_cloud_from_a_params_file(tmp_path, repo_root,
     config = yaml.safe_load((repo_root / 'config' / 'bodyfit.yaml').read_text())
     params = config['/**/stereo_node']['ros__parameters']
     params.update({'use_rectified_input': True, 'points.organized': True,
-                   'points.color': False, 'sync.tolerance_ms': 0.0})
+                   'points.color': False, 'sync.tolerance_ms': 0.0,
+                   'qos.subscriber.reliability': 'reliable'})
     path = tmp_path / 'params.yaml'
     path.write_text(yaml.safe_dump({'/**/stereo_node': {'ros__parameters': params}}))
     rig = StereoCameraModel(scene['left_cal'], scene['right_cal'])
@@ -280,6 +281,11 @@ def test_rectified_input_organized_cloud_from_a_params_file(tmp_path, repo_root,
             stamp += 33_000_000
         assert clouds, proc.output()
         assert 'sync tolerance 0.0 ms' in proc.output()
+        # the QoS override took effect: a best-effort publisher cannot serve the now
+        # reliable subscription, and the node says so
+        test.publisher(CameraInfo, '/rect/left/camera_info', make_qos('best_effort', 1))
+        assert proc.wait_output('incompatible QoS on subscription /rect/left/camera_info'), \
+            proc.output()
     cloud = clouds[0]
     assert (cloud.height, cloud.width, cloud.point_step) == (H, W, 12)
     xyz, rgb = conv.pointcloud2_to_numpy(cloud, organized=True)
