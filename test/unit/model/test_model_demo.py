@@ -9,12 +9,12 @@ from bodyfit_ros.tools import model_demo
 
 def test_demo_recovers_shape_and_pose(capsys):
     with pytest.raises(SystemExit) as exit_info:
-        model_demo.main(['--seed', '1', '--points', '1500'])
+        model_demo.main(['--seed', '0'])
     assert exit_info.value.code == 0
     out = capsys.readouterr().out
     mpjpe = float(re.search(r'-> fit ([0-9.]+) mm', out).group(1))
     median_seg = float(re.search(r'median error ([0-9.]+) %', out).group(1))
-    assert mpjpe < 25.0 and median_seg < 5.0, out
+    assert mpjpe < 20.0 and median_seg < 3.0, out
     assert 'l_thigh' in out and 'shoulder_width' in out
 
 
