@@ -115,3 +115,20 @@ def test_keypoint_jacobians(body, seed):
     np.testing.assert_allclose(res.d_dpose, num_pose, rtol=0, atol=1e-7)
     np.testing.assert_allclose(res.d_dshape, num_shape, rtol=0, atol=1e-7)
     assert np.abs(num_shape).max() > 0.1
+
+
+def test_jacobians_of_other_models():
+    """The z-up variant with a longer cut-off: same exactness (nothing tuned to one model)."""
+    import dataclasses
+
+    from bodyfit_ros.model import default_body
+    body = dataclasses.replace(default_body(upright_in_optical_frame=False), cutoff_d=12.5)
+    rng = np.random.default_rng(7)
+    pose = random_pose(body, rng)
+    shape = random_shape(body, rng)
+    points = near_skin_points(body, pose, shape, 80, rng, spread=(0.5, 2.0))
+    res = body.evaluate(points, pose, shape)
+    np.testing.assert_allclose(res.F, reference_field(body, points, pose, shape), rtol=1e-12,
+                               atol=1e-14)
+    _close(res.dF_dpose, central_difference(lambda q: body.field(points, q, shape), pose))
+    _close(res.dF_dshape, central_difference(lambda s: body.field(points, pose, s), shape))
