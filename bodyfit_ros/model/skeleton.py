@@ -45,6 +45,11 @@ class Skeleton:
         Fixed rotation from the parent frame (roll, pitch, yaw), radians.
     lower, upper : ndarray, shape (n,)
         Anatomical interval of each DoF (``lower <= 0 <= upper``).
+    rest_rotations : ndarray, shape (n, 3, 3)
+        ``rpy_to_matrix(rest_rpy)`` (derived).
+    chains : tuple of tuple of int
+        ``chains[j]``: the joints from the root down to ``j`` inclusive, i.e. every DoF
+        that moves joint ``j``'s frame (derived).
     """
 
     names: tuple
