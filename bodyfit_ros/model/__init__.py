@@ -39,6 +39,8 @@ Public API (everything the fitter, the nodes and the tools use)::
     to_urdf(body, shape=None, robot_name=..., root_link=...) -> str, write_urdf(...)
     skin_mesh(body, shape=None, pose=None, spacing_m=0.01) -> (vertices, faces)
     write_ply(path, vertices, faces), read_ply(path), mesh_report(faces, n_vertices)
+    to_bvh(body, shape, poses (F,n_dof), frame_time_s) -> str, write_bvh(path, ...)
+                                                      (motion.bvh, Y-up, one joint per part)
 
     bodyfit_ros.model.rotations: rpy_to_matrix, matrix_to_rpy, axis_angle_matrix,
     matrix_to_quaternion (x, y, z, w: for Marker.pose), quaternion_to_matrix, skew
@@ -74,6 +76,7 @@ from bodyfit_ros.model.body import (
     KeypointResult,
     Part,
 )
+from bodyfit_ros.model.bvh import to_bvh, write_bvh
 from bodyfit_ros.model.default_body import default_body
 from bodyfit_ros.model.io import (
     body_from_dict,
@@ -99,6 +102,6 @@ __all__ = [
     'BodyModel', 'Ellipsoids', 'FieldResult', 'Frames', 'KeypointDef', 'KeypointResult',
     'Part', 'Skeleton', 'State', 'body_from_dict', 'body_to_dict', 'default_body',
     'load_body', 'mesh_report', 'pack_state', 'pose_slice', 'read_ply', 'save_body',
-    'shape_slice', 'skin_mesh', 'state_bounds', 'state_size', 'to_urdf', 'unpack_state',
-    'write_ply', 'write_urdf',
+    'shape_slice', 'skin_mesh', 'state_bounds', 'state_size', 'to_bvh', 'to_urdf',
+    'unpack_state', 'write_bvh', 'write_ply', 'write_urdf',
 ]
