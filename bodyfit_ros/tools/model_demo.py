@@ -25,9 +25,16 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
+from bodyfit_ros.atomic import atomic_directory, write_text_atomic  # noqa: E402
 from bodyfit_ros.errors import InputError  # noqa: E402
 from bodyfit_ros.keypoints import SEGMENTS  # noqa: E402
-from bodyfit_ros.model import default_body, skin_mesh  # noqa: E402
+from bodyfit_ros.model import (  # noqa: E402
+    default_body,
+    save_body,
+    skin_mesh,
+    write_ply,
+    write_urdf,
+)
 from bodyfit_ros.tools.cli import run_tool  # noqa: E402
 
 #: Joint DoF the random pose moves, with the half-range (rad) of the draw around 0.
@@ -54,6 +61,10 @@ def _parser() -> argparse.ArgumentParser:
                         "'all': points all around the body (default camera)")
     p.add_argument('--max-evaluations', type=int, default=150,
                    help='evaluations of the joint shape and pose fit (default 150)')
+    p.add_argument('--output', metavar='DIR', default=None,
+                   help='also write the fitted model.yaml, body.urdf, body.ply (rest pose) '
+                        'and the observed points points.csv into DIR')
+    p.add_argument('--overwrite', action='store_true', help='replace an existing --output DIR')
     return p
 
 
@@ -144,6 +155,8 @@ def _main(argv=None) -> int:
         raise InputError(f'--points must be at least 100, got {args.points}')
     if not args.noise_mm >= 0:
         raise InputError(f'--noise-mm must be >= 0, got {args.noise_mm}')
+    if args.output and os.path.exists(args.output) and not args.overwrite:
+        raise InputError(f'{args.output} exists (use --overwrite to replace it)')
     rng = np.random.default_rng(args.seed)
     body = default_body()
     t0 = time.perf_counter()
@@ -207,6 +220,14 @@ def _main(argv=None) -> int:
           f'(worst {body.dof_names[6 + int(np.argmax(joint_err))]} {joint_err.max():.1f} deg)')
     print(f'root position error {root_mm:.1f} mm; median |r| {resid:.4f}; '
           f'segment lengths: median error {np.median(errors):.2f} %, max {max(errors):.2f} %')
+    if args.output:
+        with atomic_directory(args.output, overwrite=args.overwrite) as tmp:
+            save_body(tmp / 'model.yaml', body, shape_fit)
+            write_urdf(tmp / 'body.urdf', body, shape_fit)
+            write_ply(tmp / 'body.ply', *skin_mesh(body, shape_fit))
+            write_text_atomic(tmp / 'points.csv', 'x,y,z\n' + '\n'.join(
+                f'{a:.5f},{b:.5f},{c:.5f}' for a, b, c in points) + '\n')
+        print(f'wrote {args.output}/: model.yaml, body.urdf, body.ply, points.csv')
     return 0
 
 

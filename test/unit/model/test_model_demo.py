@@ -28,3 +28,22 @@ def test_demo_help_and_bad_options(capsys):
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert err.startswith('model_demo: error:') and '--points' in err
+
+
+def test_demo_writes_its_outputs(tmp_path, capsys):
+    from bodyfit_ros.model import load_body, mesh_report, read_ply
+    out = tmp_path / 'demo'
+    with pytest.raises(SystemExit) as exit_info:
+        model_demo.main(['--seed', '2', '--points', '800', '--max-evaluations', '20',
+                         '--output', str(out)])
+    assert exit_info.value.code == 0
+    assert sorted(p.name for p in out.iterdir()) == ['body.ply', 'body.urdf', 'model.yaml',
+                                                     'points.csv']
+    body, shape = load_body(out / 'model.yaml')
+    assert shape is not None and shape.shape == (body.n_shape,)
+    verts, faces = read_ply(out / 'body.ply')
+    assert mesh_report(faces, len(verts))['closed']
+    with pytest.raises(SystemExit) as exit_info:       # refuses to overwrite by default
+        model_demo.main(['--output', str(out)])
+    assert exit_info.value.code == 2
+    assert '--overwrite' in capsys.readouterr().err
