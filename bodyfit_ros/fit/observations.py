@@ -11,20 +11,24 @@ Two residuals of a 3-D point x against the skin ``{F = T}`` are offered (DESIGN.
 
     r = F(x) − T,                       ∂r/∂θ = ∂F/∂θ
 
-``'metric'``, a first-order signed distance to the skin in metres. With the
-pseudo-distance ``G(x) = −½ ln F(x)`` (exactly the algebraic distance d of eq. 5 for a
-single metaball, so ``G = G_T = −½ ln T`` on its skin) and the Gauss–Newton choice of
-holding the normaliser ``|∇G|`` fixed::
+``'metric'``, a signed distance to the skin in metres, from DESIGN.md §6's pseudo-distance
+``D(x) = sqrt(G(x))`` with ``G = −½ ln F`` (for a single metaball G is exactly the
+algebraic distance d of eq. 5, so D grows linearly away from its centre and ``D = D_T``
+on its skin)::
 
-    r = (G − G_T) / |∇G| = 2 F (G − G_T) / |∇F|,      ∂r/∂θ = −(∂F/∂θ) / |∇F|
+    r = s · (D − D_T),        ∂r/∂θ = s · ∂D/∂θ = −s · (∂F/∂θ) / (4 F D)
 
-Unlike ``sqrt(G)`` (DESIGN.md's D), ``G`` is defined inside the body too, where F > 1 is
-possible; unlike ``F − T``, its gradient does not vanish away from the surface. Points the
-model's field does not reach at all (F = 0 beyond every metaball's cut-off) carry no
-information on the pose; they get a zero residual and Jacobian and count as outliers.
+The scale ``s = 1 / |∇D|`` turns D into metres; it is evaluated once per fit, at the
+starting state (:meth:`PointObservations.prepare`), and held during the LM iterations so
+that the residual the solver minimises is one fixed function with an exact Jacobian
+(re-evaluating it at every step would make the Gauss–Newton model inconsistent with the
+cost). Deep inside the body, where ``G`` approaches 0 (F → 1), D is clamped at
+``sqrt(G_MIN)``. Points the model's field does not reach at all (F = 0 beyond every
+metaball's cut-off) carry no information on the pose; they get a zero residual and
+Jacobian and count as outliers.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -56,24 +60,49 @@ class TermResiduals(NamedTuple):
     valid: np.ndarray
 
 
-def _skin_residual(body, points, pose, shape, kind: str, want_shape: bool) -> TermResiduals:
+#: Smallest G used for D = sqrt(G) (deep inside the body), dimensionless.
+G_MIN = 0.01
+#: Largest metric scale s = 1/|∇D|, metres (where the field is nearly flat).
+MAX_SCALE_M = 1.0
+
+
+def _field_distance(F: np.ndarray):
+    """``(D, valid, clamped)`` of field values: D = sqrt(max(−½ ln F, G_MIN))."""
+    valid = F > 1e-300
+    G = -0.5 * np.log(np.where(valid, F, 1.0))
+    clamped = G < G_MIN
+    return np.sqrt(np.maximum(G, G_MIN)), valid, clamped
+
+
+def metric_scale(body, points, pose, shape) -> np.ndarray:
+    """``s = 1 / |∇D|`` at world points (metres per unit of D), shape (N,)."""
+    result = body.evaluate(points, pose, shape, want_grad_x=True, want_jac_pose=False,
+                           want_jac_shape=False)
+    D, valid, _ = _field_distance(result.F)
+    grad_D = np.linalg.norm(result.dF_dx, axis=1) / np.maximum(4.0 * result.F * D, 1e-300)
+    scale = np.where(valid & (grad_D > 0), 1.0 / np.maximum(grad_D, 1e-12), 0.0)
+    return np.minimum(scale, MAX_SCALE_M)
+
+
+def _skin_residual(body, points, pose, shape, kind: str, want_shape: bool,
+                   scale: np.ndarray | None = None) -> TermResiduals:
     """The point-to-skin residual of ``kind`` at fixed world points (see module doc)."""
-    result = body.evaluate(points, pose, shape, want_grad_x=(kind == 'metric'),
+    result = body.evaluate(points, pose, shape, want_grad_x=False,
                            want_jac_pose=True, want_jac_shape=want_shape)
     F = result.F
-    T = body.threshold
     if kind == 'algebraic':
         valid = F > 0.0
-        return TermResiduals(F - T, result.dF_dpose, result.dF_dshape, valid)
-    grad_norm = np.linalg.norm(result.dF_dx, axis=1)
-    valid = (F > 0.0) & (grad_norm > 1e-12)
-    safe_F = np.where(valid, F, 1.0)
-    inv_norm = np.where(valid, 1.0 / np.where(valid, grad_norm, 1.0), 0.0)
-    G = -0.5 * np.log(safe_F)
-    G_T = -0.5 * np.log(T)
-    r = np.where(valid, 2.0 * safe_F * (G - G_T) * inv_norm, 0.0)
-    jac_pose = -result.dF_dpose * inv_norm[:, None]
-    jac_shape = None if result.dF_dshape is None else -result.dF_dshape * inv_norm[:, None]
+        return TermResiduals(F - body.threshold, result.dF_dpose, result.dF_dshape, valid)
+    if scale is None:
+        scale = metric_scale(body, points, pose, shape)
+    D, valid, clamped = _field_distance(F)
+    valid &= scale > 0
+    D_T = np.sqrt(-0.5 * np.log(body.threshold))
+    r = np.where(valid, scale * (D - D_T), 0.0)
+    # dD/dθ = −(dF/dθ) / (4 F D); zero where D is clamped.
+    factor = np.where(valid & ~clamped, -scale / np.maximum(4.0 * F * D, 1e-300), 0.0)
+    jac_pose = result.dF_dpose * factor[:, None]
+    jac_shape = None if result.dF_dshape is None else result.dF_dshape * factor[:, None]
     return TermResiduals(r, jac_pose, jac_shape, valid)
 
 
@@ -103,6 +132,9 @@ class PointObservations:
         Robust loss against stereo outliers and background points.
     loss_scale : float
         Where the loss departs from quadratic, in units of ``sigma``.
+    scale : ndarray, shape (N,), optional
+        The metric scale held during a fit (:meth:`prepare`); None = evaluate it anew at
+        every state (its change is then not in the Jacobian).
     """
 
     points: np.ndarray
@@ -111,6 +143,7 @@ class PointObservations:
     loss: str = 'cauchy'
     loss_scale: float = 2.0
     name: str = 'points'
+    scale: np.ndarray | None = None
 
     def __post_init__(self):
         object.__setattr__(self, 'points', _points_array(self.points, 'points'))
@@ -123,9 +156,16 @@ class PointObservations:
     def __len__(self) -> int:
         return len(self.points)
 
+    def prepare(self, body, pose, shape) -> 'PointObservations':
+        """A copy whose metric scale is frozen at this state (for one fit)."""
+        if self.kind != 'metric':
+            return self
+        return replace(self, scale=metric_scale(body, self.points, pose, shape))
+
     def evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
         """Residuals and Jacobians at a state (see the module doc for the formulas)."""
-        return _skin_residual(body, self.points, pose, shape, self.kind, want_shape)
+        return _skin_residual(body, self.points, pose, shape, self.kind, want_shape,
+                              self.scale)
 
 
 @dataclass(frozen=True)
@@ -156,6 +196,8 @@ class SilhouetteObservations:
         One-sided *coverage* rays through the inside of a silhouette: they must meet the
         skin (``F(x*) >= T``), so only a ray that misses the model has a residual. These
         pull a model part toward silhouette pixels it does not explain.
+    scale : ndarray, shape (R,), optional
+        Metric scale per ray held during a fit (see :class:`PointObservations`).
     """
 
     rays: Rays
@@ -167,6 +209,7 @@ class SilhouetteObservations:
     candidates: int = 4
     must_hit: bool = False
     name: str = 'silhouette'
+    scale: np.ndarray | None = None
 
     def __post_init__(self):
         _points_array(self.rays.origins, 'ray origins')
@@ -179,6 +222,13 @@ class SilhouetteObservations:
 
     def __len__(self) -> int:
         return len(self.rays)
+
+    def prepare(self, body, pose, shape) -> 'SilhouetteObservations':
+        """A copy whose metric scale is frozen at this state's closest points."""
+        if self.kind != 'metric':
+            return self
+        points = self.closest_points(body, pose, shape)
+        return replace(self, scale=metric_scale(body, points, pose, shape))
 
     def closest_points(self, body, pose, shape) -> np.ndarray:
         """The point of every ray where the model's field is largest, shape (R, 3).
@@ -224,7 +274,7 @@ class SilhouetteObservations:
     def evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
         """Residuals and Jacobians of the tangency constraint at ``x*`` (envelope theorem)."""
         points = self.closest_points(body, pose, shape)
-        result = _skin_residual(body, points, pose, shape, self.kind, want_shape)
+        result = _skin_residual(body, points, pose, shape, self.kind, want_shape, self.scale)
         if not self.must_hit:
             return result
         # A ray that meets the skin is inside it at x* (F > T): satisfied, no residual.

@@ -11,7 +11,7 @@ the previous shape (a weak pull), and box bounds keep the joint angles in their
 anatomical intervals (§1.1).
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -188,9 +188,41 @@ class FitProblem:
         """Per-type :class:`TermStats` at ``x``."""
         return self._linearize(x)[1]
 
-    def solve(self, x0: np.ndarray, options: LMOptions = LMOptions()) -> LMResult:
-        """Run bounded LM from ``x0``."""
-        return levenberg_marquardt(self.linearize, x0, self.lower, self.upper, options)
+    def prepare(self, x: np.ndarray) -> None:
+        """Freeze every term's per-fit constants (metric scales) at the state ``x``."""
+        pose, shape = self.split(np.clip(x, self.lower, self.upper))
+        self.terms = tuple(term.prepare(self.body, pose, shape) if hasattr(term, 'prepare')
+                           else term for term in self.terms)
+
+    def solve(self, x0: np.ndarray, options: LMOptions = LMOptions(),
+              rounds: int = 10) -> LMResult:
+        """Bounded LM from ``x0`` in ``rounds`` rounds, re-freezing the per-fit constants.
+
+        Each round freezes the terms' constants (the metric scales of
+        :mod:`bodyfit_ros.fit.observations`) at the current state, so that the solver
+        minimises one fixed function with an exact Jacobian within the round, while the
+        scales still follow the model as it moves (a scale frozen once, at a far start,
+        would weight points by the wrong metaball).
+        """
+        rounds = max(1, int(rounds))
+        per_round = max(1, -(-options.max_iterations // rounds))
+        x = np.clip(np.asarray(x0, dtype=float), self.lower, self.upper)
+        initial_cost = None
+        iterations = evaluations = 0
+        result = None
+        for _ in range(rounds):
+            self.prepare(x)
+            result = levenberg_marquardt(self.linearize, x, self.lower, self.upper,
+                                         replace(options, max_iterations=per_round))
+            if initial_cost is None:
+                initial_cost = result.initial_cost
+            iterations += result.iterations
+            evaluations += result.evaluations
+            x = result.x
+            if result.iterations == 0 or iterations >= options.max_iterations:
+                break
+        return replace(result, initial_cost=initial_cost, iterations=iterations,
+                       evaluations=evaluations)
 
 
 def fit_pose_and_shape(body, terms, pose0, shape0, free_shape: bool = False,

@@ -18,6 +18,7 @@ import numpy as np
 from bodyfit_ros.fit.frame import FrameObservations, even_subsample, merge_rays
 from bodyfit_ros.fit.initialize import guess_placement, heading_hypotheses
 from bodyfit_ros.fit.inside import InsideSilhouette, model_silhouette
+from bodyfit_ros.fit.interpenetration import Interpenetration
 from bodyfit_ros.fit.lm import LMOptions
 from bodyfit_ros.fit.observations import PointObservations, SilhouetteObservations
 from bodyfit_ros.fit.problem import FitResult, GaussianPrior, fit_pose_and_shape
@@ -57,6 +58,10 @@ class TrackerConfig:
     use_inside : bool
         Model points must project inside the silhouettes.
     inside_sigma_px : float
+    use_interpenetration : bool
+        Metaball centres of one part must stay out of other parts
+        (:mod:`bodyfit_ros.fit.interpenetration`).
+    interpenetration_sigma_m : float
     motion_sigma_m, motion_sigma_rad, joint_sigma_rad : float
         Temporal smoothness: σ of the root translation (m), root rotation (rad) and the
         joints (rad) around the prediction, per frame.
@@ -88,6 +93,8 @@ class TrackerConfig:
     max_coverage_rays: int = 200
     use_inside: bool = True
     inside_sigma_px: float = 3.0
+    use_interpenetration: bool = True
+    interpenetration_sigma_m: float = 0.01
     motion_sigma_m: float = 0.05
     motion_sigma_rad: float = 0.15
     joint_sigma_rad: float = 0.35
@@ -159,6 +166,8 @@ class Tracker:
         self.body = body
         self.config = config
         self._track = _Track()
+        self._interpenetration = Interpenetration.for_body(
+            body, config.interpenetration_sigma_m) if config.use_interpenetration else None
 
     @property
     def initialized(self) -> bool:
@@ -204,6 +213,8 @@ class Tracker:
                                                     must_hit=True, name='coverage'))
         if c.use_inside and frame.views:
             terms.append(InsideSilhouette(frame.views, sigma=c.inside_sigma_px))
+        if self._interpenetration is not None:
+            terms.append(self._interpenetration)
         return terms
 
     def _coverage_rays(self, view, pose, shape):

@@ -1,0 +1,111 @@
+"""Track rendered sequences in memory and score them against their truth.
+
+Used by the accuracy benchmark (``bench/bench_accuracy.py``) and the tracker's known-answer
+tests: render a :class:`bodyfit_ros.synth.SequenceConfig`, simulate the user's clicks on
+the first frame with a person (Gaussian pixel noise, as ``make_demo_bag`` does), run the
+same pipeline as ``track_bag`` and evaluate with the evaluator of ``evaluate``.
+"""
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from bodyfit_ros.fit.initialize import Clicks
+from bodyfit_ros.fit.pipeline import PipelineConfig, StereoTrackingPipeline
+from bodyfit_ros.keypoints import KEYPOINT_NAMES
+from bodyfit_ros.model.default_body import default_body
+from bodyfit_ros.synth import StereoRenderer, segment_lengths
+from bodyfit_ros.tools.evaluate import EvaluationResult, KeypointTable, evaluate_keypoints
+
+
+@dataclass(frozen=True)
+class SyntheticRun:
+    """The outcome of :func:`track_rendered`.
+
+    Attributes
+    ----------
+    evaluation : EvaluationResult
+    states : list of str
+        Track state of every frame after the background frames.
+    frame_times_s : list of float
+        Wall time of every tracked frame (stereo + silhouettes + fit), seconds.
+    iterations : list of int
+        LM iterations of every tracked frame.
+    """
+
+    evaluation: EvaluationResult
+    states: list
+    frame_times_s: list
+    iterations: list
+
+
+def simulated_clicks(renderer: StereoRenderer, index: int, noise_px: float,
+                     seed: int) -> Clicks:
+    """Clicks of all 15 keypoints on frame ``index``'s raw images, with pixel noise."""
+    rng = np.random.default_rng(seed)
+    keypoints = renderer.render_frame(index).keypoints
+    sides = {}
+    for side, camera in (('left', renderer.left_camera), ('right', renderer.right_camera)):
+        cal = camera.calibration
+        uv = camera.project(keypoints) + rng.normal(0.0, noise_px, (len(keypoints), 2))
+        uv = np.clip(uv, 0.0, [cal.width - 1.0, cal.height - 1.0])
+        sides[side] = {n: (float(u), float(v)) for n, (u, v) in zip(KEYPOINT_NAMES, uv,
+                                                                     strict=True)}
+    return Clicks(index, renderer.stamp_ns(index), sides['left'], sides['right'])
+
+
+def track_rendered(sequence, config: PipelineConfig = PipelineConfig(),
+                   init: str = 'clicks', click_noise_px: float = 2.0,
+                   seed: int = 0) -> SyntheticRun:
+    """Render, track and evaluate one synthetic sequence.
+
+    Parameters
+    ----------
+    sequence : SequenceConfig
+        What to render; its ``empty_frames`` leading frames train the background.
+    config : PipelineConfig
+        Its ``background_frames`` is set to the sequence's empty frames.
+    init : {'clicks', 'auto'}
+        Start from simulated clicks on the first person frame, or automatically.
+    click_noise_px : float
+    seed : int
+        Seed of the click noise.
+
+    Returns
+    -------
+    SyntheticRun
+    """
+    renderer = StereoRenderer(sequence)
+    left, right = renderer.calibration
+    config = replace(config, background_frames=sequence.empty_frames)
+    pipeline = StereoTrackingPipeline(default_body(), left, right, config)
+    truth, predicted = {}, {}
+    states, times, iterations = [], [], []
+    first = sequence.empty_frames
+    for index in range(sequence.frame_count):
+        frame = renderer.render_frame(index)
+        if frame.keypoints is not None:
+            truth[frame.stamp_ns] = frame.keypoints
+        start = time.perf_counter()
+        if index == first and init == 'clicks':
+            clicks = simulated_clicks(renderer, index, click_noise_px, seed)
+            result = pipeline.initialize_from_clicks(clicks, frame.left_raw, frame.right_raw,
+                                                     frame.stamp_ns)
+        else:
+            result = pipeline.process(frame.left_raw, frame.right_raw, frame.stamp_ns)
+        elapsed = time.perf_counter() - start
+        if index < first:
+            continue
+        estimate = result.estimate
+        states.append(estimate.state.value)
+        times.append(elapsed)
+        iterations.append(estimate.iterations)
+        if estimate.keypoints is not None:
+            predicted[frame.stamp_ns] = estimate.keypoints
+    truth_table = KeypointTable.from_mapping(truth, source='rendered truth')
+    pred_table = (KeypointTable.from_mapping(predicted, source='tracker') if predicted else
+                  KeypointTable.from_arrays([], np.zeros((0, 15, 3)), source='tracker'))
+    evaluation = evaluate_keypoints(truth_table, pred_table,
+                                    segment_truth=segment_lengths(sequence.body))
+    return SyntheticRun(evaluation, states, times, iterations)
