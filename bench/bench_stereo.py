@@ -32,13 +32,22 @@ from bodyfit_ros.vision.scenes import make_rig, render_pair, render_view  # noqa
 from bodyfit_ros.vision.stereo import StereoConfig, StereoProcessor, create_matcher  # noqa: E402
 
 
-def rate(fn, seconds: float) -> float:
+def rate(fn, seconds: float, cpu: list | None = None) -> float:
+    """Calls per second of ``fn``; appends the CPU ms per call (all threads) to ``cpu``."""
     fn()
-    n, t0 = 0, time.perf_counter()
+    n, t0, c0 = 0, time.perf_counter(), time.process_time()
     while time.perf_counter() - t0 < seconds:
         fn()
         n += 1
+    if cpu is not None:
+        cpu.append(1000 * (time.process_time() - c0) / n)
     return n / (time.perf_counter() - t0)
+
+
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process (all its threads), from /proc."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def bench_size(width, height, seconds, with_node=True):
@@ -114,7 +123,8 @@ def alternating_rates(rig, left, right, seconds, bare, core, rounds=3):
     os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 50))
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     window = seconds / rounds
-    rates = {'bare_hz': [], 'core_hz': [], 'node_hz': []}
+    rates = {'bare_hz': [], 'core_hz': [], 'node_hz': [], 'bare_cpu_ms': [],
+             'core_cpu_ms': [], 'node_cpu_ms': []}
     with NodeProcess('stereo_node', ['-r', '__ns:=/bench']) as proc, TestNode('bench') as t:
         pubs = {k: t.publisher(Image if 'image' in k else CameraInfo, f'/bench/{k}')
                 for k in ('left/image_raw', 'right/image_raw', 'left/camera_info',
@@ -149,14 +159,18 @@ def alternating_rates(rig, left, right, seconds, bare, core, rounds=3):
 
         feed(1.0, 0.05)  # warm up
         for _ in range(rounds):
-            rates['bare_hz'].append(rate(bare, window))
-            rates['core_hz'].append(rate(core, window))
+            rates['bare_hz'].append(rate(bare, window, rates['bare_cpu_ms']))
+            rates['core_hz'].append(rate(core, window, rates['core_cpu_ms']))
             period = 1.0 / (1.1 * rates['bare_hz'][-1])  # a little faster than bare
             feed(0.5, period)
             start, t0 = len(clouds), time.monotonic()
+            c0 = process_cpu_s(proc.process.pid)
             feed(window, period)
             time.sleep(0.5 * period)
-            rates['node_hz'].append((len(clouds) - start) / (time.monotonic() - t0))
+            served = len(clouds) - start
+            rates['node_hz'].append(served / (time.monotonic() - t0))
+            rates['node_cpu_ms'].append(
+                1000 * (process_cpu_s(proc.process.pid) - c0) / max(1, served))
     return {k: float(np.median(v)) for k, v in rates.items()}
 
 
@@ -262,6 +276,8 @@ def main():
                 f"({r['core_hz'] / r['bare_hz']:.2f} x bare)")
         if 'node_hz' in r:
             line += f", node {r['node_hz']:.1f} Hz ({r['node_hz'] / r['bare_hz']:.2f} x bare)"
+            line += (f"; CPU per frame: bare {r['bare_cpu_ms']:.1f} ms, core "
+                     f"{r['core_cpu_ms']:.1f} ms, node process {r['node_cpu_ms']:.1f} ms")
         line += (f"; silhouette colour {r['sil_color_ms']:.2f} ms/frame (IoU "
                  f"{r['sil_color_iou']:.3f}), disparity {r['sil_disparity_ms']:.2f} ms/frame")
         print(line, flush=True)

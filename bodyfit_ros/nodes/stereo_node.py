@@ -13,7 +13,8 @@ Topics (relative; start with ``--ros-args -r __ns:=/stereo`` to match ``/stereo/
   they carry the left image's frame id;
 - publishes ``/diagnostics``.
 
-Slow frames are dropped, not queued (synchronizer + drop-stale worker, latest wins).
+Messages nobody subscribes to are not built. Slow frames are dropped, not queued
+(synchronizer + drop-stale worker, latest wins).
 """
 
 from __future__ import annotations
@@ -239,11 +240,14 @@ def make_node():
             result, rig, order, left_msg = item
             header_stamp = left_msg.header.stamp
             frame_id = left_msg.header.frame_id
-            self.pub_disparity.publish(conv.disparity_to_msg(
-                result.disparity, rig.f_px, rig.baseline_m, result.min_disparity,
-                result.max_disparity, result.delta_d, result.valid_window,
-                stamp=header_stamp, frame_id=frame_id))
-            self.pub_points.publish(self._cloud(result, order, header_stamp, frame_id))
+            # lazy: a message nobody subscribes to is not built (as image_pipeline does)
+            if self.pub_disparity.get_subscription_count():
+                self.pub_disparity.publish(conv.disparity_to_msg(
+                    result.disparity, rig.f_px, rig.baseline_m, result.min_disparity,
+                    result.max_disparity, result.delta_d, result.valid_window,
+                    stamp=header_stamp, frame_id=frame_id))
+            if self.pub_points.get_subscription_count():
+                self.pub_points.publish(self._cloud(result, order, header_stamp, frame_id))
             self.frames += 1
             self.diagnostics.ok(f'serving: {self.frames} frames, density '
                                 f'{result.density:.2f}')
