@@ -13,6 +13,8 @@ import os
 from pathlib import Path
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from bodyfit_ros.atomic import write_bytes_atomic
 from bodyfit_ros.errors import InputError, ModelError
@@ -177,21 +179,11 @@ def mesh_report(faces: np.ndarray, n_vertices: int) -> dict:
     ukey, counts = np.unique(und[:, 0] * n_vertices + und[:, 1], return_counts=True)
     closed = bool(np.all(counts == 2))
     oriented = bool(np.unique(key).size == key.size)
-    # Connected components by union-find over the face edges.
-    parent = np.arange(n_vertices)
-
-    def find(i):
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
-    for a, b in np.unique(und, axis=0):
-        ra, rb = find(a), find(b)
-        if ra != rb:
-            parent[ra] = rb
     used = np.unique(faces)
-    comps = len({find(i) for i in used})
+    graph = coo_matrix((np.ones(len(und)), (und[:, 0], und[:, 1])),
+                       shape=(n_vertices, n_vertices))
+    _, labels = connected_components(graph, directed=False)
+    comps = int(np.unique(labels[used]).size)
     return {'closed': closed, 'oriented': oriented, 'edges': int(ukey.size),
             'euler': int(used.size - ukey.size + len(faces)), 'components': comps}
 
