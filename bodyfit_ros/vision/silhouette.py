@@ -221,11 +221,22 @@ class ColorBackground:
     """
 
     def __init__(self, config: ColorBackgroundConfig | None = None):
-        self.config = config or ColorBackgroundConfig()
+        self._config = config or ColorBackgroundConfig()
         self._count = 0
         self._mean: np.ndarray | None = None
         self._m2: np.ndarray | None = None
         self._spread: np.ndarray | None = None
+
+    @property
+    def config(self) -> ColorBackgroundConfig:
+        """The test's configuration (settable; the spread is recomputed)."""
+        return self._config
+
+    @config.setter
+    def config(self, value: ColorBackgroundConfig) -> None:
+        if value != self._config:
+            self._config = value
+            self._spread = None
 
     @property
     def frames_learned(self) -> int:
@@ -404,7 +415,7 @@ class DisparityForeground:
         return len(self._frames)
 
     def learn(self, disparity) -> None:
-        """Add one empty-scene disparity map (NaN = invalid)."""
+        """Add one empty-scene disparity map (NaN = invalid); the last 30 are kept."""
         d = np.asarray(disparity, dtype=np.float32)
         if d.ndim != 2:
             raise InputError(f'disparity must have shape (H, W), got {d.shape}')

@@ -16,7 +16,7 @@ Conventions
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -281,7 +281,6 @@ class StereoResult:
     min_disparity: float
     max_disparity: float
     delta_d: float = DISPARITY_STEP_PX
-    extra: dict = field(default_factory=dict)
 
     @property
     def density(self) -> float:

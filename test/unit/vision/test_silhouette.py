@@ -138,3 +138,13 @@ def test_errors_name_what_is_wrong():
     with pytest.raises(InputError, match='no frames'):
         sil.median_background([])
     assert sil.to_mono8(np.array([[True, False]])).tolist() == [[255, 0]]
+
+
+def test_changing_the_colour_config_takes_effect():
+    background = np.full((8, 8, 3), 100, np.uint8)
+    image = background.copy()
+    image[2:4, 2:4] = 120  # 20 intensity units brighter
+    model = sil.ColorBackground.from_image(background)  # spread = min_spread = 4
+    assert model.foreground(image).sum() == 4
+    model.config = sil.ColorBackgroundConfig(min_spread=10.0)  # 20 / 10 = 2 < threshold 3
+    assert model.foreground(image).sum() == 0
