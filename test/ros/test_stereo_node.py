@@ -130,6 +130,39 @@ def test_pair_gives_disparity_and_points(ros, scene):
     assert np.median(xyz[:, 2]) == pytest.approx(scene['depth'], rel=0.005)
 
 
+@pytest.mark.parametrize('encoding', ['rgb8', 'bgr8', 'mono8'])
+def test_cloud_equals_the_core_for_each_encoding(ros, scene, encoding):
+    """points2 holds exactly the core's valid points and their RGB colours."""
+    import cv2
+
+    from bodyfit_ros.vision.stereo import StereoProcessor
+
+    if encoding == 'rgb8':
+        left, right = scene['left'], scene['right']
+    elif encoding == 'bgr8':
+        left, right = scene['left'][..., ::-1].copy(), scene['right'][..., ::-1].copy()
+    else:
+        left, right = (cv2.cvtColor(scene[k], cv2.COLOR_RGB2GRAY) for k in ('left', 'right'))
+    stamp = ros['stamps'].next()
+    pubs = ros['pubs']
+    for side, image in (('left', left), ('right', right)):
+        pubs[f'{side}/image_raw'].publish(conv.numpy_to_image(
+            image, encoding, stamp=stamp, frame_id=f'{side}_optical'))
+    assert served(ros, stamp)
+    cloud = next(m for m in ros['points2'] if conv.stamp_to_ns(m) == stamp)
+    xyz, rgb = conv.pointcloud2_to_numpy(cloud)
+    rig = StereoCameraModel(scene['left_cal'], scene['right_cal'])
+    core = StereoProcessor(StereoConfig()).process(
+        rig, left, right, color_order='bgr' if encoding == 'bgr8' else 'rgb')
+    np.testing.assert_array_equal(xyz, core.valid_points())
+    colors = core.left_rect[core.valid]
+    if encoding == 'bgr8':
+        colors = colors[:, ::-1]
+    elif encoding == 'mono8':
+        colors = np.repeat(colors[:, None], 3, axis=1)
+    np.testing.assert_array_equal(rgb, colors)
+
+
 def test_approximate_sync_pairs_stamps_within_the_tolerance(ros, scene):
     """Cameras without hardware sync: 3 ms apart is a pair under the 5 ms default."""
     stamp = ros['stamps'].next()
