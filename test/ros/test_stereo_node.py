@@ -155,6 +155,8 @@ def test_cloud_equals_the_core_for_each_encoding(ros, scene, encoding):
     core = StereoProcessor(StereoConfig()).process(
         rig, left, right, color_order='bgr' if encoding == 'bgr8' else 'rgb')
     np.testing.assert_array_equal(xyz, core.valid_points())
+    disparity = next(m for m in ros['disparity'] if conv.stamp_to_ns(m) == stamp)
+    np.testing.assert_array_equal(conv.msg_to_disparity(disparity), core.disparity)
     colors = core.left_rect[core.valid]
     if encoding == 'bgr8':
         colors = colors[:, ::-1]
