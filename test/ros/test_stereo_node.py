@@ -145,6 +145,10 @@ def test_cloud_equals_the_core_for_each_encoding(ros, scene, encoding):
         left, right = (cv2.cvtColor(scene[k], cv2.COLOR_RGB2GRAY) for k in ('left', 'right'))
     stamp = ros['stamps'].next()
     pubs = ros['pubs']
+    for side in ('left', 'right'):
+        pubs[f'{side}/camera_info'].publish(conv.calibration_to_camera_info(
+            scene[f'{side}_cal'], stamp))
+    time.sleep(0.05)
     for side, image in (('left', left), ('right', right)):
         pubs[f'{side}/image_raw'].publish(conv.numpy_to_image(
             image, encoding, stamp=stamp, frame_id=f'{side}_optical'))
