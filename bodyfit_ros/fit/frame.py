@@ -33,6 +33,8 @@ class FrameConfig:
         Dilation of the silhouette for ``mask_points``, pixels.
     min_depth_m, max_depth_m : float
         Stereo points outside this depth band are dropped.
+    floor_margin_m : float
+        With a known floor plane, points less than this above it are dropped.
     """
 
     max_points: int = 4000
@@ -41,6 +43,7 @@ class FrameConfig:
     mask_dilation_px: int = 3
     min_depth_m: float = 0.3
     max_depth_m: float = 8.0
+    floor_margin_m: float = 0.04
 
 
 @dataclass(frozen=True)
@@ -79,7 +82,7 @@ def even_subsample(count: int, keep: int) -> np.ndarray:
 
 def build_frame_observations(stereo: StereoCameraModel, points, left_mask=None,
                              right_mask=None, config: FrameConfig = FrameConfig(),
-                             masks_rectified: bool = False) -> FrameObservations:
+                             masks_rectified: bool = False, floor=None) -> FrameObservations:
     """Turn a point cloud and silhouettes into observations for the fitter.
 
     Parameters
@@ -94,6 +97,8 @@ def build_frame_observations(stereo: StereoCameraModel, points, left_mask=None,
         ``masks_rectified``.
     config : FrameConfig
     masks_rectified : bool
+    floor : Plane, optional
+        The floor (:func:`bodyfit_ros.vision.floor.fit_floor`); its points are dropped.
 
     Returns
     -------
@@ -128,6 +133,8 @@ def build_frame_observations(stereo: StereoCameraModel, points, left_mask=None,
     good = np.all(np.isfinite(cloud), axis=1)
     good[good] &= (cloud[good, 2] >= config.min_depth_m) & (cloud[good, 2] <= config.max_depth_m)
     cloud = cloud[good]
+    if floor is not None:
+        cloud = cloud[floor.height(cloud) > config.floor_margin_m]
     cloud = cloud[even_subsample(len(cloud), config.max_points)]
 
     rays, views, rectified = [], [], []

@@ -23,6 +23,7 @@ from bodyfit_ros.fit.problem import GaussianPrior, fit_pose_and_shape
 from bodyfit_ros.fit.tracker import FrameEstimate, Tracker, TrackerConfig, TrackState
 from bodyfit_ros.vision.calibration import CameraCalibration
 from bodyfit_ros.vision.camera import StereoCameraModel
+from bodyfit_ros.vision.floor import fit_floor
 from bodyfit_ros.vision.silhouette import (
     CleanupConfig,
     ColorBackground,
@@ -50,6 +51,9 @@ class PipelineConfig:
     cleanup : CleanupConfig
     use_silhouettes : bool
         Extract silhouettes at all (off: points only).
+    remove_floor : bool
+        Find the floor plane in the first background frame and drop its points (off by
+        default: on the synthetic sequences it removed the soles and the track degraded).
     frame : FrameConfig
     tracker : TrackerConfig
     """
@@ -60,6 +64,7 @@ class PipelineConfig:
     color: ColorBackgroundConfig = field(default_factory=ColorBackgroundConfig)
     cleanup: CleanupConfig = field(default_factory=CleanupConfig)
     use_silhouettes: bool = True
+    remove_floor: bool = False
     frame: FrameConfig = field(default_factory=FrameConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
 
@@ -105,9 +110,23 @@ class StereoTrackingPipeline:
         self.stereo = StereoProcessor(config.stereo)
         self.tracker = Tracker(body, config.tracker)
         self.backgrounds = {side: ColorBackground(config.color) for side in ('left', 'right')}
+        #: The floor plane, found in the first background frame (None: not found).
+        self.floor = None
         if backgrounds is not None:
             for side, image in zip(('left', 'right'), backgrounds, strict=True):
                 self.backgrounds[side].learn(np.asarray(image))
+
+    def learn_floor(self, stereo: StereoResult) -> None:
+        """Find the floor in an empty frame's points (once)."""
+        if self.floor is None and self.config.remove_floor:
+            self.floor = fit_floor(stereo.points)
+
+    def learn_background(self, left_raw, right_raw) -> None:
+        """Use a pair known to show nobody: learn the background and the floor."""
+        if self.config.remove_floor and self.floor is None:
+            self.learn_floor(self.stereo_points(left_raw, right_raw))
+        if self.backgrounds['left'].frames_learned < self.config.background_frames:
+            self.silhouettes(left_raw, right_raw)
 
     def silhouettes(self, left_raw, right_raw):
         """Masks of both raw images, or ``(None, None)`` while learning the background."""
@@ -140,9 +159,12 @@ class StereoTrackingPipeline:
         left_mask, right_mask = self.silhouettes(left_raw, right_raw)
         learning = self.config.use_silhouettes and left_mask is None
         observations = None
-        if not learning:
+        if learning:
+            self.learn_floor(stereo)
+        else:
             observations = build_frame_observations(self.stereo_model, stereo.points,
-                                                    left_mask, right_mask, self.config.frame)
+                                                    left_mask, right_mask, self.config.frame,
+                                                    floor=self.floor)
         return stereo, left_mask, right_mask, observations
 
     def process(self, left_raw, right_raw, stamp_ns: int) -> PipelineResult:

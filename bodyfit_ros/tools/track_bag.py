@@ -98,7 +98,7 @@ def track(args, progress=sys.stderr) -> tuple[KeypointTable, list]:
                                                          pair.stamp_ns)
             elif clicks is not None and not pipeline.tracker.initialized:
                 # Before the clicked pair: only learn the background.
-                pipeline.silhouettes(pair.left, pair.right)
+                pipeline.learn_background(pair.left, pair.right)
                 rows.append((pair.index, pair.stamp_ns, 'waiting_for_clicks', 0, 0.0, 0.0,
                              float('nan'), 1e3 * (time.perf_counter() - t0)))
                 continue
