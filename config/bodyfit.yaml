@@ -128,6 +128,8 @@
     silhouettes.enabled: true
     # A cloud whose silhouettes have not come after this long is tracked with its points only (0 = wait for them forever), seconds.
     silhouettes.timeout_s: 1.0
+    # Find the floor plane (RANSAC, near-horizontal for an upright camera) in the first clouds and drop its points (frame.floor_margin_m), as the offline pipeline does.
+    floor.remove: true
     # clicks.yaml (DESIGN.md §5): start the track at the clicked pair (first frame with stamp >= stamp_ns); empty = /clicked_point or automatic.
     init.clicks_file: ''
     # Keypoints to click with RViz Publish Point (/clicked_point), in this order.
@@ -156,10 +158,20 @@
     tracker.use_silhouettes: true
     # A priori standard deviation of an outline ray, metres.
     tracker.silhouette_sigma_m: 0.015
+    # Rays through the inside of the silhouettes must meet the skin.
+    tracker.use_coverage: true
+    # A priori standard deviation of a coverage ray, metres.
+    tracker.coverage_sigma_m: 0.02
+    # Coverage rays per camera, picked among the silhouette pixels the model does not cover.
+    tracker.max_coverage_rays: 200
     # Model points must project inside the silhouettes.
     tracker.use_inside: true
     # A priori standard deviation of the inside term, pixels.
     tracker.inside_sigma_px: 3.0
+    # Metaball centres of one part must stay out of other parts.
+    tracker.use_interpenetration: true
+    # A priori standard deviation of the interpenetration prior, metres.
+    tracker.interpenetration_sigma_m: 0.01
     # Temporal smoothness: root translation sigma per frame, metres.
     tracker.motion_sigma_m: 0.05
     # Temporal smoothness: root rotation sigma per frame, radians.
@@ -192,6 +204,8 @@
     frame.min_depth_m: 0.3
     # Stereo points farther than this are dropped, metres.
     frame.max_depth_m: 8.0
+    # With a known floor plane, points less than this above it are dropped, metres.
+    frame.floor_margin_m: 0.04
     # Reliability of the subscriptions (sensor data: best_effort).
     qos.subscriber.reliability: 'best_effort'
     # History depth of the subscriptions, messages.

@@ -70,9 +70,19 @@ _TRACKER_FIELDS = {
     'use_silhouettes': ('Outline rays must graze the skin (paper §2.3).', None, None, None),
     'silhouette_sigma_m': ('A priori standard deviation of an outline ray, metres.',
                            1e-5, 10.0, None),
+    'use_coverage': ('Rays through the inside of the silhouettes must meet the skin.',
+                     None, None, None),
+    'coverage_sigma_m': ('A priori standard deviation of a coverage ray, metres.',
+                         1e-5, 10.0, None),
+    'max_coverage_rays': ('Coverage rays per camera, picked among the silhouette pixels '
+                          'the model does not cover.', 0, 1000000, None),
     'use_inside': ("Model points must project inside the silhouettes.", None, None, None),
     'inside_sigma_px': ('A priori standard deviation of the inside term, pixels.',
                         1e-3, 1000.0, None),
+    'use_interpenetration': ('Metaball centres of one part must stay out of other parts.',
+                             None, None, None),
+    'interpenetration_sigma_m': ('A priori standard deviation of the interpenetration '
+                                 'prior, metres.', 1e-5, 10.0, None),
     'motion_sigma_m': ('Temporal smoothness: root translation sigma per frame, metres.',
                        1e-5, 100.0, None),
     'motion_sigma_rad': ('Temporal smoothness: root rotation sigma per frame, radians.',
@@ -104,6 +114,8 @@ _FRAME_FIELDS = {
                     None),
     'max_depth_m': ('Stereo points farther than this are dropped, metres.', 0.0, 1000.0,
                     None),
+    'floor_margin_m': ('With a known floor plane, points less than this above it are '
+                       'dropped, metres.', 0.0, 10.0, None),
 }
 
 
@@ -143,6 +155,10 @@ PARAMS = (
     Param('silhouettes.timeout_s', 1.0,
           'A cloud whose silhouettes have not come after this long is tracked with its '
           'points only (0 = wait for them forever), seconds.', min=0.0, max=3600.0),
+    Param('floor.remove', True,
+          'Find the floor plane (RANSAC, near-horizontal for an upright camera) in the '
+          'first clouds and drop its points (frame.floor_margin_m), as the offline '
+          'pipeline does.', read_only=True),
     Param('init.clicks_file', '',
           'clicks.yaml (DESIGN.md §5): start the track at the clicked pair (first frame '
           'with stamp >= stamp_ns); empty = /clicked_point or automatic.', read_only=True),
@@ -315,6 +331,7 @@ def make_node():
     )
     from bodyfit_ros.ros.sync import LatestWorker, Synchronizer
     from bodyfit_ros.vision.camera import StereoCameraModel
+    from bodyfit_ros.vision.floor import fit_floor
 
     state_level = {TrackState.LOST: WARN, TrackState.REINITIALIZED: WARN}
 
@@ -340,6 +357,8 @@ def make_node():
             self._last_sil_time = None
             self._first_cloud_time = None
             self._last_stamp = None               # newest frame stamp processed
+            self.floor = None
+            self._floor_tries = 0
             self._published_shape = None
             self._published_frame = None
             self.frames = 0
@@ -619,9 +638,10 @@ def make_node():
             if left is not None and self.frame_config.mask_points and \
                     points.shape[:2] != (height, width):
                 fit_points = organize_cloud(points, rig)
+            self._learn_floor(points)
             try:
                 observations = build_frame_observations(rig, fit_points, left, right,
-                                                        self.frame_config)
+                                                        self.frame_config, floor=self.floor)
             except InputError as err:
                 self.diagnostics.problem('cloud', f'cloud at {stamp_s:.6f} s skipped: {err}',
                                          ERROR)
@@ -639,6 +659,23 @@ def make_node():
             latency_ms = (time.monotonic() - arrival) * 1e3
             self.latencies_ms.append(latency_ms)
             self._report(estimate, observations, how, fit_ms, latency_ms)
+
+        def _learn_floor(self, points) -> None:
+            """Fit the floor plane once (tries the first clouds until one shows it)."""
+            if self.floor is not None or not self.values['floor.remove'] \
+                    or self._floor_tries >= 10:
+                return
+            self._floor_tries += 1
+            self.floor = fit_floor(points)
+            if self.floor is not None:
+                n = self.floor.normal
+                self.get_logger().info(
+                    f'floor plane: normal ({n[0]:.3f}, {n[1]:.3f}, {n[2]:.3f}), offset '
+                    f'{self.floor.offset:.3f} m, {self.floor.inliers} points; its points are '
+                    f'dropped')
+            elif self._floor_tries == 10:
+                self.get_logger().warning('no floor plane found in the first 10 clouds; '
+                                          'floor points are kept')
 
         def _initialise(self, clicked, rig, points, stamp: int) -> str | None:
             """Start the track from clicks when they apply; 'wait' before the clicked pair."""
@@ -709,12 +746,6 @@ def make_node():
             message = f'{state.value}: {estimate.message}'
             if how is not None:
                 message = f'{state.value} (initialised from the {how}): {estimate.message}'
-            level = state_level.get(state)
-            if level is not None:
-                self.diagnostics.problem('track', f'frame at {estimate.stamp_ns / 1e9:.6f} s '
-                                         f'{message}', level)
-            else:
-                self.diagnostics.ok(message)
             p50 = float(np.median(self.latencies_ms))
             self.diagnostics.set_values(
                 state=state.value, cost=f'{estimate.cost:.6g}',
@@ -727,6 +758,13 @@ def make_node():
                 frames_points_only=self.points_only,
                 dropped_worker=self.worker.dropped, dropped_stale=self.stale,
                 dropped_sync=sum(self.sync.dropped.values()) if self.sync else 0)
+            # After the values, so the status published at once carries this frame's state.
+            level = state_level.get(state)
+            if level is not None:
+                self.diagnostics.problem('track', f'frame at {estimate.stamp_ns / 1e9:.6f} s '
+                                         f'{message}', level)
+            else:
+                self.diagnostics.ok(message)
 
         def close(self) -> None:
             self.worker.stop()

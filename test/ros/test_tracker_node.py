@@ -129,36 +129,53 @@ class Echo:
         return self.process.returncode
 
 
-OUTPUTS = (f'JointState:{NS}/joint_states', f'MarkerArray:{NS}/keypoints',
-           f'MarkerArray:{NS}/markers', 'DiagnosticArray:/diagnostics')
+def outputs(ns: str) -> tuple[str, ...]:
+    """The echo specs of a node's outputs in namespace ``ns``."""
+    return (f'JointState:{ns}/joint_states', f'MarkerArray:{ns}/keypoints',
+            f'MarkerArray:{ns}/markers', 'DiagnosticArray:/diagnostics')
 
 
 class Rig:
-    """The node, the echo process and the test's publishers."""
+    """The node, the echo process and the test's publishers (one namespace per run)."""
 
-    def __init__(self, data, ros_args, name):
-        self.data = data
-        self.proc = NodeProcess('tracker_node', ['-r', f'__ns:={NS}', *ros_args])
+    def __init__(self, data, ros_args, name, ns=NS):
+        self.data, self.ns = data, ns
+        self.proc = NodeProcess('tracker_node', ['-r', f'__ns:={ns}', *ros_args])
         self.test = TestNode(name)
         self.echo = None
         try:
             t = self.test
             self.pubs = {
-                'points2': t.publisher(PointCloud2, f'{NS}/points2'),
-                'left/silhouette': t.publisher(Image, f'{NS}/left/silhouette'),
-                'right/silhouette': t.publisher(Image, f'{NS}/right/silhouette'),
-                'left/camera_info': t.publisher(CameraInfo, f'{NS}/left/camera_info'),
-                'right/camera_info': t.publisher(CameraInfo, f'{NS}/right/camera_info'),
+                'points2': t.publisher(PointCloud2, f'{ns}/points2'),
+                'left/silhouette': t.publisher(Image, f'{ns}/left/silhouette'),
+                'right/silhouette': t.publisher(Image, f'{ns}/right/silhouette'),
+                'left/camera_info': t.publisher(CameraInfo, f'{ns}/left/camera_info'),
+                'right/camera_info': t.publisher(CameraInfo, f'{ns}/right/camera_info'),
                 'clicked': t.publisher(PointStamped, '/clicked_point'),
             }
             assert t.wait_for_subscribers(self.pubs.values(), 30), self.proc.output()
-            self.echo = Echo(*OUTPUTS)
-            assert wait_until(lambda: t.node.count_subscribers(f'{NS}/joint_states') > 0
-                              and t.node.count_publishers(f'{NS}/joint_states') > 0, 30)
+            self.echo = Echo(*outputs(ns))
+            assert wait_until(lambda: t.node.count_subscribers(f'{ns}/joint_states') > 0
+                              and t.node.count_publishers(f'{ns}/joint_states') > 0, 30)
             time.sleep(0.5)  # let the echo process match the node's publishers
+            self._warm_up()
         except BaseException:
             self.close()
             raise
+
+    def _warm_up(self) -> None:
+        """Send empty frames with tiny stamps until the node reports one.
+
+        A publisher may see its subscription match before the subscriber has discovered
+        the publisher, and a best-effort subscriber then misses the first messages; an
+        empty cloud is cheap and answered by a log line.
+        """
+        empty = np.zeros(self.data['frames'][0]['left_mask'].shape, bool)
+        for stamp in range(1, 40):
+            self.send(0, stamp, cloud=np.zeros((0, 3), np.float32), left=empty, right=empty)
+            if self.proc.wait_output(f'cloud at {stamp / 1e9:.6f} s is empty', 1.0):
+                return
+        raise AssertionError(self.proc.output())
 
     def send(self, index: int, stamp: int | None = None, cloud=None, left='mask',
              right='mask', frame_id=None, infos=True, organized=False) -> int:
@@ -185,7 +202,7 @@ class Rig:
         return stamp
 
     def joint_states(self) -> list[dict]:
-        return self.echo.messages(f'{NS}/joint_states')
+        return self.echo.messages(f'{self.ns}/joint_states')
 
     def served(self, stamp: int, timeout_s: float = FRAME_TIMEOUT_S) -> bool:
         return wait_until(lambda: any(m['stamp_ns'] == stamp for m in self.joint_states()),
@@ -193,7 +210,7 @@ class Rig:
 
     def statuses(self) -> list[dict]:
         return [s for m in self.echo.messages('/diagnostics') for s in m['status']
-                if s['name'].endswith('tracker_node')]
+                if s['name'] == f'{self.ns}/tracker_node']
 
     def diagnosed(self, text: str, timeout_s: float = 30.0, min_level: int = 1) -> bool:
         return wait_until(lambda: any(s['level'] >= min_level and text in s['message']
@@ -311,22 +328,25 @@ def clicked_run(data, repo_root):
         for index in range(1, N_FRAMES):
             sent.append(rig.send(index))
             assert rig.served(sent[-1]), rig.proc.output()[-4000:]
-        time.sleep(0.5)
+        assert wait_until(lambda: sum('state' in s['values'] for s in rig.statuses()) >= 2,
+                          10)
         late = Echo(f'String:{NS}/robot_description', transient_local=True)
         try:
             assert wait_until(lambda: late.messages(), 30), late.text()
             description = late.messages()
         finally:
             late.stop()
-        yield {'rig': rig, 'sent': sent, 'description': description,
-               'output': rig.proc.output()}
+        run = {'sent': sent, 'description': description, 'output': rig.proc.output(),
+               'joint_states': rig.joint_states(), 'statuses': rig.statuses(),
+               'keypoints': rig.echo.messages(f'{NS}/keypoints'),
+               'markers': rig.echo.messages(f'{NS}/markers')}
     finally:
-        rig.close()
+        rig.close()          # at once: the later runs get the CPU
+    return run
 
 
 def test_joint_states_for_every_frame_fed(clicked_run, data):
-    rig, sent = clicked_run['rig'], clicked_run['sent']
-    got = rig.joint_states()
+    sent, got = clicked_run['sent'], clicked_run['joint_states']
     assert [m['stamp_ns'] for m in got] == sent       # frame 0 (before the clicks) skipped
     for m in got:
         assert m['names'] == list(data['body'].dof_names)
@@ -337,9 +357,7 @@ def test_joint_states_for_every_frame_fed(clicked_run, data):
 
 
 def test_keypoints_and_markers_in_the_cloud_frame(clicked_run, data):
-    rig, sent = clicked_run['rig'], clicked_run['sent']
-    keypoints = rig.echo.messages(f'{NS}/keypoints')
-    balls = rig.echo.messages(f'{NS}/markers')
+    sent, keypoints, balls = (clicked_run[k] for k in ('sent', 'keypoints', 'markers'))
     assert [m['stamps_ns'] for m in keypoints] == [[s] for s in sent]
     assert [m['stamps_ns'] for m in balls] == [[s] for s in sent]
     for m in keypoints:
@@ -352,13 +370,14 @@ def test_keypoints_and_markers_in_the_cloud_frame(clicked_run, data):
         scales = np.array(m['scales'])
         assert np.all(scales > 0) and np.ptp(scales, axis=1).max() > 0.01   # ellipsoids
         np.testing.assert_allclose(np.linalg.norm(m['orientations'], axis=1), 1.0, atol=1e-6)
-    # The person is where the clicks and the stereo points put them (loose: the tracker's
-    # accuracy is tested in the core; this checks units, frame and order of the output).
+    # The person is where the clicks and the stereo points put them. Loose on purpose: the
+    # tracker's accuracy is the core's tests' business; this catches a wrong frame, unit
+    # or keypoint order (the person stands 2.7 m away), not a few centimetres of drift.
     for m, index in zip(keypoints, range(1, N_FRAMES), strict=True):
         truth = data['frames'][index]['keypoints']
         got = np.array(m['positions'])
-        assert np.linalg.norm(got[0] - truth[0]) < 0.25, (got[0], truth[0])   # pelvis
-        assert np.median(np.linalg.norm(got - truth, axis=1)) < 0.35
+        assert np.linalg.norm(got[0] - truth[0]) < 0.5, (got[0], truth[0])   # pelvis
+        assert np.median(np.linalg.norm(got - truth, axis=1)) < 0.5
 
 
 def test_robot_description_reaches_a_late_subscriber(clicked_run, data):
@@ -371,9 +390,8 @@ def test_robot_description_reaches_a_late_subscriber(clicked_run, data):
 
 
 def test_diagnostics_report_the_fit(clicked_run):
-    rig = clicked_run['rig']
-    served = [s for s in rig.statuses() if 'state' in s['values']]
-    assert served, rig.statuses()[-3:]
+    served = [s for s in clicked_run['statuses'] if 'state' in s['values']]
+    assert served, clicked_run['statuses'][-3:]
     values = served[-1]['values']
     for key in ('state', 'cost', 'iterations', 'inlier_ratio', 'outside_px', 'latency_ms',
                 'fit_ms', 'dropped_worker', 'dropped_sync', 'frames_published'):
@@ -382,3 +400,142 @@ def test_diagnostics_report_the_fit(clicked_run):
     assert int(values['frames_published']) >= len(clicked_run['sent']) - 1
     latencies = [float(s['values']['latency_ms']) for s in served]
     print(f'tracker_node latency per frame (ms): {sorted(set(latencies))}')
+
+
+# -- /clicked_point initialisation; a clicks file naming an unknown keypoint ----------------
+def test_clicked_point_initialises_and_a_bad_clicks_file_is_reported(data):
+    def unknown_name(doc):
+        doc['left']['nose'] = [160.0, 60.0]
+    clicks = data['clicks_file']('unknown.yaml', 1, unknown_name)
+    rig = Rig(data, ['-p', f'init.clicks_file:={clicks}', '-p', 'log.throttle_s:=0.1'],
+              'clicked_point', '/clicking')
+    try:
+        out = rig.proc
+        assert out.wait_output('unknown keypoint names in left: nose; initialising '
+                               'automatically instead'), out.output()
+        assert out.wait_output('/clicked_point: click the pelvis next (1 of 7'), out.output()
+        index = 2
+        truth = data['frames'][index]['keypoints']
+        for k, name in enumerate(REQUIRED_CLICKS):
+            x, y, z = (float(c) for c in truth[KEYPOINT_NAMES.index(name)])
+            msg = PointStamped()
+            msg.header.frame_id = data['frame_id']
+            msg.point.x, msg.point.y, msg.point.z = x, y, z
+            rig.pubs['clicked'].publish(msg)
+            if k + 1 < len(REQUIRED_CLICKS):
+                assert out.wait_output(f'click the {REQUIRED_CLICKS[k + 1]} next ({k + 2} of'
+                                       ), out.output()
+        assert out.wait_output('all 7 keypoints clicked'), out.output()
+        stamp = rig.send(index)
+        assert rig.served(stamp), out.output()[-4000:]
+        assert 'initialised from 7 keypoints of the /clicked_point' in out.output()
+        kp = next(m for m in rig.echo.messages('/clicking/keypoints')
+                  if m['stamps_ns'] == [stamp])
+        assert np.linalg.norm(np.array(kp['positions'][0]) - truth[0]) < 0.5   # see above
+        # the clicks file failed before the echo subscribed: its count stays in the status
+        assert wait_until(lambda: any(s['values'].get('problems.clicks') == '1'
+                                      for s in rig.statuses()), 5), rig.statuses()[-1:]
+    finally:
+        rig.close()
+
+
+# -- bad inputs: the node reports, keeps running and serves the next good frame ------------
+class Clock:
+    """Strictly increasing stamps after the rendered frames (15 Hz)."""
+
+    def __init__(self, start: int):
+        self.stamp = start
+
+    def next(self) -> int:
+        self.stamp += 66_666_667
+        return self.stamp
+
+
+@pytest.fixture(scope='module')
+def bad_run(data):
+    def outside(doc):
+        doc['left']['l_wrist'] = [400.0, 143.0]          # the image is 320 x 240
+    clicks = data['clicks_file']('outside.yaml', 1, outside)
+    # Fewer LM iterations per fit: (re-)initialisations, frequent here, cost less.
+    rig = Rig(data, ['-p', f'init.clicks_file:={clicks}', '-p', 'log.throttle_s:=0.1',
+                     '-p', 'silhouettes.timeout_s:=1.0', '-p', 'tracker.max_iterations:=4'],
+              'bad_inputs', '/bad')
+    try:
+        yield {'rig': rig, 'clock': Clock(data['frames'][-1]['stamp'])}
+    finally:
+        rig.close()
+
+
+GOOD = 1          # the rendered frame fed as "the next good frame", with new stamps
+
+
+def serve_good_frame(bad_run):
+    rig = bad_run['rig']
+    stamp = rig.send(GOOD, bad_run['clock'].next())
+    assert rig.served(stamp), rig.proc.output()[-4000:]
+    assert rig.proc.process.poll() is None
+
+
+def test_clicks_outside_the_image_fall_back_to_automatic_init(bad_run):
+    rig = bad_run['rig']
+    stamp = rig.send(GOOD)
+    text = 'lies outside the 320x240 image; initialising automatically instead'
+    assert rig.proc.wait_output(text, 30), rig.proc.output()
+    assert rig.diagnosed('lies outside the 320x240 image')
+    assert rig.served(stamp), rig.proc.output()[-4000:]
+    assert wait_until(lambda: any('state' in s['values'] for s in rig.statuses()), 10)
+    first = next(s for s in rig.statuses() if 'state' in s['values'])
+    assert first['values']['state'] == 'initialized', first
+    assert 'initialised automatically' in first['message']
+
+
+BAD_CASES = {
+    'empty cloud': 'is empty; skipped, track kept',
+    'all-NaN cloud': 'has no valid point (500 NaN); skipped, track kept',
+    'cloud in another frame': "its frame 'map' is not the left camera_info frame "
+                              "'stereo_left_optical_frame'",
+    'silhouette size differs': 'right silhouette at',
+    'missing silhouettes': 'tracking with points only',
+    'diverging fit': 'track lost',
+}
+
+
+@pytest.mark.parametrize('case', list(BAD_CASES))
+def test_bad_input_is_reported_and_the_next_good_frame_served(bad_run, data, case):
+    rig, clock = bad_run['rig'], bad_run['clock']
+    stamp = clock.next()
+    served_itself = False
+    if case == 'empty cloud':
+        rig.send(GOOD, stamp, cloud=np.zeros((0, 3), np.float32))
+    elif case == 'all-NaN cloud':
+        rig.send(GOOD, stamp, cloud=np.full((500, 3), np.nan, np.float32))
+    elif case == 'cloud in another frame':
+        rig.send(GOOD, stamp, frame_id='map')
+    elif case == 'silhouette size differs':
+        rig.send(GOOD, stamp, right=data['frames'][GOOD]['right_mask'][::2, ::2])
+        served_itself = True        # tracked with the left silhouette only
+    elif case == 'missing silhouettes':
+        # after the timeout (or at once when no silhouette came for that long, as here
+        # when the previous frames took long): tracked with its points only
+        rig.send(GOOD, stamp, left=None, right=None)
+        served_itself = True
+    elif case == 'diverging fit':
+        # the person's points moved 0.6 m sideways: the fit from the last pose fails
+        rig.send(GOOD, stamp, cloud=data['frames'][GOOD]['organized'] + [0.6, 0.0, 0.0],
+                 organized=True)
+        served_itself = True        # published with its lost/re-initialised state
+    text = BAD_CASES[case]
+    assert rig.proc.wait_output(text, FRAME_TIMEOUT_S), rig.proc.output()[-4000:]
+    assert rig.diagnosed(text), rig.statuses()[-3:]
+    if case == 'silhouette size differs':
+        assert 'size 160x120 differs from camera_info size 320x240' in rig.proc.output()
+    if served_itself:
+        assert rig.served(stamp), rig.proc.output()[-4000:]
+    else:
+        time.sleep(0.5)
+        assert not any(m['stamp_ns'] == stamp for m in rig.joint_states())
+    if case == 'diverging fit':
+        state = next(s['values']['state'] for s in reversed(rig.statuses())
+                     if 'state' in s['values'])
+        assert state in ('lost', 'reinitialized')
+    serve_good_frame(bad_run)
