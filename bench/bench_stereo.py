@@ -50,12 +50,12 @@ def process_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
-def bench_size(width, height, seconds, with_node=True):
+def bench_size(width, height, seconds, with_node=True, sgbm_mode='sgbm_3way'):
     rig = StereoCameraModel(*make_rig(width, height, distortion=(-0.06, 0.015, 0, 0, 0),
                                       rotate_rad=0.01))
     scene = render_pair(rig, noise_sigma=2.0)
     left, right = scene['left'], scene['right']
-    config = StereoConfig()
+    config = StereoConfig(sgbm_mode=sgbm_mode)
     matcher = create_matcher(config)
     lm1, lm2 = rig.left.rectify_maps()
     rm1, rm2 = rig.right.rectify_maps()
@@ -78,7 +78,7 @@ def bench_size(width, height, seconds, with_node=True):
 
     out = {'size': f'{width}x{height}'}
     if with_node:
-        out.update(alternating_rates(rig, left, right, seconds, bare, core))
+        out.update(alternating_rates(rig, left, right, seconds, bare, core, config))
     else:
         out.update(bare_hz=rate(bare, seconds), core_hz=rate(core, seconds))
 
@@ -108,7 +108,7 @@ def bench_size(width, height, seconds, with_node=True):
     return out
 
 
-def alternating_rates(rig, left, right, seconds, bare, core, rounds=3):
+def alternating_rates(rig, left, right, seconds, bare, core, config, rounds=3):
     """Bare, core and node rates in alternating windows, medians over the rounds.
 
     The load of a shared machine drifts; alternating cancels the drift. The node keeps
@@ -125,7 +125,9 @@ def alternating_rates(rig, left, right, seconds, bare, core, rounds=3):
     window = seconds / rounds
     rates = {'bare_hz': [], 'core_hz': [], 'node_hz': [], 'bare_cpu_ms': [],
              'core_cpu_ms': [], 'node_cpu_ms': []}
-    with NodeProcess('stereo_node', ['-r', '__ns:=/bench']) as proc, TestNode('bench') as t:
+    mode = ('sgbm', 'hh', 'sgbm_3way', 'hh4').index(config.sgbm_mode)
+    with NodeProcess('stereo_node', ['-r', '__ns:=/bench', '-p', f'sgbm_mode:={mode}']) \
+            as proc, TestNode('bench') as t:
         pubs = {k: t.publisher(Image if 'image' in k else CameraInfo, f'/bench/{k}')
                 for k in ('left/image_raw', 'right/image_raw', 'left/camera_info',
                           'right/camera_info')}
@@ -239,7 +241,8 @@ def middlebury_figures():
     P_right = np.hstack([K, [[-3979.911 * 0.193], [0], [0]]])
     rig = StereoCameraModel(CameraCalibration(w, h, K, np.zeros(5)),
                             CameraCalibration(w, h, K, np.zeros(5), P=P_right))
-    for config in (StereoConfig(), StereoConfig(block_size=7, sgbm_mode='hh'),
+    for config in (StereoConfig(), StereoConfig(sgbm_mode='sgbm'),
+                   StereoConfig(block_size=7, sgbm_mode='hh'),
                    StereoConfig(algorithm='bm', block_size=15)):
         ours = bad_pixel_rate(StereoProcessor(config).process(rig, left, right).disparity,
                               truth)
@@ -259,6 +262,8 @@ def main():
     parser.add_argument('--seconds', type=float, default=6.0)
     parser.add_argument('--sizes', default='320x240,640x480')
     parser.add_argument('--no-node', action='store_true')
+    parser.add_argument('--sgbm-mode', default='sgbm_3way',
+                        choices=('sgbm', 'hh', 'sgbm_3way', 'hh4'))
     parser.add_argument('--synthetic', action='store_true',
                         help='only the quality figures: Middlebury, rendered depth error and IoU')
     args = parser.parse_args()
@@ -268,10 +273,10 @@ def main():
             synthetic_figures(*(int(v) for v in size.split('x')))
         return
     print(f'cv2 threads {cv2.getNumThreads()}, cpus {os.cpu_count()}, load average '
-          f'{os.getloadavg()[0]:.2f}')
+          f'{os.getloadavg()[0]:.2f}, SGBM mode {args.sgbm_mode}')
     for size in args.sizes.split(','):
         w, h = (int(v) for v in size.split('x'))
-        r = bench_size(w, h, args.seconds, not args.no_node)
+        r = bench_size(w, h, args.seconds, not args.no_node, args.sgbm_mode)
         line = (f"{r['size']}: bare OpenCV {r['bare_hz']:.1f} Hz, core {r['core_hz']:.1f} Hz "
                 f"({r['core_hz'] / r['bare_hz']:.2f} x bare)")
         if 'node_hz' in r:

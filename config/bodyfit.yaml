@@ -38,8 +38,8 @@
     P2: 0
     # SGBM full 8-direction dynamic programming (mode HH).
     full_dp: false
-    # SGBM mode: 0 SGBM, 1 HH, 2 SGBM_3WAY, 3 HH4 (full_dp forces 1).
-    sgbm_mode: 0
+    # SGBM mode: 0 SGBM, 1 HH, 2 SGBM_3WAY (parallel), 3 HH4 (full_dp forces 1).
+    sgbm_mode: 2
     # Publish points2 organized (height x width, NaN invalid) instead of valid points only (height 1).
     points.organized: false
     # Add the packed rgb field from the rectified left image.
@@ -182,6 +182,10 @@
     tracker.constant_velocity: true
     # LM iterations per frame.
     tracker.max_iterations: 10
+    # LM steps between re-freezing the metric scales (1 = every step; more is faster and less robust).
+    tracker.iterations_per_round: 1
+    # Newton steps of the search for each silhouette ray's closest point.
+    tracker.ray_refine_steps: 2
     # Frames after (re-)initialisation in which the shape is fitted too.
     tracker.shape_frames: 3
     # Pull toward the previous shape while it is fitted (relative).

@@ -61,8 +61,8 @@ PARAMS = (
           min=0, max=100000000),
     Param('P2', 0, 'SGBM penalty for larger steps (0 = 32 * block^2).', min=0, max=100000000),
     Param('full_dp', False, 'SGBM full 8-direction dynamic programming (mode HH).'),
-    Param('sgbm_mode', 0, 'SGBM mode: 0 SGBM, 1 HH, 2 SGBM_3WAY, 3 HH4 (full_dp forces 1).',
-          choices=(0, 1, 2, 3)),
+    Param('sgbm_mode', 2, 'SGBM mode: 0 SGBM, 1 HH, 2 SGBM_3WAY (parallel), 3 HH4 '
+          '(full_dp forces 1).', choices=(0, 1, 2, 3)),
     Param('points.organized', False,
           'Publish points2 organized (height x width, NaN invalid) instead of valid points '
           'only (height 1).'),

@@ -45,9 +45,10 @@ def bare_opencv(config, left, right):
 
 @pytest.mark.parametrize('config', [
     StereoConfig(algorithm='sgbm', disparity_range=64, block_size=5),
+    StereoConfig(algorithm='sgbm', disparity_range=64, block_size=5, sgbm_mode='sgbm'),
     StereoConfig(algorithm='sgbm', disparity_range=64, block_size=7, sgbm_mode='hh'),
     StereoConfig(algorithm='bm', disparity_range=64, block_size=15),
-], ids=['sgbm5', 'sgbm7hh', 'bm15'])
+], ids=['sgbm5-3way', 'sgbm5', 'sgbm7hh', 'bm15'])
 def test_middlebury_scores_equal_a_bare_opencv_call(motorcycle, config):
     left, right, truth = motorcycle
     rig = identity_rig(left.shape[1], left.shape[0])
@@ -71,10 +72,13 @@ def test_middlebury_points_follow_the_disparity(motorcycle):
     np.testing.assert_array_equal(colors, left[result.valid])
 
 
-@pytest.mark.parametrize('algorithm,min_d,num,block', [
-    ('sgbm', 0, 64, 5), ('sgbm', 8, 32, 7), ('sgbm', -8, 32, 5), ('bm', 0, 64, 9),
-    ('bm', 4, 32, 15)])
-def test_valid_pixels_lie_inside_the_valid_window(algorithm, min_d, num, block):
+WINDOW_CASES = [('sgbm', mode, *case) for mode in ('sgbm', 'sgbm_3way', 'hh')
+                for case in ((0, 64, 5), (8, 32, 7), (-8, 32, 5))] + [
+    ('bm', 'sgbm', 0, 64, 9), ('bm', 'sgbm', 4, 32, 15)]
+
+
+@pytest.mark.parametrize('algorithm,mode,min_d,num,block', WINDOW_CASES)
+def test_valid_pixels_lie_inside_the_valid_window(algorithm, mode, min_d, num, block):
     rng = np.random.default_rng(5)
     h, w = 120, 200
     base = cv2.GaussianBlur((rng.random((h, w + 80)) * 255).astype(np.uint8), (3, 3), 0)
@@ -83,7 +87,8 @@ def test_valid_pixels_lie_inside_the_valid_window(algorithm, min_d, num, block):
     right = base[:, 40 + shift:40 + shift + w].copy() if shift >= 0 else \
         base[:, 40 + shift:40 + shift + w].copy()
     config = StereoConfig(algorithm=algorithm, min_disparity=min_d, disparity_range=num,
-                          block_size=block, uniqueness_ratio=0, speckle_size=0)
+                          block_size=block, uniqueness_ratio=0, speckle_size=0,
+                          sgbm_mode=mode)
     d = StereoProcessor(config).match(left, right)
     x, y, ww, hh = valid_window(config, w, h)
     inside = np.zeros((h, w), bool)
