@@ -211,8 +211,9 @@ def points_to_pointcloud2(xyz: np.ndarray, rgb: np.ndarray | None = None, stamp=
     msg.is_bigendian = False
     msg.point_step = 4 * n_fields
     msg.row_step = msg.point_step * msg.width
-    # np.min propagates NaN: one reduction instead of a boolean temporary
-    msg.is_dense = bool(flat.shape[0] == 0 or not np.isnan(np.min(flat[:, :3])))
+    # np.min propagates NaN: one contiguous reduction instead of a boolean temporary (the
+    # rgb field's float bits have exponent 0 or 1, so it never reads as NaN)
+    msg.is_dense = bool(flat.shape[0] == 0 or not np.isnan(np.min(flat)))
     msg.data = _fill(flat)
     return msg
 
