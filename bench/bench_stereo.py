@@ -251,8 +251,9 @@ def middlebury_figures():
         bare = raw.astype(np.float32) / 16
         bare[raw < config.min_disparity * 16] = np.nan
         theirs = bad_pixel_rate(bare, truth)
-        print(f'middlebury motorcycle {config.algorithm} block {config.block_size} mode '
-              f'{config.sgbm_mode}: core bad-2.0 {100 * ours[0]:.2f} %, density '
+        mode = f' mode {config.sgbm_mode}' if config.algorithm == 'sgbm' else ''
+        print(f'middlebury motorcycle {config.algorithm} block {config.block_size}{mode}: '
+              f'core bad-2.0 {100 * ours[0]:.2f} %, density '
               f'{100 * ours[1]:.2f} %; bare OpenCV bad-2.0 {100 * theirs[0]:.2f} %, density '
               f'{100 * theirs[1]:.2f} %; equal: {ours == theirs}')
 
