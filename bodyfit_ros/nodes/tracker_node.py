@@ -36,7 +36,9 @@ takes over.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
+import re
 import sys
 import threading
 import time
@@ -92,6 +94,10 @@ _TRACKER_FIELDS = {
     'constant_velocity': ('Predict each frame with the last frame-to-frame change.',
                           None, None, None),
     'max_iterations': ('LM iterations per frame.', 1, 10000, None),
+    'iterations_per_round': ('LM steps between re-freezing the metric scales (1 = every '
+                             'step; more is faster and less robust).', 1, 10000, None),
+    'ray_refine_steps': ("Newton steps of the search for each silhouette ray's closest "
+                         'point.', 0, 1000, None),
     'shape_frames': ('Frames after (re-)initialisation in which the shape is fitted too.',
                      0, 100000, None),
     'shape_sigma': ('Pull toward the previous shape while it is fitted (relative).',
@@ -119,20 +125,55 @@ _FRAME_FIELDS = {
 }
 
 
+def docstring_attributes(cls) -> dict[str, str]:
+    """Field descriptions from a numpydoc ``Attributes`` section (one line each).
+
+    ``a, b : float`` followed by an indented text gives both names that text.
+    """
+    lines = inspect.getdoc(cls).splitlines() if inspect.getdoc(cls) else []
+    out: dict[str, str] = {}
+    try:
+        start = next(i for i, line in enumerate(lines) if line.strip() == 'Attributes') + 2
+    except StopIteration:
+        return out
+    names: list[str] = []
+    text: list[str] = []
+
+    def flush():
+        if names and text:
+            out.update(dict.fromkeys(names, ' '.join(text)))
+
+    for line in lines[start:]:
+        if not line.strip():
+            continue
+        if not line.startswith(' '):
+            if set(line.strip()) == {'-'}:
+                break                       # the next section's underline
+            flush()
+            names = [n.strip() for n in line.split(':')[0].split(',')]
+            text = []
+        else:
+            text.append(line.strip())
+    flush()
+    return out
+
+
 def config_params(config_cls, prefix: str, table: dict) -> tuple[Param, ...]:
     """One parameter ``<prefix>.<field>`` per scalar field of a frozen config dataclass.
 
     Defaults are the dataclass's own, so the node always starts with the core's current
-    defaults; ``table`` adds descriptions and ranges.
+    defaults; ``table`` adds descriptions and ranges. A field missing from ``table`` (added
+    to the core later) still becomes a parameter, described by the class's docstring.
     """
+    documented = docstring_attributes(config_cls)
     out = []
     for f in dataclasses.fields(config_cls):
         default = getattr(config_cls(), f.name)
         if not isinstance(default, (bool, int, float, str)):
             continue  # not expressible as a scalar ROS parameter
         description, lo, hi, choices = table.get(
-            f.name, (f'{config_cls.__name__}.{f.name} (see {config_cls.__module__}).',
-                     None, None, None))
+            f.name, (documented.get(f.name) or f'{config_cls.__name__}.{f.name} (see '
+                     f'{config_cls.__module__}).', None, None, None))
         if isinstance(default, bool):
             lo = hi = None
         out.append(Param(f'{prefix}.{f.name}', default, description, min=lo, max=hi,
@@ -178,6 +219,43 @@ PARAMS = (
     Param('log.throttle_s', 5.0, 'Repeated problems are logged once per this period, s.',
           min=0.0, max=3600.0, read_only=True),
 ) + TRACKER_PARAMS + FRAME_PARAMS + QOS_PARAMS
+SPECS = {p.name: p for p in PARAMS}
+
+
+def yaml_section(params=None) -> str:
+    """The ``/**/tracker_node`` section of ``config/bodyfit.yaml`` for the declared defaults."""
+    def value(v):
+        if isinstance(v, bool):
+            return 'true' if v else 'false'
+        if isinstance(v, list):
+            return '[' + ', '.join(repr(x) for x in v) + ']'
+        return repr(v)
+
+    lines = [f'/**/{NODE_NAME}:', '  ros__parameters:']
+    for p in PARAMS if params is None else params:
+        lines += [f'    # {p.description}', f'    {p.name}: {value(p.default)}']
+    return '\n'.join(lines) + '\n'
+
+
+def write_yaml_section(path) -> None:
+    """Replace (or append) this node's section in a params file such as config/bodyfit.yaml.
+
+    ``python -c "from bodyfit_ros.nodes.tracker_node import write_yaml_section as w;
+    w('config/bodyfit.yaml')"`` after a TrackerConfig/FrameConfig change.
+    """
+    from pathlib import Path
+
+    from bodyfit_ros.atomic import write_text_atomic
+
+    text = Path(path).read_text()
+    head = f'/**/{NODE_NAME}:'
+    start = text.find(head)
+    if start < 0:
+        write_text_atomic(path, text.rstrip('\n') + '\n' + yaml_section())
+        return
+    following = re.compile(r'^\S', re.M).search(text, start + len(head))
+    end = following.start() if following else len(text)
+    write_text_atomic(path, text[:start] + yaml_section() + text[end:])
 
 
 def _section(values: dict, prefix: str) -> dict:
@@ -420,6 +498,13 @@ def make_node():
 
         # -- parameters -----------------------------------------------------------------
         def _on_params(self, params):
+            # rclpy runs the newest on-set callback first: check the specs here as well, so
+            # nothing is applied that the validator of declare_parameters then rejects.
+            for p in params:
+                spec = SPECS.get(p.name)
+                reason = spec.check(p.value) if spec is not None else None
+                if reason:
+                    return SetParametersResult(successful=False, reason=reason)
             merged = dict(self.values)
             merged.update({p.name: p.value for p in params})
             try:
@@ -609,7 +694,7 @@ def make_node():
                 return
             frame_id = cloud_msg.header.frame_id
             expected = rig.left.calibration.frame_id
-            if frame_id != expected:
+            if expected and frame_id != expected:     # (an info without a frame: no check)
                 self.diagnostics.problem(
                     'frame', f'cloud at {stamp_s:.6f} s skipped: its frame {frame_id!r} is not '
                     f'the left camera_info frame {expected!r} (no tf here; publish points2 in '
@@ -646,7 +731,7 @@ def make_node():
                 self.diagnostics.problem('cloud', f'cloud at {stamp_s:.6f} s skipped: {err}',
                                          ERROR)
                 return
-            how = self._initialise(clicked, rig, points, stamp)
+            how = self._initialise(clicked, rig, points, stamp, frame_id)
             if how == 'wait':
                 self.diagnostics.ok(f'waiting for the clicked pair at '
                                     f'{self.clicks.stamp_ns / 1e9:.6f} s (frame at '
@@ -677,18 +762,17 @@ def make_node():
                 self.get_logger().warning('no floor plane found in the first 10 clouds; '
                                           'floor points are kept')
 
-        def _initialise(self, clicked, rig, points, stamp: int) -> str | None:
+        def _initialise(self, clicked, rig, points, stamp: int, frame_id: str) -> str | None:
             """Start the track from clicks when they apply; 'wait' before the clicked pair."""
             targets, source = None, None
             if clicked is not None:
                 targets, click_frame = clicked
                 source = '/clicked_point'
-                expected = rig.left.calibration.frame_id
-                if click_frame and click_frame != expected:
+                if click_frame and click_frame != frame_id:
                     self.diagnostics.problem(
                         'clicks', f'/clicked_point points are in frame {click_frame!r}, not '
-                        f'the cloud frame {expected!r}; ignored (set RViz\'s fixed frame to '
-                        f'{expected!r})', ERROR)
+                        f'the cloud frame {frame_id!r}; ignored (set RViz\'s fixed frame to '
+                        f'{frame_id!r} and click again)', ERROR)
                     targets = None
             elif self.clicks is not None:
                 if stamp < self.clicks.stamp_ns:

@@ -15,6 +15,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -226,11 +227,18 @@ class Rig:
 # -- no-node checks -------------------------------------------------------------------------
 def test_every_core_config_field_is_a_parameter_with_the_core_default():
     declared = {p.name: p for p in tracker_node.PARAMS}
+    tables = {'tracker': tracker_node._TRACKER_FIELDS, 'frame': tracker_node._FRAME_FIELDS}
     for prefix, config in (('tracker', TrackerConfig()), ('frame', FrameConfig())):
         for name, value in vars(config).items():
             p = declared[f'{prefix}.{name}']
             assert p.default == value and type(p.default) is type(value), p
             assert p.description and 'see bodyfit_ros' not in p.description, p
+            numeric = isinstance(value, (int, float)) and not isinstance(value, bool)
+            if name not in tables[prefix]:
+                warnings.warn(f'{p.name} has no range yet: add it to the tables of '
+                              'bodyfit_ros/nodes/tracker_node.py', stacklevel=1)
+            elif numeric:
+                assert p.min is not None and p.max is not None and p.min <= value <= p.max
     values = {p.name: p.default for p in tracker_node.PARAMS}
     assert tracker_node.tracker_config_from(values) == TrackerConfig()
     assert tracker_node.frame_config_from(values) == FrameConfig()
@@ -246,8 +254,10 @@ def test_yaml_section_equals_the_declared_defaults(repo_root):
     section = config['/**/tracker_node']['ros__parameters']
     declared = {p.name: p.default for p in tracker_node.PARAMS}
     stale = {k: (section.get(k), v) for k, v in declared.items() if section.get(k) != v}
-    assert not stale and set(section) == set(declared), \
-        f'config/bodyfit.yaml tracker_node section out of date (yaml, declared): {stale}'
+    assert not stale and set(section) == set(declared), (
+        f'config/bodyfit.yaml tracker_node section out of date (yaml, declared): {stale}; '
+        'regenerate: python -c "from bodyfit_ros.nodes.tracker_node import '
+        "write_yaml_section as w; w('config/bodyfit.yaml')\"")
     assert all(type(section[k]) is type(v) for k, v in declared.items())
     assert all(p.name in parameters_help(tracker_node.PARAMS) for p in tracker_node.PARAMS)
 
@@ -257,6 +267,32 @@ def test_help_prints_usage_without_starting_ros():
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 0 and 'usage' in result.stdout
     assert 'init.clicks_file' in result.stdout and 'tracker.max_iterations' in result.stdout
+
+
+def test_yaml_writer_replaces_only_its_section(tmp_path):
+    path = tmp_path / 'params.yaml'
+    path.write_text('/**/a_node:\n  ros__parameters:\n    x: 1\n/**/tracker_node:\n'
+                    '  ros__parameters:\n    old: 1\n/**/z_node:\n  ros__parameters:\n'
+                    '    y: 2\n')
+    tracker_node.write_yaml_section(path)
+    config = yaml.safe_load(path.read_text())
+    assert config['/**/a_node'] == {'ros__parameters': {'x': 1}}
+    assert config['/**/z_node'] == {'ros__parameters': {'y': 2}}
+    assert config['/**/tracker_node']['ros__parameters'] == {
+        p.name: p.default for p in tracker_node.PARAMS}
+
+
+def test_bad_parameter_at_start_up_exits_with_a_clear_error():
+    proc = NodeProcess('tracker_node', ['-r', '__ns:=/badparam', '-p',
+                                        'tracker.point_kind:=euclid'])
+    try:
+        proc.process.wait(60)
+    finally:
+        code = proc.stop()
+    assert code == 2, proc.output()
+    assert "tracker.point_kind = 'euclid' is not one of ['metric', 'algebraic']" in \
+        proc.output()
+    assert 'Traceback' not in proc.output()
 
 
 def test_click_collector_names_clicks_in_order():
@@ -429,8 +465,11 @@ def test_clicked_point_initialises_and_a_bad_clicks_file_is_reported(data):
         stamp = rig.send(index)
         assert rig.served(stamp), out.output()[-4000:]
         assert 'initialised from 7 keypoints of the /clicked_point' in out.output()
-        kp = next(m for m in rig.echo.messages('/clicking/keypoints')
-                  if m['stamps_ns'] == [stamp])
+        def keypoints():
+            return [m for m in rig.echo.messages('/clicking/keypoints')
+                    if m['stamps_ns'] == [stamp]]
+        assert wait_until(keypoints, 10)
+        kp = keypoints()[0]
         assert np.linalg.norm(np.array(kp['positions'][0]) - truth[0]) < 0.5   # see above
         # the clicks file failed before the echo subscribed: its count stays in the status
         assert wait_until(lambda: any(s['values'].get('problems.clicks') == '1'
@@ -496,7 +535,7 @@ BAD_CASES = {
                               "'stereo_left_optical_frame'",
     'silhouette size differs': 'right silhouette at',
     'missing silhouettes': 'tracking with points only',
-    'diverging fit': 'track lost',
+    'diverging fit': 'lost',
 }
 
 
@@ -520,11 +559,13 @@ def test_bad_input_is_reported_and_the_next_good_frame_served(bad_run, data, cas
         rig.send(GOOD, stamp, left=None, right=None)
         served_itself = True
     elif case == 'diverging fit':
-        # the person's points moved 0.6 m sideways: the fit from the last pose fails
-        rig.send(GOOD, stamp, cloud=data['frames'][GOOD]['organized'] + [0.6, 0.0, 0.0],
-                 organized=True)
+        # every point 1.5 times farther along its ray: the silhouettes still fit the last
+        # pose, the points lie 1.3 m behind it; no pose explains both
+        rig.send(GOOD, stamp, cloud=data['frames'][GOOD]['points'] * 1.5)
         served_itself = True        # published with its lost/re-initialised state
     text = BAD_CASES[case]
+    if case == 'diverging fit':
+        text = f'frame at {stamp / 1e9:.6f} s '
     assert rig.proc.wait_output(text, FRAME_TIMEOUT_S), rig.proc.output()[-4000:]
     assert rig.diagnosed(text), rig.statuses()[-3:]
     if case == 'silhouette size differs':
@@ -535,7 +576,46 @@ def test_bad_input_is_reported_and_the_next_good_frame_served(bad_run, data, cas
         time.sleep(0.5)
         assert not any(m['stamp_ns'] == stamp for m in rig.joint_states())
     if case == 'diverging fit':
+        line = next(x for x in rig.proc.output().splitlines() if text in x)
+        assert 'track lost' in line, line
         state = next(s['values']['state'] for s in reversed(rig.statuses())
                      if 'state' in s['values'])
         assert state in ('lost', 'reinitialized')
     serve_good_frame(bad_run)
+
+
+def set_parameter(rig, name, value):
+    """Set one parameter of the running node through its service; (successful, reason)."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    client = rig.test.node.create_client(SetParameters, f'{rig.ns}/tracker_node/set_parameters')
+    assert client.wait_for_service(timeout_sec=20)
+    request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+    future = client.call_async(request)
+    assert wait_until(future.done, 20)
+    result = future.result().results[0]
+    return result.successful, result.reason
+
+
+def test_parameters_are_validated_at_run_time(bad_run):
+    rig = bad_run['rig']
+    ok, reason = set_parameter(rig, 'tracker.max_iterations', 0)
+    assert not ok and 'tracker.max_iterations' in reason and 'Min: 1' in reason
+    ok, reason = set_parameter(rig, 'tracker.point_loss', 'l7')
+    assert not ok and 'not one of' in reason          # and not applied (frames still work)
+    assert set_parameter(rig, 'tracker.max_iterations', 3) == (True, '')
+    serve_good_frame(bad_run)
+
+
+def test_frames_faster_than_the_tracker_are_dropped_not_queued(bad_run):
+    """A burst: the worker skips what it cannot process; the newest frame is served."""
+    rig, clock = bad_run['rig'], bad_run['clock']
+    before = len(rig.joint_states())
+    sent = [rig.send(GOOD, clock.next()) for _ in range(4)]
+    assert rig.served(sent[-1]), rig.proc.output()[-4000:]
+    got = [m['stamp_ns'] for m in rig.joint_states()[before:]]
+    assert got == sorted(got) and set(got) <= set(sent) and got[-1] == sent[-1]
+    assert len(got) < len(sent), got          # some were dropped, none queued up
+    assert wait_until(lambda: any(int(s['values'].get('dropped_worker', '0')) > 0
+                                  for s in rig.statuses()), 10)
