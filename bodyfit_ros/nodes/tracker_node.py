@@ -370,15 +370,19 @@ def organize_cloud(points: np.ndarray, stereo) -> np.ndarray:
     width, height = stereo.size
     grid = np.full((height, width, 3), np.nan, dtype=float)
     pts = np.asarray(points, dtype=float).reshape(-1, 3)
-    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    pts = pts[np.isfinite(pts.sum(axis=1))]       # finite sum <=> all three finite
     if not len(pts):
         return grid
-    uv = np.rint(stereo.left.project(pts, rectified=True))
-    with np.errstate(invalid='ignore'):
-        inside = np.all(np.isfinite(uv), axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] < width) \
-            & (uv[:, 1] >= 0) & (uv[:, 1] < height)
-    u, v = uv[inside, 0].astype(int), uv[inside, 1].astype(int)
-    grid[v, u] = pts[inside]
+    # [u v 1] ~ P [x 1], column by column (faster than a (N, 4) @ (4, 3) product here).
+    P = stereo.left.calibration.P
+    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
+    w = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3]
+    front = w > 1e-9
+    pts, x, y, z, w = pts[front], x[front], y[front], z[front], w[front]
+    u = np.rint((P[0, 0] * x + P[0, 1] * y + P[0, 2] * z + P[0, 3]) / w)
+    v = np.rint((P[1, 0] * x + P[1, 1] * y + P[1, 2] * z + P[1, 3]) / w)
+    inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    grid[v[inside].astype(np.intp), u[inside].astype(np.intp)] = pts[inside]
     return grid
 
 
@@ -708,8 +712,7 @@ def make_node():
                                          ERROR)
                 return
             n_total = points.size // 3
-            n_valid = int(np.count_nonzero(np.all(np.isfinite(points.reshape(-1, 3)),
-                                                  axis=1)))
+            n_valid = int(np.count_nonzero(np.isfinite(points.reshape(-1, 3).sum(axis=1))))
             if n_valid == 0:
                 what = 'is empty' if n_total == 0 else f'has no valid point ({n_total} NaN)'
                 self.diagnostics.problem('cloud', f'cloud at {stamp_s:.6f} s {what}; '
