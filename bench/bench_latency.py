@@ -22,7 +22,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / 'test' / 'ros'))
 
 
-def run(width, height, seconds, rate_hz, node_args=()):
+def run(width, height, seconds, rate_hz, node_args=(), verbose=False):
     from nodes_util import NodeProcess, TestNode, wait_until
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import CameraInfo, Image, PointCloud2
@@ -61,22 +61,30 @@ def run(width, height, seconds, rate_hz, node_args=()):
             pubs['left/image_raw'].publish(serialize_message(lmsg))
             pubs['right/image_raw'].publish(serialize_message(rmsg))
 
+        def publish_infos():
+            for msg, topic in zip(infos, ('left/camera_info', 'right/camera_info'),
+                                  strict=True):
+                pubs[topic].publish(msg)
+
+        # warm-up: 1 s at the rate with infos on every frame (discovery may eat the first)
+        t0 = time.monotonic()
+        for k in range(int(rate_hz)):
+            publish_infos()
+            publish_pair()
+            time.sleep(max(0.0, t0 + (k + 1) / rate_hz - time.monotonic()))
+        time.sleep(0.3)
+        latencies.clear()
         sent = 0
         t0 = time.monotonic()
-        warm = 1.0
-        while time.monotonic() - t0 < seconds + warm:
-            if time.monotonic() - t0 < warm:
-                latencies.clear()
-            else:
-                sent += 1
+        while time.monotonic() - t0 < seconds:
+            if sent % int(rate_hz) == 0:
+                publish_infos()
             publish_pair()
-            if sent % 30 == 0:
-                for msg, topic in zip(infos, ('left/camera_info', 'right/camera_info'),
-                                      strict=True):
-                    pubs[topic].publish(msg)
-            next_t = t0 + (sent + warm * rate_hz + 1) / rate_hz
-            time.sleep(max(0.0, next_t - time.monotonic()))
+            sent += 1
+            time.sleep(max(0.0, t0 + sent / rate_hz - time.monotonic()))
         time.sleep(0.5)
+        if verbose:
+            print(proc.output()[-2000:])
     lat = np.array(latencies)
     return sent, lat
 
@@ -86,6 +94,7 @@ def main():
     parser.add_argument('--seconds', type=float, default=10.0)
     parser.add_argument('--rate', type=float, default=30.0)
     parser.add_argument('--sizes', default='320x240,640x480')
+    parser.add_argument('--verbose', action='store_true', help="print the node's log")
     parser.add_argument('--param', action='append', default=[],
                         help='node parameter NAME:=VALUE (repeatable)')
     args = parser.parse_args()
@@ -95,7 +104,7 @@ def main():
     print(f'cpus {os.cpu_count()}, load average {os.getloadavg()[0]:.2f}')
     for size in args.sizes.split(','):
         w, h = (int(v) for v in size.split('x'))
-        sent, lat = run(w, h, args.seconds, args.rate, node_args)
+        sent, lat = run(w, h, args.seconds, args.rate, node_args, args.verbose)
         if len(lat) == 0:
             print(f'{size}: no points2 received')
             continue
