@@ -508,8 +508,8 @@ class StereoCameraModel:
                                    f'frame), got {left.P[0, 3]}')
         baseline = right.baseline_m
         if not baseline > 0:
-            raise CalibrationError(f'baseline must be positive (right P[0, 3] = -fx * B < 0),'
-                                   f' got B = {baseline:.6g} m')
+            raise CalibrationError(f'baseline must be positive (the right P[0, 3] = -fx * B '
+                                   f'must be < 0), got B = {baseline + 0.0:.6g} m')
         for name, i, j in (('fx', 0, 0), ('fy', 1, 1), ('cy', 1, 2)):
             a, b = left.P[i, j], right.P[i, j]
             if abs(a - b) > 1e-6 * max(1.0, abs(a)):

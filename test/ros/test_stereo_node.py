@@ -176,14 +176,11 @@ def test_approximate_sync_pairs_stamps_within_the_tolerance(ros, scene):
     assert served(ros, stamp)  # outputs carry the left image's stamp
 
 
-def bad_calibration(kind, scene):
+def right_with_baseline(scene, sign):
     right = scene['right_cal']
-    if kind == 'baseline':
-        P = right.P.copy()
-        P[0, 3] = -P[0, 3]
-        return None, CameraCalibration(W, H, right.K, right.D, right.R, P,
-                                       frame_id='right_optical')
-    return None, None
+    P = right.P.copy()
+    P[0, 3] = -sign * abs(P[0, 3])  # Tx = -fx * B: B > 0 is a valid right camera
+    return CameraCalibration(W, H, right.K, right.D, right.R, P, frame_id='right_optical')
 
 
 BAD_CASES = {
@@ -192,7 +189,8 @@ BAD_CASES = {
     'left and right sizes differ': 'left and right images differ in size',
     'P all zero': 'P is all zero',
     'K NaN': 'K contains NaN',
-    'baseline not positive': 'baseline must be positive',
+    'negative baseline': 'baseline must be positive',
+    'zero baseline': 'must be < 0), got B = 0 m',
     'stamps never within tolerance': 'no partner within the 5 ms tolerance',
     'duplicate stamps': 'duplicate stamp',
     'out-of-order stamps': 'out of order',
@@ -220,9 +218,9 @@ def test_bad_input_is_reported_and_the_next_good_frame_served(ros, scene, case):
         pubs['right/camera_info'].publish(msg)
         time.sleep(0.1)
         send(ros, scene, stamp, infos=False)
-    elif case == 'baseline not positive':
-        _, right = bad_calibration('baseline', scene)
-        send(ros, scene, stamp, right_cal=right)
+    elif case in ('negative baseline', 'zero baseline'):
+        send(ros, scene, stamp,
+             right_cal=right_with_baseline(scene, -1 if case == 'negative baseline' else 0))
     elif case == 'stamps never within tolerance':
         send(ros, scene, stamp, right_stamp=stamp + 20_000_000)
         stamps.next()
