@@ -329,3 +329,15 @@ def test_rectified_input_organized_cloud_from_a_params_file(tmp_path, repo_root,
     assert xyz.shape == (H, W, 3) and rgb is None
     assert np.isnan(xyz[:, :10]).all()          # left of the valid window
     assert np.nanmedian(xyz[..., 2]) == pytest.approx(scene['depth'], rel=0.005)
+
+
+def test_bad_start_up_parameter_is_one_line_and_exit_2():
+    proc = NodeProcess('stereo_node', ['-p', 'disparity_range:=50'])
+    try:
+        proc.process.wait(30)
+    finally:
+        code = proc.stop()
+    assert code == 2
+    assert 'stereo_node: error: disparity_range must be a positive multiple of 16' in \
+        proc.output()
+    assert 'Traceback' not in proc.output()
