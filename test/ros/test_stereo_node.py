@@ -266,6 +266,24 @@ def test_parameters_are_validated_at_runtime(ros, scene):
     assert set_one('disparity_range', 64).successful
 
 
+def test_diagnostics_return_to_ok_once_good_frames_flow(ros, scene):
+    for _ in range(3):
+        serve_good_frame(ros, scene)
+    start = len(ros['diagnostics'])
+
+    def ok_status():
+        for array in list(ros['diagnostics'])[start:]:
+            for status in array.status:
+                if status.name == '/stereo/stereo_node' and status.level[0] == 0 \
+                        and status.message.startswith('serving'):
+                    return status
+        return None
+    # problems are held for 2 s after their last occurrence, then the status is OK again
+    assert wait_until(ok_status, 10)
+    values = {kv.key: kv.value for kv in ok_status().values}
+    assert int(values['frames']) > 0 and 'sync_dropped' in values
+
+
 def test_incompatible_qos_is_logged(ros):
     qos = make_qos('reliable', 1, 'transient_local')  # the node offers volatile
     ros['test'].node.create_subscription(DisparityImage, '/stereo/disparity', lambda m: None,
