@@ -134,19 +134,30 @@ def attached_points(body, pose, shape):
 
 
 def point_jacobian(body, pose, shape, points, joints) -> np.ndarray:
-    """``∂X/∂pose`` of points rigid with joint frames, shape (K, 3, n_dof) (eq. 13)."""
+    """``∂X/∂pose`` of points rigid with joint frames, shape (K, 3, n_dof) (eq. 13).
+
+    A revolute DoF ``a`` on the chain of a point's joint contributes ``w_a × (X − o_a)``,
+    a prismatic one ``w_a`` (world axis ``w_a`` through the joint origin ``o_a``).
+    """
     frames = body.joint_frames(pose, shape)
     skeleton = body.skeleton
-    axes_world = np.einsum('jab,jb->ja', frames.R, skeleton.axes)
-    jac = np.zeros((len(points), 3, body.n_dof))
-    for j in np.unique(joints):
-        rows = np.flatnonzero(joints == j)
-        for a in skeleton.chains[j]:
-            if skeleton.revolute[a]:
-                jac[rows, :, a] = np.cross(axes_world[a], points[rows] - frames.t[a])
-            else:
-                jac[rows, :, a] = axes_world[a]
-    return jac
+    axes_world = np.einsum('jab,jb->ja', frames.R, skeleton.axes)            # (n, 3)
+    moves = _chain_mask(body)[np.asarray(joints)]                             # (K, n)
+    lever = points[:, None, :] - frames.t[None, :, :]                         # (K, n, 3)
+    columns = np.cross(np.broadcast_to(axes_world, lever.shape), lever)       # (K, n, 3)
+    prismatic = ~np.asarray(skeleton.revolute)
+    columns[:, prismatic, :] = axes_world[prismatic]
+    columns *= moves[..., None]
+    return np.transpose(columns, (0, 2, 1))
+
+
+def _chain_mask(body) -> np.ndarray:
+    """``mask[j, a]``: DoF ``a`` is on the chain from the root to joint ``j``."""
+    skeleton = body.skeleton
+    mask = np.zeros((skeleton.n, skeleton.n), bool)
+    for j, chain in enumerate(skeleton.chains):
+        mask[j, list(chain)] = True
+    return mask
 
 
 def _bilinear(image: np.ndarray, uv: np.ndarray):
@@ -210,29 +221,9 @@ class InsideSilhouette:
             residuals.append(np.where(in_front, value, 0.0))
             jac_pose.append(np.einsum('ka,kad->kd', dr_dX, jac_points) * in_front[:, None])
             valid.append(in_front)
-        jac_shape = None
-        if want_shape:
-            jac_shape = self._shape_jacobian(body, pose, shape)
+        # The shape moves these points too, but the term is about the pose: its shape
+        # columns are left at zero (the outline rays constrain the widths).
+        jac_shape = (np.zeros((len(points) * len(self.views), body.n_shape))
+                     if want_shape else None)
         return TermResiduals(np.concatenate(residuals), np.vstack(jac_pose), jac_shape,
                              np.concatenate(valid))
-
-    def _residuals_only(self, body, pose, shape) -> np.ndarray:
-        points, _ = attached_points(body, pose, shape)
-        out = []
-        for view in self.views:
-            homogeneous = points @ view.P[:, :3].T + view.P[:, 3]
-            z = np.where(homogeneous[:, 2] > 1e-3, homogeneous[:, 2], 1.0)
-            out.append(np.where(homogeneous[:, 2] > 1e-3,
-                                _bilinear(view.outside_distance,
-                                          homogeneous[:, :2] / z[:, None])[0], 0.0))
-        return np.concatenate(out)
-
-    def _shape_jacobian(self, body, pose, shape, step: float = 1e-4) -> np.ndarray:
-        """Shape columns by central differences (used only when the shape is free)."""
-        columns = []
-        for k in range(body.n_shape):
-            ds = np.zeros(body.n_shape)
-            ds[k] = step
-            columns.append((self._residuals_only(body, pose, shape + ds)
-                            - self._residuals_only(body, pose, shape - ds)) / (2 * step))
-        return np.column_stack(columns)

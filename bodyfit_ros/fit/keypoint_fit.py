@@ -71,7 +71,8 @@ def _pelvis(targets: dict) -> np.ndarray:
 def fit_to_keypoints(body, targets: dict, sigma_m: float | dict = 0.03,
                      pose0: np.ndarray | None = None, shape0: np.ndarray | None = None,
                      free_shape: bool = True, joint_sigma_rad: float = 0.6,
-                     shape_sigma: float = 0.15, options: LMOptions = LMOptions(60)):
+                     shape_sigma: float = 0.1, options: LMOptions = LMOptions(60),
+                     depth_sigma_m: float | None = None):
     """Pose (and shape) whose keypoints match 3-D targets.
 
     Parameters
@@ -89,6 +90,9 @@ def fit_to_keypoints(body, targets: dict, sigma_m: float | dict = 0.03,
         Fit the shape too.
     joint_sigma_rad, shape_sigma : float
         Weak priors toward the rest pose and toward ``shape0``.
+    depth_sigma_m : float, optional
+        Standard deviation along the viewing ray (the camera at the origin), where
+        clicked targets are least certain; ``sigma_m`` then applies across the ray only.
     options : LMOptions
 
     Returns
@@ -108,6 +112,12 @@ def fit_to_keypoints(body, targets: dict, sigma_m: float | dict = 0.03,
         raise FitError('keypoint targets must be finite 3-vectors')
     sigma = np.array([sigma_m.get(n, 0.03) if isinstance(sigma_m, dict) else sigma_m
                       for n in names], dtype=float)
+    # Whitening W_k = (I − v vᵀ)/σ_k + v vᵀ/σ_depth, v the unit viewing ray of target k.
+    view = goal / np.linalg.norm(goal, axis=1, keepdims=True)
+    outer = view[:, :, None] * view[:, None, :]
+    across = (np.eye(3)[None] - outer) / sigma[:, None, None]
+    along = outer / (depth_sigma_m if depth_sigma_m else sigma[:, None, None])
+    whiten = across + along                                             # (K, 3, 3)
     shape0 = body.default_shape() if shape0 is None else body.check_shape(shape0)
     pose0 = initial_root(body, targets) if pose0 is None else body.check_pose(pose0)
     n_dof, n_shape = body.n_dof, body.n_shape
@@ -119,10 +129,11 @@ def fit_to_keypoints(body, targets: dict, sigma_m: float | dict = 0.03,
     def linearize(x) -> Linearization:
         pose, shape = split(x)
         kp = body.keypoints(pose, shape, jac=True)
-        r = ((kp.positions[rows] - goal) / sigma[:, None]).reshape(-1)
-        J = kp.d_dpose[rows] / sigma[:, None, None]
+        r = np.einsum('kij,kj->ki', whiten, kp.positions[rows] - goal).reshape(-1)
+        J = kp.d_dpose[rows]
         if free_shape:
-            J = np.concatenate([J, kp.d_dshape[rows] / sigma[:, None, None]], axis=2)
+            J = np.concatenate([J, kp.d_dshape[rows]], axis=2)
+        J = np.einsum('kij,kjn->kin', whiten, J)
         J = J.reshape(-1, J.shape[2])
         g = J.T @ r
         H = J.T @ J

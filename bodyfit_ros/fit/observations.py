@@ -244,13 +244,15 @@ class SilhouetteObservations:
         # Ellipsoid frame: A = diag(1 / (s l)) Rᵀ; ``ell.radii`` are s l sqrt(G_T).
         G_T = -0.5 * np.log(body.threshold)
         inv_radii = np.sqrt(G_T) / ell.radii                        # (M, 3)
-        # a = A (o - c), b = A u for every (ray, metaball) pair.
-        rel = origins[:, None, :] - ell.centres[None, :, :]           # (R, M, 3)
-        a = np.einsum('mji,rmj->rmi', ell.rotations, rel) * inv_radii
-        b = np.einsum('mji,rj->rmi', ell.rotations, directions) * inv_radii
-        bb = np.einsum('rmi,rmi->rm', b, b)
-        t_m = -np.einsum('rmi,rmi->rm', a, b) / bb
-        d_min = np.einsum('rmi,rmi->rm', a, a) + t_m * np.einsum('rmi,rmi->rm', a, b)
+        # a = A (o − c), b = A u for every (ray, metaball) pair, as batched products
+        # (row vectors: v Rᵢ gives Rᵢᵀ v).
+        a = np.matmul((origins[None, :, :] - ell.centres[:, None, :]), ell.rotations)
+        a *= inv_radii[:, None, :]                                    # (M, R, 3)
+        b = np.matmul(directions[None, :, :], ell.rotations) * inv_radii[:, None, :]
+        ab = np.einsum('mri,mri->rm', a, b)
+        bb = np.einsum('mri,mri->rm', b, b)
+        t_m = -ab / bb
+        d_min = np.einsum('mri,mri->rm', a, a) + t_m * ab
         # Blending can put the field's maximum near another metaball than the closest:
         # try the closest few and keep the one with the largest field.
         k = min(self.candidates, d_min.shape[1])

@@ -185,16 +185,19 @@ class StereoTrackingPipeline:
         those a pose and a first shape; then pose and shape are fitted to the pair's data.
         """
         stereo, left_mask, right_mask, observations = self.observe(left_raw, right_raw)
-        targets = click_targets(clicks, self.stereo_model, stereo.points)
-        pose, shape, _ = fit_to_keypoints(self.body, targets)
         if observations is None:
             raise FitError('clicked pair arrived while the background is still being '
                            'learned; give background images or fewer background frames')
+        # Depths from the person's points only (gated by the silhouette): around a foot
+        # or a hand the raw cloud also holds the floor and the wall.
+        targets = click_targets(clicks, self.stereo_model, observations.points)
+        pose, shape, _ = fit_to_keypoints(self.body, targets, sigma_m=0.02,
+                                          depth_sigma_m=0.08)
         terms = self.tracker.terms(observations, pose, shape)
         result = fit_pose_and_shape(
             self.body, terms, pose, shape, free_shape=True,
             pose_prior=GaussianPrior(pose, np.r_[np.full(6, 0.2), np.full(pose.size - 6, 0.5)]),
-            shape_prior=GaussianPrior(shape, 0.1, name='shape'),
+            shape_prior=GaussianPrior(shape, 0.05, name='shape'),
             options=LMOptions(max_iterations=30))
         self.tracker.initialize(result.pose, result.shape)
         keypoints = self.body.keypoints(result.pose, result.shape).positions

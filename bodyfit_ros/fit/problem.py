@@ -195,17 +195,18 @@ class FitProblem:
                            else term for term in self.terms)
 
     def solve(self, x0: np.ndarray, options: LMOptions = LMOptions(),
-              rounds: int = 10) -> LMResult:
-        """Bounded LM from ``x0`` in ``rounds`` rounds, re-freezing the per-fit constants.
+              iterations_per_round: int = 1) -> LMResult:
+        """Bounded LM from ``x0`` in rounds, re-freezing the per-fit constants.
 
-        Each round freezes the terms' constants (the metric scales of
-        :mod:`bodyfit_ros.fit.observations`) at the current state, so that the solver
+        Each round (of ``iterations_per_round`` accepted LM steps) freezes the terms'
+        constants (the metric scales of :mod:`bodyfit_ros.fit.observations`) at the
+        current state, so that the solver
         minimises one fixed function with an exact Jacobian within the round, while the
         scales still follow the model as it moves (a scale frozen once, at a far start,
         would weight points by the wrong metaball).
         """
-        rounds = max(1, int(rounds))
-        per_round = max(1, -(-options.max_iterations // rounds))
+        per_round = max(1, int(iterations_per_round))
+        rounds = -(-options.max_iterations // per_round)
         x = np.clip(np.asarray(x0, dtype=float), self.lower, self.upper)
         initial_cost = None
         iterations = evaluations = 0
@@ -228,7 +229,8 @@ class FitProblem:
 def fit_pose_and_shape(body, terms, pose0, shape0, free_shape: bool = False,
                        pose_prior: GaussianPrior | None = None,
                        shape_prior: GaussianPrior | None = None,
-                       options: LMOptions = LMOptions()) -> FitResult:
+                       options: LMOptions = LMOptions(),
+                       iterations_per_round: int = 1) -> FitResult:
     """Fit one frame's pose (and optionally the shape) to observations.
 
     Parameters
@@ -243,6 +245,8 @@ def fit_pose_and_shape(body, terms, pose0, shape0, free_shape: bool = False,
     free_shape : bool
     pose_prior, shape_prior : GaussianPrior, optional
     options : LMOptions
+    iterations_per_round : int
+        LM steps between re-freezing the terms' constants (:meth:`FitProblem.solve`).
 
     Returns
     -------
@@ -250,6 +254,6 @@ def fit_pose_and_shape(body, terms, pose0, shape0, free_shape: bool = False,
         With per-type statistics at the solution.
     """
     problem = FitProblem(body, terms, shape0, free_shape, pose_prior, shape_prior)
-    lm = problem.solve(problem.pack(pose0, shape0), options)
+    lm = problem.solve(problem.pack(pose0, shape0), options, iterations_per_round)
     pose, shape = problem.split(lm.x)
     return FitResult(pose.copy(), np.array(shape, dtype=float), lm, problem.statistics(lm.x))

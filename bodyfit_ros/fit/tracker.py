@@ -23,6 +23,9 @@ from bodyfit_ros.fit.lm import LMOptions
 from bodyfit_ros.fit.observations import PointObservations, SilhouetteObservations
 from bodyfit_ros.fit.problem import FitResult, GaussianPrior, fit_pose_and_shape
 
+#: Hinge joints whose sudden folding is double-checked (:meth:`Tracker._unfold_hinges`).
+HINGE_JOINTS = ('l_elbow', 'r_elbow', 'l_knee', 'r_knee')
+
 
 class TrackState(enum.Enum):
     """Health of the track after a frame."""
@@ -66,12 +69,23 @@ class TrackerConfig:
         Temporal smoothness: σ of the root translation (m), root rotation (rad) and the
         joints (rad) around the prediction, per frame.
     constant_velocity : bool
-        Predict with the last frame-to-frame change.
+        Predict with the last frame-to-frame change (off by default: on the synthetic
+        sequences it overshoots where limbs turn around, and the fit then loses them).
     max_iterations : int
         LM iterations per frame.
+    hinge_jump_rad : float
+        An elbow or knee that changed by more than this in one frame is re-fitted from
+        its previous value (the lower cost wins).
+    iterations_per_round : int
+        LM steps between re-freezing the metric scales (1 = every step; more is faster
+        and less robust).
+    ray_refine_steps : int
+        Newton steps of the search for each silhouette ray's closest point.
     shape_frames : int
         For the first frames after (re-)initialisation the shape is fitted too, with a
-        weak pull toward the previous shape (σ ``shape_sigma``).
+        weak pull toward the previous shape (σ ``shape_sigma``); 0 by default, as the
+        initialisation fits the shape and later updates from one frame's data inflated
+        poorly seen parts (hands, feet).
     shape_sigma : float
     lost_inlier_ratio : float
         Below this fraction of explained stereo points ...
@@ -83,7 +97,7 @@ class TrackerConfig:
     """
 
     point_kind: str = 'metric'
-    point_sigma_m: float = 0.015
+    point_sigma_m: float = 0.03
     point_loss: str = 'cauchy'
     point_loss_scale: float = 2.0
     use_silhouettes: bool = True
@@ -98,9 +112,12 @@ class TrackerConfig:
     motion_sigma_m: float = 0.05
     motion_sigma_rad: float = 0.15
     joint_sigma_rad: float = 0.35
-    constant_velocity: bool = True
+    constant_velocity: bool = False
     max_iterations: int = 10
-    shape_frames: int = 3
+    hinge_jump_rad: float = 0.35
+    iterations_per_round: int = 1
+    ray_refine_steps: int = 3
+    shape_frames: int = 0
     shape_sigma: float = 0.05
     lost_inlier_ratio: float = 0.3
     lost_outside_px: float = 6.0
@@ -166,6 +183,7 @@ class Tracker:
         self.body = body
         self.config = config
         self._track = _Track()
+        self._dof_index = {name: k for k, name in enumerate(body.dof_names)}
         self._interpenetration = Interpenetration.for_body(
             body, config.interpenetration_sigma_m) if config.use_interpenetration else None
 
@@ -203,13 +221,15 @@ class Tracker:
             rays = merge_rays(frame.rays)
             if len(rays):
                 terms.append(SilhouetteObservations(rays, sigma=c.silhouette_sigma_m,
-                                                    kind=c.point_kind))
+                                                    kind=c.point_kind,
+                                                    refine_steps=c.ray_refine_steps))
         if c.use_coverage and frame.views:
             rays = merge_rays(tuple(self._coverage_rays(view, pose, shape)
                                     for view in frame.views))
             if len(rays):
                 terms.append(SilhouetteObservations(rays, sigma=c.coverage_sigma_m,
                                                     kind=c.point_kind, loss='huber',
+                                                    refine_steps=c.ray_refine_steps,
                                                     must_hit=True, name='coverage'))
         if c.use_inside and frame.views:
             terms.append(InsideSilhouette(frame.views, sigma=c.inside_sigma_px))
@@ -242,7 +262,8 @@ class Tracker:
         return fit_pose_and_shape(self.body, terms, pose0, shape, free_shape=free_shape,
                                   pose_prior=self._motion_prior(prior_mean),
                                   shape_prior=shape_prior,
-                                  options=LMOptions(max_iterations=c.max_iterations))
+                                  options=LMOptions(max_iterations=c.max_iterations),
+                                  iterations_per_round=c.iterations_per_round)
 
     def _quality(self, result: FitResult) -> tuple[float, float]:
         points = result.stats.get('points')
@@ -317,6 +338,9 @@ class Tracker:
         free_shape = track.frames_since_init < c.shape_frames
         result = self._fit(frame, terms, prediction, track.shape, prediction, free_shape)
         iterations = result.lm.iterations
+        result, more = self._unfold_hinges(frame, terms, result, track.poses[-1], prediction,
+                                           free_shape)
+        iterations += more
         inlier, outside = self._quality(result)
         if not self._is_lost(inlier, outside):
             return self._accept(stamp_ns, result, iterations, TrackState.TRACKING,
@@ -331,6 +355,31 @@ class Tracker:
         estimate = self._accept(stamp_ns, result, iterations, TrackState.LOST,
                                 f'track lost: inliers {inlier:.0%}, outside {outside:.1f} px')
         return estimate
+
+    def _unfold_hinges(self, frame, terms, result: FitResult, previous, prediction,
+                       free_shape):
+        """Second opinions on elbows and knees that bent a lot in one frame.
+
+        A limb moving fast can be "explained" by folding its hinge (the forearm laid back
+        along the upper arm still touches the arm's points): a local minimum. When a hinge
+        changed by more than ``hinge_jump_rad``, the fit is restarted with that hinge at
+        its previous value, and the lower cost wins.
+        """
+        c = self.config
+        iterations = 0
+        for name in HINGE_JOINTS:
+            if name not in self._dof_index:
+                continue
+            k = self._dof_index[name]
+            if abs(result.pose[k] - previous[k]) <= c.hinge_jump_rad:
+                continue
+            start = result.pose.copy()
+            start[k] = previous[k]
+            retry = self._fit(frame, terms, start, result.shape, prediction, free_shape)
+            iterations += retry.lm.iterations
+            if retry.lm.cost < result.lm.cost:
+                result = retry
+        return result, iterations
 
     def _predict(self) -> np.ndarray:
         poses = self._track.poses
