@@ -1,7 +1,13 @@
-"""A subscriber process for the loopback tests: counts images on a topic, prints a summary.
+"""Child processes for the large-message loopback test.
 
-Usage: python image_counter.py TOPIC DURATION_S [reliable|best_effort]
-Prints ``ready`` once subscribed, then ``received N stamps FIRST LAST latency_ms P50 P95``.
+Fresh processes, so the Fast DDS profile is read when their first participant is created.
+
+Usage:
+  python image_counter.py count TOPIC DURATION_S [--no-profile]
+      prints ``ready`` once subscribed, then ``received N latency_ms P50 P95``
+  python image_counter.py publish TOPIC COUNT RATE_HZ [--no-profile]
+      waits for a subscriber, publishes COUNT rgb8 640x480 images at RATE_HZ, best effort,
+      prints ``sent N``
 """
 
 import sys
@@ -9,44 +15,63 @@ import time
 
 
 def main() -> None:
-    topic, duration = sys.argv[1], float(sys.argv[2])
-    reliability = sys.argv[3] if len(sys.argv) > 3 else 'best_effort'
-    from bodyfit_ros.ros.fastdds import use_large_message_profile
-
+    mode, topic = sys.argv[1], sys.argv[2]
     if '--no-profile' not in sys.argv:
+        from bodyfit_ros.ros.fastdds import use_large_message_profile
+
         use_large_message_profile()
     import numpy as np
     import rclpy
     from sensor_msgs.msg import Image
 
-    from bodyfit_ros.ros.conversions import stamp_to_ns
+    from bodyfit_ros.ros import conversions as conv
     from bodyfit_ros.ros.qos import make_qos
 
     rclpy.init()
-    node = rclpy.create_node('image_counter')
-    stamps, latencies = [], []
-
-    def on_image(msg):
-        stamps.append(stamp_to_ns(msg))
-        latencies.append(time.time_ns() - stamp_to_ns(msg))
-
-    node.create_subscription(Image, topic, on_image, make_qos(reliability, 100))
-    print('ready', flush=True)
-    deadline = None
+    node = rclpy.create_node(f'image_{mode}')
     try:
-        while True:
-            rclpy.spin_once(node, timeout_sec=0.05)
-            if stamps and deadline is None:
-                deadline = time.monotonic() + duration
-            if deadline is not None and time.monotonic() > deadline:
-                break
+        if mode == 'count':
+            count(node, topic, float(sys.argv[3]), Image, conv, make_qos, np)
+        else:
+            publish(node, topic, int(sys.argv[3]), float(sys.argv[4]), Image, conv, make_qos,
+                    np)
     except KeyboardInterrupt:
         pass
-    lat = np.array(latencies) / 1e6 if latencies else np.array([np.nan])
-    print(f'received {len(stamps)} stamps {min(stamps, default=0)} {max(stamps, default=0)} '
-          f'latency_ms {np.percentile(lat, 50):.2f} {np.percentile(lat, 95):.2f}', flush=True)
-    node.destroy_node()
-    rclpy.try_shutdown()
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def count(node, topic, duration, Image, conv, make_qos, np):
+    import rclpy
+
+    latencies = []
+    node.create_subscription(
+        Image, topic, lambda m: latencies.append((time.time_ns() - conv.stamp_to_ns(m)) / 1e6),
+        make_qos('best_effort', 100))
+    print('ready', flush=True)
+    deadline = None
+    while deadline is None or time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.05)
+        if latencies and deadline is None:
+            deadline = time.monotonic() + duration
+    lat = np.array(latencies)
+    print(f'received {len(lat)} latency_ms {np.percentile(lat, 50):.2f} '
+          f'{np.percentile(lat, 95):.2f}', flush=True)
+
+
+def publish(node, topic, n, rate_hz, Image, conv, make_qos, np):
+    pub = node.create_publisher(Image, topic, make_qos('best_effort', 10))
+    deadline = time.monotonic() + 20
+    while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)  # let the reader side finish matching too
+    image = np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8)
+    t0 = time.monotonic()
+    for i in range(n):
+        pub.publish(conv.numpy_to_image(image, 'rgb8', stamp=time.time_ns()))
+        time.sleep(max(0.0, t0 + (i + 1) / rate_hz - time.monotonic()))
+    print(f'sent {n}', flush=True)
 
 
 if __name__ == '__main__':

@@ -20,6 +20,12 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 
+# Fast DDS reads its profile once per process, when the first participant is created: set it
+# at import (test collection), before any test of this worker can create one.
+from bodyfit_ros.ros.fastdds import use_large_message_profile  # noqa: E402
+
+use_large_message_profile()
+
 
 def node_command(name: str) -> list[str]:
     """The command that starts node ``name`` the way a user would."""
@@ -102,6 +108,8 @@ class TestNode:
 
     Use as a context manager; it owns its own rclpy context.
     """
+
+    __test__ = False  # a helper, not a pytest test class
 
     def __init__(self, name: str = 'bodyfit_test', namespace: str = ''):
         from bodyfit_ros.ros.fastdds import use_large_message_profile

@@ -1,5 +1,6 @@
 """silhouette_node over loopback; the Fast DDS profile: 640x480 rgb8 at 30 Hz, no loss."""
 
+import signal
 import subprocess
 import sys
 import time
@@ -162,25 +163,23 @@ def test_disparity_method(rig, frames):
 
 
 def test_large_images_at_30_hz_arrive_without_loss():
-    """The shipped Fast DDS profile in effect: 60 rgb8 640x480 images, best effort, 30 Hz."""
-    counter = Path(__file__).with_name('image_counter.py')
+    """The shipped Fast DDS profile in effect: 60 rgb8 640x480 images, best effort, 30 Hz.
+
+    Both ends are fresh processes: Fast DDS reads the profile once per process, when its
+    first participant is created, and this test process may have created one before.
+    """
+    script = str(Path(__file__).with_name('image_counter.py'))
     env = NodeProcess.child_env()
-    child = subprocess.Popen([sys.executable, str(counter), '/big', '2.0', 'best_effort'],
-                             stdout=subprocess.PIPE, text=True, env=env)
+    counter = subprocess.Popen([sys.executable, script, 'count', '/big', '2.0'],
+                               stdout=subprocess.PIPE, text=True, env=env)
     try:
-        assert child.stdout.readline().strip() == 'ready'
-        with TestNode('big_pub') as test:
-            pub = test.publisher(Image, '/big', make_qos('best_effort', 10))
-            assert test.wait_for_subscribers([pub])
-            time.sleep(0.5)
-            image = np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8)
-            t0 = time.monotonic()
-            for i in range(60):
-                pub.publish(conv.numpy_to_image(image, 'rgb8', stamp=time.time_ns()))
-                time.sleep(max(0.0, t0 + (i + 1) / 30 - time.monotonic()))
-            out = child.communicate(timeout=30)[0]
+        assert counter.stdout.readline().strip() == 'ready'
+        sender = subprocess.run([sys.executable, script, 'publish', '/big', '60', '30'],
+                                capture_output=True, text=True, env=env, timeout=60)
+        assert sender.stdout.split() == ['sent', '60'], sender.stderr
+        out = counter.communicate(timeout=30)[0]
     finally:
-        if child.poll() is None:
-            child.terminate()
-            child.wait(10)
+        if counter.poll() is None:
+            counter.send_signal(signal.SIGINT)
+            counter.wait(10)
     assert out.split()[:2] == ['received', '60'], out
