@@ -4,7 +4,8 @@ The profile lives in ``config/fastdds_large_messages.xml``; installed (colcon) i
 package's share directory, found through the ament index, and in a source checkout it is
 in the repository's ``config/``. :func:`use_large_message_profile` points
 ``FASTRTPS_DEFAULT_PROFILES_FILE`` at it unless the user already set that variable. It must
-run before ``rclpy.init`` (Fast DDS reads the file when the participant is created).
+run before the process creates its FIRST DDS participant (``rclpy.init`` + a node): Fast DDS
+reads the file once per process, so setting it later has no effect in that process.
 """
 
 from __future__ import annotations
