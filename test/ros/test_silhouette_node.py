@@ -84,6 +84,33 @@ def test_learned_background_silhouettes(frames):
         assert proc.process.poll() is None
 
 
+def test_given_background_image_files(tmp_path, rig, frames):
+    import cv2
+
+    paths = {}
+    for side, cam in (('left', rig.left), ('right', rig.right)):
+        paths[side] = tmp_path / f'{side}.png'
+        cv2.imwrite(str(paths[side]), render_view(cam, [])[0][..., ::-1])  # PNG is BGR
+    with NodeProcess('silhouette_node', ['-r', '__ns:=/files',
+                                         '-p', f'background.left_image:={paths["left"]}',
+                                         '-p', f'background.right_image:={paths["right"]}']) \
+            as proc, TestNode('sil_files_test') as test:
+        pubs = {s: test.publisher(Image, f'/files/{s}/image_raw', make_qos('reliable', 20))
+                for s in ('left', 'right')}
+        got = {s: test.collect(Image, f'/files/{s}/silhouette') for s in ('left', 'right')}
+        assert test.wait_for_subscribers(pubs.values()), proc.output()
+        assert wait_until(lambda: test.node.count_publishers('/files/left/silhouette'), 20)
+        stamp = START
+        for _ in range(20):  # no learning: the first frame that arrives is served
+            publish_pair(pubs, *frames['person'], stamp)
+            if wait_until(lambda: got['left'] and got['right'], 0.5):
+                break
+            stamp += 33_333_333
+        assert got['left'] and got['right'], proc.output()
+        for side, truth in zip(('left', 'right'), frames['masks'], strict=True):
+            assert sil.iou(conv.image_to_numpy(got[side][0]) == 255, truth) >= 0.95
+
+
 def test_median_method_with_a_moving_person(rig):
     from bodyfit_ros.vision.scenes import Ellipsoid
 
