@@ -45,8 +45,9 @@ def run_sourced(install: Path, command: str) -> subprocess.CompletedProcess:
     script = f'source {shlex.quote(str(install / "setup.bash"))} && {command}'
     env = dict(os.environ, PATH=f'{BIN}{os.pathsep}{os.environ["PATH"]}')
     env.pop('AMENT_PREFIX_PATH', None)
+    # Run outside the source tree, so that `python -c` cannot import it from the cwd.
     return subprocess.run(['bash', '-c', script], env=env, capture_output=True, text=True,
-                          timeout=120)
+                          timeout=120, cwd=install.parent)
 
 
 def test_setup_cfg_installs_scripts_into_lib_pkg():

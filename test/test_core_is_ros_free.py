@@ -21,8 +21,8 @@ if hasattr(root, '__path__'):
     names += [m.name for m in pkgutil.walk_packages(root.__path__, root.__name__ + '.')]
 for name in names:
     importlib.import_module(name)
-bad = sorted(m for m in sys.modules
-             if m.split('.')[0] in ('rclpy', 'rosbags', 'mcap') or m.split('.')[0].endswith('_msgs'))
+tops = {m.split('.')[0] for m in sys.modules}
+bad = sorted(t for t in tops if t in ('rclpy', 'rosbags', 'mcap') or t.endswith('_msgs'))
 print(' '.join(bad))
 '''
 
