@@ -128,6 +128,8 @@
     silhouettes.enabled: true
     # A cloud whose silhouettes have not come after this long is tracked with its points only (0 = wait for them forever), seconds.
     silhouettes.timeout_s: 1.0
+    # Before the first silhouette arrives, clouds wait this long (from the first cloud) before being tracked with points only, seconds.
+    silhouettes.startup_timeout_s: 10.0
     # Find the floor plane (RANSAC, near-horizontal for an upright camera) in the first clouds and drop its points (frame.floor_margin_m), as the offline pipeline does.
     floor.remove: true
     # clicks.yaml (DESIGN.md §5): start the track at the clicked pair (first frame with stamp >= stamp_ns); empty = /clicked_point or automatic.
@@ -149,7 +151,7 @@
     # Residual of stereo points: metric pseudo-distance (metres) or the paper's algebraic field distance.
     tracker.point_kind: 'metric'
     # A priori standard deviation of a stereo point (eq. 10), metres (field units for algebraic).
-    tracker.point_sigma_m: 0.015
+    tracker.point_sigma_m: 0.03
     # Robust loss of the stereo points.
     tracker.point_loss: 'cauchy'
     # Scale of the robust loss, in standard deviations.
@@ -179,15 +181,17 @@
     # Temporal smoothness: joint angle sigma per frame, radians.
     tracker.joint_sigma_rad: 0.35
     # Predict each frame with the last frame-to-frame change.
-    tracker.constant_velocity: true
+    tracker.constant_velocity: false
     # LM iterations per frame.
     tracker.max_iterations: 10
+    # An elbow or knee that changed by more than this in one frame is re-fitted from its previous value, radians.
+    tracker.hinge_jump_rad: 0.35
     # LM steps between re-freezing the metric scales (1 = every step; more is faster and less robust).
     tracker.iterations_per_round: 1
     # Newton steps of the search for each silhouette ray's closest point.
-    tracker.ray_refine_steps: 2
+    tracker.ray_refine_steps: 3
     # Frames after (re-)initialisation in which the shape is fitted too.
-    tracker.shape_frames: 3
+    tracker.shape_frames: 0
     # Pull toward the previous shape while it is fitted (relative).
     tracker.shape_sigma: 0.05
     # Track lost below this fraction of explained stereo points ...

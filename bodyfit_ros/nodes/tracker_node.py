@@ -20,7 +20,9 @@ Synchronization: ``points2`` is matched with both silhouettes (approximate, tole
 ``sync.tolerance_ms``; latest wins). With ``silhouettes.enabled:=false`` only ``points2``
 is used. When a cloud's silhouettes have not come after ``silhouettes.timeout_s`` (or no
 silhouette arrived for that long), the cloud is tracked with its points only and a
-warning is logged; as soon as silhouettes flow again they are used. All work runs in one
+warning is logged; as soon as silhouettes flow again they are used. Before the very first
+silhouette, clouds wait up to ``silhouettes.startup_timeout_s`` (silhouette_node learns
+the background first). All work runs in one
 drop-stale worker thread, so callbacks return at once and slow frames are skipped, never
 queued.
 
@@ -35,25 +37,34 @@ takes over.
 
 from __future__ import annotations
 
-import dataclasses
-import inspect
-import math
-import re
-import sys
-import threading
-import time
-from collections import deque
+import os
 
-import numpy as np
+# One BLAS thread: the per-frame LM solves are small, and several BLAS threads fighting
+# with the DDS threads over two cores made a tracker step 5x slower (measured: 0.9 s vs
+# 4.9 s wall per frame). Must happen before numpy is first imported (the console script
+# imports this module first); an explicit setting in the environment wins.
+for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
+    os.environ.setdefault(_var, '1')
 
-from bodyfit_ros.errors import BodyfitError, CalibrationError, ImageError, InputError
-from bodyfit_ros.fit.frame import FrameConfig
-from bodyfit_ros.fit.losses import LOSSES
-from bodyfit_ros.fit.observations import POINT_RESIDUALS
-from bodyfit_ros.fit.tracker import TrackerConfig
-from bodyfit_ros.keypoints import KEYPOINT_NAMES, REQUIRED_CLICKS
-from bodyfit_ros.ros.params import Param
-from bodyfit_ros.ros.qos import QOS_PARAMS
+import dataclasses  # noqa: E402
+import inspect  # noqa: E402
+import math  # noqa: E402
+import re  # noqa: E402
+import sys  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+from collections import deque  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from bodyfit_ros.errors import BodyfitError, CalibrationError, ImageError, InputError  # noqa: E402
+from bodyfit_ros.fit.frame import FrameConfig  # noqa: E402
+from bodyfit_ros.fit.losses import LOSSES  # noqa: E402
+from bodyfit_ros.fit.observations import POINT_RESIDUALS  # noqa: E402
+from bodyfit_ros.fit.tracker import TrackerConfig  # noqa: E402
+from bodyfit_ros.keypoints import KEYPOINT_NAMES, REQUIRED_CLICKS  # noqa: E402
+from bodyfit_ros.ros.params import Param  # noqa: E402
+from bodyfit_ros.ros.qos import QOS_PARAMS  # noqa: E402
 
 NODE_NAME = 'tracker_node'
 
@@ -94,6 +105,8 @@ _TRACKER_FIELDS = {
     'constant_velocity': ('Predict each frame with the last frame-to-frame change.',
                           None, None, None),
     'max_iterations': ('LM iterations per frame.', 1, 10000, None),
+    'hinge_jump_rad': ('An elbow or knee that changed by more than this in one frame is '
+                       're-fitted from its previous value, radians.', 0.0, 10.0, None),
     'iterations_per_round': ('LM steps between re-freezing the metric scales (1 = every '
                              'step; more is faster and less robust).', 1, 10000, None),
     'ray_refine_steps': ("Newton steps of the search for each silhouette ray's closest "
@@ -196,6 +209,9 @@ PARAMS = (
     Param('silhouettes.timeout_s', 1.0,
           'A cloud whose silhouettes have not come after this long is tracked with its '
           'points only (0 = wait for them forever), seconds.', min=0.0, max=3600.0),
+    Param('silhouettes.startup_timeout_s', 10.0,
+          'Before the first silhouette arrives, clouds wait this long (from the first '
+          'cloud) before being tracked with points only, seconds.', min=0.0, max=3600.0),
     Param('floor.remove', True,
           'Find the floor plane (RANSAC, near-horizontal for an upright camera) in the '
           'first clouds and drop its points (frame.floor_margin_m), as the offline '
@@ -572,19 +588,34 @@ def make_node():
             if self.sync is None:
                 self.worker.submit((msg, None, None, now))
                 return
-            timeout = self.values['silhouettes.timeout_s']
             with self._lock:
                 if self._first_cloud_time is None:
                     self._first_cloud_time = now
-                last = self._last_sil_time if self._last_sil_time is not None \
-                    else self._first_cloud_time
-                # Starved: no silhouette at all for a timeout; do not wait for each cloud.
-                starved = timeout > 0 and now - last > timeout
+                # Starved: no silhouette for a timeout; then do not wait for each cloud.
+                starved, silent_s = self._starved(now)
                 self._pending_cloud = None if starved else (msg, now)
             if starved:
-                self._points_only(msg, now, f'no silhouette for {now - last:.1f} s')
+                self._points_only(msg, now, f'no silhouette for {silent_s:.1f} s')
             else:
                 self._feed_cloud(msg)
+
+        def _starved(self, now: float) -> tuple[bool, float]:
+            """Whether silhouettes are missing for good (call with the lock held).
+
+            After the last silhouette, ``silhouettes.timeout_s``; before the first one,
+            ``silhouettes.startup_timeout_s`` after the first cloud (silhouette_node
+            publishes nothing while it learns the background, and tracking those
+            frames on points only would start the track on the room).
+            """
+            v = self.values
+            if v['silhouettes.timeout_s'] <= 0:
+                return False, 0.0
+            if self._last_sil_time is None:
+                silent = now - (self._first_cloud_time if self._first_cloud_time is not None
+                                else now)
+                return silent > v['silhouettes.startup_timeout_s'], silent
+            silent = now - self._last_sil_time
+            return silent > v['silhouettes.timeout_s'], silent
 
         def _on_set(self, messages) -> None:
             cloud = messages[0]
@@ -602,9 +633,17 @@ def make_node():
             now = time.monotonic()
             with self._lock:
                 pending = self._pending_cloud
-                due = pending is not None and now - pending[1] >= timeout
+                waiting_first = self._last_sil_time is None and not self._starved(now)[0]
+                due = pending is not None and now - pending[1] >= timeout \
+                    and not waiting_first
                 if due:
                     self._pending_cloud = None
+            if pending is not None and waiting_first and now - pending[1] >= timeout:
+                self.diagnostics.log.warning(
+                    'first_silhouettes', 'waiting for the first silhouettes on '
+                    f'{self.resolve_topic_name("left/silhouette")} and '
+                    f'{self.resolve_topic_name("right/silhouette")}; points only after '
+                    f'{self.values["silhouettes.startup_timeout_s"]:g} s without any')
             if due:
                 self._points_only(pending[0], pending[1],
                                   f'its silhouettes did not come within {timeout:g} s')

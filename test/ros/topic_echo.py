@@ -11,6 +11,7 @@ topic, the type and a summary of the message (stamps in integer ns). Runs until 
 
 import argparse
 import json
+import signal
 import sys
 
 
@@ -54,7 +55,7 @@ def main() -> None:
     use_large_message_profile()
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.executors import ExternalShutdownException
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
     from visualization_msgs.msg import MarkerArray
@@ -65,7 +66,13 @@ def main() -> None:
              'DiagnosticArray': DiagnosticArray}
     qos = make_qos('best_effort' if args.best_effort else 'reliable', 100,
                    'transient_local' if args.transient_local else 'volatile')
-    rclpy.init()
+    from rclpy.signals import SignalHandlerOptions
+
+    # Our own SIGINT handling (a flag checked between spins): stopping never depends on
+    # where in rclpy the signal lands.
+    stop = []
+    signal.signal(signal.SIGINT, lambda *_: stop.append(True))
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node('topic_echo')
     for spec in args.specs:
         kind, _, topic = spec.partition(':')
@@ -78,8 +85,11 @@ def main() -> None:
 
         node.create_subscription(types[kind], topic, on_message, qos)
     print('ready', flush=True)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
     try:
-        rclpy.spin(node)
+        while not stop:
+            executor.spin_once(timeout_sec=0.05)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
