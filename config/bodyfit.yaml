@@ -134,6 +134,8 @@
     floor.remove: true
     # clicks.yaml (DESIGN.md §5): start the track at the clicked pair (first frame with stamp >= stamp_ns); empty = /clicked_point or automatic.
     init.clicks_file: ''
+    # The clicks file is used on the first frame after its stamp_ns only if that frame is at most this much later (else automatic initialisation; 0 = any delay), seconds.
+    init.clicks_max_delay_s: 0.5
     # Keypoints to click with RViz Publish Point (/clicked_point), in this order.
     init.click_order: ['pelvis', 'neck', 'head', 'l_wrist', 'r_wrist', 'l_ankle', 'r_ankle']
     # Also publish joint_states/markers for frames whose state is lost.

@@ -219,6 +219,10 @@ PARAMS = (
     Param('init.clicks_file', '',
           'clicks.yaml (DESIGN.md §5): start the track at the clicked pair (first frame '
           'with stamp >= stamp_ns); empty = /clicked_point or automatic.', read_only=True),
+    Param('init.clicks_max_delay_s', 0.5,
+          'The clicks file is used on the first frame after its stamp_ns only if that '
+          'frame is at most this much later (else automatic initialisation; 0 = any '
+          'delay), seconds.', min=0.0, max=3600.0, read_only=True),
     Param('init.click_order', list(REQUIRED_CLICKS),
           'Keypoints to click with RViz Publish Point (/clicked_point), in this order.',
           read_only=True),
@@ -821,7 +825,15 @@ def make_node():
                     return 'wait'
                 clicks, self.clicks = self.clicks, None
                 source = 'clicks file'
+                late_s = (stamp - clicks.stamp_ns) / 1e9
+                max_late_s = self.values['init.clicks_max_delay_s']
                 try:
+                    if max_late_s > 0 and late_s > max_late_s:
+                        raise InputError(
+                            f'the clicked pair at {clicks.stamp_ns / 1e9:.6f} s was not '
+                            f'received; the first frame after it is {late_s:.2f} s later '
+                            f'(init.clicks_max_delay_s = {max_late_s:g} s), the person has '
+                            'moved')
                     targets = click_targets(clicks, rig, points)
                 except BodyfitError as err:
                     self.diagnostics.problem('clicks', f'clicks file: {err}; initialising '
