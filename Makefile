@@ -17,8 +17,10 @@ $(STAMP): requirements.txt constraints.txt setup.py setup.cfg package.xml
 	$(PIP) install --no-deps --no-build-isolation -e .
 	touch $@
 
+# The main job: track the bundled demo bag offline and score it against its truth.
 demo: $(STAMP)
-	$(BIN)/model_demo
+	OPENBLAS_NUM_THREADS=1 $(BIN)/track_bag bags/demo --init-clicks bags/demo/clicks.yaml \
+		--output out/demo --overwrite --truth bags/demo
 
 # Regenerate the bundled demo bag (deterministic: the same bytes every time).
 demo-bag: $(STAMP)
@@ -31,7 +33,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check bodyfit_ros test bench
 
 bench: $(STAMP)
-	$(BIN)/python bench/run_all.py
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python bench/run_all.py
 
 clean:
 	rm -rf $(VENV) build install log .pytest_cache

@@ -198,6 +198,9 @@ class SilhouetteObservations:
         pull a model part toward silhouette pixels it does not explain.
     scale : ndarray, shape (R,), optional
         Metric scale per ray held during a fit (see :class:`PointObservations`).
+    start_t : ndarray, shape (R,), optional
+        Where the search for each ray's closest point starts (set by :meth:`prepare`);
+        None = a global search at every evaluation.
     """
 
     rays: Rays
@@ -210,6 +213,7 @@ class SilhouetteObservations:
     must_hit: bool = False
     name: str = 'silhouette'
     scale: np.ndarray | None = None
+    start_t: np.ndarray | None = None
 
     def __post_init__(self):
         _points_array(self.rays.origins, 'ray origins')
@@ -224,21 +228,34 @@ class SilhouetteObservations:
         return len(self.rays)
 
     def prepare(self, body, pose, shape) -> 'SilhouetteObservations':
-        """A copy whose metric scale is frozen at this state's closest points."""
-        if self.kind != 'metric':
-            return self
-        points = self.closest_points(body, pose, shape)
-        return replace(self, scale=metric_scale(body, points, pose, shape))
+        """A copy holding this state's closest-point search and metric scale.
 
-    def closest_points(self, body, pose, shape) -> np.ndarray:
+        Later searches during the fit start from this one's result; the metric kind also
+        freezes its scale at these closest points.
+        """
+        t = self._refine(body, pose, shape, self.closest_distances(body, pose, shape))
+        prepared = replace(self, start_t=t)
+        if self.kind != 'metric':
+            return prepared
+        points = self.rays.origins + t[:, None] * self.rays.directions
+        return replace(prepared, scale=metric_scale(body, points, pose, shape))
+
+    def closest_points(self, body, pose, shape, start_t: np.ndarray | None = None
+                       ) -> np.ndarray:
         """The point of every ray where the model's field is largest, shape (R, 3).
 
-        Starts from the best of the few metaballs whose ellipsoidal distance (eq. 5) comes
-        closest to the ray — each the minimum of a quadratic in t, found analytically —
-        then refines t by
-        Newton steps on ``∂F/∂t = ∇F · u`` with the second derivative from the field
-        values.
+        Without ``start_t``: starts from the best of the few metaballs whose ellipsoidal
+        distance (eq. 5) comes closest to the ray — each the minimum of a quadratic in t,
+        found analytically. Then t is refined by Newton steps on ``∂F/∂t = ∇F · u`` with
+        the second derivative from field values 1 cm apart. ``start_t`` (R,), e.g. the
+        search's result at the start of the fit, skips the global search.
         """
+        t = self.closest_distances(body, pose, shape) if start_t is None else start_t
+        t = self._refine(body, pose, shape, np.asarray(t, dtype=float))
+        return self.rays.origins + t[:, None] * self.rays.directions
+
+    def closest_distances(self, body, pose, shape) -> np.ndarray:
+        """Distances t along the rays of the global search's start, shape (R,)."""
         origins, directions = self.rays.origins, self.rays.directions
         ell = body.metaball_ellipsoids(pose, shape)
         # Ellipsoid frame: A = diag(1 / (s l)) Rᵀ; ``ell.radii`` are s l sqrt(G_T).
@@ -260,7 +277,10 @@ class SilhouetteObservations:
         t_candidates = np.maximum(np.take_along_axis(t_m, nearest, axis=1), 0.0)   # (R, k)
         samples = origins[:, None, :] + t_candidates[..., None] * directions[:, None, :]
         F = body.field(samples.reshape(-1, 3), pose, shape).reshape(-1, k)
-        t = t_candidates[np.arange(len(t_candidates)), np.argmax(F, axis=1)]
+        return t_candidates[np.arange(len(t_candidates)), np.argmax(F, axis=1)]
+
+    def _refine(self, body, pose, shape, t: np.ndarray) -> np.ndarray:
+        origins, directions = self.rays.origins, self.rays.directions
         step = 0.01
         for _ in range(self.refine_steps):
             samples = (origins[:, None, :] + (t[:, None] + np.array([-step, 0.0, step]))[..., None]
@@ -271,11 +291,11 @@ class SilhouetteObservations:
             newton = np.where(curvature < 0, -slope / np.where(curvature < 0, curvature, -1.0),
                               np.sign(slope) * step)
             t = np.maximum(t + np.clip(newton, -3 * step, 3 * step), 0.0)
-        return origins + t[:, None] * directions
+        return t
 
     def evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
         """Residuals and Jacobians of the tangency constraint at ``x*`` (envelope theorem)."""
-        points = self.closest_points(body, pose, shape)
+        points = self.closest_points(body, pose, shape, self.start_t)
         result = _skin_residual(body, points, pose, shape, self.kind, want_shape, self.scale)
         if not self.must_hit:
             return result
