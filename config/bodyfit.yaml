@@ -122,8 +122,8 @@
   ros__parameters:
     # Largest stamp difference between points2 and the silhouettes, milliseconds; 0 = exact stamps.
     sync.tolerance_ms: 5.0
-    # Messages buffered per input while waiting for partners.
-    sync.queue_size: 8
+    # Messages buffered per input while waiting for partners (silhouettes wait for the slower stereo cloud: cover its latency at the camera rate).
+    sync.queue_size: 15
     # Synchronize points2 with left/right silhouettes (false: points only).
     silhouettes.enabled: true
     # A cloud whose silhouettes have not come after this long is tracked with its points only (0 = wait for them forever), seconds.

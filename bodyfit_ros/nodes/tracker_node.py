@@ -201,7 +201,9 @@ PARAMS = (
     Param('sync.tolerance_ms', 5.0,
           'Largest stamp difference between points2 and the silhouettes, milliseconds; '
           '0 = exact stamps.', min=0.0, max=1000.0),
-    Param('sync.queue_size', 8, 'Messages buffered per input while waiting for partners.',
+    Param('sync.queue_size', 15,
+          'Messages buffered per input while waiting for partners (silhouettes wait for '
+          'the slower stereo cloud: cover its latency at the camera rate).',
           min=1, max=100, read_only=True),
     Param('silhouettes.enabled', True,
           'Synchronize points2 with left/right silhouettes (false: points only).',
@@ -496,8 +498,8 @@ def make_node():
                         self._silhouette_callback(self.sync.input(i, conv.stamp_to_ns)),
                         sub_qos))
                 timeout = v['silhouettes.timeout_s']
-                self._timer = self.create_timer(min(0.1, max(timeout / 4, 0.01)),
-                                                self._check_silhouette_timeout)
+                period = min(0.1, max(timeout / 4, 0.01)) if timeout > 0 else 0.1
+                self._timer = self.create_timer(period, self._check_silhouette_timeout)
             else:
                 self.sync = None
             self.subs.append(create_subscription(self, PointCloud2, 'points2',

@@ -478,6 +478,20 @@ def test_clicked_point_initialises_and_a_bad_clicks_file_is_reported(data):
         rig.close()
 
 
+def test_clicks_are_not_applied_long_after_the_clicked_pair(data):
+    clicks = data['clicks_file']('late.yaml', 1)
+    rig = Rig(data, ['-p', f'init.clicks_file:={clicks}', '-p', 'init.clicks_max_delay_s:=0.1'],
+              'late_clicks', '/late')
+    try:
+        stamp = rig.send(3)                 # the clicked pair (frame 1) never came
+        assert rig.proc.wait_output('was not received; the first frame after it is 0.13 s '
+                                    'later', 30), rig.proc.output()
+        assert rig.served(stamp), rig.proc.output()[-4000:]
+        assert 'initialised from' not in rig.proc.output()      # automatic instead
+    finally:
+        rig.close()
+
+
 # -- bad inputs: the node reports, keeps running and serves the next good frame ------------
 class Clock:
     """Strictly increasing stamps after the rendered frames (15 Hz)."""
@@ -525,7 +539,9 @@ def test_clicks_outside_the_image_fall_back_to_automatic_init(bad_run):
     assert wait_until(lambda: any('state' in s['values'] for s in rig.statuses()), 10)
     first = next(s for s in rig.statuses() if 'state' in s['values'])
     assert first['values']['state'] == 'initialized', first
-    assert 'initialised automatically' in first['message']
+    # (the status shows the clicks problem for a while, then the tracker's message)
+    assert wait_until(lambda: any('initialised automatically' in s['message']
+                                  for s in rig.statuses()), 10), rig.statuses()[-2:]
 
 
 BAD_CASES = {
