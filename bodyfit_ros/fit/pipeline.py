@@ -112,6 +112,8 @@ class StereoTrackingPipeline:
         self.backgrounds = {side: ColorBackground(config.color) for side in ('left', 'right')}
         #: The floor plane, found in the first background frame (None: not found).
         self.floor = None
+        #: Background frames still to learn before silhouettes are extracted.
+        self.background_frames = config.background_frames
         if backgrounds is not None:
             for side, image in zip(('left', 'right'), backgrounds, strict=True):
                 self.backgrounds[side].learn(np.asarray(image))
@@ -125,14 +127,14 @@ class StereoTrackingPipeline:
         """Use a pair known to show nobody: learn the background and the floor."""
         if self.config.remove_floor and self.floor is None:
             self.learn_floor(self.stereo_points(left_raw, right_raw))
-        if self.backgrounds['left'].frames_learned < self.config.background_frames:
+        if self.backgrounds['left'].frames_learned < self.background_frames:
             self.silhouettes(left_raw, right_raw)
 
     def silhouettes(self, left_raw, right_raw):
         """Masks of both raw images, or ``(None, None)`` while learning the background."""
         if not self.config.use_silhouettes:
             return None, None
-        learning = self.backgrounds['left'].frames_learned < self.config.background_frames
+        learning = self.backgrounds['left'].frames_learned < self.background_frames
         if learning:
             self.backgrounds['left'].learn(left_raw)
             self.backgrounds['right'].learn(right_raw)
@@ -183,7 +185,12 @@ class StereoTrackingPipeline:
 
         The clicks give 3-D key points (depth from the stereo points around each click),
         those a pose and a first shape; then pose and shape are fitted to the pair's data.
+        A click that comes before all background frames were learned ends the learning
+        with the frames seen so far (at least one is needed).
         """
+        learned = self.backgrounds['left'].frames_learned
+        if self.config.use_silhouettes and 0 < learned < self.background_frames:
+            self.background_frames = learned
         stereo, left_mask, right_mask, observations = self.observe(left_raw, right_raw)
         if observations is None:
             raise FitError('clicked pair arrived while the background is still being '

@@ -1,0 +1,59 @@
+"""The tracker on rendered sequences (a body that is not the metaball model)."""
+
+import numpy as np
+import pytest
+
+from bodyfit_ros.fit.frame import FrameObservations
+from bodyfit_ros.fit.pipeline import PipelineConfig
+from bodyfit_ros.fit.tracker import Tracker, TrackState
+from bodyfit_ros.synth import MotionSegment, SequenceConfig
+from bodyfit_ros.tools.synthetic_eval import track_rendered
+
+STAND = SequenceConfig(motion=(MotionSegment('stand', 0.5),), fps=15, empty_frames=2)
+
+
+@pytest.fixture(scope='module')
+def clicked_run():
+    return track_rendered(STAND, PipelineConfig(), init='clicks')
+
+
+def test_tracking_from_clicks_follows_the_rendered_person(clicked_run):
+    result = clicked_run.evaluation
+    assert result.coverage_pct == 100.0
+    assert result.mpjpe_mm < 90.0, result.summary()
+    assert result.pa_mpjpe_mm < 60.0, result.summary()
+    assert result.limb_length_error_pct < 12.0, result.summary()
+    assert clicked_run.states[0] == 'initialized'
+    assert set(clicked_run.states[1:]) == {'tracking'}
+
+
+def test_automatic_initialisation_finds_the_person():
+    run = track_rendered(STAND, PipelineConfig(), init='auto')
+    assert run.evaluation.coverage_pct == 100.0
+    assert run.evaluation.mpjpe_mm < 200.0, run.evaluation.summary()
+    assert run.states[0] == 'initialized'
+
+
+def test_silhouettes_keep_the_model_closer_than_points_alone(clicked_run):
+    from dataclasses import replace
+
+    config = PipelineConfig()
+    points_only = replace(config, tracker=replace(config.tracker, use_silhouettes=False,
+                                                  use_coverage=False, use_inside=False))
+    run = track_rendered(STAND, points_only, init='clicks')
+    assert run.evaluation.pa_mpjpe_mm > clicked_run.evaluation.pa_mpjpe_mm
+
+
+def test_frames_without_points_are_reported_and_tracking_resumes(body):
+    tracker = Tracker(body)
+    empty = FrameObservations(np.zeros((0, 3)))
+    estimate = tracker.step(empty, 1)
+    assert estimate.state is TrackState.NO_PERSON and not estimate.has_pose
+    assert 'no person' in estimate.message
+    pose = np.zeros(body.n_dof)
+    pose[list(body.dof_names).index('root_tz')] = 2.8
+    tracker.initialize(pose, body.default_shape())
+    lost = tracker.step(empty, 2)
+    assert lost.state is TrackState.LOST and lost.has_pose
+    assert 'predicted, not fitted' in lost.message
+    assert tracker.initialized
