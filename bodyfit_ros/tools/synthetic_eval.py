@@ -32,12 +32,15 @@ class SyntheticRun:
         Wall time of every tracked frame (stereo + silhouettes + fit), seconds.
     iterations : list of int
         LM iterations of every tracked frame.
+    shape : ndarray, shape (n_shape,) or None
+        The tracker's final shape (widths, then lengths).
     """
 
     evaluation: EvaluationResult
     states: list
     frame_times_s: list
     iterations: list
+    shape: np.ndarray | None = None
 
 
 def simulated_clicks(renderer: StereoRenderer, index: int, noise_px: float,
@@ -108,4 +111,4 @@ def track_rendered(sequence, config: PipelineConfig = PipelineConfig(),
                   KeypointTable.from_arrays([], np.zeros((0, 15, 3)), source='tracker'))
     evaluation = evaluate_keypoints(truth_table, pred_table,
                                     segment_truth=segment_lengths(sequence.body))
-    return SyntheticRun(evaluation, states, times, iterations)
+    return SyntheticRun(evaluation, states, times, iterations, pipeline.tracker.shape)

@@ -1,0 +1,89 @@
+"""Tracking accuracy on rendered sequences with exact truth (DESIGN.md §7).
+
+The renderer's body (capsules and ellipsoids on its own skeleton) is not the metaball
+model. Each sequence starts with empty frames (background), then the tracker starts from
+simulated clicks (2 px noise) on the first person frame and tracks every frame; the
+evaluator reports MPJPE, PA-MPJPE, limb-length error and coverage. Ablations re-run the
+same sequences without silhouettes (points only: the paper's Figure 1 set-up) and with
+the paper's algebraic point residual instead of the metric one.
+
+Run: ``.venv/bin/python bench/bench_accuracy.py [--quick] [--ablations]``
+"""
+
+import os
+
+for _var in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS'):
+    os.environ[_var] = '1'
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from bodyfit_ros.fit.pipeline import PipelineConfig  # noqa: E402
+from bodyfit_ros.synth import BodyShape, MotionSegment, SequenceConfig  # noqa: E402
+from bodyfit_ros.tools.synthetic_eval import track_rendered  # noqa: E402
+
+BODIES = {
+    'default 1.75 m': BodyShape(),
+    'tall, slim 1.90 m': BodyShape(height_m=1.90, torso_width_scale=0.9, limb_width_scale=0.9),
+    'short, broad 1.60 m': BodyShape(height_m=1.60, torso_width_scale=1.15,
+                                     limb_width_scale=1.1),
+}
+MOTIONS = ('arms', 'walk_turn', 'bend_squat')
+
+
+def sequences(quick: bool):
+    duration = 1.5 if quick else 2.5
+    for motion in MOTIONS:
+        yield (f'{motion}, default 1.75 m',
+               SequenceConfig(motion=(MotionSegment(motion, duration),), fps=15,
+                              empty_frames=3))
+    for name, body in list(BODIES.items())[1:]:
+        yield (f'walk_turn, {name}',
+               SequenceConfig(body=body, motion=(MotionSegment('walk_turn', duration),),
+                              fps=15, empty_frames=3))
+
+
+def variants(ablations: bool):
+    base = PipelineConfig()
+    yield 'full (metric, silhouettes)', base
+    if ablations:
+        yield 'points only', replace(base, tracker=replace(
+            base.tracker, use_silhouettes=False, use_coverage=False, use_inside=False))
+        yield 'algebraic residual', replace(base, tracker=replace(
+            base.tracker, point_kind='algebraic', point_sigma_m=0.05))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--quick', action='store_true', help='shorter sequences')
+    parser.add_argument('--ablations', action='store_true',
+                        help='also points-only and algebraic-residual runs')
+    args = parser.parse_args()
+    print(f'{"sequence":<34s} {"variant":<28s} {"MPJPE":>7s} {"PA-MPJPE":>9s} '
+          f'{"limb %":>7s} {"cover %":>8s} {"lost":>5s} {"ms/frame":>9s} {"width":>6s}')
+    for variant, config in variants(args.ablations):
+        scores = []
+        for name, sequence in sequences(args.quick):
+            started = time.perf_counter()
+            run = track_rendered(sequence, config, init='clicks')
+            e = run.evaluation
+            lost = sum(s in ('lost', 'reinitialized') for s in run.states)
+            # Mean width coefficient (1 = the default body): Figure 1's inflation.
+            widths = float(np.mean(run.shape[:run.shape.size // 2])) if run.shape is not None \
+                else float('nan')
+            scores.append((e.mpjpe_mm, e.pa_mpjpe_mm, e.limb_length_error_pct,
+                           e.coverage_pct))
+            print(f'{name:<34s} {variant:<28s} {e.mpjpe_mm:7.1f} {e.pa_mpjpe_mm:9.1f} '
+                  f'{e.limb_length_error_pct:7.1f} {e.coverage_pct:8.1f} {lost:5d} '
+                  f'{1e3 * np.median(run.frame_times_s):9.0f} {widths:6.2f}'
+                  f'   ({time.perf_counter() - started:.0f} s)', flush=True)
+        mean = np.mean(scores, axis=0)
+        print(f'{"mean":<34s} {variant:<28s} {mean[0]:7.1f} {mean[1]:9.1f} {mean[2]:7.1f} '
+              f'{mean[3]:8.1f}', flush=True)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,74 @@
+"""Per-frame cost of the tracker on a rendered sequence (one core).
+
+Renders the ``arms`` motion at 320×240 and 15 fps, initialises from simulated clicks, and
+times every later frame's stages separately: stereo (SGBM + sub-pixel refinement),
+silhouettes (colour background), building the observations (~4000 points, two
+silhouettes' outline rays), and the tracker's LM fit. Prints medians and the LM
+iterations per frame.
+
+Run: ``.venv/bin/python bench/bench_tracker.py [--frames 20]``
+"""
+
+import os
+
+for _var in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS'):
+    os.environ[_var] = '1'
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from bodyfit_ros.fit.frame import build_frame_observations  # noqa: E402
+from bodyfit_ros.fit.pipeline import PipelineConfig, StereoTrackingPipeline  # noqa: E402
+from bodyfit_ros.model.default_body import default_body  # noqa: E402
+from bodyfit_ros.synth import MotionSegment, SequenceConfig, StereoRenderer  # noqa: E402
+from bodyfit_ros.tools.synthetic_eval import simulated_clicks  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--frames', type=int, default=20)
+    args = parser.parse_args()
+    empty = 2
+    config = SequenceConfig(motion=(MotionSegment('arms', (args.frames + 1) / 15.0),),
+                            fps=15, empty_frames=empty)
+    renderer = StereoRenderer(config)
+    pipeline = StereoTrackingPipeline(default_body(), *renderer.calibration,
+                                      PipelineConfig(background_frames=empty))
+    frames = [renderer.render_frame(i) for i in range(config.frame_count)]
+    for frame in frames[:empty]:
+        pipeline.process(frame.left_raw, frame.right_raw, frame.stamp_ns)
+    first = frames[empty]
+    pipeline.initialize_from_clicks(simulated_clicks(renderer, empty, 2.0, 0), first.left_raw,
+                                    first.right_raw, first.stamp_ns)
+    rows = []
+    for frame in frames[empty + 1:]:
+        t0 = time.perf_counter()
+        stereo = pipeline.stereo_points(frame.left_raw, frame.right_raw)
+        t1 = time.perf_counter()
+        left, right = pipeline.silhouettes(frame.left_raw, frame.right_raw)
+        t2 = time.perf_counter()
+        obs = build_frame_observations(pipeline.stereo_model, stereo.points, left, right,
+                                       pipeline.config.frame)
+        t3 = time.perf_counter()
+        estimate = pipeline.tracker.step(obs, frame.stamp_ns)
+        t4 = time.perf_counter()
+        rays = sum(len(r) for r in obs.rays)
+        rows.append((t1 - t0, t2 - t1, t3 - t2, t4 - t3, estimate.iterations, len(obs.points),
+                     rays))
+    data = np.array(rows)
+    ms = 1e3 * np.median(data[:, :4], axis=0)
+    print(f'frames: {len(rows)} (320x240, arms, 15 fps), points {int(np.median(data[:, 5]))}, '
+          f'outline rays {int(np.median(data[:, 6]))} (two silhouettes)')
+    print(f'median per frame: stereo {ms[0]:.1f} ms, silhouettes {ms[1]:.1f} ms, '
+          f'observations {ms[2]:.1f} ms, tracker fit {ms[3]:.1f} ms '
+          f'(p90 {1e3 * np.percentile(data[:, 3], 90):.1f} ms)')
+    print(f'LM iterations per frame: median {np.median(data[:, 4]):.0f}, '
+          f'max {data[:, 4].max():.0f}; ms per iteration '
+          f'{1e3 * np.sum(data[:, 3]) / max(np.sum(data[:, 4]), 1):.1f}')
+    print(f'total per frame: {ms.sum():.1f} ms ({1000 / ms.sum():.1f} fps)')
+
+
+if __name__ == '__main__':
+    main()
