@@ -124,6 +124,8 @@
     sync.tolerance_ms: 5.0
     # Messages buffered per input while waiting for partners (silhouettes wait for the slower stereo cloud: cover its latency at the camera rate).
     sync.queue_size: 15
+    # An input older than the newest by more than this means time jumped back (a bag looped): synchronizer and track restart (0 = never), seconds.
+    sync.time_jump_s: 1.0
     # Synchronize points2 with left/right silhouettes (false: points only).
     silhouettes.enabled: true
     # A cloud whose silhouettes have not come after this long is tracked with its points only (0 = wait for them forever), seconds.

@@ -205,6 +205,10 @@ PARAMS = (
           'Messages buffered per input while waiting for partners (silhouettes wait for '
           'the slower stereo cloud: cover its latency at the camera rate).',
           min=1, max=100, read_only=True),
+    Param('sync.time_jump_s', 1.0,
+          'An input older than the newest by more than this means time jumped back (a bag '
+          'looped): synchronizer and track restart (0 = never), seconds.',
+          min=0.0, max=1e6),
     Param('silhouettes.enabled', True,
           'Synchronize points2 with left/right silhouettes (false: points only).',
           read_only=True),
@@ -461,6 +465,8 @@ def make_node():
             self._last_sil_time = None
             self._first_cloud_time = None
             self._last_stamp = None               # newest frame stamp processed
+            self._newest_ns = None                # newest input stamp received
+            self._reset_pending = False
             self.floor = None
             self._floor_tries = 0
             self._published_shape = None
@@ -584,6 +590,7 @@ def make_node():
 
         def _silhouette_callback(self, feed):
             def on_silhouette(msg):
+                self._check_time_jump(conv.stamp_to_ns(msg))
                 with self._lock:
                     self._last_sil_time = time.monotonic()
                 feed(msg)
@@ -591,6 +598,7 @@ def make_node():
 
         def _on_cloud(self, msg) -> None:
             now = time.monotonic()
+            self._check_time_jump(conv.stamp_to_ns(msg))
             if self.sync is None:
                 self.worker.submit((msg, None, None, now))
                 return
@@ -604,6 +612,28 @@ def make_node():
                 self._points_only(msg, now, f'no silhouette for {silent_s:.1f} s')
             else:
                 self._feed_cloud(msg)
+
+        def _check_time_jump(self, stamp: int) -> None:
+            """An input much older than the newest: time jumped back (a bag looped).
+
+            Everything keyed on stamps starts over: the synchronizer, the track (at the
+            next frame, in the worker) and the stale-frame guard. Checked on every input
+            (silhouettes usually come before their cloud).
+            """
+            jump_s = self.values['sync.time_jump_s']
+            with self._lock:
+                newest = self._newest_ns
+                jumped = newest is not None and jump_s > 0 and stamp < newest - jump_s * 1e9
+                self._newest_ns = stamp if jumped or newest is None else max(newest, stamp)
+                if jumped:
+                    self._reset_pending = True
+                    self._pending_cloud = None
+            if jumped:
+                if self.sync is not None:
+                    self.sync.reset()
+                self.diagnostics.problem(
+                    'time', f'time jumped back from {newest / 1e9:.6f} s to {stamp / 1e9:.6f} s'
+                    ' (bag looped or restarted?): synchronizer and track reset', WARN)
 
         def _starved(self, now: float) -> tuple[bool, float]:
             """Whether silhouettes are missing for good (call with the lock held).
@@ -731,6 +761,11 @@ def make_node():
             cloud_msg, left_msg, right_msg, arrival = item
             stamp = conv.stamp_to_ns(cloud_msg)
             stamp_s = stamp / 1e9
+            with self._lock:
+                reset, self._reset_pending = self._reset_pending, False
+            if reset:
+                self.tracker.reset()
+                self._last_stamp = None
             if self._last_stamp is not None and stamp <= self._last_stamp:
                 self.stale += 1
                 return

@@ -600,6 +600,19 @@ def test_bad_input_is_reported_and_the_next_good_frame_served(bad_run, data, cas
     serve_good_frame(bad_run)
 
 
+def test_time_jumping_back_restarts_the_track(bad_run, data):
+    """A bag played again: its stamps restart; the node must not drop them for ever."""
+    rig = bad_run['rig']
+    stamp = rig.send(GOOD, data['frames'][GOOD]['stamp'] - 5_000_000_000)
+    assert rig.proc.wait_output('time jumped back from'), rig.proc.output()[-3000:]
+    assert rig.diagnosed('synchronizer and track reset')
+    assert rig.served(stamp), rig.proc.output()[-4000:]
+    assert wait_until(lambda: any(s['values'].get('state') == 'initialized'
+                                  for s in rig.statuses()[-5:]), 10)
+    bad_run['clock'].stamp = stamp               # carry on from the new time line
+    serve_good_frame(bad_run)
+
+
 def set_parameter(rig, name, value):
     """Set one parameter of the running node through its service; (successful, reason)."""
     from rcl_interfaces.srv import SetParameters
