@@ -68,6 +68,57 @@ def main() -> None:
           f'max {data[:, 4].max():.0f}; ms per iteration '
           f'{1e3 * np.sum(data[:, 3]) / max(np.sum(data[:, 4]), 1):.1f}')
     print(f'total per frame: {ms.sum():.1f} ms ({1000 / ms.sum():.1f} fps)')
+    compare_with_scipy(pipeline, obs)
+
+
+def compare_with_scipy(pipeline, obs) -> None:
+    """Solve one frame's problem with our LM and with scipy's least_squares (TRF)."""
+    import scipy.optimize
+
+    from bodyfit_ros.fit.lm import LMOptions
+    from bodyfit_ros.fit.problem import FitProblem
+
+    tracker = pipeline.tracker
+    pose0 = tracker._track.poses[-1]
+    shape = tracker.shape
+    terms = tracker.terms(obs, pose0, shape)
+    prior = tracker._motion_prior(pose0)
+
+    def build():
+        problem = FitProblem(tracker.body, terms, shape, pose_prior=prior)
+        problem.prepare(pose0)
+        return problem
+
+    problem = build()
+    t0 = time.perf_counter()
+    ours = problem.solve(pose0, LMOptions(max_iterations=10))
+    ours_s = time.perf_counter() - t0
+
+    problem = build()
+
+    def residuals(x):
+        parts = [res.residuals / term.sigma for term, res in
+                 ((t, t.evaluate(tracker.body, x, shape, False)) for t in problem.terms)]
+        parts.append((x - prior.mean) / prior.sigma)
+        return np.concatenate(parts)
+
+    def jacobian(x):
+        parts = [t.evaluate(tracker.body, x, shape, False).jac_pose / t.sigma
+                 for t in problem.terms]
+        parts.append(np.diag(1.0 / prior.sigma))
+        return np.vstack(parts)
+
+    t0 = time.perf_counter()
+    theirs = scipy.optimize.least_squares(residuals, pose0, jac=jacobian, method='trf',
+                                          bounds=(problem.lower, problem.upper),
+                                          loss='cauchy', f_scale=2.0, max_nfev=20)
+    theirs_s = time.perf_counter() - t0
+    ours_cost = problem.linearize(ours.x).cost
+    theirs_cost = problem.linearize(theirs.x).cost
+    print(f'one frame, same problem: ours {1e3 * ours_s:.0f} ms ({ours.iterations} iterations, '
+          f'cost {ours_cost:.1f}); scipy least_squares TRF {1e3 * theirs_s:.0f} ms '
+          f'({theirs.nfev} evaluations, cost {theirs_cost:.1f}) from cost '
+          f'{problem.linearize(pose0).cost:.1f}')
 
 
 if __name__ == '__main__':
