@@ -823,6 +823,13 @@ def make_node():
             started = time.monotonic()
             estimate = self.tracker.step(observations, stamp)
             fit_ms = (time.monotonic() - started) * 1e3
+            if estimate.has_pose and not (np.all(np.isfinite(estimate.pose))
+                                          and np.all(np.isfinite(estimate.shape))):
+                self.tracker.reset()
+                self.diagnostics.problem('track', f'frame at {stamp_s:.6f} s: the fit gave a '
+                                         'non-finite pose or shape; not published, track '
+                                         'reset', ERROR)
+                return
             self._publish(estimate, cloud_msg, how)
             latency_ms = (time.monotonic() - arrival) * 1e3
             self.latencies_ms.append(latency_ms)
