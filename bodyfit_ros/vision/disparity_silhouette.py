@@ -1,0 +1,319 @@
+"""Strategy (b) of the silhouettes: the person from disparity, with floor and edge handling.
+
+The bare disparity test (:class:`~bodyfit_ros.vision.silhouette.DisparityForeground`,
+foreground = nearer than the learned background by a margin) finds the person but its
+outline is poor: semi-global matching widens it by the matching window and fills the
+left-occluded band beside the person and the gaps under the arms with the person's
+disparity, and the feet and shins stand in front of floor points only a few centimetres
+behind them, so they fall below any useful margin. :class:`DisparitySilhouette` fixes both
+with what the same empty frames that give the background disparity also give:
+
+1. **Floor.** The floor plane (:func:`~bodyfit_ros.vision.floor.fit_floor`) of the points
+   of the background disparity. Where the background is floor (``|height| <
+   floor_tolerance_m``), a pixel is the person when its point stands more than
+   ``floor_min_height_m`` above the plane (and its disparity exceeds the floor's by
+   ``floor_margin_px``) instead of the margin test: ::
+
+       fg(p) = h(X(p)) > h_min  and  d(p) > d_bg(p) + m_floor     (background = floor)
+       fg(p) = d(p) > d_bg(p) + m                                  (elsewhere)
+
+   where ``X(p)`` is the pixel's 3-D point (``Z = f B / d``) and ``h`` its height above
+   the floor. The result, cleaned (:func:`~bodyfit_ros.vision.silhouette.clean_mask`), is
+   the *coarse* mask: the right depth decision, a blurred outline.
+2. **Edges** (``refine_edges``, when the raw images are given). The empty frames' RAW
+   images give a per-pixel appearance of the empty scene per camera
+   (:class:`~bodyfit_ros.vision.silhouette.ColorBackground`; its score ``s(p)`` = RMS over
+   channels of ``(I - mean) / spread``). The coarse masks are resampled onto the raw images
+   and only within ``search_radius_px`` of them does the appearance locate the outline: ::
+
+       fg'(p) = near(p) and s(p) > t
+
+   The depth decides *where* the person may be, the appearance *where exactly* the edge
+   is: colour changes away from anything standing in front of the background (shadows on
+   the wall, a light switched on, an object moved at background depth) never become the
+   person. Working on the raw images avoids resampling the images and the masks twice.
+   The right camera's coarse mask is the left one carried through the disparity
+   (:func:`~bodyfit_ros.vision.silhouette.warp_left_to_right`); its edges are refined on
+   the right raw image the same way. Without images (or without learned ones) the masks
+   are the coarse ones.
+
+:meth:`DisparitySilhouette.coarse` works in the left RECTIFIED image (the disparity's);
+:meth:`DisparitySilhouette.masks` returns both masks in the RAW images, the geometry of the
+silhouette topics (``CameraModel.unrectify`` resamples).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from bodyfit_ros.errors import ImageError, InputError
+from bodyfit_ros.vision.camera import StereoCameraModel
+from bodyfit_ros.vision.floor import Plane, fit_floor
+from bodyfit_ros.vision.silhouette import (
+    CleanupConfig,
+    ColorBackground,
+    ColorBackgroundConfig,
+    DisparityForeground,
+    DisparityForegroundConfig,
+    clean_mask,
+    warp_left_to_right,
+)
+
+SIDES = ('left', 'right')
+
+
+@dataclass(frozen=True)
+class DisparitySilhouetteConfig:
+    """Settings of :class:`DisparitySilhouette` (see the module doc for the equations).
+
+    Attributes
+    ----------
+    disparity : DisparityForegroundConfig
+        The margin test (``margin_px`` = ``m``) and the depth band.
+    floor : bool
+        Find the floor in the background and test floor pixels by height.
+    floor_min_height_m : float, metres
+        ``h_min``: a point this far above the floor is not floor.
+    floor_margin_px : float, pixels
+        ``m_floor``: the disparity margin over the floor's disparity (small: the height
+        test does the work).
+    floor_tolerance_m : float, metres
+        Background points within this of the plane are floor.
+    refine_edges : bool
+        Locate the outline with the empty scene's appearance (needs the images).
+    search_radius_px : int, pixels
+        How far outside the coarse mask the outline may move.
+    color_threshold : float
+        ``t``: appearance score above which a pixel near the coarse mask is the person (in
+        units of the per-pixel spread).
+    color_min_spread : float, intensity units (0-255)
+        Floor of the per-pixel spread of the empty-scene appearance.
+    """
+
+    disparity: DisparityForegroundConfig = field(default_factory=DisparityForegroundConfig)
+    floor: bool = True
+    floor_min_height_m: float = 0.03
+    floor_margin_px: float = 0.3
+    floor_tolerance_m: float = 0.05
+    refine_edges: bool = True
+    search_radius_px: int = 6
+    color_threshold: float = 3.0
+    color_min_spread: float = 4.0
+
+    def __post_init__(self):
+        if not isinstance(self.disparity, DisparityForegroundConfig):
+            raise InputError(f'disparity must be a DisparityForegroundConfig, got '
+                             f'{type(self.disparity).__name__}')
+        for name in ('floor_min_height_m', 'floor_margin_px', 'floor_tolerance_m'):
+            if not getattr(self, name) >= 0:
+                raise InputError(f'{name} must be >= 0, got {getattr(self, name)}')
+        if self.search_radius_px < 0:
+            raise InputError(f'search_radius_px must be >= 0, got {self.search_radius_px}')
+        for name in ('color_threshold', 'color_min_spread'):
+            if not getattr(self, name) > 0:
+                raise InputError(f'{name} must be > 0, got {getattr(self, name)}')
+
+
+def _disk(radius: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+
+
+def appearance_score(model: ColorBackground, image, box=np.s_[:, :]) -> np.ndarray:
+    """Per-pixel RMS over channels of ``(I - mean) / spread`` against a learned scene.
+
+    Parameters
+    ----------
+    model : ColorBackground
+        The empty scene (at least one frame learned).
+    image : ndarray, shape (H, W) or (H, W, C), the model's size and channels
+    box : tuple of slice, optional
+        Only this region (rows, columns) of the image.
+
+    Returns
+    -------
+    ndarray, shape of the box, float32
+    """
+    img = np.asarray(image)
+    if img.ndim == 2:
+        img = img[..., None]
+    mean = model.mean
+    if img.shape != mean.shape:
+        raise ImageError(f'image has shape {img.shape}, the empty-scene model {mean.shape}')
+    z = (img[box].astype(np.float32) - mean[box]) / model.spread()[box]
+    return np.sqrt(np.mean(z * z, axis=2))
+
+
+class DisparitySilhouette:
+    """Person masks of a rectified stereo pair from disparity (strategy b), see module doc.
+
+    Parameters
+    ----------
+    rig : StereoCameraModel
+        The pair (rectified focal length, principal point, baseline).
+    config : DisparitySilhouetteConfig, optional
+    cleanup : CleanupConfig, optional
+        Clean-up of the coarse and of the refined masks.
+    """
+
+    def __init__(self, rig: StereoCameraModel, config: DisparitySilhouetteConfig | None = None,
+                 cleanup: CleanupConfig | None = None):
+        self.rig = rig
+        self.config = config or DisparitySilhouetteConfig()
+        self.cleanup = cleanup or CleanupConfig()
+        self._disparity = DisparityForeground(rig.f_px * rig.baseline_m, self.config.disparity)
+        self._appearance: dict[str, ColorBackground | None] = dict.fromkeys(SIDES)
+        self._floor_key = None
+        self._floor: tuple = (None, None, None)
+
+    @property
+    def frames_learned(self) -> int:
+        """Empty-scene disparity maps learned."""
+        return self._disparity.frames_learned
+
+    @property
+    def floor(self) -> Plane | None:
+        """The floor plane of the learned background (None: none found or disabled)."""
+        return self._floor_state()[0]
+
+    def learn(self, disparity, left_raw=None, right_raw=None) -> None:
+        """Add one empty-scene frame: its disparity and, optionally, the rectified images.
+
+        Parameters
+        ----------
+        disparity : ndarray, shape (H, W), float32, pixels; NaN invalid
+        left_raw, right_raw : ndarray, shape (H, W) or (H, W, 3), optional
+            The RAW images of the same pair (for ``refine_edges``).
+        """
+        d = np.asarray(disparity, dtype=np.float32)
+        self._check_size(d, 'disparity')
+        self._disparity.learn(d)
+        for side, image in zip(SIDES, (left_raw, right_raw), strict=True):
+            if image is None:
+                continue
+            self._check_size(np.asarray(image), f'{side} image')
+            model = self._appearance[side]
+            if model is None:
+                model = self._appearance[side] = ColorBackground(
+                    ColorBackgroundConfig(min_spread=self.config.color_min_spread))
+            model.learn(image)
+
+    def coarse(self, disparity) -> np.ndarray:
+        """The coarse left mask: margin test, floor pixels by height, cleaned (step 1).
+
+        Parameters
+        ----------
+        disparity : ndarray, shape (H, W), float32, pixels; NaN invalid
+
+        Returns
+        -------
+        ndarray, shape (H, W), bool
+            In the left rectified image.
+        """
+        d = np.asarray(disparity, dtype=np.float32)
+        self._check_size(d, 'disparity')
+        c = self.config
+        self._disparity.config = c.disparity
+        raw = self._disparity.foreground(d)
+        plane, floor_px, slope = self._floor_state()
+        if plane is not None:
+            # h = n . X - offset with X = Z r(p), Z = f B / d:  h = f B (n . r(p)) / d - offset
+            bg = self._disparity.background()
+            with np.errstate(invalid='ignore', divide='ignore'):
+                height = slope / d - np.float32(plane.offset)
+                above = (height > c.floor_min_height_m) & (d > bg + c.floor_margin_px)
+            raw = np.where(floor_px, above, raw)
+        return clean_mask(raw, self.cleanup)
+
+    def masks(self, disparity, left_raw=None, right_raw=None) -> tuple[np.ndarray, np.ndarray]:
+        """Left and right person masks in the RAW images.
+
+        Parameters
+        ----------
+        disparity : ndarray, shape (H, W), float32, pixels; NaN invalid
+            Left rectified disparity ``u_l - u_r - (cx_l - cx_r)``.
+        left_raw, right_raw : ndarray, shape (H, W) or (H, W, 3), optional
+            The pair's raw images; a side's edges are refined (step 2) when its image is
+            given, ``refine_edges`` is on and empty-scene images were learned.
+
+        Returns
+        -------
+        left, right : ndarray, shape (H, W), bool
+        """
+        d = np.asarray(disparity, dtype=np.float32)
+        left = self.coarse(d)
+        right = warp_left_to_right(left, d, self.rig.delta_cx)
+        out = []
+        for side, mask, image, camera in zip(SIDES, (left, right), (left_raw, right_raw),
+                                             (self.rig.left, self.rig.right), strict=True):
+            model = self._appearance[side]
+            refine = image is not None and model is not None and self.config.refine_edges
+            if side == 'right' and not refine:
+                mask = clean_mask(mask, self.cleanup)   # refine() cleans its own result
+            mask = camera.unrectify(mask.astype(np.uint8)).astype(bool)
+            if refine:
+                model.config = ColorBackgroundConfig(min_spread=self.config.color_min_spread)
+                mask = self.refine(mask, model, image)
+            out.append(mask)
+        return out[0], out[1]
+
+    def refine(self, coarse, model: ColorBackground, image) -> np.ndarray:
+        """Step 2: the outline from the appearance near a coarse mask (raw image).
+
+        Parameters
+        ----------
+        coarse : ndarray, shape (H, W), bool
+            Coarse mask in the image's geometry.
+        model : ColorBackground
+            The empty scene's appearance in that image.
+        image : ndarray, shape (H, W) or (H, W, C)
+
+        Returns
+        -------
+        ndarray, shape (H, W), bool
+        """
+        coarse = np.asarray(coarse, dtype=bool)
+        image = np.asarray(image)
+        if image.shape[:2] != coarse.shape:
+            raise ImageError(f'image {image.shape[:2]} and mask {coarse.shape} differ in size')
+        c = self.config
+        near = coarse
+        if c.search_radius_px:
+            near = cv2.dilate(coarse.astype(np.uint8), _disk(c.search_radius_px)).astype(bool)
+        fg = np.zeros_like(coarse)
+        rows, cols = np.nonzero(near.any(axis=1))[0], np.nonzero(near.any(axis=0))[0]
+        if len(rows):
+            box = np.s_[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
+            score = appearance_score(model, image, box)
+            fg[box] = near[box] & (score > c.color_threshold)
+        return clean_mask(fg, self.cleanup)
+
+    def _check_size(self, array: np.ndarray, what: str) -> None:
+        width, height = self.rig.size
+        if array.shape[:2] != (height, width):
+            raise ImageError(f'{what} is {array.shape[1] if array.ndim > 1 else "?"}x'
+                             f'{array.shape[0]}, the cameras {width}x{height}')
+
+    def _floor_state(self):
+        c = self.config
+        key = (self.frames_learned, c.floor, c.floor_tolerance_m)
+        if key != self._floor_key:
+            self._floor_key = key
+            self._floor = (None, None, None)
+            bg = self._disparity.background()
+            if c.floor and bg is not None:
+                points = self.rig.points_from_disparity(bg)
+                plane = fit_floor(points, tolerance_m=min(c.floor_tolerance_m, 0.02))
+                if plane is not None:
+                    with np.errstate(invalid='ignore'):
+                        floor_px = np.abs(plane.height(points.reshape(-1, 3))).reshape(
+                            bg.shape) < c.floor_tolerance_m
+                    # f B (n . r(p)) per pixel, r(p) = ((u - cx) / fx, (v - cy) / fy, 1)
+                    rays = self.rig.points_from_disparity(
+                        np.full(bg.shape, self.rig.f_px * self.rig.baseline_m, np.float32))
+                    slope = (rays @ plane.normal.astype(np.float32)) * np.float32(
+                        self.rig.f_px * self.rig.baseline_m)
+                    self._floor = (plane, floor_px, slope.astype(np.float32))
+        return self._floor
