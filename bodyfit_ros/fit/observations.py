@@ -250,8 +250,11 @@ class SilhouetteObservations:
         the second derivative from field values 1 cm apart. ``start_t`` (R,), e.g. the
         search's result at the start of the fit, skips the global search.
         """
-        t = self.closest_distances(body, pose, shape) if start_t is None else start_t
-        t = self._refine(body, pose, shape, np.asarray(t, dtype=float))
+        if start_t is None:
+            t = self._refine(body, pose, shape, self.closest_distances(body, pose, shape))
+        else:
+            # Warm start: the model moved little since the search, one step follows it.
+            t = self._refine(body, pose, shape, np.asarray(start_t, dtype=float), steps=1)
         return self.rays.origins + t[:, None] * self.rays.directions
 
     def closest_distances(self, body, pose, shape) -> np.ndarray:
@@ -279,10 +282,11 @@ class SilhouetteObservations:
         F = body.field(samples.reshape(-1, 3), pose, shape).reshape(-1, k)
         return t_candidates[np.arange(len(t_candidates)), np.argmax(F, axis=1)]
 
-    def _refine(self, body, pose, shape, t: np.ndarray) -> np.ndarray:
+    def _refine(self, body, pose, shape, t: np.ndarray, steps: int | None = None
+                ) -> np.ndarray:
         origins, directions = self.rays.origins, self.rays.directions
         step = 0.01
-        for _ in range(self.refine_steps):
+        for _ in range(self.refine_steps if steps is None else steps):
             samples = (origins[:, None, :] + (t[:, None] + np.array([-step, 0.0, step]))[..., None]
                        * directions[:, None, :])
             F = body.field(samples.reshape(-1, 3), pose, shape).reshape(-1, 3)
