@@ -24,14 +24,23 @@ with what the same empty frames that give the background disparity also give:
    images give a per-pixel appearance of the empty scene per camera
    (:class:`~bodyfit_ros.vision.silhouette.ColorBackground`; its score ``s(p)`` = RMS over
    channels of ``(I - mean) / spread``). The coarse masks are resampled onto the raw images
-   and only within ``search_radius_px`` of them does the appearance locate the outline: ::
+   and only within ``search_radius_px`` of them does the appearance locate the outline;
+   changed regions connected to that band are followed up to ``reach_px`` (a hand the
+   matcher lost): ::
 
-       fg'(p) = near(p) and s(p) > t
+       fg'(p) = s(p) > t  and  (dist(p) <= r  or  p connected, through changed pixels
+                                 with dist <= R, to such a pixel)
 
+   with ``dist`` the distance to the coarse mask, ``r`` = ``search_radius_px``, ``R`` =
+   ``reach_px``.
    The depth decides *where* the person may be, the appearance *where exactly* the edge
    is: colour changes away from anything standing in front of the background (shadows on
    the wall, a light switched on, an object moved at background depth) never become the
    person. Working on the raw images avoids resampling the images and the masks twice.
+   The price: the outline is only as good as the appearance test, and it needs the empty
+   scene's images. Inside the coarse mask the appearance still decides (SGBM's fattening
+   reaches deeper than the search band, e.g. the gap between the legs), so a person
+   pixel exactly the background's colour is lost here as in the colour model.
    The right camera's coarse mask is the left one carried through the disparity
    (:func:`~bodyfit_ros.vision.silhouette.warp_left_to_right`); its edges are refined on
    the right raw image the same way. Without images (or without learned ones) the masks
@@ -86,6 +95,10 @@ class DisparitySilhouetteConfig:
         Locate the outline with the empty scene's appearance (needs the images).
     search_radius_px : int, pixels
         How far outside the coarse mask the outline may move.
+    reach_px : int, pixels
+        Changed regions connected to the search band are kept up to this far from the
+        coarse mask (thin parts the matcher lost, such as a hand over a poster); <=
+        ``search_radius_px`` disables this.
     color_threshold : float
         ``t``: appearance score above which a pixel near the coarse mask is the person (in
         units of the per-pixel spread).
@@ -100,6 +113,7 @@ class DisparitySilhouetteConfig:
     floor_tolerance_m: float = 0.05
     refine_edges: bool = True
     search_radius_px: int = 6
+    reach_px: int = 24
     color_threshold: float = 3.0
     color_min_spread: float = 4.0
 
@@ -110,15 +124,12 @@ class DisparitySilhouetteConfig:
         for name in ('floor_min_height_m', 'floor_margin_px', 'floor_tolerance_m'):
             if not getattr(self, name) >= 0:
                 raise InputError(f'{name} must be >= 0, got {getattr(self, name)}')
-        if self.search_radius_px < 0:
-            raise InputError(f'search_radius_px must be >= 0, got {self.search_radius_px}')
+        for name in ('search_radius_px', 'reach_px'):
+            if getattr(self, name) < 0:
+                raise InputError(f'{name} must be >= 0, got {getattr(self, name)}')
         for name in ('color_threshold', 'color_min_spread'):
             if not getattr(self, name) > 0:
                 raise InputError(f'{name} must be > 0, got {getattr(self, name)}')
-
-
-def _disk(radius: int) -> np.ndarray:
-    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
 
 def appearance_score(model: ColorBackground, image, box=np.s_[:, :]) -> np.ndarray:
@@ -279,15 +290,25 @@ class DisparitySilhouette:
         if image.shape[:2] != coarse.shape:
             raise ImageError(f'image {image.shape[:2]} and mask {coarse.shape} differ in size')
         c = self.config
-        near = coarse
-        if c.search_radius_px:
-            near = cv2.dilate(coarse.astype(np.uint8), _disk(c.search_radius_px)).astype(bool)
+        # distance of every pixel to the coarse mask (0 inside)
+        distance = cv2.distanceTransform((~coarse).astype(np.uint8), cv2.DIST_L2,
+                                         cv2.DIST_MASK_5)
+        near = distance <= c.search_radius_px
+        reach = distance <= c.reach_px if c.reach_px > c.search_radius_px else near
         fg = np.zeros_like(coarse)
-        rows, cols = np.nonzero(near.any(axis=1))[0], np.nonzero(near.any(axis=0))[0]
+        rows, cols = np.nonzero(reach.any(axis=1))[0], np.nonzero(reach.any(axis=0))[0]
         if len(rows):
             box = np.s_[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
-            score = appearance_score(model, image, box)
-            fg[box] = near[box] & (score > c.color_threshold)
+            changed = reach[box] & (appearance_score(model, image, box) > c.color_threshold)
+            if reach is not near:
+                # keep the changed regions that reach into the search band (a hand the
+                # matcher missed), drop those that merely lie within reach of the mask
+                n, labels = cv2.connectedComponents(changed.astype(np.uint8), connectivity=8)
+                seeded = np.zeros(n, dtype=bool)
+                seeded[np.unique(labels[changed & near[box]])] = True
+                seeded[0] = False
+                changed = seeded[labels]
+            fg[box] = changed
         return clean_mask(fg, self.cleanup)
 
     def _check_size(self, array: np.ndarray, what: str) -> None:

@@ -7,6 +7,7 @@ import pytest
 from bodyfit_ros.synth import SequenceConfig, render_sequence
 from bodyfit_ros.vision import silhouette as sil
 from bodyfit_ros.vision.camera import StereoCameraModel
+from bodyfit_ros.vision.disparity_silhouette import DisparitySilhouette
 from bodyfit_ros.vision.stereo import StereoConfig, StereoProcessor
 
 SIDES = ('left', 'right')
@@ -52,24 +53,31 @@ def test_stereo_depth_on_the_person(sequence):
     assert np.median(errors) < 0.08, errors
 
 
-def test_disparity_silhouettes_cover_the_person(sequence):
-    """The disparity cue finds the person but its edges are blurred by the matching window."""
+def test_disparity_silhouettes_match_the_rendered_masks(sequence):
+    """Strategy (b): depth decides where the person is (floor by height), appearance the edge."""
     rig = StereoCameraModel(*sequence.calibration)
     proc = StereoProcessor(StereoConfig())
-    model = sil.DisparityForeground(rig.f_px * rig.baseline_m)
+    model = DisparitySilhouette(rig)
+    bare = sil.DisparityForeground(rig.f_px * rig.baseline_m)
     for f in sequence.frames:
         if f.keypoints is None:
-            model.learn(proc.process(rig, f.left_raw, f.right_raw).disparity)
-    for f in person_frames(sequence, step=10):
-        result = proc.process(rig, f.left_raw, f.right_raw)
-        mask = sil.clean_mask(model.foreground(result.disparity))
-        left = rig.left.unrectify(mask.astype(np.uint8)).astype(bool)
-        right = rig.right.unrectify(sil.clean_mask(sil.warp_left_to_right(
-            mask, result.disparity, rig.delta_cx)).astype(np.uint8)).astype(bool)
-        assert sil.iou(left, f.left_mask) >= 0.6
-        assert sil.iou(right, f.right_mask) >= 0.6
-        # most person pixels are found (the excess is the fattened border)
-        assert np.mean(left[f.left_mask]) >= 0.8
+            disparity = proc.process(rig, f.left_raw, f.right_raw).disparity
+            model.learn(disparity, f.left_raw, f.right_raw)
+            bare.learn(disparity)
+    assert model.floor is not None
+    ious, coarse = [], []
+    for f in person_frames(sequence, step=4):
+        disparity = proc.process(rig, f.left_raw, f.right_raw).disparity
+        left, right = model.masks(disparity, f.left_raw, f.right_raw)
+        ious += [sil.iou(left, f.left_mask), sil.iou(right, f.right_mask)]
+        # without the images: the coarse depth masks, blurred by the matching window
+        left = rig.left.unrectify(model.coarse(disparity).astype(np.uint8)).astype(bool)
+        coarse.append(sil.iou(left, f.left_mask))
+        # the floor test keeps the feet and shins the bare margin test loses
+        assert np.mean(left[f.left_mask]) > np.mean(rig.left.unrectify(sil.clean_mask(
+            bare.foreground(disparity)).astype(np.uint8)).astype(bool)[f.left_mask])
+    assert min(ious) >= 0.95, np.round(ious, 3)
+    assert max(coarse) < 0.9, np.round(coarse, 3)
 
 
 def test_outline_rays_pass_through_the_rendered_outline(sequence):
