@@ -90,6 +90,20 @@
     disparity.min_depth_m: 0.3
     # Farthest foreground depth, metres (0 = no limit).
     disparity.max_depth_m: 0.0
+    # Find the floor in the empty scene; pixels whose background is floor are the person when they stand above it.
+    disparity.floor: true
+    # Height above the floor from which a point is not floor, metres.
+    disparity.floor_min_height_m: 0.03
+    # Subscribe the raw images too and locate the outline by the appearance change near the disparity mask.
+    disparity.refine_edges: true
+    # How far outside the disparity mask the outline may move, pixels.
+    disparity.search_radius_px: 6
+    # Changed regions connected to the search band are followed this far from the disparity mask, pixels.
+    disparity.reach_px: 24
+    # Largest stamp difference between a disparity and its images, milliseconds; 0 = exact stamps.
+    disparity.sync_tolerance_ms: 5.0
+    # Images buffered per camera while their disparity is being matched.
+    disparity.sync_queue_size: 10
     # Opening radius (speckle removal), pixels.
     cleanup.open_radius_px: 1
     # Closing radius (gap bridging), pixels.

@@ -8,11 +8,16 @@ Topics (relative, so ``--ros-args -r __ns:=/stereo`` places them):
   ``background`` learns the empty scene from the first ``background.learn_frames`` images
   of each camera (nobody may be in view then) or reads ``background.left_image`` /
   ``background.right_image``; ``median`` keeps a running temporal median of recent frames.
-- ``method:=disparity``: subscribes ``disparity`` (from stereo_node) and both camera infos;
-  foreground = what stands in front of the background disparity learned from the first
-  ``background.learn_frames`` disparity images (or inside the depth band); the left mask is
-  carried to the right image through the disparity; both are resampled onto the raw
-  images; stamps = the disparity's, frames = the camera infos'.
+- ``method:=disparity`` (:class:`~bodyfit_ros.vision.disparity_silhouette.DisparitySilhouette`):
+  subscribes ``disparity`` (from stereo_node) and both camera infos, and with
+  ``disparity.refine_edges`` (default) also ``left/image_raw`` and ``right/image_raw``,
+  paired with each disparity by stamp (``disparity.sync_tolerance_ms``; images without a
+  disparity, which stereo_node skipped, are dropped silently). The first
+  ``background.learn_frames`` disparities (and images) are the empty scene: background
+  disparity, floor plane, appearance. Foreground = what stands in front of the background
+  disparity (floor pixels: what stands above the floor), the left mask carried to the
+  right image through the disparity, resampled onto the raw images, its outline located by
+  the appearance change near it; stamps = the disparity's, frames = the camera infos'.
 - publishes ``/diagnostics``.
 """
 
@@ -27,6 +32,7 @@ from bodyfit_ros.errors import BodyfitError, CalibrationError, ImageError
 from bodyfit_ros.ros.params import Param
 from bodyfit_ros.ros.qos import QOS_PARAMS
 from bodyfit_ros.vision import silhouette as sil
+from bodyfit_ros.vision.disparity_silhouette import DisparitySilhouette, DisparitySilhouetteConfig
 
 NODE_NAME = 'silhouette_node'
 
@@ -56,6 +62,21 @@ PARAMS = (
           min=0.0, max=1000.0),
     Param('disparity.max_depth_m', 0.0, 'Farthest foreground depth, metres (0 = no limit).',
           min=0.0, max=1000.0),
+    Param('disparity.floor', True, 'Find the floor in the empty scene; pixels whose '
+          'background is floor are the person when they stand above it.'),
+    Param('disparity.floor_min_height_m', 0.03, 'Height above the floor from which a point '
+          'is not floor, metres.', min=0.0, max=1.0),
+    Param('disparity.refine_edges', True, 'Subscribe the raw images too and locate the '
+          'outline by the appearance change near the disparity mask.', read_only=True),
+    Param('disparity.search_radius_px', 6, 'How far outside the disparity mask the outline '
+          'may move, pixels.', min=0, max=100),
+    Param('disparity.reach_px', 24, 'Changed regions connected to the search band are '
+          'followed this far from the disparity mask, pixels.', min=0, max=500),
+    Param('disparity.sync_tolerance_ms', 5.0, 'Largest stamp difference between a disparity '
+          'and its images, milliseconds; 0 = exact stamps.', min=0.0, max=1000.0,
+          read_only=True),
+    Param('disparity.sync_queue_size', 10, 'Images buffered per camera while their '
+          'disparity is being matched.', min=1, max=100, read_only=True),
     Param('cleanup.open_radius_px', 1, 'Opening radius (speckle removal), pixels.',
           min=0, max=50),
     Param('cleanup.close_radius_px', 0, 'Closing radius (gap bridging), pixels.',
@@ -80,9 +101,18 @@ def configs_from(values: dict):
     color = sil.ColorBackgroundConfig(threshold=values['color.threshold'],
                                       min_spread=values['color.min_spread'],
                                       shadow_min_ratio=values['color.shadow_min_ratio'])
-    disparity = sil.DisparityForegroundConfig(
-        margin_px=values['disparity.margin_px'], min_depth_m=values['disparity.min_depth_m'],
-        max_depth_m=values['disparity.max_depth_m'] or float('inf'))
+    disparity = DisparitySilhouetteConfig(
+        disparity=sil.DisparityForegroundConfig(
+            margin_px=values['disparity.margin_px'],
+            min_depth_m=values['disparity.min_depth_m'],
+            max_depth_m=values['disparity.max_depth_m'] or float('inf')),
+        floor=values['disparity.floor'],
+        floor_min_height_m=values['disparity.floor_min_height_m'],
+        refine_edges=values['disparity.refine_edges'],
+        search_radius_px=values['disparity.search_radius_px'],
+        reach_px=values['disparity.reach_px'],
+        color_threshold=values['color.threshold'],
+        color_min_spread=values['color.min_spread'])
     cleanup = sil.CleanupConfig(
         open_radius_px=values['cleanup.open_radius_px'],
         close_radius_px=values['cleanup.close_radius_px'],
@@ -118,7 +148,7 @@ def make_node():
     from bodyfit_ros.ros.diagnostics import ERROR, WARN, Diagnostics
     from bodyfit_ros.ros.params import declare_parameters
     from bodyfit_ros.ros.qos import create_publisher, create_subscription, qos_from_parameters
-    from bodyfit_ros.ros.sync import LatestWorker
+    from bodyfit_ros.ros.sync import LatestWorker, Synchronizer
     from bodyfit_ros.vision.camera import StereoCameraModel
 
     class SilhouetteNode(Node):
@@ -146,8 +176,23 @@ def make_node():
                                            on_error=self._on_worker_error,
                                            name='silhouette-disparity')
                 guard = self.diagnostics.guard
+                if v['disparity.refine_edges']:
+                    self.sync = Synchronizer(
+                        3, self.worker.submit,
+                        tolerance_ns=int(round(v['disparity.sync_tolerance_ms'] * 1e6)),
+                        queue_size=v['disparity.sync_queue_size'], on_drop=self._on_sync_drop)
+                    on_disparity = self.sync.input(0, conv.stamp_to_ns)
+                    for i, s in enumerate(SIDES):
+                        self.subs.append(create_subscription(
+                            self, Image, f'{s}/image_raw',
+                            guard(self.sync.input(i + 1, conv.stamp_to_ns)), sub_qos))
+                else:
+                    self.sync = None
+
+                    def on_disparity(msg):
+                        self.worker.submit((msg, None, None))
                 self.subs.append(create_subscription(self, DisparityImage, 'disparity',
-                                                     guard(self.worker.submit), sub_qos))
+                                                     guard(on_disparity), sub_qos))
                 for s in SIDES:
                     self.subs.append(create_subscription(
                         self, CameraInfo, f'{s}/camera_info',
@@ -242,6 +287,13 @@ def make_node():
             return sil.clean_mask(model.foreground(image), self.cleanup_cfg)
 
         # -- disparity method ----------------------------------------------------------
+        def _on_sync_drop(self, event) -> None:
+            # stereo_node skips pairs under load (latest wins): images without a disparity
+            # are expected; a disparity without its images is not
+            if event.input_index == 0 or event.reason not in ('unmatched', 'overflow'):
+                self.diagnostics.problem('sync', event.describe(
+                    ['disparity', 'left image', 'right image']), WARN)
+
         def _on_info(self, side: str, msg) -> None:
             cache = self.infos[side]
             before = cache.error
@@ -269,7 +321,8 @@ def make_node():
                 raise self._rig
             return self._rig
 
-        def _process_disparity(self, msg) -> None:
+        def _process_disparity(self, item) -> None:
+            msg, *image_msgs = item
             stamp_s = conv.stamp_to_ns(msg) / 1e9
             try:
                 rig = self._stereo()
@@ -278,28 +331,39 @@ def make_node():
                 if disparity.shape != (height, width):
                     raise ImageError(f'disparity is {disparity.shape[1]}x{disparity.shape[0]}'
                                      f' but camera_info is {width}x{height}')
+                images = [None if m is None else self._raw_image(s, m, width, height)
+                          for s, m in zip(SIDES, image_msgs, strict=True)]
             except (ImageError, CalibrationError) as err:
-                key = 'calibration' if isinstance(err, CalibrationError) else 'image'
+                key = 'calibration' if isinstance(err, CalibrationError) else (
+                    'encoding' if 'encoding' in str(err) else 'image')
                 self.diagnostics.problem(key, f'disparity at {stamp_s:.6f} s skipped: {err}',
                                          ERROR)
                 return
-            if self.disp_model is None or self.disp_model.focal_baseline != \
-                    rig.f_px * rig.baseline_m:
-                self.disp_model = sil.DisparityForeground(rig.f_px * rig.baseline_m,
-                                                          self.disp_cfg)
+            if self.disp_model is None or self.disp_model.rig is not rig:
+                self.disp_model = DisparitySilhouette(rig, self.disp_cfg, self.cleanup_cfg)
             model = self.disp_model
-            model.config = self.disp_cfg
+            model.config, model.cleanup = self.disp_cfg, self.cleanup_cfg
             if model.frames_learned < self.values['background.learn_frames']:
-                model.learn(disparity)
+                model.learn(disparity, *images)
                 return
-            left = sil.clean_mask(model.foreground(disparity), self.cleanup_cfg)
-            right = sil.clean_mask(sil.warp_left_to_right(left, disparity, rig.delta_cx),
-                                   self.cleanup_cfg)
-            masks = {'left': rig.left.unrectify(left.astype(np.uint8)).astype(bool),
-                     'right': rig.right.unrectify(right.astype(np.uint8)).astype(bool)}
-            for s in SIDES:
-                self._publish(s, masks[s], msg.header.stamp,
-                              self.infos[s].calibration.frame_id)
+            try:
+                masks = model.masks(disparity, *images)
+            except ImageError as err:  # e.g. images of another encoding than the learned ones
+                self.diagnostics.problem('image', f'disparity at {stamp_s:.6f} s skipped: '
+                                         f'{err}', ERROR)
+                return
+            for s, mask in zip(SIDES, masks, strict=True):
+                self._publish(s, mask, msg.header.stamp, self.infos[s].calibration.frame_id)
+
+        def _raw_image(self, side: str, msg, width: int, height: int) -> np.ndarray:
+            if msg.encoding == '32FC1':
+                raise ImageError("unsupported image encoding '32FC1' for silhouettes; "
+                                 'supported: rgb8, bgr8, mono8, mono16')
+            image = conv.image_to_numpy(msg)
+            if image.shape[:2] != (height, width):
+                raise ImageError(f'{side} image is {image.shape[1]}x{image.shape[0]} but '
+                                 f'camera_info is {width}x{height}')
+            return image
 
         def close(self) -> None:
             if self.method == 'disparity':

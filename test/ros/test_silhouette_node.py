@@ -141,7 +141,8 @@ def test_median_method_with_a_moving_person(rig):
         assert sil.iou(conv.image_to_numpy(msg) == 255, views[0][1]) >= 0.95
 
 
-def test_disparity_method(rig, frames):
+@pytest.mark.parametrize('refine', [True, False])
+def test_disparity_method(rig, frames, refine):
     proc_core = StereoProcessor(StereoConfig())
     config = StereoConfig()
 
@@ -152,40 +153,53 @@ def test_disparity_method(rig, frames):
                                      result.delta_d, result.valid_window, stamp=stamp,
                                      frame_id='left_optical')
 
-    with NodeProcess('silhouette_node', ['-r', '__ns:=/disp', '-p', 'method:=disparity',
-                                         '-p', 'background.learn_frames:=2']) as proc, \
-            TestNode('sil_disp_test') as test:
+    ns = f'/disp{int(refine)}'
+    with NodeProcess('silhouette_node', ['-r', f'__ns:={ns}', '-p', 'method:=disparity',
+                                         '-p', 'background.learn_frames:=2', '-p',
+                                         f'disparity.refine_edges:={str(refine).lower()}']) \
+            as proc, TestNode(f'sil_disp_test{int(refine)}') as test:
         from stereo_msgs.msg import DisparityImage
 
-        pub = test.publisher(DisparityImage, '/disp/disparity', make_qos('reliable', 20))
-        infos = {s: test.publisher(CameraInfo, f'/disp/{s}/camera_info') for s in
+        pub = test.publisher(DisparityImage, f'{ns}/disparity', make_qos('reliable', 20))
+        images = {s: test.publisher(Image, f'{ns}/{s}/image_raw', make_qos('reliable', 20))
+                  for s in ('left', 'right')}
+        infos = {s: test.publisher(CameraInfo, f'{ns}/{s}/camera_info') for s in
                  ('left', 'right')}
-        got = {s: test.collect(Image, f'/disp/{s}/silhouette') for s in ('left', 'right')}
-        assert test.wait_for_subscribers([pub, *infos.values()]), proc.output()
-        assert wait_until(lambda: test.node.count_publishers('/disp/right/silhouette'), 20)
+        got = {s: test.collect(Image, f'{ns}/{s}/silhouette') for s in ('left', 'right')}
+        waited = [pub, *infos.values()] + (list(images.values()) if refine else [])
+        assert test.wait_for_subscribers(waited), proc.output()
+        assert test.node.count_subscribers(f'{ns}/left/image_raw') == int(refine)
+        assert wait_until(lambda: test.node.count_publishers(f'{ns}/right/silhouette'), 20)
+
+        def publish(left, right, stamp):
+            if refine:  # the images come first, the disparity after matching
+                publish_pair(images, left, right, stamp)
+            pub.publish(disparity_msg(left, right, stamp))
+
         # a disparity before any camera_info is reported
-        empty_msg = disparity_msg(*frames['empty'][0], START)
+        stamp = START
         for _ in range(20):
-            pub.publish(empty_msg)
+            publish(*frames['empty'][0], stamp)
+            stamp += 1000
             if proc.wait_output('disparity arrived before any valid left/camera_info', 0.5):
                 break
         assert 'disparity arrived before any valid left/camera_info' in proc.output()
         for side, cal in (('left', rig.left.calibration), ('right', rig.right.calibration)):
             infos[side].publish(conv.calibration_to_camera_info(cal))
         time.sleep(0.3)
-        stamp = START + 1
         for left, right in frames['empty'][:2]:
-            pub.publish(disparity_msg(left, right, stamp))
             stamp += 33_333_333
+            publish(left, right, stamp)
             time.sleep(0.2)
-        person = disparity_msg(*frames['person'], stamp)
-        pub.publish(person)
+        stamp += 33_333_333
+        publish(*frames['person'], stamp)
         assert wait_until(lambda: got['left'] and got['right'], 15), proc.output()
         for side, truth in zip(('left', 'right'), frames['masks'], strict=True):
             msg = got[side][-1]
             assert conv.stamp_to_ns(msg) == stamp
             assert msg.header.frame_id == f'{side}_optical'
-            assert sil.iou(conv.image_to_numpy(msg) == 255, truth) >= 0.8
+            # the outline from the appearance near the disparity mask, or the disparity's
+            assert sil.iou(conv.image_to_numpy(msg) == 255, truth) >= (0.95 if refine else 0.8)
     assert config.max_disparity == 63
 
 
