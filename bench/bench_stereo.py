@@ -28,6 +28,7 @@ sys.path.insert(0, str(REPO / 'test' / 'ros'))
 
 from bodyfit_ros.vision import silhouette as sil  # noqa: E402
 from bodyfit_ros.vision.camera import StereoCameraModel  # noqa: E402
+from bodyfit_ros.vision.disparity_silhouette import DisparitySilhouette  # noqa: E402
 from bodyfit_ros.vision.scenes import make_rig, render_pair, render_view  # noqa: E402
 from bodyfit_ros.vision.stereo import StereoConfig, StereoProcessor, create_matcher  # noqa: E402
 
@@ -94,17 +95,17 @@ def bench_size(width, height, seconds, with_node=True, sgbm_mode='sgbm_3way'):
     out['sil_color_ms'] = 1000 * (time.perf_counter() - t0) / reps
     out['sil_color_iou'] = sil.iou(mask, mask_truth)
     result = proc.process(rig, left, right)
-    dfg = sil.DisparityForeground(rig.f_px * rig.baseline_m)
-    dfg.learn(proc.process(rig, empties[0], render_view(rig.right, [], seed=9)[0]).disparity)
-    t0 = time.perf_counter()
-    reps = 0
-    while time.perf_counter() - t0 < seconds / 2:
-        m = sil.clean_mask(dfg.foreground(result.disparity))
-        rig.left.unrectify(m.astype(np.uint8))
-        rig.right.unrectify(sil.clean_mask(sil.warp_left_to_right(
-            m, result.disparity)).astype(np.uint8))
-        reps += 1
-    out['sil_disparity_ms'] = 1000 * (time.perf_counter() - t0) / reps
+    empty_right = render_view(rig.right, [], seed=9)[0]
+    dsil = DisparitySilhouette(rig)
+    dsil.learn(proc.process(rig, empties[0], empty_right).disparity, empties[0], empty_right)
+    for key, images in (('sil_disparity_ms', (left, right)), ('sil_disparity_coarse_ms', ())):
+        t0 = time.perf_counter()
+        reps = 0
+        while time.perf_counter() - t0 < seconds / 4:
+            dsil.masks(result.disparity, *images)
+            reps += 1
+        out[key] = 1000 * (time.perf_counter() - t0) / reps
+    out['sil_disparity_iou'] = sil.iou(dsil.masks(result.disparity, left, right)[0], mask_truth)
     return out
 
 
@@ -176,6 +177,13 @@ def alternating_rates(rig, left, right, seconds, bare, core, config, rounds=3):
     return {k: float(np.median(v)) for k, v in rates.items()}
 
 
+def lit_wall(image, gain=60):
+    """The image with its left quarter brighter by ``gain`` (a light switched on)."""
+    out = image.astype(np.int16)
+    out[:, :image.shape[1] // 4] += gain
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
 def synthetic_figures(width, height, frames=70, step=3):
     """Depth error and silhouette IoU on a rendered sequence (bodyfit_ros.synth)."""
     from bodyfit_ros.synth import SequenceConfig, StereoRigConfig, render_sequence
@@ -188,10 +196,15 @@ def synthetic_figures(width, height, frames=70, step=3):
     empties = [f for f in seq.frames if f.keypoints is None]
     people = [f for f in seq.frames if f.keypoints is not None][::step]
     abs_err, signed, density = [], [], []
-    disparity_model = sil.DisparityForeground(rig.f_px * rig.baseline_m)
+    bare = sil.DisparityForeground(rig.f_px * rig.baseline_m)
+    disparity_model = DisparitySilhouette(rig)
     for f in empties:
-        disparity_model.learn(proc.process(rig, f.left_raw, f.right_raw).disparity)
-    ious = {k: {'left': [], 'right': []} for k in ('learned', 'given', 'median', 'disparity')}
+        d = proc.process(rig, f.left_raw, f.right_raw).disparity
+        bare.learn(d)
+        disparity_model.learn(d, f.left_raw, f.right_raw)
+    kinds = ('learned', 'given', 'median', 'disparity', 'disparity coarse', 'disparity bare',
+             'learned, lit wall', 'disparity, lit wall')
+    ious = {k: {'left': [], 'right': []} for k in kinds}
     models = {
         'learned': {s: sil.ColorBackground.from_frames([getattr(f, f'{s}_raw') for f in empties])
                     for s in ('left', 'right')},
@@ -213,18 +226,30 @@ def synthetic_figures(width, height, frames=70, step=3):
             for side, model in per_side.items():
                 mask = sil.clean_mask(model.foreground(getattr(f, f'{side}_raw')))
                 ious[kind][side].append(sil.iou(mask, getattr(f, f'{side}_mask')))
-        m = sil.clean_mask(disparity_model.foreground(result.disparity))
-        left = rig.left.unrectify(m.astype(np.uint8)).astype(bool)
-        right = rig.right.unrectify(sil.clean_mask(sil.warp_left_to_right(
-            m, result.disparity, rig.delta_cx)).astype(np.uint8)).astype(bool)
-        ious['disparity']['left'].append(sil.iou(left, f.left_mask))
-        ious['disparity']['right'].append(sil.iou(right, f.right_mask))
+        # strategy (b): refined with the raw images, coarse (no images), the bare margin test
+        m = sil.clean_mask(bare.foreground(result.disparity))
+        masks = {
+            'disparity': disparity_model.masks(result.disparity, f.left_raw, f.right_raw),
+            'disparity coarse': disparity_model.masks(result.disparity),
+            'disparity bare': (
+                rig.left.unrectify(m.astype(np.uint8)).astype(bool),
+                rig.right.unrectify(sil.clean_mask(sil.warp_left_to_right(
+                    m, result.disparity, rig.delta_cx)).astype(np.uint8)).astype(bool))}
+        # a lamp lights the left quarter of the wall after the empty frames (both cameras)
+        lit = [lit_wall(getattr(f, f'{s}_raw')) for s in ('left', 'right')]
+        lit_disparity = proc.process(rig, *lit).disparity
+        masks['learned, lit wall'] = [sil.clean_mask(models['learned'][s].foreground(image))
+                                      for s, image in zip(('left', 'right'), lit, strict=True)]
+        masks['disparity, lit wall'] = disparity_model.masks(lit_disparity, *lit)
+        for kind, (left, right) in masks.items():
+            ious[kind]['left'].append(sil.iou(left, f.left_mask))
+            ious[kind]['right'].append(sil.iou(right, f.right_mask))
     print(f'synthetic {width}x{height} ({len(people)} person frames of {len(seq.frames)}, '
           f'f = {rig.f_px:.0f} px, B = {rig.baseline_m} m): person depth error median '
           f'{np.median(abs_err) * 1000:.0f} mm (signed {np.median(signed) * 1000:+.0f} mm), '
           f'density on the person {np.median(density):.3f}')
     for kind, per_side in ious.items():
-        print(f'  silhouette IoU {kind:9s}: ' + ', '.join(
+        print(f'  silhouette IoU {kind:19s}: ' + ', '.join(
             f'{side} min {min(v):.3f} mean {np.mean(v):.3f}' for side, v in per_side.items()))
 
 
@@ -265,13 +290,15 @@ def main():
     parser.add_argument('--no-node', action='store_true')
     parser.add_argument('--sgbm-mode', default='sgbm_3way',
                         choices=('sgbm', 'hh', 'sgbm_3way', 'hh4'))
+    parser.add_argument('--step', type=int, default=3,
+                        help='--synthetic: every n-th person frame of the rendered sequence')
     parser.add_argument('--synthetic', action='store_true',
                         help='only the quality figures: Middlebury, rendered depth error and IoU')
     args = parser.parse_args()
     if args.synthetic:
         middlebury_figures()
         for size in args.sizes.split(','):
-            synthetic_figures(*(int(v) for v in size.split('x')))
+            synthetic_figures(*(int(v) for v in size.split('x')), step=args.step)
         return
     print(f'cv2 threads {cv2.getNumThreads()}, cpus {os.cpu_count()}, load average '
           f'{os.getloadavg()[0]:.2f}, SGBM mode {args.sgbm_mode}')
@@ -285,7 +312,9 @@ def main():
             line += (f"; CPU per frame: bare {r['bare_cpu_ms']:.1f} ms, core "
                      f"{r['core_cpu_ms']:.1f} ms, node process {r['node_cpu_ms']:.1f} ms")
         line += (f"; silhouette colour {r['sil_color_ms']:.2f} ms/frame (IoU "
-                 f"{r['sil_color_iou']:.3f}), disparity {r['sil_disparity_ms']:.2f} ms/frame")
+                 f"{r['sil_color_iou']:.3f}), disparity (both cameras) "
+                 f"{r['sil_disparity_ms']:.2f} ms/frame (IoU {r['sil_disparity_iou']:.3f}), "
+                 f"coarse only {r['sil_disparity_coarse_ms']:.2f} ms/frame")
         print(line, flush=True)
 
 
