@@ -53,7 +53,7 @@ silhouette topics (``CameraModel.unrectify`` resamples).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -147,13 +147,16 @@ def appearance_score(model: ColorBackground, image, box=np.s_[:, :]) -> np.ndarr
     -------
     ndarray, shape of the box, float32
     """
+    return _score(model.mean, model.spread(), image, box)
+
+
+def _score(mean: np.ndarray, spread: np.ndarray, image, box) -> np.ndarray:
     img = np.asarray(image)
     if img.ndim == 2:
         img = img[..., None]
-    mean = model.mean
     if img.shape != mean.shape:
         raise ImageError(f'image has shape {img.shape}, the empty-scene model {mean.shape}')
-    z = (img[box].astype(np.float32) - mean[box]) / model.spread()[box]
+    z = (img[box].astype(np.float32) - mean[box]) / spread[box]
     return np.sqrt(np.mean(z * z, axis=2))
 
 
@@ -176,6 +179,7 @@ class DisparitySilhouette:
         self.cleanup = cleanup or CleanupConfig()
         self._disparity = DisparityForeground(rig.f_px * rig.baseline_m, self.config.disparity)
         self._appearance: dict[str, ColorBackground | None] = dict.fromkeys(SIDES)
+        self._scene: dict[str, tuple | None] = dict.fromkeys(SIDES)  # float32 mean, spread
         self._floor_key = None
         self._floor: tuple = (None, None, None)
 
@@ -210,6 +214,7 @@ class DisparitySilhouette:
                 model = self._appearance[side] = ColorBackground(
                     ColorBackgroundConfig(min_spread=self.config.color_min_spread))
             model.learn(image)
+            self._scene[side] = None
 
     def coarse(self, disparity) -> np.ndarray:
         """The coarse left mask: margin test, floor pixels by height, cleaned (step 1).
@@ -265,20 +270,20 @@ class DisparitySilhouette:
                 mask = clean_mask(mask, self.cleanup)   # refine() cleans its own result
             mask = camera.unrectify(mask.astype(np.uint8)).astype(bool)
             if refine:
-                model.config = ColorBackgroundConfig(min_spread=self.config.color_min_spread)
-                mask = self.refine(mask, model, image)
+                mask = self.refine(mask, self._scene_of(side), image)
             out.append(mask)
         return out[0], out[1]
 
-    def refine(self, coarse, model: ColorBackground, image) -> np.ndarray:
+    def refine(self, coarse, scene, image) -> np.ndarray:
         """Step 2: the outline from the appearance near a coarse mask (raw image).
 
         Parameters
         ----------
         coarse : ndarray, shape (H, W), bool
             Coarse mask in the image's geometry.
-        model : ColorBackground
-            The empty scene's appearance in that image.
+        scene : ColorBackground or tuple of ndarray
+            The empty scene's appearance in that image: a model, or its ``(mean,
+            spread)``, each shape (H, W, C), float32.
         image : ndarray, shape (H, W) or (H, W, C)
 
         Returns
@@ -290,26 +295,48 @@ class DisparitySilhouette:
         if image.shape[:2] != coarse.shape:
             raise ImageError(f'image {image.shape[:2]} and mask {coarse.shape} differ in size')
         c = self.config
+        fg = np.zeros_like(coarse)
+        rows, cols = np.nonzero(coarse.any(axis=1))[0], np.nonzero(coarse.any(axis=0))[0]
+        if not len(rows):
+            return fg
+        # all work in the coarse mask's bounding box grown by the reach (nothing beyond it
+        # can be the person), the clean-up's area fractions rescaled to the full image
+        grow = max(c.search_radius_px, c.reach_px) + 1
+        h, w = coarse.shape
+        box = np.s_[max(rows[0] - grow, 0):min(rows[-1] + grow + 1, h),
+                    max(cols[0] - grow, 0):min(cols[-1] + grow + 1, w)]
         # distance of every pixel to the coarse mask (0 inside)
-        distance = cv2.distanceTransform((~coarse).astype(np.uint8), cv2.DIST_L2,
+        distance = cv2.distanceTransform((~coarse[box]).astype(np.uint8), cv2.DIST_L2,
                                          cv2.DIST_MASK_5)
         near = distance <= c.search_radius_px
-        reach = distance <= c.reach_px if c.reach_px > c.search_radius_px else near
-        fg = np.zeros_like(coarse)
-        rows, cols = np.nonzero(reach.any(axis=1))[0], np.nonzero(reach.any(axis=0))[0]
-        if len(rows):
-            box = np.s_[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
-            changed = reach[box] & (appearance_score(model, image, box) > c.color_threshold)
-            if reach is not near:
-                # keep the changed regions that reach into the search band (a hand the
-                # matcher missed), drop those that merely lie within reach of the mask
-                n, labels = cv2.connectedComponents(changed.astype(np.uint8), connectivity=8)
-                seeded = np.zeros(n, dtype=bool)
-                seeded[np.unique(labels[changed & near[box]])] = True
-                seeded[0] = False
-                changed = seeded[labels]
-            fg[box] = changed
-        return clean_mask(fg, self.cleanup)
+        if isinstance(scene, ColorBackground):
+            scene = (scene.mean, scene.spread())
+        changed = _score(*scene, image, box) > c.color_threshold
+        if c.reach_px > c.search_radius_px:
+            # keep the changed regions that reach into the search band (a hand the matcher
+            # missed), drop those that merely lie within reach of the mask
+            changed &= distance <= c.reach_px
+            n, labels = cv2.connectedComponents(changed.astype(np.uint8), connectivity=8)
+            seeded = np.zeros(n, dtype=bool)
+            seeded[np.unique(labels[changed & near])] = True
+            seeded[0] = False
+            changed = seeded[labels]
+        else:
+            changed &= near
+        scale = coarse.size / changed.size
+        cleanup = replace(self.cleanup, **{
+            name: min(getattr(self.cleanup, name) * scale, 0.999)
+            for name in ('min_area_fraction', 'max_hole_area_fraction')})
+        fg[box] = clean_mask(changed, cleanup)
+        return fg
+
+    def _scene_of(self, side: str) -> tuple[np.ndarray, np.ndarray]:
+        model = self._appearance[side]
+        model.config = ColorBackgroundConfig(min_spread=self.config.color_min_spread)
+        cached = self._scene[side]
+        if cached is None or cached[2] != model.config.min_spread:
+            cached = self._scene[side] = (model.mean, model.spread(), model.config.min_spread)
+        return cached[0], cached[1]
 
     def _check_size(self, array: np.ndarray, what: str) -> None:
         width, height = self.rig.size
