@@ -11,5 +11,7 @@
 - :mod:`~bodyfit_ros.vision.silhouette` — ``ColorBackground`` (learned or given),
   ``median_background``, ``DisparityForeground``, ``clean_mask``, ``outline_pixels``,
   ``outline_rays`` (rays in the stereo frame), ``iou``;
+- :mod:`~bodyfit_ros.vision.disparity_silhouette` — ``DisparitySilhouette``, strategy (b):
+  depth mask (floor pixels by height) whose outline the empty scene's appearance locates;
 - :mod:`~bodyfit_ros.vision.scenes` — small ray-cast scenes with exact truth for tests.
 """

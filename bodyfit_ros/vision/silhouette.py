@@ -13,7 +13,10 @@ image (the image the silhouette message accompanies):
 (b) disparity: what stands in front of the learned background disparity by a margin, or
     what lies in a depth band (:class:`DisparityForeground`); it works in the left
     rectified image and the mask is carried to the right image through the disparity
-    (:func:`warp_left_to_right`) and back to the raw images (``CameraModel.unrectify``);
+    (:func:`warp_left_to_right`) and back to the raw images (``CameraModel.unrectify``).
+    This bare test blurs the outline; the strategy the node uses,
+    :class:`~bodyfit_ros.vision.disparity_silhouette.DisparitySilhouette`, adds the floor
+    (by height) and locates the outline by the appearance change near the depth mask;
 (c) offline: the temporal median of a sequence as the background image
     (:func:`median_background`), for sequences without empty leading frames.
 
