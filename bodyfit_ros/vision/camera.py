@@ -185,6 +185,25 @@ class CameraModel:
         """
         return self._cached('rectify', self._make_rectify_maps)
 
+    def rectify_maps_nearest(self) -> tuple[np.ndarray, np.ndarray]:
+        """Float maps to the nearest raw pixel of every rectified pixel (cached).
+
+        Used for nearest-neighbour resampling (masks): with OpenCV's fixed-point maps, or
+        unrounded float maps, ``INTER_NEAREST`` truncates the source coordinates, which
+        shifts a mask by up to a pixel.
+        """
+        return self._cached('rectify_nearest', self._make_rectify_maps_nearest)
+
+    def _make_rectify_maps_nearest(self):
+        c = self.calibration
+        if self.fisheye:
+            map_x, map_y = cv2.fisheye.initUndistortRectifyMap(
+                c.K, self.D, c.R, c.P[:, :3], c.size, cv2.CV_32FC1)
+        else:
+            map_x, map_y = cv2.initUndistortRectifyMap(c.K, self.D, c.R, c.P[:, :3], c.size,
+                                                       cv2.CV_32FC1)
+        return np.floor(map_x + 0.5), np.floor(map_y + 0.5)
+
     def _make_rectify_maps(self):
         c = self.calibration
         if self.fisheye:
@@ -240,7 +259,10 @@ class CameraModel:
             The rectified image.
         """
         image = self._check_image(image, 'raw image')
-        map1, map2 = self.rectify_maps()
+        if interpolation == cv2.INTER_NEAREST:
+            map1, map2 = self.rectify_maps_nearest()
+        else:
+            map1, map2 = self.rectify_maps()
         return cv2.remap(image, map1, map2, interpolation, borderMode=cv2.BORDER_CONSTANT)
 
     def unrectify(self, image: np.ndarray, interpolation: int = cv2.INTER_NEAREST) -> np.ndarray:

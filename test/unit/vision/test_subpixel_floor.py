@@ -70,3 +70,15 @@ def test_no_floor_in_a_scene_without_one():
     assert fit_floor(wall) is None
     with pytest.raises(InputError, match='up'):
         fit_floor(wall, up=(0, 0, 0))
+
+
+def test_nearest_rectification_of_a_mask_round_trips_exactly():
+    from bodyfit_ros.synth import MotionSegment, SequenceConfig, render_sequence
+    from bodyfit_ros.vision.camera import StereoCameraModel
+    from bodyfit_ros.vision.silhouette import iou
+
+    seq = render_sequence(SequenceConfig(motion=(MotionSegment('arms', 0.2),), empty_frames=0))
+    camera = StereoCameraModel(*seq.calibration).left
+    mask = seq.frames[1].left_mask.astype(np.uint8)
+    rectified = camera.rectify(mask, cv2.INTER_NEAREST)
+    assert iou(camera.unrectify(rectified) > 0, mask > 0) > 0.995
