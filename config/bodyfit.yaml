@@ -69,7 +69,7 @@
     # How the person is found.
     method: 'background'
     # Frames with nobody in view learned as the background at start-up.
-    background.learn_frames: 10
+    background.learn_frames: 4
     # Background image file of the left camera (PNG/JPG of the raw image size); empty = learn from the first frames.
     background.left_image: ''
     # Background image file of the right camera.

@@ -120,18 +120,30 @@ def build_frame_observations(stereo: StereoCameraModel, points, left_mask=None,
         masks.append(mask if masks_rectified else
                      camera.rectify(mask.astype(np.uint8), cv2.INTER_NEAREST).astype(bool))
     organised = cloud.ndim == 3
-    if organised and config.mask_points and masks[0] is not None:
-        if cloud.shape[:2] != masks[0].shape:
-            raise InputError(f'organised cloud is {cloud.shape[1]}x{cloud.shape[0]}, the '
-                             f'silhouette {masks[0].shape[1]}x{masks[0].shape[0]}')
+    gate = None
+    if config.mask_points and masks[0] is not None:
         gate = masks[0]
         if config.mask_dilation_px > 0:
             size = 2 * config.mask_dilation_px + 1
             gate = cv2.dilate(gate.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
+    if organised and gate is not None:
+        if cloud.shape[:2] != gate.shape:
+            raise InputError(f'organised cloud is {cloud.shape[1]}x{cloud.shape[0]}, the '
+                             f'silhouette {gate.shape[1]}x{gate.shape[0]}')
         cloud = cloud[gate]
     cloud = cloud.reshape(-1, 3)
     good = np.all(np.isfinite(cloud), axis=1)
     good[good] &= (cloud[good, 2] >= config.min_depth_m) & (cloud[good, 2] <= config.max_depth_m)
+    if gate is not None and not organised:
+        # An unorganised cloud is gated by projecting it into the left rectified mask.
+        P = stereo.left.calibration.P
+        h = cloud[good] @ P[:3, :3].T + P[:, 3]
+        u = np.round(h[:, 0] / h[:, 2]).astype(int)
+        v = np.round(h[:, 1] / h[:, 2]).astype(int)
+        inside = (u >= 0) & (u < gate.shape[1]) & (v >= 0) & (v < gate.shape[0])
+        keep = np.zeros(len(u), bool)
+        keep[inside] = gate[v[inside], u[inside]]
+        good[good] = keep
     cloud = cloud[good]
     if floor is not None:
         cloud = cloud[floor.height(cloud) > config.floor_margin_m]

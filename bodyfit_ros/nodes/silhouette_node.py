@@ -39,7 +39,7 @@ NODE_NAME = 'silhouette_node'
 PARAMS = (
     Param('method', 'background', 'How the person is found.',
           choices=('background', 'median', 'disparity'), read_only=True),
-    Param('background.learn_frames', 10,
+    Param('background.learn_frames', 4,
           'Frames with nobody in view learned as the background at start-up.',
           min=1, max=1000, read_only=True),
     Param('background.left_image', '', 'Background image file of the left camera (PNG/JPG '

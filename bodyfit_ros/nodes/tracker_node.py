@@ -37,14 +37,9 @@ takes over.
 
 from __future__ import annotations
 
-import os
+from bodyfit_ros.threads import use_one_blas_thread
 
-# One BLAS thread: the per-frame LM solves are small, and several BLAS threads fighting
-# with the DDS threads over two cores made a tracker step 5x slower (measured: 0.9 s vs
-# 4.9 s wall per frame). Must happen before numpy is first imported (the console script
-# imports this module first); an explicit setting in the environment wins.
-for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
-    os.environ.setdefault(_var, '1')
+use_one_blas_thread()   # before numpy is imported (see bodyfit_ros.threads)
 
 import dataclasses  # noqa: E402
 import inspect  # noqa: E402

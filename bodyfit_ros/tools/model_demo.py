@@ -13,10 +13,9 @@ vanish away from the skin as F's does); smooth wherever F > 0.
 
 import os
 
-# The problem is small: one BLAS thread is faster than several fighting over 2 cores.
-# (Takes effect when this module imports numpy first, as the console script does.)
-for _var in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS'):
-    os.environ.setdefault(_var, '1')
+from bodyfit_ros.threads import use_one_blas_thread
+
+use_one_blas_thread()   # before numpy is imported (see bodyfit_ros.threads)
 
 import argparse  # noqa: E402
 import sys  # noqa: E402

@@ -7,6 +7,10 @@ iterations, inlier ratio, time) into the output directory, atomically. With ``--
 it also prints the evaluator's report. The input is never modified.
 """
 
+from bodyfit_ros.threads import use_one_blas_thread
+
+use_one_blas_thread()   # before numpy is imported (see bodyfit_ros.threads)
+
 import argparse
 import sys
 import time
