@@ -149,7 +149,7 @@ def make_node():
     from bodyfit_ros.ros.params import declare_parameters
     from bodyfit_ros.ros.qos import create_publisher, create_subscription, qos_from_parameters
     from bodyfit_ros.ros.sync import LatestWorker, Synchronizer
-    from bodyfit_ros.vision.camera import StereoCameraModel
+    from bodyfit_ros.vision.camera import StereoModelCache
 
     class SilhouetteNode(Node):
         """Person masks per camera."""
@@ -170,7 +170,7 @@ def make_node():
             self.subs = []
             if self.method == 'disparity':
                 self.infos = {s: conv.CameraInfoCache() for s in SIDES}
-                self._rig_key, self._rig = None, None
+                self._rigs = StereoModelCache()
                 self.disp_model = None
                 self.worker = LatestWorker(self._process_disparity,
                                            on_error=self._on_worker_error,
@@ -309,17 +309,8 @@ def make_node():
                     raise CalibrationError(
                         f'disparity arrived before any valid {s}/camera_info'
                         + (f' ({cache.error})' if cache.error else ''))
-            key = (id(self.infos['left'].calibration), id(self.infos['right'].calibration))
-            if key != self._rig_key:
-                self._rig_key = key
-                try:
-                    self._rig = StereoCameraModel(self.infos['left'].calibration,
-                                                  self.infos['right'].calibration)
-                except CalibrationError as err:
-                    self._rig = err
-            if isinstance(self._rig, CalibrationError):
-                raise self._rig
-            return self._rig
+            return self._rigs.get(self.infos['left'].calibration,
+                                  self.infos['right'].calibration)
 
         def _process_disparity(self, item) -> None:
             msg, *image_msgs = item

@@ -114,7 +114,7 @@ def make_node():
     from bodyfit_ros.ros.params import declare_parameters
     from bodyfit_ros.ros.qos import create_publisher, create_subscription, qos_from_parameters
     from bodyfit_ros.ros.sync import LatestWorker, Synchronizer
-    from bodyfit_ros.vision.camera import StereoCameraModel
+    from bodyfit_ros.vision.camera import StereoModelCache
     from bodyfit_ros.vision.stereo import StereoProcessor
 
     class StereoNode(Node):
@@ -127,8 +127,7 @@ def make_node():
             self.diagnostics = Diagnostics(self, period_s=v['diagnostics.period_s'],
                                            log_period_s=v['log.throttle_s'])
             self.processor = StereoProcessor(stereo_config_from(v))
-            self._rig_key = None
-            self._rig = None
+            self._rigs = StereoModelCache()
             self.infos = {'left': conv.CameraInfoCache(), 'right': conv.CameraInfoCache()}
             self.frames = 0
             sub_qos = qos_from_parameters(v, 'subscriber')
@@ -202,16 +201,7 @@ def make_node():
                                      ERROR)
 
         def _rig_for(self, left_cal, right_cal):
-            key = (id(left_cal), id(right_cal))
-            if key != self._rig_key:
-                self._rig_key = key
-                try:
-                    self._rig = StereoCameraModel(left_cal, right_cal)
-                except CalibrationError as err:
-                    self._rig = err
-            if isinstance(self._rig, CalibrationError):
-                raise self._rig
-            return self._rig
+            return self._rigs.get(left_cal, right_cal)
 
         # -- work ------------------------------------------------------------------------
         def _process(self, pair) -> None:

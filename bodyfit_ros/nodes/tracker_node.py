@@ -433,7 +433,7 @@ def make_node():
         qos_from_parameters,
     )
     from bodyfit_ros.ros.sync import LatestWorker, Synchronizer
-    from bodyfit_ros.vision.camera import StereoCameraModel
+    from bodyfit_ros.vision.camera import StereoModelCache
     from bodyfit_ros.vision.floor import fit_floor
 
     state_level = {TrackState.LOST: WARN, TrackState.REINITIALIZED: WARN}
@@ -452,7 +452,7 @@ def make_node():
             self.diagnostics = Diagnostics(self, period_s=v['diagnostics.period_s'],
                                            log_period_s=v['log.throttle_s'])
             self.infos = {'left': conv.CameraInfoCache(), 'right': conv.CameraInfoCache()}
-            self._rig_key, self._rig = None, None
+            self._rigs = StereoModelCache()
             self._lock = threading.Lock()
             self._pending_configs = None          # (TrackerConfig, FrameConfig) to apply
             self._click_targets = None            # (targets, frame_id) from /clicked_point
@@ -708,17 +708,8 @@ def make_node():
                         topic = self.resolve_topic_name(f'{side}/camera_info')
                         raise CalibrationError(f'cloud arrived before any {topic}')
                     raise CalibrationError(f'{side}/camera_info is invalid: {cache.error}')
-            key = (id(self.infos['left'].calibration), id(self.infos['right'].calibration))
-            if key != self._rig_key:
-                self._rig_key = key
-                try:
-                    self._rig = StereoCameraModel(self.infos['left'].calibration,
-                                                  self.infos['right'].calibration)
-                except CalibrationError as err:
-                    self._rig = err
-            if isinstance(self._rig, CalibrationError):
-                raise self._rig
-            return self._rig
+            return self._rigs.get(self.infos['left'].calibration,
+                                  self.infos['right'].calibration)
 
         def _mask(self, side: str, msg, rig, stamp_s: float):
             """A silhouette as a bool array, or None (reported) when unusable."""

@@ -601,3 +601,32 @@ class StereoCameraModel:
         np.multiply(z, v[:, None], out=out[..., 1])
         out[..., 2] = z
         return out
+
+
+class StereoModelCache:
+    """The :class:`StereoCameraModel` of the latest calibration pair (thread safe).
+
+    Nodes receive camera infos continuously; the model is rebuilt only when one of the
+    two calibrations changes (by identity, as ``CameraInfoCache`` keeps the object of an
+    unchanged calibration). An invalid pair raises the same ``CalibrationError`` on every
+    call until a calibration changes.
+    """
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._key = None
+        self._value: StereoCameraModel | CalibrationError | None = None
+
+    def get(self, left: CameraCalibration, right: CameraCalibration) -> StereoCameraModel:
+        """The model of ``(left, right)``, built once per pair."""
+        with self._lock:
+            key = (id(left), id(right))
+            if key != self._key:
+                self._key = key
+                try:
+                    self._value = StereoCameraModel(left, right)
+                except CalibrationError as err:
+                    self._value = err
+            if isinstance(self._value, CalibrationError):
+                raise self._value
+            return self._value

@@ -99,3 +99,21 @@ def test_load_clicks_round_trip_and_bad_files(tmp_path):
     path.write_text('- just a list\n')
     with pytest.raises(InputError, match='mapping'):
         load_clicks(path)
+
+
+def test_stereo_model_cache_rebuilds_only_when_a_calibration_changes():
+    from bodyfit_ros.errors import CalibrationError
+    from bodyfit_ros.vision.camera import StereoModelCache
+
+    stereo = rig()
+    left, right = stereo.left.calibration, stereo.right.calibration
+    cache = StereoModelCache()
+    first = cache.get(left, right)
+    assert cache.get(left, right) is first
+    assert first.baseline_m == pytest.approx(0.12)
+    no_baseline = CameraCalibration(320, 240, K, [0] * 5, P=[[300, 0, 160, 0],
+                                                             [0, 300, 120, 0], [0, 0, 1, 0]])
+    for _ in range(2):
+        with pytest.raises(CalibrationError):
+            cache.get(left, no_baseline)
+    assert cache.get(left, right) is not first
