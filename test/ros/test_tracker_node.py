@@ -160,6 +160,9 @@ class Rig:
                               and t.node.count_publishers(f'{ns}/joint_states') > 0, 30)
             time.sleep(0.5)  # let the echo process match the node's publishers
             self._warm_up()
+            # The echo has heard the node (its periodic /diagnostics): the two processes
+            # have discovered each other, so the first joint_states are not lost under load.
+            assert wait_until(self.statuses, 60, 0.1), self.proc.output()
         except BaseException:
             self.close()
             raise
