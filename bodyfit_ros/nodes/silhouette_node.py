@@ -295,12 +295,10 @@ def make_node():
                     ['disparity', 'left image', 'right image']), WARN)
 
         def _on_info(self, side: str, msg) -> None:
-            cache = self.infos[side]
-            before = cache.error
-            cache.update(msg)
-            if cache.error is not None and cache.error != before:
-                self.diagnostics.problem(
-                    'calibration', f'{side}/camera_info rejected: {cache.error}', ERROR)
+            error = self.infos[side].update_reporting(msg)
+            if error is not None:
+                self.diagnostics.problem('calibration', f'{side}/camera_info rejected: {error}',
+                                         ERROR)
 
         def _stereo(self):
             for s in SIDES:

@@ -182,12 +182,10 @@ def make_node():
 
         # -- callbacks -------------------------------------------------------------------
         def _on_info(self, side: str, msg) -> None:
-            cache = self.infos[side]
-            before = cache.error
-            cache.update(msg)
-            if cache.error is not None and cache.error != before:
-                self.diagnostics.problem(
-                    'calibration', f'{side}/camera_info rejected: {cache.error}', ERROR)
+            error = self.infos[side].update_reporting(msg)
+            if error is not None:
+                self.diagnostics.problem('calibration', f'{side}/camera_info rejected: {error}',
+                                         ERROR)
 
         def _on_sync_drop(self, event) -> None:
             self.diagnostics.problem('sync', event.describe(['left image', 'right image']),

@@ -429,6 +429,15 @@ class CameraInfoCache:
         self.received = 0
         self._key = None
 
+    def update_reporting(self, msg: CameraInfo) -> str | None:
+        """Take a new message; returns its rejection reason only when it is new.
+
+        A node logs a rejected camera_info once, not for every repeat of the same fault.
+        """
+        before = self.error
+        self.update(msg)
+        return self.error if self.error is not None and self.error != before else None
+
     def update(self, msg: CameraInfo) -> CameraCalibration | None:
         """Take a new message; returns the calibration or None (see :attr:`error`)."""
         self.received += 1

@@ -143,6 +143,11 @@ def test_bad_camera_infos():
     assert cache.update(good) is first           # unchanged → the same object (maps cached)
     assert cache.update(zero_p) is None and 'all zero' in cache.error
     assert cache.update(good) is not None and cache.error is None
+    # A rejection is reported once per new fault, not for every repeat.
+    assert cache.update_reporting(zero_p) and 'all zero' in cache.error
+    assert cache.update_reporting(zero_p) is None
+    assert cache.update_reporting(nan_k) and 'NaN' in cache.error
+    assert cache.update_reporting(good) is None and cache.error is None
 
 
 def test_stamps():
