@@ -116,6 +116,7 @@ class FitProblem:
                  shape_prior: GaussianPrior | None = None):
         self.body = body
         self.terms = tuple(terms)
+        self._recent_stats: dict = {}
         self.shape = body.check_shape(shape)
         self.free_shape = bool(free_shape)
         self.pose_prior = pose_prior
@@ -148,7 +149,13 @@ class FitProblem:
 
     def linearize(self, x: np.ndarray) -> Linearization:
         """Cost ½Σρ, gradient and Gauss–Newton normal matrix at ``x`` (eq. 11)."""
-        return self._linearize(x)[0]
+        linearization, stats = self._linearize(x)
+        # The solver's last few states, so that :meth:`statistics` at its solution does
+        # not evaluate every term once more.
+        self._recent_stats[np.asarray(x, dtype=float).tobytes()] = stats
+        while len(self._recent_stats) > 4:
+            self._recent_stats.pop(next(iter(self._recent_stats)))
+        return linearization
 
     def _linearize(self, x: np.ndarray) -> tuple[Linearization, dict]:
         pose, shape = self.split(x)
@@ -186,11 +193,13 @@ class FitProblem:
 
     def statistics(self, x: np.ndarray) -> dict:
         """Per-type :class:`TermStats` at ``x``."""
-        return self._linearize(x)[1]
+        cached = self._recent_stats.get(np.asarray(x, dtype=float).tobytes())
+        return cached if cached is not None else self._linearize(x)[1]
 
     def prepare(self, x: np.ndarray) -> None:
         """Freeze every term's per-fit constants (metric scales) at the state ``x``."""
         pose, shape = self.split(np.clip(x, self.lower, self.upper))
+        self._recent_stats.clear()          # the terms change: earlier states are stale
         self.terms = tuple(term.prepare(self.body, pose, shape) if hasattr(term, 'prepare')
                            else term for term in self.terms)
 
