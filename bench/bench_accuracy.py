@@ -7,7 +7,7 @@ evaluator reports MPJPE, PA-MPJPE, limb-length error and coverage. Ablations re-
 same sequences without silhouettes (points only: the paper's Figure 1 set-up) and with
 the paper's algebraic point residual instead of the metric one.
 
-Run: ``.venv/bin/python bench/bench_accuracy.py [--quick] [--ablations]``
+Run: ``.venv/bin/python bench/bench_accuracy.py [--quick] [--ablations] [--size 320x240]``
 """
 
 import os
@@ -22,7 +22,12 @@ from dataclasses import replace  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bodyfit_ros.fit.pipeline import PipelineConfig  # noqa: E402
-from bodyfit_ros.synth import BodyShape, MotionSegment, SequenceConfig  # noqa: E402
+from bodyfit_ros.synth import (  # noqa: E402
+    BodyShape,
+    MotionSegment,
+    SequenceConfig,
+    StereoRigConfig,
+)
 from bodyfit_ros.tools.synthetic_eval import track_rendered  # noqa: E402
 
 BODIES = {
@@ -34,16 +39,17 @@ BODIES = {
 MOTIONS = ('arms', 'walk_turn', 'bend_squat')
 
 
-def sequences(quick: bool):
+def sequences(quick: bool, width_px: int, height_px: int):
     duration = 1.5 if quick else 2.5
+    rig = StereoRigConfig(width_px=width_px, height_px=height_px)
     for motion in MOTIONS:
         yield (f'{motion}, default 1.75 m',
                SequenceConfig(motion=(MotionSegment(motion, duration),), fps=15,
-                              empty_frames=3))
+                              empty_frames=3, rig=rig))
     for name, body in list(BODIES.items())[1:]:
         yield (f'walk_turn, {name}',
                SequenceConfig(body=body, motion=(MotionSegment('walk_turn', duration),),
-                              fps=15, empty_frames=3))
+                              fps=15, empty_frames=3, rig=rig))
 
 
 def variants(ablations: bool):
@@ -61,12 +67,21 @@ def main() -> None:
     parser.add_argument('--quick', action='store_true', help='shorter sequences')
     parser.add_argument('--ablations', action='store_true',
                         help='also points-only and algebraic-residual runs')
+    parser.add_argument('--size', default='640x480',
+                        help='image size WIDTHxHEIGHT of the rendered cameras (default '
+                        '640x480; the focal length scales with the width)')
+    parser.add_argument('--only', default='',
+                        help='run only the sequences whose name contains this text')
     args = parser.parse_args()
+    width_px, height_px = (int(v) for v in args.size.lower().split('x'))
+    print(f'rendered {width_px}x{height_px}, 15 fps')
     print(f'{"sequence":<34s} {"variant":<28s} {"MPJPE":>7s} {"PA-MPJPE":>9s} '
           f'{"limb %":>7s} {"cover %":>8s} {"lost":>5s} {"ms/frame":>9s} {"width":>6s}')
     for variant, config in variants(args.ablations):
         scores = []
-        for name, sequence in sequences(args.quick):
+        for name, sequence in sequences(args.quick, width_px, height_px):
+            if args.only not in name:
+                continue
             started = time.perf_counter()
             run = track_rendered(sequence, config, init='clicks')
             e = run.evaluation

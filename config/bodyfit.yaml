@@ -218,6 +218,12 @@
     tracker.lost_outside_px: 6.0
     # Fewer stereo points than this: no person in the frame.
     tracker.min_points: 150
+    # Sigma of clicked key points across their viewing rays, metres.
+    tracker.click_sigma_m: 0.02
+    # Sigma of clicked key points along their viewing rays, metres.
+    tracker.click_depth_sigma_m: 0.08
+    # Keep the clicked key points as observations in the first fit to the image data.
+    tracker.keep_clicks: true
     # Stereo points kept per frame (even subsample).
     frame.max_points: 4000
     # Outline pixels kept per silhouette.

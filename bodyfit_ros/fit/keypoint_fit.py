@@ -9,12 +9,19 @@ finds the pose and a first shape whose keypoints (DESIGN.md §5) match them::
 with the joints pulled weakly toward the rest pose (so unseen joints stay plausible) and
 the shape toward 1. The root's orientation is started from a grid search against the
 targets, the translation from their pelvis, so LM starts near the right basin.
+
+The same residual, as the observation type :class:`KeypointTargets`, keeps the clicked key
+points in the first fit to the image data, so that the skeleton stays where the user put
+it while the surface data settle the widths and the depth.
 """
+
+from dataclasses import dataclass
 
 import numpy as np
 
 from bodyfit_ros.errors import FitError
 from bodyfit_ros.fit.lm import Linearization, LMOptions, LMResult, levenberg_marquardt
+from bodyfit_ros.fit.observations import TermResiduals
 from bodyfit_ros.fit.problem import SHAPE_LOWER, SHAPE_UPPER
 from bodyfit_ros.keypoints import KEYPOINT_INDEX
 
@@ -68,6 +75,70 @@ def _pelvis(targets: dict) -> np.ndarray:
     raise FitError('keypoint fit needs the pelvis (or both hips)')
 
 
+@dataclass(frozen=True)
+class KeypointTargets:
+    """Named 3-D targets the model's keypoints must reach (an observation type).
+
+    The residual of keypoint k is ``W_k (kp_k(θ) − target_k)`` (3 values), whitened by
+    ``W_k = (I − v vᵀ)/σ_k + v vᵀ/σ_depth`` with ``v`` the unit viewing ray of the target
+    (the camera at the origin): clicked key points are good across the ray and poor along
+    it (DESIGN.md §6). The residuals are already whitened, so ``sigma`` is 1 (eq. 10).
+
+    Build with :meth:`from_targets`.
+
+    Attributes
+    ----------
+    rows : ndarray of int, shape (K,)
+        Keypoint indices (:data:`bodyfit_ros.keypoints.KEYPOINT_INDEX`).
+    goal : ndarray, shape (K, 3)
+        Target positions, metres, in the fit's world frame.
+    whiten : ndarray, shape (K, 3, 3)
+        ``W_k``, 1/metres.
+    """
+
+    rows: np.ndarray
+    goal: np.ndarray
+    whiten: np.ndarray
+    sigma: float = 1.0
+    loss: str = 'linear'
+    loss_scale: float = 1.0
+    name: str = 'keypoints'
+
+    @classmethod
+    def from_targets(cls, targets: dict, sigma_m: float | dict = 0.03,
+                     depth_sigma_m: float | None = None, **kwargs) -> 'KeypointTargets':
+        """Targets by keypoint name (see :func:`fit_to_keypoints` for the parameters)."""
+        unknown = sorted(set(targets) - set(KEYPOINT_INDEX))
+        if unknown:
+            raise FitError(f'unknown keypoint names: {", ".join(unknown)}; '
+                           f'known: {", ".join(KEYPOINT_INDEX)}')
+        names = [n for n in KEYPOINT_INDEX if n in targets]
+        goal = np.array([np.asarray(targets[n], dtype=float) for n in names])
+        if goal.shape != (len(names), 3) or not np.all(np.isfinite(goal)):
+            raise FitError('keypoint targets must be finite 3-vectors')
+        sigma = np.array([sigma_m.get(n, 0.03) if isinstance(sigma_m, dict) else sigma_m
+                          for n in names], dtype=float)
+        view = goal / np.linalg.norm(goal, axis=1, keepdims=True)
+        outer = view[:, :, None] * view[:, None, :]
+        across = (np.eye(3)[None] - outer) / sigma[:, None, None]
+        along = outer / (depth_sigma_m if depth_sigma_m else sigma[:, None, None])
+        rows = np.array([KEYPOINT_INDEX[n] for n in names], dtype=int)
+        return cls(rows, goal, across + along, **kwargs)
+
+    def __len__(self) -> int:
+        return 3 * len(self.rows)
+
+    def evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
+        """Whitened residuals (3K,) and their Jacobians."""
+        kp = body.keypoints(pose, shape, jac=True)
+        r = np.einsum('kij,kj->ki', self.whiten, kp.positions[self.rows] - self.goal)
+        jac_pose = np.einsum('kij,kjn->kin', self.whiten, kp.d_dpose[self.rows])
+        jac_shape = (np.einsum('kij,kjn->kin', self.whiten, kp.d_dshape[self.rows])
+                     .reshape(len(self), -1) if want_shape else None)
+        return TermResiduals(r.reshape(-1), jac_pose.reshape(len(self), -1), jac_shape,
+                             np.ones(len(self), dtype=bool))
+
+
 def fit_to_keypoints(body, targets: dict, sigma_m: float | dict = 0.03,
                      pose0: np.ndarray | None = None, shape0: np.ndarray | None = None,
                      free_shape: bool = True, joint_sigma_rad: float = 0.6,
@@ -101,23 +172,7 @@ def fit_to_keypoints(body, targets: dict, sigma_m: float | dict = 0.03,
     shape : ndarray, shape (n_shape,)
     lm : LMResult
     """
-    unknown = sorted(set(targets) - set(KEYPOINT_INDEX))
-    if unknown:
-        raise FitError(f'unknown keypoint names: {", ".join(unknown)}; '
-                       f'known: {", ".join(KEYPOINT_INDEX)}')
-    names = [n for n in KEYPOINT_INDEX if n in targets]
-    rows = np.array([KEYPOINT_INDEX[n] for n in names])
-    goal = np.array([np.asarray(targets[n], dtype=float) for n in names])
-    if goal.shape != (len(names), 3) or not np.all(np.isfinite(goal)):
-        raise FitError('keypoint targets must be finite 3-vectors')
-    sigma = np.array([sigma_m.get(n, 0.03) if isinstance(sigma_m, dict) else sigma_m
-                      for n in names], dtype=float)
-    # Whitening W_k = (I − v vᵀ)/σ_k + v vᵀ/σ_depth, v the unit viewing ray of target k.
-    view = goal / np.linalg.norm(goal, axis=1, keepdims=True)
-    outer = view[:, :, None] * view[:, None, :]
-    across = (np.eye(3)[None] - outer) / sigma[:, None, None]
-    along = outer / (depth_sigma_m if depth_sigma_m else sigma[:, None, None])
-    whiten = across + along                                             # (K, 3, 3)
+    term = KeypointTargets.from_targets(targets, sigma_m, depth_sigma_m)
     shape0 = body.default_shape() if shape0 is None else body.check_shape(shape0)
     pose0 = initial_root(body, targets) if pose0 is None else body.check_pose(pose0)
     n_dof, n_shape = body.n_dof, body.n_shape
@@ -128,13 +183,9 @@ def fit_to_keypoints(body, targets: dict, sigma_m: float | dict = 0.03,
 
     def linearize(x) -> Linearization:
         pose, shape = split(x)
-        kp = body.keypoints(pose, shape, jac=True)
-        r = np.einsum('kij,kj->ki', whiten, kp.positions[rows] - goal).reshape(-1)
-        J = kp.d_dpose[rows]
-        if free_shape:
-            J = np.concatenate([J, kp.d_dshape[rows]], axis=2)
-        J = np.einsum('kij,kjn->kin', whiten, J)
-        J = J.reshape(-1, J.shape[2])
+        res = term.evaluate(body, pose, shape, free_shape)
+        r = res.residuals
+        J = res.jac_pose if not free_shape else np.hstack([res.jac_pose, res.jac_shape])
         g = J.T @ r
         H = J.T @ J
         cost = 0.5 * float(r @ r)

@@ -17,9 +17,6 @@ import numpy as np
 from bodyfit_ros.errors import FitError
 from bodyfit_ros.fit.frame import FrameConfig, FrameObservations, build_frame_observations
 from bodyfit_ros.fit.initialize import Clicks, click_targets
-from bodyfit_ros.fit.keypoint_fit import fit_to_keypoints
-from bodyfit_ros.fit.lm import LMOptions
-from bodyfit_ros.fit.problem import GaussianPrior, fit_pose_and_shape
 from bodyfit_ros.fit.tracker import FrameEstimate, Tracker, TrackerConfig, TrackState
 from bodyfit_ros.vision.calibration import CameraCalibration
 from bodyfit_ros.vision.camera import StereoCameraModel
@@ -198,20 +195,5 @@ class StereoTrackingPipeline:
         # Depths from the person's points only (gated by the silhouette): around a foot
         # or a hand the raw cloud also holds the floor and the wall.
         targets = click_targets(clicks, self.stereo_model, observations.points)
-        pose, shape, _ = fit_to_keypoints(self.body, targets, sigma_m=0.02,
-                                          depth_sigma_m=0.08)
-        terms = self.tracker.terms(observations, pose, shape)
-        result = fit_pose_and_shape(
-            self.body, terms, pose, shape, free_shape=True,
-            pose_prior=GaussianPrior(pose, np.r_[np.full(6, 0.2), np.full(pose.size - 6, 0.5)]),
-            shape_prior=GaussianPrior(shape, 0.05, name='shape'),
-            options=LMOptions(max_iterations=30))
-        self.tracker.initialize(result.pose, result.shape)
-        keypoints = self.body.keypoints(result.pose, result.shape).positions
-        stats = result.stats.get('points')
-        estimate = FrameEstimate(int(stamp_ns), TrackState.INITIALIZED, result.pose,
-                                 result.shape, keypoints, result.lm.iterations,
-                                 float(result.lm.cost),
-                                 stats.inlier_ratio if stats else 0.0,
-                                 message=f'initialised from {len(targets)} clicks')
+        estimate = self.tracker.start_from_keypoints(observations, targets, int(stamp_ns))
         return PipelineResult(estimate, stereo, left_mask, right_mask, observations)

@@ -19,6 +19,7 @@ from bodyfit_ros.fit.frame import FrameObservations, even_subsample, merge_rays
 from bodyfit_ros.fit.initialize import guess_placement, heading_hypotheses
 from bodyfit_ros.fit.inside import InsideSilhouette, model_silhouette
 from bodyfit_ros.fit.interpenetration import Interpenetration
+from bodyfit_ros.fit.keypoint_fit import KeypointTargets, fit_to_keypoints
 from bodyfit_ros.fit.lm import LMOptions
 from bodyfit_ros.fit.observations import PointObservations, SilhouetteObservations
 from bodyfit_ros.fit.problem import FitResult, GaussianPrior, fit_pose_and_shape
@@ -94,6 +95,14 @@ class TrackerConfig:
         (pixels) — or with no silhouettes, on the inlier ratio alone — the frame is lost.
     min_points : int
         Fewer stereo points than this: the frame has no person.
+    click_sigma_m, click_depth_sigma_m : float
+        A priori σ of clicked key points across and along their viewing rays, metres
+        (:meth:`Tracker.start_from_keypoints`).
+    keep_clicks : bool
+        Keep the clicked key points as observations in the first fit to the image data
+        (off: they only give the starting pose and shape, and the surface data alone
+        settle the skeleton, which then follows the metaball model's mismatch with the
+        person's surface).
     """
 
     point_kind: str = 'metric'
@@ -122,6 +131,9 @@ class TrackerConfig:
     lost_inlier_ratio: float = 0.3
     lost_outside_px: float = 6.0
     min_points: int = 150
+    click_sigma_m: float = 0.02
+    click_depth_sigma_m: float = 0.08
+    keep_clicks: bool = True
 
 
 @dataclass(frozen=True)
@@ -205,6 +217,42 @@ class Tracker:
         """Start the track from a known pose and shape (e.g. from clicks)."""
         self._track = _Track([self.body.check_pose(pose).copy()],
                              self.body.check_shape(shape).copy())
+
+    def start_from_keypoints(self, frame: FrameObservations, targets: dict,
+                             stamp_ns: int) -> FrameEstimate:
+        """Start the track on a frame from clicked 3-D key points (DESIGN.md §5).
+
+        The targets give a pose and a first shape (:func:`fit_to_keypoints`); then pose and
+        shape are fitted to the frame's data, with the targets kept as observations
+        (``keep_clicks``) under a weak pull toward the keypoint fit.
+
+        Parameters
+        ----------
+        frame : FrameObservations
+        targets : dict of str to ndarray, shape (3,)
+            Keypoint positions in the fit's world frame, metres (e.g.
+            :func:`bodyfit_ros.fit.initialize.click_targets`).
+        stamp_ns : int
+
+        Returns
+        -------
+        FrameEstimate
+            State ``INITIALIZED``.
+        """
+        c = self.config
+        pose, shape, _ = fit_to_keypoints(self.body, targets, sigma_m=c.click_sigma_m,
+                                          depth_sigma_m=c.click_depth_sigma_m)
+        terms = self.terms(frame, pose, shape)
+        if c.keep_clicks:
+            terms.append(KeypointTargets.from_targets(targets, c.click_sigma_m,
+                                                      c.click_depth_sigma_m))
+        result = fit_pose_and_shape(
+            self.body, terms, pose, shape, free_shape=True,
+            pose_prior=GaussianPrior(pose, np.r_[np.full(6, 0.2), np.full(pose.size - 6, 0.5)]),
+            shape_prior=GaussianPrior(shape, 0.05, name='shape'),
+            options=LMOptions(max_iterations=30))
+        return self._accept(stamp_ns, result, result.lm.iterations, TrackState.INITIALIZED,
+                            f'initialised from {len(targets)} key points')
 
     # ---------------------------------------------------------------- observations
     def terms(self, frame: FrameObservations, pose=None, shape=None) -> list:

@@ -693,8 +693,11 @@ class BodyModel:
         return {name: float(np.linalg.norm(pos[index[a]] - pos[index[b]]))
                 for name, (a, b) in SEGMENTS.items()}
 
+    def joint_offsets(self, shape) -> np.ndarray:
+        """Every joint's offset from its parent at this shape, shape (n_dof, 3), metres."""
+        return self.skeleton.offsets * self._offset_scale(self.part_scales(shape))
+
     def bone_lengths(self, shape) -> np.ndarray:
         """Length of every scaled joint offset, shape (n_dof,), metres."""
-        return np.linalg.norm(self.skeleton.offsets
-                              * self._offset_scale(self.part_scales(shape)), axis=1)
+        return np.linalg.norm(self.joint_offsets(shape), axis=1)
 

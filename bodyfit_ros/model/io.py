@@ -303,11 +303,7 @@ def to_urdf(body: BodyModel, shape=None, robot_name: str = 'bodyfit_person',
     k = math.sqrt(-0.5 * math.log(body.threshold))
     robot = ET.Element('robot', name=robot_name)
     ET.SubElement(robot, 'link', name=root_link)
-    offset_scale = np.ones((sk.n, 3))
-    for j in range(sk.n):
-        p = int(sk.parents[j])
-        if p >= 0 and sk.names[p] in part_of_joint:
-            offset_scale[j] = scales[part_of_joint[sk.names[p]]]
+    offsets = body.joint_offsets(shape)
     for j, name in enumerate(sk.names):
         link = ET.SubElement(robot, 'link', name=links[j])
         b = part_of_joint.get(name)
@@ -325,7 +321,7 @@ def to_urdf(body: BodyModel, shape=None, robot_name: str = 'bodyfit_person',
                               type='revolute' if sk.revolute[j] else 'prismatic')
         ET.SubElement(joint, 'parent', link=root_link if p < 0 else links[p])
         ET.SubElement(joint, 'child', link=links[j])
-        ET.SubElement(joint, 'origin', xyz=_fmt(sk.offsets[j] * offset_scale[j]),
+        ET.SubElement(joint, 'origin', xyz=_fmt(offsets[j]),
                       rpy=_fmt(sk.rest_rpy[j]))
         ET.SubElement(joint, 'axis', xyz=_fmt(sk.axes[j]))
         ET.SubElement(joint, 'limit', lower=f'{sk.lower[j]:.9g}', upper=f'{sk.upper[j]:.9g}',

@@ -116,6 +116,12 @@ _TRACKER_FIELDS = {
                         0.0, 100000.0, None),
     'min_points': ('Fewer stereo points than this: no person in the frame.', 1, 10000000,
                    None),
+    'click_sigma_m': ('Sigma of clicked key points across their viewing rays, metres.',
+                      1e-5, 100.0, None),
+    'click_depth_sigma_m': ('Sigma of clicked key points along their viewing rays, metres.',
+                            1e-5, 100.0, None),
+    'keep_clicks': ('Keep the clicked key points as observations in the first fit to the '
+                    'image data.', None, None, None),
 }
 _FRAME_FIELDS = {
     'max_points': ('Stereo points kept per frame (even subsample).', 1, 10000000, None),
@@ -419,7 +425,6 @@ def make_node():
 
     from bodyfit_ros.fit.frame import build_frame_observations
     from bodyfit_ros.fit.initialize import click_targets, load_clicks
-    from bodyfit_ros.fit.keypoint_fit import fit_to_keypoints
     from bodyfit_ros.fit.tracker import Tracker, TrackState
     from bodyfit_ros.model import default_body, to_urdf
     from bodyfit_ros.ros import conversions as conv
@@ -798,14 +803,26 @@ def make_node():
                 self.diagnostics.problem('cloud', f'cloud at {stamp_s:.6f} s skipped: {err}',
                                          ERROR)
                 return
-            how = self._initialise(clicked, rig, points, stamp, frame_id)
+            how, targets = self._initialise(clicked, rig, observations.points, stamp,
+                                            frame_id)
             if how == 'wait':
                 self.diagnostics.ok(f'waiting for the clicked pair at '
                                     f'{self.clicks.stamp_ns / 1e9:.6f} s (frame at '
                                     f'{stamp_s:.6f} s skipped)')
                 return
             started = time.monotonic()
-            estimate = self.tracker.step(observations, stamp)
+            estimate = None
+            if targets is not None:
+                try:
+                    estimate = self.tracker.start_from_keypoints(observations, targets, stamp)
+                    self.get_logger().info(f'track initialised from {len(targets)} keypoints '
+                                           f'of the {how} at {stamp_s:.6f} s')
+                except BodyfitError as err:
+                    self.diagnostics.problem('clicks', f'{how}: {err}; initialising '
+                                             'automatically instead', ERROR)
+                    how = None
+            if estimate is None:
+                estimate = self.tracker.step(observations, stamp)
             fit_ms = (time.monotonic() - started) * 1e3
             if estimate.has_pose and not (np.all(np.isfinite(estimate.pose))
                                           and np.all(np.isfinite(estimate.shape))):
@@ -836,8 +853,13 @@ def make_node():
                 self.get_logger().warning('no floor plane found in the first 10 clouds; '
                                           'floor points are kept')
 
-        def _initialise(self, clicked, rig, points, stamp: int, frame_id: str) -> str | None:
-            """Start the track from clicks when they apply; 'wait' before the clicked pair."""
+        def _initialise(self, clicked, rig, points, stamp: int, frame_id: str):
+            """The clicked key points to start the track on, when they apply.
+
+            Returns ``(source, targets)``: ``('wait', None)`` before the clicked pair,
+            ``(None, None)`` without usable clicks; ``points`` are the person's points
+            (gated by the silhouettes), where each click's depth is looked up.
+            """
             targets, source = None, None
             if clicked is not None:
                 targets, click_frame = clicked
@@ -850,7 +872,7 @@ def make_node():
                     targets = None
             elif self.clicks is not None:
                 if stamp < self.clicks.stamp_ns:
-                    return 'wait'
+                    return 'wait', None
                 clicks, self.clicks = self.clicks, None
                 source = 'clicks file'
                 late_s = (stamp - clicks.stamp_ns) / 1e9
@@ -867,17 +889,8 @@ def make_node():
                     self.diagnostics.problem('clicks', f'clicks file: {err}; initialising '
                                              'automatically instead', ERROR)
             if targets is None:
-                return None
-            try:
-                pose, shape, _ = fit_to_keypoints(self.body, targets)
-            except BodyfitError as err:
-                self.diagnostics.problem('clicks', f'{source}: {err}; initialising '
-                                         'automatically instead', ERROR)
-                return None
-            self.tracker.initialize(pose, shape)
-            self.get_logger().info(f'track initialised from {len(targets)} keypoints of the '
-                                   f'{source} at {stamp / 1e9:.6f} s')
-            return source
+                return None, None
+            return source, targets
 
         def _publish(self, estimate, cloud_msg, how) -> None:
             if not estimate.has_pose:

@@ -3,7 +3,7 @@ import pytest
 from fit_helpers import facing_pose
 
 from bodyfit_ros.errors import FitError
-from bodyfit_ros.fit.keypoint_fit import fit_to_keypoints, initial_root
+from bodyfit_ros.fit.keypoint_fit import KeypointTargets, fit_to_keypoints, initial_root
 from bodyfit_ros.keypoints import KEYPOINT_NAMES
 
 
@@ -52,3 +52,42 @@ def test_bad_targets_raise_fit_errors(body):
         fit_to_keypoints(body, {'pelvis': np.zeros(3) + 2, 'knee': np.ones(3)})
     with pytest.raises(FitError, match='pelvis'):
         fit_to_keypoints(body, {'head': np.array([0.0, 0.0, 3.0])})
+
+
+def test_keypoint_targets_jacobians_match_central_differences(body):
+    rng = np.random.default_rng(7)
+    pose = facing_pose(body, rng=rng, spread=0.1)
+    shape = body.default_shape() * rng.uniform(0.9, 1.1, body.n_shape)
+    names = ('pelvis', 'neck', 'l_wrist', 'r_ankle', 'head')
+    targets = {n: body.keypoints(pose, shape).positions[KEYPOINT_NAMES.index(n)]
+               + rng.normal(0, 0.05, 3) for n in names}
+    term = KeypointTargets.from_targets(targets, sigma_m=0.02, depth_sigma_m=0.08)
+    res = term.evaluate(body, pose, shape, True)
+    assert res.residuals.shape == (15,) and res.valid.all()
+    eps = 1e-6
+    for k in range(body.n_dof):
+        step = np.zeros(body.n_dof)
+        step[k] = eps
+        fd = (term.evaluate(body, pose + step, shape, False).residuals
+              - term.evaluate(body, pose - step, shape, False).residuals) / (2 * eps)
+        np.testing.assert_allclose(res.jac_pose[:, k], fd, atol=1e-5 * max(1, abs(fd).max()))
+    for k in range(body.n_shape):
+        step = np.zeros(body.n_shape)
+        step[k] = eps
+        fd = (term.evaluate(body, pose, shape + step, False).residuals
+              - term.evaluate(body, pose, shape - step, False).residuals) / (2 * eps)
+        np.testing.assert_allclose(res.jac_shape[:, k], fd, atol=1e-5 * max(1, abs(fd).max()))
+
+
+def test_keypoint_targets_are_whitened_by_their_view_aligned_sigma(body):
+    pose = facing_pose(body)
+    truth = body.keypoints(pose, body.default_shape()).positions[KEYPOINT_NAMES.index('neck')]
+    view = truth / np.linalg.norm(truth)
+    across = np.cross(view, [1.0, 0.0, 0.0])
+    across /= np.linalg.norm(across)
+    for offset, sigma in ((0.04 * view, 0.08), (0.04 * across, 0.02)):
+        term = KeypointTargets.from_targets({'neck': truth + offset}, sigma_m=0.02,
+                                            depth_sigma_m=0.08)
+        r = term.evaluate(body, pose, body.default_shape(), False).residuals
+        # (the ray is the target's own, a hair off the true keypoint's)
+        assert np.linalg.norm(r) == pytest.approx(0.04 / sigma, rel=1e-3)
