@@ -204,6 +204,8 @@
     tracker.max_iterations: 10
     # An elbow or knee that changed by more than this in one frame is re-fitted from its previous value, radians.
     tracker.hinge_jump_rad: 0.35
+    # Silhouette disagreement (coverage + inside cost) above which each arm is re-started from canonical configurations; 0 = never.
+    tracker.arm_retry_cost: 40.0
     # LM steps between re-freezing the metric scales (1 = every step; more is faster and less robust).
     tracker.iterations_per_round: 1
     # Newton steps of the search for each silhouette ray's closest point.
@@ -222,6 +224,10 @@
     tracker.click_sigma_m: 0.02
     # Sigma of clicked key points along their viewing rays, metres.
     tracker.click_depth_sigma_m: 0.08
+    # Pull of the width coefficients fitted on the clicked frame toward the keypoint fit (relative sigma).
+    tracker.init_width_sigma: 0.03
+    # Pull of the length coefficients fitted on the clicked frame toward the keypoint fit (relative sigma).
+    tracker.init_length_sigma: 0.05
     # Keep the clicked key points as observations in the first fit to the image data.
     tracker.keep_clicks: true
     # Stereo points kept per frame (even subsample).

@@ -27,6 +27,14 @@ from bodyfit_ros.fit.problem import FitResult, GaussianPrior, fit_pose_and_shape
 #: Hinge joints whose sudden folding is double-checked (:meth:`Tracker._unfold_hinges`).
 HINGE_JOINTS = ('l_elbow', 'r_elbow', 'l_knee', 'r_knee')
 
+#: Arm joints re-started by :meth:`Tracker._retry_arms` (``{side}`` = l or r).
+ARM_JOINTS = ('{side}_p_shoulder', '{side}_r_shoulder', '{side}_y_shoulder', '{side}_elbow')
+#: Canonical arm configurations tried there, radians in :data:`ARM_JOINTS` order (flexion,
+#: abduction beyond the rest A-pose, twist, elbow): hanging, sideways, overhead, and the
+#: two waving postures (abducted, twisted either way, forearm bent up).
+ARM_HYPOTHESES = ((0.0, 0.0, 0.0, 0.2), (0.0, 1.2, 0.0, 0.2), (0.0, 2.3, 0.0, 0.2),
+                  (0.0, 1.2, 1.2, 1.5), (0.0, 1.2, -1.2, 1.5))
+
 
 class TrackState(enum.Enum):
     """Health of the track after a frame."""
@@ -77,6 +85,11 @@ class TrackerConfig:
     hinge_jump_rad : float
         An elbow or knee that changed by more than this in one frame is re-fitted from
         its previous value (the lower cost wins).
+    arm_retry_cost : float
+        When the silhouette terms that see a missed limb (coverage rays and the inside
+        term) cost more than this after a frame's fit, each arm is re-started from the
+        canonical configurations of :data:`ARM_HYPOTHESES` (the lower cost wins): a fast
+        arm can leave the basin of the previous pose. 0 = never.
     iterations_per_round : int
         LM steps between re-freezing the metric scales (1 = every step; more is faster
         and less robust).
@@ -98,6 +111,10 @@ class TrackerConfig:
     click_sigma_m, click_depth_sigma_m : float
         A priori σ of clicked key points across and along their viewing rays, metres
         (:meth:`Tracker.start_from_keypoints`).
+    init_width_sigma, init_length_sigma : float
+        Pull of the shape fitted on the clicked frame toward the keypoint fit's (relative
+        σ of the width and of the length coefficients; the clicks say much about the
+        lengths and nothing about the widths).
     keep_clicks : bool
         Keep the clicked key points as observations in the first fit to the image data
         (off: they only give the starting pose and shape, and the surface data alone
@@ -124,6 +141,7 @@ class TrackerConfig:
     constant_velocity: bool = False
     max_iterations: int = 10
     hinge_jump_rad: float = 0.35
+    arm_retry_cost: float = 40.0
     iterations_per_round: int = 1
     ray_refine_steps: int = 3
     shape_frames: int = 0
@@ -133,6 +151,8 @@ class TrackerConfig:
     min_points: int = 150
     click_sigma_m: float = 0.02
     click_depth_sigma_m: float = 0.08
+    init_width_sigma: float = 0.03
+    init_length_sigma: float = 0.05
     keep_clicks: bool = True
 
 
@@ -249,7 +269,10 @@ class Tracker:
         result = fit_pose_and_shape(
             self.body, terms, pose, shape, free_shape=True,
             pose_prior=GaussianPrior(pose, np.r_[np.full(6, 0.2), np.full(pose.size - 6, 0.5)]),
-            shape_prior=GaussianPrior(shape, 0.05, name='shape'),
+            shape_prior=GaussianPrior(shape, np.r_[np.full(self.body.n_parts, c.init_width_sigma),
+                                                   np.full(self.body.n_parts,
+                                                           c.init_length_sigma)],
+                                      name='shape'),
             options=LMOptions(max_iterations=30))
         return self._accept(stamp_ns, result, result.lm.iterations, TrackState.INITIALIZED,
                             f'initialised from {len(targets)} key points')
@@ -389,6 +412,8 @@ class Tracker:
         result, more = self._unfold_hinges(frame, terms, result, track.poses[-1], prediction,
                                            free_shape)
         iterations += more
+        result, more = self._retry_arms(frame, terms, result, prediction, free_shape)
+        iterations += more
         inlier, outside = self._quality(result)
         if not self._is_lost(inlier, outside):
             return self._accept(stamp_ns, result, iterations, TrackState.TRACKING,
@@ -427,6 +452,35 @@ class Tracker:
             iterations += retry.lm.iterations
             if retry.lm.cost < result.lm.cost:
                 result = retry
+        return result, iterations
+
+    def _silhouette_disagreement(self, result: FitResult) -> float:
+        """Cost of the coverage and inside terms: silhouette the fit leaves unexplained."""
+        return float(sum(result.stats[name].cost for name in ('coverage', 'inside')
+                         if name in result.stats))
+
+    def _retry_arms(self, frame, terms, result: FitResult, prediction, free_shape):
+        """Re-start each arm from canonical configurations when the silhouettes disagree.
+
+        Returns the best fit (lowest cost) and the LM iterations spent.
+        """
+        c = self.config
+        iterations = 0
+        if c.arm_retry_cost <= 0 or self._silhouette_disagreement(result) <= c.arm_retry_cost:
+            return result, iterations
+        for side in ('l', 'r'):
+            names = [n.format(side=side) for n in ARM_JOINTS]
+            if not all(n in self._dof_index for n in names):
+                continue
+            index = [self._dof_index[n] for n in names]
+            for angles in ARM_HYPOTHESES:
+                start = result.pose.copy()
+                start[index] = angles
+                start = np.clip(start, self.body.lower, self.body.upper)
+                retry = self._fit(frame, terms, start, result.shape, prediction, free_shape)
+                iterations += retry.lm.iterations
+                if retry.lm.cost < result.lm.cost:
+                    result = retry
         return result, iterations
 
     def _predict(self) -> np.ndarray:

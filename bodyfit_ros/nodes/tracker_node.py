@@ -106,6 +106,9 @@ _TRACKER_FIELDS = {
                              'step; more is faster and less robust).', 1, 10000, None),
     'ray_refine_steps': ("Newton steps of the search for each silhouette ray's closest "
                          'point.', 0, 1000, None),
+    'arm_retry_cost': ('Silhouette disagreement (coverage + inside cost) above which each '
+                       'arm is re-started from canonical configurations; 0 = never.',
+                       0.0, 1e9, None),
     'shape_frames': ('Frames after (re-)initialisation in which the shape is fitted too.',
                      0, 100000, None),
     'shape_sigma': ('Pull toward the previous shape while it is fitted (relative).',
@@ -120,6 +123,10 @@ _TRACKER_FIELDS = {
                       1e-5, 100.0, None),
     'click_depth_sigma_m': ('Sigma of clicked key points along their viewing rays, metres.',
                             1e-5, 100.0, None),
+    'init_width_sigma': ('Pull of the width coefficients fitted on the clicked frame '
+                         'toward the keypoint fit (relative sigma).', 1e-5, 100.0, None),
+    'init_length_sigma': ('Pull of the length coefficients fitted on the clicked frame '
+                          'toward the keypoint fit (relative sigma).', 1e-5, 100.0, None),
     'keep_clicks': ('Keep the clicked key points as observations in the first fit to the '
                     'image data.', None, None, None),
 }

@@ -57,3 +57,37 @@ def test_frames_without_points_are_reported_and_tracking_resumes(body):
     assert lost.state is TrackState.LOST and lost.has_pose
     assert 'predicted, not fitted' in lost.message
     assert tracker.initialized
+
+
+def test_an_arm_that_left_the_previous_basin_is_found_again():
+    """Both arms jump from hanging to half raised in one frame: the re-start finds them."""
+    from dataclasses import replace
+
+    from bodyfit_ros.fit.pipeline import StereoTrackingPipeline
+    from bodyfit_ros.keypoints import KEYPOINT_INDEX
+    from bodyfit_ros.model.default_body import default_body
+    from bodyfit_ros.synth import StereoRenderer
+    from bodyfit_ros.tools.synthetic_eval import simulated_clicks
+
+    sequence = SequenceConfig(motion=(MotionSegment('arms', 1.5),), fps=15, empty_frames=2)
+    renderer = StereoRenderer(sequence)
+    raised = 2 + 3                       # the arms abducted by about 95 degrees
+    wrists = [KEYPOINT_INDEX['l_wrist'], KEYPOINT_INDEX['r_wrist']]
+    errors = {}
+    for retry_cost in (0.0, 40.0):
+        base = PipelineConfig(background_frames=2)
+        config = replace(base, tracker=replace(base.tracker, arm_retry_cost=retry_cost))
+        pipeline = StereoTrackingPipeline(default_body(), *renderer.calibration, config)
+        for index in (0, 1):
+            frame = renderer.render_frame(index)
+            pipeline.process(frame.left_raw, frame.right_raw, frame.stamp_ns)
+        first = renderer.render_frame(2)
+        pipeline.initialize_from_clicks(simulated_clicks(renderer, 2, 2.0, 0), first.left_raw,
+                                        first.right_raw, first.stamp_ns)
+        frame = renderer.render_frame(raised)
+        estimate = pipeline.process(frame.left_raw, frame.right_raw, frame.stamp_ns).estimate
+        errors[retry_cost] = np.linalg.norm(estimate.keypoints[wrists]
+                                            - frame.keypoints[wrists], axis=1)
+    # Measured: stuck 0.87 / 0.75 m off, re-started 0.08 / 0.14 m (320x240 stereo).
+    assert errors[0.0].min() > 0.5, errors          # stuck: both wrists far off
+    assert errors[40.0].max() < 0.2, errors         # both found again
