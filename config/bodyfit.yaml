@@ -227,7 +227,7 @@
     # Pull of the width coefficients fitted on the clicked frame toward the keypoint fit (relative sigma).
     tracker.init_width_sigma: 0.03
     # Pull of the length coefficients fitted on the clicked frame toward the keypoint fit (relative sigma).
-    tracker.init_length_sigma: 0.05
+    tracker.init_length_sigma: 0.01
     # Keep the clicked key points as observations in the first fit to the image data.
     tracker.keep_clicks: true
     # Stereo points kept per frame (even subsample).

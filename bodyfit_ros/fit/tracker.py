@@ -113,8 +113,10 @@ class TrackerConfig:
         (:meth:`Tracker.start_from_keypoints`).
     init_width_sigma, init_length_sigma : float
         Pull of the shape fitted on the clicked frame toward the keypoint fit's (relative
-        σ of the width and of the length coefficients; the clicks say much about the
-        lengths and nothing about the widths).
+        σ of the width and of the length coefficients). The clicks fix the skeleton and
+        say nothing about the widths; the surface data would also lengthen parts to make
+        up for the metaball shapes' mismatch with the person's (on the rendered sequences
+        a tight length pull gave 30.0 mm MPJPE against 31.3 mm with σ 0.05).
     keep_clicks : bool
         Keep the clicked key points as observations in the first fit to the image data
         (off: they only give the starting pose and shape, and the surface data alone
@@ -152,7 +154,7 @@ class TrackerConfig:
     click_sigma_m: float = 0.02
     click_depth_sigma_m: float = 0.08
     init_width_sigma: float = 0.03
-    init_length_sigma: float = 0.05
+    init_length_sigma: float = 0.01
     keep_clicks: bool = True
 
 
