@@ -35,6 +35,8 @@ from bodyfit_ros.keypoints import KEYPOINT_NAMES, SEGMENTS
 from bodyfit_ros.model.skeleton import Skeleton
 
 AXIS_NAMES = ('x', 'y', 'z')
+#: States whose forward kinematics :class:`BodyModel` keeps (:meth:`BodyModel._fk`).
+FK_CACHE_SIZE = 4
 
 
 @dataclass(frozen=True)
@@ -337,7 +339,8 @@ class BodyModel:
             ball_centres=np.concatenate([p.centres for p in parts]),
             ball_radii=np.concatenate([p.radii for p in parts]),
             ball_c_over_l=np.concatenate([(p.centres / p.radii).reshape(-1) for p in parts]),
-            ball_start=np.cumsum([0] + [len(p.centres) for p in parts[:-1]]))
+            ball_start=np.cumsum([0] + [len(p.centres) for p in parts[:-1]]),
+            fk_cache=())
         object.__setattr__(self, '_d', self_d)
 
     # ------------------------------------------------------------------ names and sizes
@@ -433,8 +436,23 @@ class BodyModel:
         return out
 
     def _fk(self, pose: np.ndarray, scales: np.ndarray):
+        """World frames ``(R, t)`` of one pose, read-only; the latest few are cached.
+
+        A fit evaluates every observation type (and the search along every silhouette ray)
+        at the same state, so the kinematics of a state is computed once. The cache is a
+        tuple replaced as a whole, so concurrent readers never see it half updated.
+        """
+        key = pose.tobytes() + scales.tobytes()
+        cache = self._d['fk_cache']
+        for entry in cache:
+            if entry[0] == key:
+                return entry[1], entry[2]
         R, t = self.skeleton.forward(pose[None], self._offset_scale(scales))
-        return R[0], t[0]
+        R, t = R[0], t[0]
+        R.setflags(write=False)
+        t.setflags(write=False)
+        self._d['fk_cache'] = ((key, R, t),) + cache[:FK_CACHE_SIZE - 1]
+        return R, t
 
     def forward_kinematics(self, poses, shape):
         """World frames of every joint for one pose or F poses.
@@ -457,7 +475,8 @@ class BodyModel:
 
     def joint_frames(self, pose, shape) -> Frames:
         """World transforms of every joint and part frame for one pose."""
-        R, t = self.forward_kinematics(self.check_pose(pose), shape)
+        R, t = self._fk(self.check_pose(pose), self.part_scales(shape))
+        R, t = R.copy(), t.copy()
         pf = self._d['part_frame']
         return Frames(self.dof_names, R, t, R[pf].copy(), t[pf].copy())
 

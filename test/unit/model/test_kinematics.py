@@ -164,3 +164,32 @@ def test_length_coefficient_scales_its_segment(body):
     sel = ell0.part == k
     np.testing.assert_allclose(ell1.radii[sel][:, :2], 1.3 * ell0.radii[sel][:, :2])
     np.testing.assert_allclose(ell1.radii[sel][:, 2], ell0.radii[sel][:, 2])
+
+
+def test_cached_kinematics_follow_every_pose_and_shape_change(body):
+    # The field and the joint frames reuse the kinematics of recent states; any change of
+    # the pose or the shape, back and forth beyond the cache's size, must still be seen.
+    rng = np.random.default_rng(11)
+    states = [(random_pose(body, rng), random_shape(body, rng)) for _ in range(7)]
+    points = rng.normal([0.0, 0.0, 1.0], 0.4, (50, 3))
+    expected = []
+    for pose, shape in states:
+        R, t = body.skeleton.forward(pose[None], body._offset_scale(body.part_scales(shape)))
+        expected.append((R[0], t[0]))
+    fields = [body.field(points, pose, shape) for pose, shape in states]
+    for _ in range(2):
+        for k in (0, 3, 6, 1, 5, 2, 4, 0):
+            pose, shape = states[k]
+            frames = body.joint_frames(pose, shape)
+            assert np.array_equal(frames.R, expected[k][0])
+            assert np.array_equal(frames.t, expected[k][1])
+            assert np.array_equal(body.field(points, pose, shape), fields[k])
+    # Only the shape changes: same pose, another scale of the skeleton.
+    pose, shape = states[0]
+    wider = shape.copy()
+    wider[body.n_parts:] *= 1.1
+    assert not np.allclose(body.joint_frames(pose, wider).t, expected[0][1])
+    # Callers get their own arrays: editing them does not corrupt later answers.
+    frames = body.joint_frames(pose, shape)
+    frames.t[:] = 0.0
+    assert np.array_equal(body.joint_frames(pose, shape).t, expected[0][1])
