@@ -163,7 +163,8 @@ class LMResult:
 
 def levenberg_marquardt(linearize: Callable[[np.ndarray], Linearization], x0: np.ndarray,
                         lower: np.ndarray | None = None, upper: np.ndarray | None = None,
-                        options: LMOptions = LMOptions()) -> LMResult:
+                        options: LMOptions = LMOptions(),
+                        initial: Linearization | None = None) -> LMResult:
     """Minimise a cost by bounded Levenberg–Marquardt (paper eq. 8–11).
 
     Parameters
@@ -175,6 +176,9 @@ def levenberg_marquardt(linearize: Callable[[np.ndarray], Linearization], x0: np
     lower, upper : ndarray, shape (n,), optional
         Box bounds (joint limits, shape ranges); ``±inf`` for none.
     options : LMOptions
+    initial : Linearization, optional
+        ``linearize`` at the clipped start, when the caller has it already (it is then not
+        computed again; ``evaluations`` counts it all the same).
 
     Returns
     -------
@@ -192,7 +196,7 @@ def levenberg_marquardt(linearize: Callable[[np.ndarray], Linearization], x0: np
         raise InputError('lower bound above upper bound')
     x = np.clip(x, lower, upper)
 
-    current = linearize(x)
+    current = linearize(x) if initial is None else initial
     evaluations = 1
     initial_cost = float(current.cost)
     if not (np.isfinite(current.cost) and np.all(np.isfinite(current.gradient))):

@@ -52,12 +52,17 @@ class TermResiduals(NamedTuple):
         None when the shape was not asked for.
     valid : ndarray of bool, shape (m,)
         Observations the model explains at all (the others have zero rows).
+    field : FieldResult, optional
+        The model's field (with ``dF_dx``) at the observations, when the type has per-fit
+        constants: with it, :meth:`PointObservations.prepare_evaluate` re-freezes them at
+        the same state without evaluating the model again.
     """
 
     residuals: np.ndarray
     jac_pose: np.ndarray
     jac_shape: np.ndarray | None
     valid: np.ndarray
+    field: object = None
 
 
 #: Smallest G used for D = sqrt(G) (deep inside the body), dimensionless.
@@ -76,25 +81,36 @@ def _field_distance(F: np.ndarray):
 
 def metric_scale(body, points, pose, shape) -> np.ndarray:
     """``s = 1 / |∇D|`` at world points (metres per unit of D), shape (N,)."""
-    result = body.evaluate(points, pose, shape, want_grad_x=True, want_jac_pose=False,
-                           want_jac_shape=False)
+    return _scale_of_field(body.evaluate(points, pose, shape, want_grad_x=True,
+                                         want_jac_pose=False, want_jac_shape=False))
+
+
+def _scale_of_field(result) -> np.ndarray:
+    """:func:`metric_scale` from a :class:`FieldResult` that holds ``F`` and ``dF_dx``."""
     D, valid, _ = _field_distance(result.F)
     grad_D = np.linalg.norm(result.dF_dx, axis=1) / np.maximum(4.0 * result.F * D, 1e-300)
     scale = np.where(valid & (grad_D > 0), 1.0 / np.maximum(grad_D, 1e-12), 0.0)
     return np.minimum(scale, MAX_SCALE_M)
 
 
-def _skin_residual(body, points, pose, shape, kind: str, want_shape: bool,
-                   scale: np.ndarray | None = None) -> TermResiduals:
-    """The point-to-skin residual of ``kind`` at fixed world points (see module doc)."""
-    result = body.evaluate(points, pose, shape, want_grad_x=False,
-                           want_jac_pose=True, want_jac_shape=want_shape)
+def _evaluate_field(body, points, pose, shape, kind: str, want_shape: bool):
+    """The field with what the residual of ``kind`` needs (metric: also ``dF_dx``)."""
+    return body.evaluate(points, pose, shape, want_grad_x=kind == 'metric',
+                         want_jac_pose=True, want_jac_shape=want_shape)
+
+
+def _residual_of_field(body, result, kind: str, scale: np.ndarray | None) -> TermResiduals:
+    """The point-to-skin residual of ``kind`` from the field at the points (module doc).
+
+    ``scale`` None (metric kind): the scale at these points, from ``result.dF_dx``.
+    """
     F = result.F
     if kind == 'algebraic':
         valid = F > 0.0
-        return TermResiduals(F - body.threshold, result.dF_dpose, result.dF_dshape, valid)
+        return TermResiduals(F - body.threshold, result.dF_dpose, result.dF_dshape, valid,
+                             result)
     if scale is None:
-        scale = metric_scale(body, points, pose, shape)
+        scale = _scale_of_field(result)
     D, valid, clamped = _field_distance(F)
     valid &= scale > 0
     D_T = np.sqrt(-0.5 * np.log(body.threshold))
@@ -103,7 +119,24 @@ def _skin_residual(body, points, pose, shape, kind: str, want_shape: bool,
     factor = np.where(valid & ~clamped, -scale / np.maximum(4.0 * F * D, 1e-300), 0.0)
     jac_pose = result.dF_dpose * factor[:, None]
     jac_shape = None if result.dF_dshape is None else result.dF_dshape * factor[:, None]
-    return TermResiduals(r, jac_pose, jac_shape, valid)
+    return TermResiduals(r, jac_pose, jac_shape, valid, result)
+
+
+def _skin_residual(body, points, pose, shape, kind: str, want_shape: bool,
+                   scale: np.ndarray | None = None) -> TermResiduals:
+    """The point-to-skin residual of ``kind`` at fixed world points (see module doc)."""
+    return _residual_of_field(body, _evaluate_field(body, points, pose, shape, kind,
+                                                    want_shape), kind, scale)
+
+
+def _reusable(previous, kind: str, want_shape: bool):
+    """``previous.field`` when it holds all that ``kind`` needs, else None."""
+    result = None if previous is None else previous.field
+    if result is None or result.dF_dpose is None:
+        return None
+    if (kind == 'metric' and result.dF_dx is None) or (want_shape and result.dF_dshape is None):
+        return None
+    return result
 
 
 def _points_array(points, name: str) -> np.ndarray:
@@ -161,6 +194,36 @@ class PointObservations:
         if self.kind != 'metric':
             return self
         return replace(self, scale=metric_scale(body, self.points, pose, shape))
+
+    def prepare_evaluate(self, body, pose, shape, want_shape: bool,
+                         previous: TermResiduals | None = None
+                         ) -> tuple['PointObservations', TermResiduals]:
+        """:meth:`prepare` at a state and :meth:`evaluate` the copy there, together.
+
+        Parameters
+        ----------
+        body : BodyModel
+        pose : ndarray, shape (n_dof,)
+        shape : ndarray, shape (n_shape,)
+        want_shape : bool
+        previous : TermResiduals, optional
+            An earlier evaluation of this term at exactly this state (any frozen scale):
+            its field values are reused, so the model is not evaluated again.
+
+        Returns
+        -------
+        term : PointObservations
+            The prepared copy (as :meth:`prepare` returns).
+        residuals : TermResiduals
+            Its evaluation at the state (as its :meth:`evaluate` returns).
+        """
+        result = _reusable(previous, self.kind, want_shape)
+        if result is None:
+            result = _evaluate_field(body, self.points, pose, shape, self.kind, want_shape)
+        term = self
+        if self.kind == 'metric':
+            term = replace(self, scale=_scale_of_field(result))
+        return term, _residual_of_field(body, result, self.kind, term.scale)
 
     def evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
         """Residuals and Jacobians at a state (see the module doc for the formulas)."""
@@ -231,76 +294,78 @@ class SilhouetteObservations:
         """A copy holding this state's closest-point search and metric scale.
 
         Later searches during the fit start from this one's result; the metric kind also
-        freezes its scale at these closest points.
+        freezes its scale at the closest points that :meth:`evaluate` finds at this state.
         """
-        t = self._refine(body, pose, shape, self.closest_distances(body, pose, shape))
-        prepared = replace(self, start_t=t)
-        if self.kind != 'metric':
-            return prepared
-        points = self.rays.origins + t[:, None] * self.rays.directions
-        return replace(prepared, scale=metric_scale(body, points, pose, shape))
+        return self._prepared(body, pose, shape, False, False)[0]
+
+    def prepare_evaluate(self, body, pose, shape, want_shape: bool,
+                         previous: TermResiduals | None = None
+                         ) -> tuple['SilhouetteObservations', TermResiduals]:
+        """:meth:`prepare` at a state and :meth:`evaluate` the copy there, together.
+
+        The scale and the residuals come from one evaluation of the model at the closest
+        points. ``previous`` (an earlier evaluation at this state) is not used: the search
+        for the closest points starts afresh at every re-freeze, as in :meth:`prepare`.
+
+        Returns
+        -------
+        term : SilhouetteObservations
+            The prepared copy (as :meth:`prepare` returns).
+        residuals : TermResiduals
+            Its evaluation at the state (as its :meth:`evaluate` returns).
+        """
+        return self._prepared(body, pose, shape, True, want_shape)
+
+    def _prepared(self, body, pose, shape, want_jac: bool, want_shape: bool):
+        quadratics = ray_quadratics(body, self.rays, pose, shape)
+        start = newton_along_rays(quadratics, search_along_rays(quadratics, self.candidates),
+                                  self.refine_steps)
+        prepared = replace(self, start_t=start)
+        if self.kind != 'metric' and not want_jac:
+            return prepared, None
+        # Where :meth:`evaluate` at this state puts x*: one warm step from ``start``.
+        points = self._points(newton_along_rays(quadratics, start, 1))
+        result = body.evaluate(points, pose, shape, want_grad_x=self.kind == 'metric',
+                               want_jac_pose=want_jac, want_jac_shape=want_jac and want_shape)
+        if self.kind == 'metric':
+            prepared = replace(prepared, scale=_scale_of_field(result))
+        if not want_jac:
+            return prepared, None
+        return prepared, prepared._one_sided(_residual_of_field(body, result, self.kind,
+                                                                prepared.scale))
+
+    def _points(self, t: np.ndarray) -> np.ndarray:
+        return self.rays.origins + t[:, None] * self.rays.directions
 
     def closest_points(self, body, pose, shape, start_t: np.ndarray | None = None
                        ) -> np.ndarray:
         """The point of every ray where the model's field is largest, shape (R, 3).
 
         Without ``start_t``: starts from the best of the few metaballs whose ellipsoidal
-        distance (eq. 5) comes closest to the ray — each the minimum of a quadratic in t,
-        found analytically. Then t is refined by Newton steps on ``∂F/∂t = ∇F · u`` with
-        the second derivative from field values 1 cm apart. ``start_t`` (R,), e.g. the
-        search's result at the start of the fit, skips the global search.
+        distance (eq. 5) comes closest to the ray (:func:`search_along_rays`), then
+        ``refine_steps`` Newton steps (:func:`newton_along_rays`). ``start_t`` (R,), e.g.
+        the search's result at the start of the fit, skips the global search: the model
+        moved little since, one Newton step follows it.
         """
+        quadratics = ray_quadratics(body, self.rays, pose, shape)
         if start_t is None:
-            t = self._refine(body, pose, shape, self.closest_distances(body, pose, shape))
+            t = newton_along_rays(quadratics, search_along_rays(quadratics, self.candidates),
+                                  self.refine_steps)
         else:
-            # Warm start: the model moved little since the search, one step follows it.
-            t = self._refine(body, pose, shape, np.asarray(start_t, dtype=float), steps=1)
-        return self.rays.origins + t[:, None] * self.rays.directions
+            t = newton_along_rays(quadratics, np.asarray(start_t, dtype=float), 1)
+        return self._points(t)
 
     def closest_distances(self, body, pose, shape) -> np.ndarray:
         """Distances t along the rays of the global search's start, shape (R,)."""
-        origins, directions = self.rays.origins, self.rays.directions
-        ell = body.metaball_ellipsoids(pose, shape)
-        # Ellipsoid frame: A = diag(1 / (s l)) Rᵀ; ``ell.radii`` are s l sqrt(G_T).
-        G_T = -0.5 * np.log(body.threshold)
-        inv_radii = np.sqrt(G_T) / ell.radii                        # (M, 3)
-        # a = A (o − c), b = A u for every (ray, metaball) pair, as batched products
-        # (row vectors: v Rᵢ gives Rᵢᵀ v).
-        a = np.matmul((origins[None, :, :] - ell.centres[:, None, :]), ell.rotations)
-        a *= inv_radii[:, None, :]                                    # (M, R, 3)
-        b = np.matmul(directions[None, :, :], ell.rotations) * inv_radii[:, None, :]
-        ab = np.einsum('mri,mri->rm', a, b)
-        bb = np.einsum('mri,mri->rm', b, b)
-        t_m = -ab / bb
-        d_min = np.einsum('mri,mri->rm', a, a) + t_m * ab
-        # Blending can put the field's maximum near another metaball than the closest:
-        # try the closest few and keep the one with the largest field.
-        k = min(self.candidates, d_min.shape[1])
-        nearest = np.argpartition(d_min, k - 1, axis=1)[:, :k]
-        t_candidates = np.maximum(np.take_along_axis(t_m, nearest, axis=1), 0.0)   # (R, k)
-        samples = origins[:, None, :] + t_candidates[..., None] * directions[:, None, :]
-        F = body.field(samples.reshape(-1, 3), pose, shape).reshape(-1, k)
-        return t_candidates[np.arange(len(t_candidates)), np.argmax(F, axis=1)]
-
-    def _refine(self, body, pose, shape, t: np.ndarray, steps: int | None = None
-                ) -> np.ndarray:
-        origins, directions = self.rays.origins, self.rays.directions
-        step = 0.01
-        for _ in range(self.refine_steps if steps is None else steps):
-            samples = (origins[:, None, :] + (t[:, None] + np.array([-step, 0.0, step]))[..., None]
-                       * directions[:, None, :])
-            F = body.field(samples.reshape(-1, 3), pose, shape).reshape(-1, 3)
-            slope = (F[:, 2] - F[:, 0]) / (2 * step)
-            curvature = (F[:, 2] - 2 * F[:, 1] + F[:, 0]) / step ** 2
-            newton = np.where(curvature < 0, -slope / np.where(curvature < 0, curvature, -1.0),
-                              np.sign(slope) * step)
-            t = np.maximum(t + np.clip(newton, -3 * step, 3 * step), 0.0)
-        return t
+        return search_along_rays(ray_quadratics(body, self.rays, pose, shape), self.candidates)
 
     def evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
         """Residuals and Jacobians of the tangency constraint at ``x*`` (envelope theorem)."""
         points = self.closest_points(body, pose, shape, self.start_t)
-        result = _skin_residual(body, points, pose, shape, self.kind, want_shape, self.scale)
+        return self._one_sided(_skin_residual(body, points, pose, shape, self.kind, want_shape,
+                                              self.scale))
+
+    def _one_sided(self, result: TermResiduals) -> TermResiduals:
         if not self.must_hit:
             return result
         # A ray that meets the skin is inside it at x* (F > T): satisfied, no residual.
@@ -309,4 +374,177 @@ class SilhouetteObservations:
                              result.jac_pose * miss[:, None],
                              None if result.jac_shape is None
                              else result.jac_shape * miss[:, None],
-                             result.valid)
+                             result.valid, result.field)
+
+
+class RayQuadratics(NamedTuple):
+    """Every metaball's algebraic distance along every ray, a quadratic in t.
+
+    For the ray ``o + t u`` (``|u| = 1``) and metaball i with ``A_i = diag(1 / (s l)_i)
+    R_iᵀ`` and world centre ``c_i`` (eq. 5)::
+
+        d_i(t) = |A_i (o − c_i + t u)|² = aa + 2 ab t + bb t²,   smallest at t_i = −ab / bb
+
+    so the field ``F(t) = Σ_i f_i(d_i(t))`` (eq. 2, 6') and its derivatives along the ray
+    follow without evaluating the body model point by point. A metaball whose smallest
+    d_i along a ray is beyond the cut-off adds exactly 0 there at every t: only the pairs
+    the field reaches are kept.
+
+    Attributes
+    ----------
+    t_min : ndarray, shape (R, M)
+        Where each metaball's d_i is smallest along each ray, metres.
+    d_min : ndarray, shape (R, M)
+        That smallest d_i, dimensionless.
+    ray : ndarray of int, shape (P,)
+        Ray of every (ray, metaball) pair with ``d_min`` below the cut-off.
+    aa, ab, bb : ndarray, shape (P,)
+        The pairs' coefficients (``bb > 0``): dimensionless, per metre, per m².
+    cutoff_d : float
+        The body's cut-off of d (:attr:`BodyModel.cutoff_d`).
+    """
+
+    t_min: np.ndarray
+    d_min: np.ndarray
+    ray: np.ndarray
+    aa: np.ndarray
+    ab: np.ndarray
+    bb: np.ndarray
+    cutoff_d: float
+
+    @property
+    def count(self) -> int:
+        """Number of rays R."""
+        return self.t_min.shape[0]
+
+
+def ray_quadratics(body, rays: Rays, pose, shape) -> RayQuadratics:
+    """:class:`RayQuadratics` of ``rays`` against ``body`` at a state.
+
+    With ``Q_i = A_iᵀ A_i`` (3 × 3, symmetric) the coefficients are quadratic forms in
+    the ray's origin and direction::
+
+        bb = uᵀ Q u,   ab = (o − c)ᵀ Q u,   aa = (o − c)ᵀ Q (o − c)
+
+    computed for all pairs as one product of per-ray features
+    ``[u⊗u, o⊗u, u, o⊗o, o, 1]`` (R, 34) by per-metaball coefficients (34, 3 M).
+    """
+    ell = body.metaball_ellipsoids(pose, shape)
+    # ``ell.radii`` are s l sqrt(G_T): A = diag(1 / (s l)) Rᵀ.
+    inv_radii = np.sqrt(-0.5 * np.log(body.threshold)) / ell.radii             # (M, 3)
+    scaled = ell.rotations * inv_radii[:, None, :]                              # R diag(1/sl)
+    Q = np.einsum('mij,mkj->mik', scaled, scaled)                               # (M, 3, 3)
+    Qc = np.einsum('mij,mj->mi', Q, ell.centres)                                # (M, 3)
+    count = len(Q)
+    Q9 = Q.reshape(count, 9).T
+    coefficients = np.zeros((34, 3, count))        # per metaball: columns aa, ab, bb
+    coefficients[0:9, 2] = Q9                                   # u⊗u → bb
+    coefficients[9:18, 1] = Q9                                  # o⊗u → ab
+    coefficients[18:21, 1] = -Qc.T                              # u   → ab
+    coefficients[21:30, 0] = Q9                                 # o⊗o → aa
+    coefficients[30:33, 0] = -2.0 * Qc.T                        # o   → aa
+    coefficients[33, 0] = np.einsum('mi,mi->m', ell.centres, Qc)    # 1 → aa
+    o, u = rays.origins, rays.directions
+    features = np.empty((len(u), 34))
+    features[:, 0:9] = (u[:, :, None] * u[:, None, :]).reshape(-1, 9)
+    features[:, 9:18] = (o[:, :, None] * u[:, None, :]).reshape(-1, 9)
+    features[:, 18:21] = u
+    features[:, 21:30] = (o[:, :, None] * o[:, None, :]).reshape(-1, 9)
+    features[:, 30:33] = o
+    features[:, 33] = 1.0
+    values = (features @ coefficients.reshape(34, -1)).reshape(-1, 3, count)
+    aa, ab, bb = values[:, 0], values[:, 1], values[:, 2]
+    t_min = -ab / bb
+    d_min = aa + t_min * ab
+    pairs = np.flatnonzero(d_min < body.cutoff_d)
+    ray, ball = np.divmod(pairs, count)
+    return RayQuadratics(t_min, d_min, ray, aa[ray, ball], ab[ray, ball], bb[ray, ball],
+                         body.cutoff_d)
+
+
+def field_along_rays(quadratics: RayQuadratics, t: np.ndarray, derivatives: bool = True):
+    """The body's field at distances t along the rays, and its derivatives in t.
+
+    Parameters
+    ----------
+    quadratics : RayQuadratics
+    t : ndarray, shape (R,) or (R, k)
+        Distances along the rays, metres (k per ray for the second form).
+    derivatives : bool
+
+    Returns
+    -------
+    F : ndarray, shape of ``t``
+        Field value, the same as :meth:`BodyModel.field` at ``o + t u``.
+    dF, d2F : ndarray, shape of ``t``
+        ``∂F/∂t`` (1/m) and ``∂²F/∂t²`` (1/m²), only with ``derivatives``::
+
+            f_i = exp(−2 d_i) − exp(−2 d_cut)    (0 beyond the cut-off)
+            ∂f_i/∂t = −2 d_i′ exp(−2 d_i),       d_i′ = 2 (ab + bb t)
+            ∂²f_i/∂t² = (4 d_i′² − 4 bb) exp(−2 d_i)
+    """
+    q = quadratics
+    aa, ab, bb = q.aa, q.ab, q.bb
+    count = q.count
+    tp = t[q.ray]                                               # (P,) or (P, k)
+    index = q.ray
+    if t.ndim == 2:
+        k = t.shape[1]
+        aa, ab, bb = aa[:, None], ab[:, None], bb[:, None]
+        index = (q.ray[:, None] * k + np.arange(k)).reshape(-1)
+        count = count * k
+    half_slope = ab + bb * tp                                   # ½ ∂d_i/∂t
+    d = aa + tp * (ab + half_slope)
+    cut = q.cutoff_d
+    near = d < cut
+    e = np.exp(-2.0 * np.minimum(d, cut))
+    e *= near
+    f = e - np.exp(-2.0 * cut) * near
+
+    def total(values):
+        return np.bincount(index, values.reshape(-1), minlength=count).reshape(t.shape)
+
+    F = total(f)
+    if not derivatives:
+        return F
+    return F, -4.0 * total(half_slope * e), total((16.0 * half_slope * half_slope - 4.0 * bb)
+                                                   * e)
+
+
+def search_along_rays(quadratics: RayQuadratics, candidates: int) -> np.ndarray:
+    """Start of the search for the field's maximum along every ray, t (R,), metres.
+
+    Each metaball's d_i is smallest at ``t_i``; blending can put the field's maximum near
+    another metaball than the closest, so the ``candidates`` metaballs with the smallest
+    minimum are tried and the one where the field is largest wins.
+    """
+    d_min = quadratics.d_min
+    k = max(1, min(int(candidates), d_min.shape[1]))
+    nearest = np.argpartition(d_min, k - 1, axis=1)[:, :k]
+    t_candidates = np.maximum(np.take_along_axis(quadratics.t_min, nearest, axis=1), 0.0)
+    F = field_along_rays(quadratics, t_candidates, derivatives=False)              # (R, k)
+    return t_candidates[np.arange(len(t_candidates)), np.argmax(F, axis=1)]
+
+
+def newton_along_rays(quadratics: RayQuadratics, t: np.ndarray, steps: int,
+                      step_m: float = 0.01) -> np.ndarray:
+    """Newton steps toward the field's maximum along every ray, t (R,), metres.
+
+    Minimises ``G = −½ ln F`` along the ray, which for one metaball is the quadratic d_i
+    itself (one step lands on its minimum)::
+
+        δ = −G′ / G″ = F F′ / (F′² − F F″)
+
+    Where ``G`` is not convex (between two parts) the step is ``step_m`` uphill in F;
+    every step is clipped to ``3 step_m`` and t kept ≥ 0. Rays the field does not reach
+    (F = 0) keep their t.
+    """
+    t = np.asarray(t, dtype=float)
+    for _ in range(int(steps)):
+        F, dF, d2F = field_along_rays(quadratics, t)
+        curvature = dF * dF - F * d2F
+        convex = (F > 0) & (curvature > 0)
+        newton = np.where(convex, F * dF / np.where(convex, curvature, 1.0),
+                          np.sign(dF) * step_m)
+        t = np.maximum(t + np.clip(newton, -3.0 * step_m, 3.0 * step_m), 0.0)
+    return t

@@ -12,6 +12,7 @@ anatomical intervals (§1.1).
 """
 
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -78,6 +79,16 @@ class TermStats:
         return self.inliers / self.count if self.count else 0.0
 
 
+class _TermPart(NamedTuple):
+    """One term's evaluation and its share of a linearisation."""
+
+    res: object
+    cost: float
+    gradient: np.ndarray
+    normal: np.ndarray
+    stats: TermStats
+
+
 @dataclass(frozen=True)
 class FitResult:
     """The outcome of :func:`fit_pose_and_shape`."""
@@ -116,7 +127,7 @@ class FitProblem:
                  shape_prior: GaussianPrior | None = None):
         self.body = body
         self.terms = tuple(terms)
-        self._recent_stats: dict = {}
+        self._recent: dict = {}
         self.shape = body.check_shape(shape)
         self.free_shape = bool(free_shape)
         self.pose_prior = pose_prior
@@ -149,37 +160,41 @@ class FitProblem:
 
     def linearize(self, x: np.ndarray) -> Linearization:
         """Cost ½Σρ, gradient and Gauss–Newton normal matrix at ``x`` (eq. 11)."""
-        linearization, stats = self._linearize(x)
-        # The solver's last few states, so that :meth:`statistics` at its solution does
-        # not evaluate every term once more.
-        self._recent_stats[np.asarray(x, dtype=float).tobytes()] = stats
-        while len(self._recent_stats) > 4:
-            self._recent_stats.pop(next(iter(self._recent_stats)))
-        return linearization
-
-    def _linearize(self, x: np.ndarray) -> tuple[Linearization, dict]:
         pose, shape = self.split(x)
+        parts = [self._part(term, term.evaluate(self.body, pose, shape, self.free_shape))
+                 for term in self.terms]
+        return self._combine(x, parts)
+
+    def _part(self, term, res) -> _TermPart:
+        """One term's whitened, robust share of the cost, gradient and normal matrix."""
+        jac = res.jac_pose if not self.free_shape else np.hstack([res.jac_pose,
+                                                                   res.jac_shape])
+        z = res.residuals / term.sigma
+        value = evaluate_loss(term.loss, z * z, term.loss_scale)
+        weight = np.where(res.valid, value.drho, 0.0)
+        cost = 0.5 * float(np.sum(np.where(res.valid, value.rho, 0.0)))
+        # H = Jᵀ W J / σ² as (√w J / σ)ᵀ (√w J / σ), a symmetric product (ρ′ ≥ 0).
+        root = np.sqrt(np.maximum(weight, 0.0)) / term.sigma
+        jw = jac * root[:, None]
+        gradient = jac.T @ (weight * z / term.sigma)
+        normal = jw.T @ jw
+        inlier = res.valid & (np.abs(z) <= term.loss_scale)
+        rms = float(np.sqrt(np.mean(res.residuals[inlier] ** 2))) if inlier.any() else 0.0
+        stats = TermStats(len(z), int(res.valid.sum()), int(inlier.sum()), rms, cost)
+        return _TermPart(res, cost, gradient, normal, stats)
+
+    def _combine(self, x: np.ndarray, parts: list) -> Linearization:
+        """Sum the terms' parts and the priors at ``x``; remember them for this state."""
         n_dof = self.body.n_dof
         cost = 0.0
         gradient = np.zeros(self.n)
         normal = np.zeros((self.n, self.n))
         stats = {}
-        for term in self.terms:
-            res = term.evaluate(self.body, pose, shape, self.free_shape)
-            jac = res.jac_pose if not self.free_shape else np.hstack([res.jac_pose,
-                                                                       res.jac_shape])
-            z = res.residuals / term.sigma
-            value = evaluate_loss(term.loss, z * z, term.loss_scale)
-            weight = np.where(res.valid, value.drho, 0.0)
-            jw = jac / term.sigma
-            term_cost = 0.5 * float(np.sum(np.where(res.valid, value.rho, 0.0)))
-            cost += term_cost
-            gradient += jw.T @ (weight * z)
-            normal += (jw.T * weight) @ jw
-            inlier = res.valid & (np.abs(z) <= term.loss_scale)
-            rms = float(np.sqrt(np.mean(res.residuals[inlier] ** 2))) if inlier.any() else 0.0
-            stats[term.name] = TermStats(len(z), int(res.valid.sum()), int(inlier.sum()), rms,
-                                         term_cost)
+        for term, part in zip(self.terms, parts, strict=True):
+            cost += part.cost
+            gradient += part.gradient
+            normal += part.normal
+            stats[term.name] = part.stats
         for prior, offset in ((self.pose_prior, 0), (self.shape_prior, n_dof)):
             if prior is None or (offset and not self.free_shape):
                 continue
@@ -189,19 +204,60 @@ class FitProblem:
             index = np.arange(offset, offset + prior.mean.size)
             gradient[index] += z / prior.sigma
             normal[index, index] += 1.0 / prior.sigma ** 2
-        return Linearization(cost, gradient, normal), stats
+        # The solver's last few states, so that :meth:`statistics` at its solution and
+        # :meth:`prepare_linearize` at an accepted state do not evaluate every term again.
+        self._recent[np.asarray(x, dtype=float).tobytes()] = (parts, stats)
+        while len(self._recent) > 4:
+            self._recent.pop(next(iter(self._recent)))
+        return Linearization(cost, gradient, normal)
 
     def statistics(self, x: np.ndarray) -> dict:
         """Per-type :class:`TermStats` at ``x``."""
-        cached = self._recent_stats.get(np.asarray(x, dtype=float).tobytes())
-        return cached if cached is not None else self._linearize(x)[1]
+        cached = self._recent.get(np.asarray(x, dtype=float).tobytes())
+        if cached is None:
+            self.linearize(x)
+            cached = self._recent[np.asarray(x, dtype=float).tobytes()]
+        return cached[1]
 
     def prepare(self, x: np.ndarray) -> None:
         """Freeze every term's per-fit constants (metric scales) at the state ``x``."""
         pose, shape = self.split(np.clip(x, self.lower, self.upper))
-        self._recent_stats.clear()          # the terms change: earlier states are stale
+        self._recent.clear()                # the terms change: earlier states are stale
         self.terms = tuple(term.prepare(self.body, pose, shape) if hasattr(term, 'prepare')
                            else term for term in self.terms)
+
+    def prepare_linearize(self, x: np.ndarray) -> Linearization:
+        """:meth:`prepare` at ``x`` and :meth:`linearize` there, sharing the work.
+
+        ``x`` must lie inside the bounds. When the terms were evaluated at ``x`` since
+        the last re-freeze (the solver's accepted state), terms without per-fit constants
+        keep that evaluation as it is, and terms with a ``prepare_evaluate`` method
+        re-freeze from it (the point scales come from the field values already computed);
+        the result is the same as ``prepare(x); linearize(x)``.
+        """
+        pose, shape = self.split(x)
+        cached = self._recent.get(np.asarray(x, dtype=float).tobytes())
+        self._recent.clear()                # the terms change: earlier states are stale
+        terms, parts = [], []
+        for k, term in enumerate(self.terms):
+            previous = None if cached is None else cached[0][k]
+            if hasattr(term, 'prepare_evaluate'):
+                term, res = term.prepare_evaluate(self.body, pose, shape, self.free_shape,
+                                                  None if previous is None else previous.res)
+                part = self._part(term, res)
+            elif hasattr(term, 'prepare'):
+                term = term.prepare(self.body, pose, shape)
+                part = self._part(term, term.evaluate(self.body, pose, shape,
+                                                      self.free_shape))
+            elif previous is not None:
+                part = previous
+            else:
+                part = self._part(term, term.evaluate(self.body, pose, shape,
+                                                      self.free_shape))
+            terms.append(term)
+            parts.append(part)
+        self.terms = tuple(terms)
+        return self._combine(x, parts)
 
     def solve(self, x0: np.ndarray, options: LMOptions = LMOptions(),
               iterations_per_round: int = 1) -> LMResult:
@@ -212,7 +268,8 @@ class FitProblem:
         current state, so that the solver
         minimises one fixed function with an exact Jacobian within the round, while the
         scales still follow the model as it moves (a scale frozen once, at a far start,
-        would weight points by the wrong metaball).
+        would weight points by the wrong metaball). The fit ends early when a round
+        converges (:class:`bodyfit_ros.fit.lm.LMStatus`).
         """
         per_round = max(1, int(iterations_per_round))
         rounds = -(-options.max_iterations // per_round)
@@ -221,15 +278,20 @@ class FitProblem:
         iterations = evaluations = 0
         result = None
         for _ in range(rounds):
-            self.prepare(x)
+            start = self.prepare_linearize(x)
             result = levenberg_marquardt(self.linearize, x, self.lower, self.upper,
-                                         replace(options, max_iterations=per_round))
+                                         replace(options, max_iterations=per_round),
+                                         initial=start)
             if initial_cost is None:
                 initial_cost = result.initial_cost
             iterations += result.iterations
             evaluations += result.evaluations
             x = result.x
-            if result.iterations == 0 or iterations >= options.max_iterations:
+            # A round that converged (its last step lowered the cost by less than
+            # ``cost_tol``, or no step was left) ends the fit: re-freezing at a state that
+            # hardly moved gives the same function again.
+            if (result.iterations == 0 or result.status.converged
+                    or iterations >= options.max_iterations):
                 break
         return replace(result, initial_cost=initial_cost, iterations=iterations,
                        evaluations=evaluations)

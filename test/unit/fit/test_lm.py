@@ -95,3 +95,23 @@ def test_bad_shapes_raise_the_project_error():
         levenberg_marquardt(least_squares_problem(rosenbrock), np.zeros((2, 2)))
     with pytest.raises(InputError, match='bounds'):
         levenberg_marquardt(least_squares_problem(rosenbrock), np.zeros(2), np.zeros(3))
+
+
+def test_a_given_initial_linearisation_is_used_instead_of_evaluating_the_start():
+    linearize = least_squares_problem(rosenbrock)
+    x0 = np.array([-1.2, 1.0])
+    calls = []
+
+    def counted(x):
+        calls.append(x.copy())
+        return linearize(x)
+
+    plain = levenberg_marquardt(counted, x0, options=LMOptions(max_iterations=20))
+    first_calls = len(calls)
+    calls.clear()
+    given = levenberg_marquardt(counted, x0, options=LMOptions(max_iterations=20),
+                                initial=linearize(x0))
+    np.testing.assert_array_equal(given.x, plain.x)
+    assert given.evaluations == plain.evaluations
+    assert len(calls) == first_calls - 1
+    assert not any(np.array_equal(x, x0) for x in calls)

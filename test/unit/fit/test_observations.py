@@ -3,7 +3,17 @@ import pytest
 from fit_helpers import facing_pose, skin_samples
 
 from bodyfit_ros.errors import InputError
-from bodyfit_ros.fit.observations import PointObservations, SilhouetteObservations
+from bodyfit_ros.fit.inside import InsideSilhouette, SilhouetteView
+from bodyfit_ros.fit.interpenetration import Interpenetration
+from bodyfit_ros.fit.lm import LMOptions, LMStatus
+from bodyfit_ros.fit.observations import (
+    PointObservations,
+    SilhouetteObservations,
+    field_along_rays,
+    newton_along_rays,
+    ray_quadratics,
+    search_along_rays,
+)
 from bodyfit_ros.fit.problem import FitProblem, GaussianPrior, fit_pose_and_shape
 from bodyfit_ros.vision.camera import Rays
 
@@ -91,6 +101,122 @@ def test_silhouette_closest_point_maximises_the_field_along_the_ray(body):
         assert np.all(body.field(shifted, pose, shape) <= at_best * (1 + 1e-9))
 
 
+def test_field_along_rays_is_the_body_field_with_its_derivatives(body):
+    rng = np.random.default_rng(6)
+    pose, shape = facing_pose(body, rng=rng, spread=0.1), body.default_shape() * 1.05
+    rays = silhouette_rays(body, pose, shape, rng, count=30)
+    # Rays from a second origin too, and distances from the camera to beyond the body.
+    rays = Rays(np.vstack([rays.origins, rays.origins + [0.12, 0.0, 0.0]]),
+                np.vstack([rays.directions, rays.directions]))
+    quadratics = ray_quadratics(body, rays, pose, shape)
+    t = rng.uniform(2.0, 3.6, len(rays))
+    F, dF, d2F = field_along_rays(quadratics, t)
+    at = rays.origins + t[:, None] * rays.directions
+    np.testing.assert_allclose(F, body.field(at, pose, shape), rtol=1e-9, atol=1e-12)
+    assert F.max() > body.threshold            # some samples are inside the body
+    h = 1e-5
+    numeric = (field_along_rays(quadratics, t + h, False)
+               - field_along_rays(quadratics, t - h, False)) / (2 * h)
+    np.testing.assert_allclose(dF, numeric, rtol=1e-5, atol=1e-6 * np.abs(dF).max())
+    numeric2 = (field_along_rays(quadratics, t + h)[1]
+                - field_along_rays(quadratics, t - h)[1]) / (2 * h)
+    np.testing.assert_allclose(d2F, numeric2, rtol=1e-4, atol=1e-5 * np.abs(d2F).max())
+    # k distances per ray give the same values as one at a time.
+    several = np.column_stack([t, t + 0.05, t - 0.05])
+    np.testing.assert_allclose(field_along_rays(quadratics, several, False)[:, 1],
+                               field_along_rays(quadratics, t + 0.05, False), rtol=1e-12)
+
+
+def test_newton_along_rays_reaches_the_fields_maximum_along_the_ray(body):
+    # Rays through the highest metaball (the head) seen from the camera, and a little off
+    # its centre: the steps converge to the maximum a dense scan finds.
+    pose, shape = facing_pose(body), body.default_shape()
+    ell = body.metaball_ellipsoids(pose, shape)
+    target = ell.centres[np.argmax(ell.centres[:, 1] * -1)]          # highest metaball
+    directions = target + np.array([[0.0, 0.0, 0.0], [0.03, 0.0, 0.0], [0.0, 0.02, 0.0]])
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    rays = Rays(np.zeros_like(directions), directions)
+    quadratics = ray_quadratics(body, rays, pose, shape)
+    start = search_along_rays(quadratics, 4)
+    refined = newton_along_rays(quadratics, start, 20)
+    ts = np.linspace(start - 0.3, start + 0.3, 6001).T                  # (R, 6001)
+    scan = field_along_rays(quadratics, ts, False)
+    best = ts[np.arange(len(ts)), np.argmax(scan, axis=1)]
+    np.testing.assert_allclose(refined, best, atol=2e-4)
+    F, dF, _ = field_along_rays(quadratics, refined)
+    assert np.all(np.abs(dF) < 1e-6 * np.abs(F).max() / 0.01)
+
+
+def test_prepare_linearize_equals_prepare_then_linearize(body):
+    rng = np.random.default_rng(12)
+    pose, shape = facing_pose(body, rng=rng, spread=0.1), body.default_shape()
+    points = skin_samples(body, pose, shape, 300, rng) + rng.normal(0, 0.01, (300, 3))
+    rays = silhouette_rays(body, pose, shape, rng, count=40)
+    P = np.array([[500.0, 0, 320, 0], [0, 500.0, 240, 0], [0, 0, 1, 0]])
+    mask = np.zeros((480, 640), bool)
+    mask[100:400, 250:400] = True
+    terms = [PointObservations(points), SilhouetteObservations(rays),
+             SilhouetteObservations(rays, must_hit=True, name='coverage'),
+             InsideSilhouette((SilhouetteView.from_mask(P, mask),)),
+             Interpenetration.for_body(body)]
+    prior = GaussianPrior(pose, 0.2, name='motion')
+    moved = np.clip(pose + rng.normal(0, 0.03, body.n_dof), body.lower, body.upper)
+    for free_shape in (False, True):
+        x0 = np.concatenate([pose, shape]) if free_shape else pose
+        x1 = np.concatenate([moved, shape * 1.02]) if free_shape else moved
+        expected = FitProblem(body, terms, shape, free_shape, pose_prior=prior)
+        expected.prepare(x0)
+        expected.linearize(x1)
+        expected.prepare(x1)
+        want = expected.linearize(x1)
+        # Cold (nothing evaluated at x1 yet) and warm (x1 evaluated with the old constants).
+        for warm in (False, True):
+            problem = FitProblem(body, terms, shape, free_shape, pose_prior=prior)
+            problem.prepare(x0)
+            if warm:
+                problem.linearize(x1)
+            got = problem.prepare_linearize(x1)
+            np.testing.assert_allclose(got.cost, want.cost, rtol=1e-12)
+            np.testing.assert_allclose(got.gradient, want.gradient, rtol=1e-9,
+                                       atol=1e-9 * np.abs(want.gradient).max())
+            np.testing.assert_allclose(got.normal, want.normal, rtol=1e-9,
+                                       atol=1e-9 * np.abs(want.normal).max())
+            assert problem.statistics(x1) == expected.statistics(x1)
+            # The re-frozen constants are those of ``prepare`` at x1.
+            np.testing.assert_array_equal(problem.terms[0].scale, expected.terms[0].scale)
+            np.testing.assert_array_equal(problem.terms[1].start_t, expected.terms[1].start_t)
+            np.testing.assert_array_equal(problem.terms[1].scale, expected.terms[1].scale)
+    assert want.cost != expected.linearize(x0).cost
+
+
+class CountingTerm:
+    """A term without per-fit constants that counts its evaluations."""
+
+    def __init__(self, term):
+        self.term, self.calls = term, 0
+        self.sigma, self.loss, self.loss_scale, self.name = (term.sigma, term.loss,
+                                                             term.loss_scale, term.name)
+
+    def evaluate(self, *args):
+        self.calls += 1
+        return self.term.evaluate(*args)
+
+
+def test_prepare_linearize_reuses_the_evaluation_at_the_accepted_state(body):
+    pose, shape = facing_pose(body), body.default_shape()
+    counting = CountingTerm(Interpenetration.for_body(body))
+    problem = FitProblem(body, [PointObservations(skin_samples(
+        body, pose, shape, 50, np.random.default_rng(1))), counting], shape)
+    problem.prepare_linearize(pose)
+    moved = pose + 0.01
+    problem.linearize(moved)
+    assert counting.calls == 2
+    problem.prepare_linearize(moved)             # the solver's accepted state
+    assert counting.calls == 2
+    problem.prepare_linearize(pose)              # not evaluated since the re-freeze
+    assert counting.calls == 3
+
+
 def test_silhouette_jacobian_matches_finite_differences_of_the_moving_point(body):
     # The envelope theorem: the Jacobian at fixed x* equals the derivative of the residual
     # when x* is searched again at every perturbed state.
@@ -154,3 +280,17 @@ def test_bad_observations_raise_the_project_error():
         PointObservations(np.full((4, 3), np.nan))
     with pytest.raises(InputError, match='kind'):
         PointObservations(np.zeros((4, 3)), kind='euclid')
+
+
+def test_solve_stops_when_a_round_converges(body):
+    # Noisy points: the cost at the solution is not zero, so near it every step lowers the
+    # cost by a vanishing fraction; the fit must stop there, not run all its rounds.
+    rng = np.random.default_rng(21)
+    pose, shape = facing_pose(body, rng=rng, spread=0.05), body.default_shape()
+    points = skin_samples(body, pose, shape, 400, rng) + rng.normal(0, 0.005, (400, 3))
+    problem = FitProblem(body, [PointObservations(points)], shape)
+    start = np.clip(pose + rng.normal(0, 0.01, body.n_dof), body.lower, body.upper)
+    result = problem.solve(start, LMOptions(max_iterations=40, cost_tol=1e-6))
+    assert result.status is LMStatus.COST
+    assert 2 <= result.iterations < 40
+    assert result.cost < result.initial_cost
