@@ -142,22 +142,13 @@ def point_jacobian(body, pose, shape, points, joints) -> np.ndarray:
     frames = body.joint_frames(pose, shape)
     skeleton = body.skeleton
     axes_world = np.einsum('jab,jb->ja', frames.R, skeleton.axes)            # (n, 3)
-    moves = _chain_mask(body)[np.asarray(joints)]                             # (K, n)
+    moves = body.chain_mask()[np.asarray(joints)]                             # (K, n)
     lever = points[:, None, :] - frames.t[None, :, :]                         # (K, n, 3)
     columns = np.cross(np.broadcast_to(axes_world, lever.shape), lever)       # (K, n, 3)
     prismatic = ~np.asarray(skeleton.revolute)
     columns[:, prismatic, :] = axes_world[prismatic]
     columns *= moves[..., None]
     return np.transpose(columns, (0, 2, 1))
-
-
-def _chain_mask(body) -> np.ndarray:
-    """``mask[j, a]``: DoF ``a`` is on the chain from the root to joint ``j``."""
-    skeleton = body.skeleton
-    mask = np.zeros((skeleton.n, skeleton.n), bool)
-    for j, chain in enumerate(skeleton.chains):
-        mask[j, list(chain)] = True
-    return mask
 
 
 def _bilinear(image: np.ndarray, uv: np.ndarray):
@@ -205,8 +196,7 @@ class InsideSilhouette:
     def evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
         """Pixel distances outside the silhouettes, with pose (and shape) Jacobians."""
         points, joints = attached_points(body, pose, shape)
-        jac_points = point_jacobian(body, pose, shape, points, joints)
-        residuals, jac_pose, valid = [], [], []
+        residuals, slopes, valid = [], [], []
         for view in self.views:
             homogeneous = points @ view.P[:, :3].T + view.P[:, 3]
             z = homogeneous[:, 2]
@@ -219,11 +209,20 @@ class InsideSilhouette:
             duv_dX = (M[None, :2, :] - uv[:, :, None] * M[None, 2:3, :]) / z_safe[:, None, None]
             dr_dX = du[:, None] * duv_dX[:, 0, :] + dv[:, None] * duv_dX[:, 1, :]
             residuals.append(np.where(in_front, value, 0.0))
-            jac_pose.append(np.einsum('ka,kad->kd', dr_dX, jac_points) * in_front[:, None])
+            slopes.append(dr_dX * in_front[:, None])
             valid.append(in_front)
+        # Only points on a slope of the distance (outside a silhouette, or at its border)
+        # have Jacobian rows; inside every silhouette the rows are zero.
+        count = len(points)
+        rows = np.flatnonzero(np.any([np.any(slope != 0, axis=1) for slope in slopes],
+                                     axis=0))
+        jac_points = point_jacobian(body, pose, shape, points[rows], joints[rows])
+        jac_pose = np.zeros((count * len(self.views), body.n_dof))
+        for v, slope in enumerate(slopes):
+            jac_pose[v * count + rows] = np.einsum('ka,kad->kd', slope[rows], jac_points)
         # The shape moves these points too, but the term is about the pose: its shape
         # columns are left at zero (the outline rays constrain the widths).
-        jac_shape = (np.zeros((len(points) * len(self.views), body.n_shape))
-                     if want_shape else None)
-        return TermResiduals(np.concatenate(residuals), np.vstack(jac_pose), jac_shape,
-                             np.concatenate(valid))
+        jac_shape = np.zeros((count * len(self.views), body.n_shape)) if want_shape else None
+        active = np.concatenate([v * count + rows for v in range(len(self.views))])
+        return TermResiduals(np.concatenate(residuals), jac_pose, jac_shape,
+                             np.concatenate(valid), active=active)

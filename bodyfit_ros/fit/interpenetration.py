@@ -80,25 +80,27 @@ class Interpenetration:
         jac_pose = np.zeros((len(self.pairs), n_dof))
         rows = np.flatnonzero(inside)
         if rows.size:
-            joints = _part_joints(body)[ell.part]
-            jac_c = point_jacobian(body, pose, shape, ell.centres, joints)        # (M, 3, n)
+            ii, jj = i[rows], j[rows]
+            # Centre Jacobians of the metaballs involved only (few pairs are inside).
+            balls, index = np.unique(np.concatenate([ii, jj]), return_inverse=True)
+            joints = _part_joints(body)[ell.part[balls]]
+            jac_c = point_jacobian(body, pose, shape, ell.centres[balls], joints)  # (U, 3, n)
             frames = body.joint_frames(pose, shape)
             skeleton = body.skeleton
             axes = np.einsum('jab,jb->ja', frames.R, skeleton.axes)               # (n, 3)
-            moves = np.zeros((len(ell.centres), n_dof), bool)
-            for m, joint in enumerate(joints):
-                moves[m, list(skeleton.chains[joint])] = True
+            moves = body.chain_mask()[joints]                                      # (U, n)
             revolute = np.asarray(skeleton.revolute)
-            ii, jj = i[rows], j[rows]
-            rel = jac_c[ii] - jac_c[jj]                                            # (R, 3, n)
+            ui, uj = index[:rows.size], index[rows.size:]
+            rel = jac_c[ui] - jac_c[uj]                                            # (R, 3, n)
             turn = np.cross(axes[None, :, :], delta[rows][:, None, :])             # (R, n, 3)
-            turn *= (moves[jj] & revolute[None, :])[..., None]
+            turn *= (moves[uj] & revolute[None, :])[..., None]
             rel -= np.transpose(turn, (0, 2, 1))
             da = np.einsum('rji,rjn->rin', ell.rotations[jj], rel) * inv_radii[jj][..., None]
             unit = a[rows] / np.maximum(length[rows], 1e-9)[:, None]
             jac_pose[rows] = -rho[rows][:, None] * np.einsum('ri,rin->rn', unit, da)
         jac_shape = np.zeros((len(self.pairs), body.n_shape)) if want_shape else None
-        return TermResiduals(residuals, jac_pose, jac_shape, np.ones(len(residuals), bool))
+        return TermResiduals(residuals, jac_pose, jac_shape, np.ones(len(residuals), bool),
+                             active=rows)
 
 
 def _normalised_offsets(ell) -> np.ndarray:

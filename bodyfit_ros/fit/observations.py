@@ -28,12 +28,13 @@ metaball's cut-off) carry no information on the pose; they get a zero residual a
 Jacobian and count as outliers.
 """
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
 
 from bodyfit_ros.errors import InputError
+from bodyfit_ros.model.body import FieldResult
 from bodyfit_ros.vision.camera import Rays
 
 #: Point residual kinds of :class:`PointObservations`.
@@ -52,17 +53,78 @@ class TermResiduals(NamedTuple):
         None when the shape was not asked for.
     valid : ndarray of bool, shape (m,)
         Observations the model explains at all (the others have zero rows).
-    field : FieldResult, optional
-        The model's field (with ``dF_dx``) at the observations, when the type has per-fit
-        constants: with it, :meth:`PointObservations.prepare_evaluate` re-freezes them at
-        the same state without evaluating the model again.
+    field : FieldSample, optional
+        The model's field at the points the residuals come from (types that have
+        ``field_points``): with it, a term re-frozen at the same state needs no new
+        evaluation of the model when it asks for the same points.
+    active : ndarray of int, optional
+        The rows whose Jacobian may be nonzero; the others are exactly zero (None: any
+        row), so that the normal equations can skip them.
     """
 
     residuals: np.ndarray
     jac_pose: np.ndarray
     jac_shape: np.ndarray | None
     valid: np.ndarray
-    field: object = None
+    field: 'FieldSample | None' = None
+    active: np.ndarray | None = None
+
+
+class FieldSample(NamedTuple):
+    """The model's field at some points of one state.
+
+    Attributes
+    ----------
+    points : ndarray, shape (N, 3)
+        World points, metres.
+    result : FieldResult
+        ``F``, ``dF_dx``, ``dF_dpose`` and (when the shape is free) ``dF_dshape`` there.
+    """
+
+    points: np.ndarray
+    result: FieldResult
+
+    def covers(self, points: np.ndarray, want_shape: bool) -> bool:
+        """Whether this sample holds all a term needs at ``points``."""
+        result = self.result
+        if result.dF_dx is None or result.dF_dpose is None:
+            return False
+        if want_shape and result.dF_dshape is None:
+            return False
+        return self.points is points or (self.points.shape == points.shape
+                                          and np.array_equal(self.points, points))
+
+
+def evaluate_fields(body, pose, shape, point_sets, want_shape: bool) -> list:
+    """The field at several sets of points of one state, in one evaluation of the model.
+
+    Parameters
+    ----------
+    body : BodyModel
+    pose : ndarray, shape (n_dof,)
+    shape : ndarray, shape (n_shape,)
+    point_sets : sequence of ndarray, shape (N_k, 3)
+    want_shape : bool
+        Also the shape Jacobian.
+
+    Returns
+    -------
+    list of FieldSample
+        One per set, with ``dF_dx`` and the pose Jacobian (views into one result).
+    """
+    point_sets = list(point_sets)
+    if not point_sets:
+        return []
+    stacked = np.concatenate(point_sets) if len(point_sets) > 1 else point_sets[0]
+    result = body.evaluate(stacked, pose, shape, want_grad_x=True, want_jac_pose=True,
+                           want_jac_shape=want_shape)
+    bounds = np.cumsum([0] + [len(points) for points in point_sets])
+    samples = []
+    for points, a, b in zip(point_sets, bounds[:-1], bounds[1:], strict=True):
+        samples.append(FieldSample(points, FieldResult(
+            result.F[a:b], result.dF_dx[a:b], result.dF_dpose[a:b],
+            None if result.dF_dshape is None else result.dF_dshape[a:b])))
+    return samples
 
 
 #: Smallest G used for D = sqrt(G) (deep inside the body), dimensionless.
@@ -93,22 +155,18 @@ def _scale_of_field(result) -> np.ndarray:
     return np.minimum(scale, MAX_SCALE_M)
 
 
-def _evaluate_field(body, points, pose, shape, kind: str, want_shape: bool):
-    """The field with what the residual of ``kind`` needs (metric: also ``dF_dx``)."""
-    return body.evaluate(points, pose, shape, want_grad_x=kind == 'metric',
-                         want_jac_pose=True, want_jac_shape=want_shape)
-
-
-def _residual_of_field(body, result, kind: str, scale: np.ndarray | None) -> TermResiduals:
+def _residual_of_field(body, sample: FieldSample, kind: str,
+                       scale: np.ndarray | None) -> TermResiduals:
     """The point-to-skin residual of ``kind`` from the field at the points (module doc).
 
-    ``scale`` None (metric kind): the scale at these points, from ``result.dF_dx``.
+    ``scale`` None (metric kind): the scale at these points, from ``dF_dx``.
     """
+    result = sample.result
     F = result.F
     if kind == 'algebraic':
         valid = F > 0.0
         return TermResiduals(F - body.threshold, result.dF_dpose, result.dF_dshape, valid,
-                             result)
+                             sample)
     if scale is None:
         scale = _scale_of_field(result)
     D, valid, clamped = _field_distance(F)
@@ -119,24 +177,16 @@ def _residual_of_field(body, result, kind: str, scale: np.ndarray | None) -> Ter
     factor = np.where(valid & ~clamped, -scale / np.maximum(4.0 * F * D, 1e-300), 0.0)
     jac_pose = result.dF_dpose * factor[:, None]
     jac_shape = None if result.dF_dshape is None else result.dF_dshape * factor[:, None]
-    return TermResiduals(r, jac_pose, jac_shape, valid, result)
+    return TermResiduals(r, jac_pose, jac_shape, valid, sample)
 
 
-def _skin_residual(body, points, pose, shape, kind: str, want_shape: bool,
-                   scale: np.ndarray | None = None) -> TermResiduals:
-    """The point-to-skin residual of ``kind`` at fixed world points (see module doc)."""
-    return _residual_of_field(body, _evaluate_field(body, points, pose, shape, kind,
-                                                    want_shape), kind, scale)
+def _sample(body, points, pose, shape, want_shape: bool) -> FieldSample:
+    return evaluate_fields(body, pose, shape, [points], want_shape)[0]
 
 
-def _reusable(previous, kind: str, want_shape: bool):
-    """``previous.field`` when it holds all that ``kind`` needs, else None."""
-    result = None if previous is None else previous.field
-    if result is None or result.dF_dpose is None:
-        return None
-    if (kind == 'metric' and result.dF_dx is None) or (want_shape and result.dF_dshape is None):
-        return None
-    return result
+def _state_key(body, pose, shape) -> tuple:
+    return (id(body), np.asarray(pose, dtype=float).tobytes(),
+            np.asarray(shape, dtype=float).tobytes())
 
 
 def _points_array(points, name: str) -> np.ndarray:
@@ -195,40 +245,32 @@ class PointObservations:
             return self
         return replace(self, scale=metric_scale(body, self.points, pose, shape))
 
-    def prepare_evaluate(self, body, pose, shape, want_shape: bool,
-                         previous: TermResiduals | None = None
-                         ) -> tuple['PointObservations', TermResiduals]:
-        """:meth:`prepare` at a state and :meth:`evaluate` the copy there, together.
+    # The staged form of prepare/evaluate, which lets a problem evaluate the model once
+    # for all its terms (:class:`bodyfit_ros.fit.problem.FitProblem`):
+    #   evaluate = residuals_from_field(field at field_points)
+    #   prepare  = stage, then freeze(field at the staged term's field_points)
+    def stage(self, body, pose, shape) -> 'PointObservations':
+        """What :meth:`prepare` does before it needs the field: nothing for points."""
+        return self
 
-        Parameters
-        ----------
-        body : BodyModel
-        pose : ndarray, shape (n_dof,)
-        shape : ndarray, shape (n_shape,)
-        want_shape : bool
-        previous : TermResiduals, optional
-            An earlier evaluation of this term at exactly this state (any frozen scale):
-            its field values are reused, so the model is not evaluated again.
+    def field_points(self, body, pose, shape) -> np.ndarray:
+        """Where the residuals need the model's field at a state: the points, (N, 3)."""
+        return self.points
 
-        Returns
-        -------
-        term : PointObservations
-            The prepared copy (as :meth:`prepare` returns).
-        residuals : TermResiduals
-            Its evaluation at the state (as its :meth:`evaluate` returns).
-        """
-        result = _reusable(previous, self.kind, want_shape)
-        if result is None:
-            result = _evaluate_field(body, self.points, pose, shape, self.kind, want_shape)
-        term = self
-        if self.kind == 'metric':
-            term = replace(self, scale=_scale_of_field(result))
-        return term, _residual_of_field(body, result, self.kind, term.scale)
+    def freeze(self, body, sample: FieldSample) -> 'PointObservations':
+        """The copy whose metric scale comes from the field at :meth:`field_points`."""
+        if self.kind != 'metric':
+            return self
+        return replace(self, scale=_scale_of_field(sample.result))
+
+    def residuals_from_field(self, body, sample: FieldSample) -> TermResiduals:
+        """:meth:`evaluate` from the field at :meth:`field_points`."""
+        return _residual_of_field(body, sample, self.kind, self.scale)
 
     def evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
         """Residuals and Jacobians at a state (see the module doc for the formulas)."""
-        return _skin_residual(body, self.points, pose, shape, self.kind, want_shape,
-                              self.scale)
+        return self.residuals_from_field(body, _sample(body, self.points, pose, shape,
+                                                       want_shape))
 
 
 @dataclass(frozen=True)
@@ -277,6 +319,9 @@ class SilhouetteObservations:
     name: str = 'silhouette'
     scale: np.ndarray | None = None
     start_t: np.ndarray | None = None
+    # (state, closest points) found by :meth:`stage`, so that :meth:`field_points` at the
+    # same state does not search again.
+    _staged: tuple | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
         _points_array(self.rays.origins, 'ray origins')
@@ -296,43 +341,36 @@ class SilhouetteObservations:
         Later searches during the fit start from this one's result; the metric kind also
         freezes its scale at the closest points that :meth:`evaluate` finds at this state.
         """
-        return self._prepared(body, pose, shape, False, False)[0]
+        staged = self.stage(body, pose, shape)
+        if self.kind != 'metric':
+            return staged
+        points = staged.field_points(body, pose, shape)
+        return replace(staged, scale=metric_scale(body, points, pose, shape))
 
-    def prepare_evaluate(self, body, pose, shape, want_shape: bool,
-                         previous: TermResiduals | None = None
-                         ) -> tuple['SilhouetteObservations', TermResiduals]:
-        """:meth:`prepare` at a state and :meth:`evaluate` the copy there, together.
-
-        The scale and the residuals come from one evaluation of the model at the closest
-        points. ``previous`` (an earlier evaluation at this state) is not used: the search
-        for the closest points starts afresh at every re-freeze, as in :meth:`prepare`.
-
-        Returns
-        -------
-        term : SilhouetteObservations
-            The prepared copy (as :meth:`prepare` returns).
-        residuals : TermResiduals
-            Its evaluation at the state (as its :meth:`evaluate` returns).
-        """
-        return self._prepared(body, pose, shape, True, want_shape)
-
-    def _prepared(self, body, pose, shape, want_jac: bool, want_shape: bool):
+    def stage(self, body, pose, shape) -> 'SilhouetteObservations':
+        """What :meth:`prepare` does before it needs the field: the global search."""
         quadratics = ray_quadratics(body, self.rays, pose, shape)
         start = newton_along_rays(quadratics, search_along_rays(quadratics, self.candidates),
                                   self.refine_steps)
-        prepared = replace(self, start_t=start)
-        if self.kind != 'metric' and not want_jac:
-            return prepared, None
-        # Where :meth:`evaluate` at this state puts x*: one warm step from ``start``.
+        # Where :meth:`field_points` puts x* at this state: one warm step further.
         points = self._points(newton_along_rays(quadratics, start, 1))
-        result = body.evaluate(points, pose, shape, want_grad_x=self.kind == 'metric',
-                               want_jac_pose=want_jac, want_jac_shape=want_jac and want_shape)
-        if self.kind == 'metric':
-            prepared = replace(prepared, scale=_scale_of_field(result))
-        if not want_jac:
-            return prepared, None
-        return prepared, prepared._one_sided(_residual_of_field(body, result, self.kind,
-                                                                prepared.scale))
+        return replace(self, start_t=start, _staged=(_state_key(body, pose, shape), points))
+
+    def field_points(self, body, pose, shape) -> np.ndarray:
+        """Where the residuals need the model's field: the closest points, (R, 3)."""
+        if self._staged is not None and self._staged[0] == _state_key(body, pose, shape):
+            return self._staged[1]
+        return self.closest_points(body, pose, shape, self.start_t)
+
+    def freeze(self, body, sample: FieldSample) -> 'SilhouetteObservations':
+        """The copy whose metric scale comes from the field at :meth:`field_points`."""
+        if self.kind != 'metric':
+            return self
+        return replace(self, scale=_scale_of_field(sample.result))
+
+    def residuals_from_field(self, body, sample: FieldSample) -> TermResiduals:
+        """:meth:`evaluate` from the field at :meth:`field_points`."""
+        return self._one_sided(_residual_of_field(body, sample, self.kind, self.scale))
 
     def _points(self, t: np.ndarray) -> np.ndarray:
         return self.rays.origins + t[:, None] * self.rays.directions
@@ -361,9 +399,8 @@ class SilhouetteObservations:
 
     def evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
         """Residuals and Jacobians of the tangency constraint at ``x*`` (envelope theorem)."""
-        points = self.closest_points(body, pose, shape, self.start_t)
-        return self._one_sided(_skin_residual(body, points, pose, shape, self.kind, want_shape,
-                                              self.scale))
+        points = self.field_points(body, pose, shape)
+        return self.residuals_from_field(body, _sample(body, points, pose, shape, want_shape))
 
     def _one_sided(self, result: TermResiduals) -> TermResiduals:
         if not self.must_hit:

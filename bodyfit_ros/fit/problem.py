@@ -19,6 +19,7 @@ import numpy as np
 from bodyfit_ros.errors import InputError
 from bodyfit_ros.fit.lm import Linearization, LMOptions, LMResult, levenberg_marquardt
 from bodyfit_ros.fit.losses import evaluate_loss
+from bodyfit_ros.fit.observations import evaluate_fields
 
 #: Bounds of the shape coefficients (1.0 = the default body).
 SHAPE_LOWER = 0.6
@@ -161,22 +162,54 @@ class FitProblem:
     def linearize(self, x: np.ndarray) -> Linearization:
         """Cost ½Σρ, gradient and Gauss–Newton normal matrix at ``x`` (eq. 11)."""
         pose, shape = self.split(x)
-        parts = [self._part(term, term.evaluate(self.body, pose, shape, self.free_shape))
-                 for term in self.terms]
+        samples = self._samples(self.terms, pose, shape)
+        parts = [self._part(term, self._residuals(term, samples.get(k), pose, shape))
+                 for k, term in enumerate(self.terms)]
         return self._combine(x, parts)
+
+    def _samples(self, terms, pose, shape, previous=None) -> dict:
+        """The field at every term's ``field_points``, from one evaluation of the model.
+
+        ``previous[k]`` (TermResiduals of term k at this state, or None) is used instead
+        when it holds the field at the same points. Terms that are None or have no
+        ``field_points`` are left out. Returns ``{k: FieldSample}``.
+        """
+        samples, wanted = {}, {}
+        for k, term in enumerate(terms):
+            if term is None or not hasattr(term, 'field_points'):
+                continue
+            points = term.field_points(self.body, pose, shape)
+            old = None if previous is None or previous[k] is None else previous[k].field
+            if old is not None and old.covers(points, self.free_shape):
+                samples[k] = old
+            else:
+                wanted[k] = points
+        fresh = evaluate_fields(self.body, pose, shape, wanted.values(), self.free_shape)
+        samples.update(zip(wanted, fresh, strict=True))
+        return samples
+
+    def _residuals(self, term, sample, pose, shape):
+        if sample is not None:
+            return term.residuals_from_field(self.body, sample)
+        return term.evaluate(self.body, pose, shape, self.free_shape)
 
     def _part(self, term, res) -> _TermPart:
         """One term's whitened, robust share of the cost, gradient and normal matrix."""
-        jac = res.jac_pose if not self.free_shape else np.hstack([res.jac_pose,
-                                                                   res.jac_shape])
         z = res.residuals / term.sigma
         value = evaluate_loss(term.loss, z * z, term.loss_scale)
         weight = np.where(res.valid, value.drho, 0.0)
         cost = 0.5 * float(np.sum(np.where(res.valid, value.rho, 0.0)))
+        jac_pose, jac_shape, rows = res.jac_pose, res.jac_shape, res.active
+        z_rows, weight_rows = z, weight
+        if rows is not None:                # the other rows' Jacobian is zero
+            jac_pose = jac_pose[rows]
+            jac_shape = None if jac_shape is None else jac_shape[rows]
+            z_rows, weight_rows = z[rows], weight[rows]
+        jac = jac_pose if not self.free_shape else np.hstack([jac_pose, jac_shape])
         # H = Jᵀ W J / σ² as (√w J / σ)ᵀ (√w J / σ), a symmetric product (ρ′ ≥ 0).
-        root = np.sqrt(np.maximum(weight, 0.0)) / term.sigma
+        root = np.sqrt(np.maximum(weight_rows, 0.0)) / term.sigma
         jw = jac * root[:, None]
-        gradient = jac.T @ (weight * z / term.sigma)
+        gradient = jac.T @ (weight_rows * z_rows / term.sigma)
         normal = jw.T @ jw
         inlier = res.valid & (np.abs(z) <= term.loss_scale)
         rms = float(np.sqrt(np.mean(res.residuals[inlier] ** 2))) if inlier.any() else 0.0
@@ -229,33 +262,41 @@ class FitProblem:
     def prepare_linearize(self, x: np.ndarray) -> Linearization:
         """:meth:`prepare` at ``x`` and :meth:`linearize` there, sharing the work.
 
-        ``x`` must lie inside the bounds. When the terms were evaluated at ``x`` since
-        the last re-freeze (the solver's accepted state), terms without per-fit constants
-        keep that evaluation as it is, and terms with a ``prepare_evaluate`` method
-        re-freeze from it (the point scales come from the field values already computed);
-        the result is the same as ``prepare(x); linearize(x)``.
+        ``x`` must lie inside the bounds. Terms with the staged form (``stage``,
+        ``field_points``, ``freeze``, ``residuals_from_field``; see
+        :class:`bodyfit_ros.fit.observations.PointObservations`) are evaluated together,
+        once. When the terms were evaluated at ``x`` since the last re-freeze (the
+        solver's accepted state), terms without per-fit constants keep that evaluation,
+        and staged terms that ask for the field at the same points (stereo points) re-freeze
+        from it. The result is the same as ``prepare(x); linearize(x)``.
         """
         pose, shape = self.split(x)
         cached = self._recent.get(np.asarray(x, dtype=float).tobytes())
         self._recent.clear()                # the terms change: earlier states are stale
+        previous = [None] * len(self.terms) if cached is None else [p.res for p in cached[0]]
+        keep, staged = {}, []
+        for k, term in enumerate(self.terms):
+            if hasattr(term, 'stage'):
+                staged.append(term.stage(self.body, pose, shape))
+            elif hasattr(term, 'prepare'):
+                staged.append(term.prepare(self.body, pose, shape))
+            elif cached is not None:
+                keep[k] = cached[0][k]
+                staged.append(None)
+            else:
+                staged.append(term)
+        samples = self._samples(staged, pose, shape, previous)
         terms, parts = [], []
         for k, term in enumerate(self.terms):
-            previous = None if cached is None else cached[0][k]
-            if hasattr(term, 'prepare_evaluate'):
-                term, res = term.prepare_evaluate(self.body, pose, shape, self.free_shape,
-                                                  None if previous is None else previous.res)
-                part = self._part(term, res)
-            elif hasattr(term, 'prepare'):
-                term = term.prepare(self.body, pose, shape)
-                part = self._part(term, term.evaluate(self.body, pose, shape,
-                                                      self.free_shape))
-            elif previous is not None:
-                part = previous
-            else:
-                part = self._part(term, term.evaluate(self.body, pose, shape,
-                                                      self.free_shape))
+            if k in keep:
+                terms.append(term)
+                parts.append(keep[k])
+                continue
+            term = staged[k]
+            if k in samples and hasattr(term, 'freeze'):
+                term = term.freeze(self.body, samples[k])
             terms.append(term)
-            parts.append(part)
+            parts.append(self._part(term, self._residuals(term, samples.get(k), pose, shape)))
         self.terms = tuple(terms)
         return self._combine(x, parts)
 

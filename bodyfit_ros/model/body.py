@@ -341,6 +341,11 @@ class BodyModel:
             ball_c_over_l=np.concatenate([(p.centres / p.radii).reshape(-1) for p in parts]),
             ball_start=np.cumsum([0] + [len(p.centres) for p in parts[:-1]]),
             fk_cache=())
+        chain_mask = np.zeros((n, n), bool)
+        for j, chain in enumerate(sk.chains):
+            chain_mask[j, list(chain)] = True
+        chain_mask.setflags(write=False)
+        self_d['chain_mask'] = chain_mask
         object.__setattr__(self, '_d', self_d)
 
     # ------------------------------------------------------------------ names and sizes
@@ -402,6 +407,16 @@ class BodyModel:
     def rest_pose(self) -> np.ndarray:
         """All DoF 0 (upright A-pose at the origin), shape (n_dof,)."""
         return np.zeros(self.n_dof)
+
+    def chain_mask(self) -> np.ndarray:
+        """``mask[j, a]``: DoF ``a`` is on the chain from the root to joint ``j``.
+
+        Returns
+        -------
+        ndarray of bool, shape (n_dof, n_dof)
+            Read-only; row j is the set of DoF that move joint j's frame.
+        """
+        return self._d['chain_mask']
 
     # ------------------------------------------------------------------ validation
     def check_pose(self, pose, name: str = 'pose') -> np.ndarray:

@@ -108,3 +108,56 @@ def test_unorganised_clouds_are_gated_by_the_silhouette_like_organised_ones():
                                  masks_rectified=True)
     assert len(a.points) == len(b.points) == (40 + 6) * (20 + 6)
     np.testing.assert_allclose(np.sort(a.points, axis=0), np.sort(b.points, axis=0))
+
+
+def test_inside_jacobian_where_only_part_of_the_model_is_outside(body):
+    # One mask covers the left half of the image, the other the right half: in each view
+    # some points are outside (rows from the chain rule), the others inside (zero rows,
+    # which are skipped), and not the same points in both views.
+    rng = np.random.default_rng(7)
+    pose, shape = facing_pose(body, rng=rng, spread=0.1), body.default_shape()
+    left, right = np.zeros((240, 320), np.uint8), np.zeros((240, 320), np.uint8)
+    left[:, :160] = 255
+    right[:, 150:] = 255
+    term = InsideSilhouette((SilhouetteView.from_mask(P_LEFT, left),
+                             SilhouetteView.from_mask(P_RIGHT, right)))
+    res = term.evaluate(body, pose, shape, want_shape=False)
+    moving = np.any(res.jac_pose != 0, axis=1)
+    assert 10 < moving.sum() < len(moving) - 10
+    assert set(np.flatnonzero(moving)) <= set(res.active)
+    numeric = central_difference(lambda p: term.evaluate(body, p, shape, False).residuals,
+                                 pose, step=1e-5)
+    far = res.residuals > 3.0            # clear of the border, where DT is smooth
+    np.testing.assert_allclose(res.jac_pose[far], numeric[far], rtol=0.02, atol=0.5)
+    assert np.all(res.jac_pose[res.residuals == 0] == 0)
+    assert np.all(numeric[res.residuals == 0] == 0)
+
+
+def test_skipped_rows_do_not_change_the_linearisation(body):
+    from bodyfit_ros.fit.problem import FitProblem
+
+    class AllRows:
+        """The same term, reporting every row as active."""
+
+        def __init__(self, term):
+            self.term = term
+            self.sigma, self.loss, self.loss_scale, self.name = (
+                term.sigma, term.loss, term.loss_scale, term.name)
+
+        def evaluate(self, *args):
+            return self.term.evaluate(*args)._replace(active=None)
+
+    rng = np.random.default_rng(8)
+    pose, shape = facing_pose(body, rng=rng, spread=0.1), body.default_shape()
+    mask = np.zeros((240, 320), np.uint8)
+    mask[:, :170] = 255
+    term = InsideSilhouette((SilhouetteView.from_mask(P_LEFT, mask),))
+    assert len(term.evaluate(body, pose, shape, False).active) < 0.8 * len(
+        term.evaluate(body, pose, shape, False).residuals)
+    for free_shape in (False, True):
+        x = np.concatenate([pose, shape]) if free_shape else pose
+        want = FitProblem(body, [AllRows(term)], shape, free_shape).linearize(x)
+        got = FitProblem(body, [term], shape, free_shape).linearize(x)
+        assert got.cost == want.cost
+        np.testing.assert_allclose(got.gradient, want.gradient, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(got.normal, want.normal, rtol=1e-12, atol=1e-9)

@@ -181,11 +181,19 @@ def test_prepare_linearize_equals_prepare_then_linearize(body):
                                        atol=1e-9 * np.abs(want.gradient).max())
             np.testing.assert_allclose(got.normal, want.normal, rtol=1e-9,
                                        atol=1e-9 * np.abs(want.normal).max())
-            assert problem.statistics(x1) == expected.statistics(x1)
+            for name, stats in expected.statistics(x1).items():
+                got_stats = problem.statistics(x1)[name]
+                assert (got_stats.count, got_stats.explained, got_stats.inliers) == (
+                    stats.count, stats.explained, stats.inliers)
+                np.testing.assert_allclose([got_stats.rms, got_stats.cost],
+                                           [stats.rms, stats.cost], rtol=1e-9)
             # The re-frozen constants are those of ``prepare`` at x1.
-            np.testing.assert_array_equal(problem.terms[0].scale, expected.terms[0].scale)
-            np.testing.assert_array_equal(problem.terms[1].start_t, expected.terms[1].start_t)
-            np.testing.assert_array_equal(problem.terms[1].scale, expected.terms[1].scale)
+            for k in (0, 1, 2):
+                np.testing.assert_allclose(problem.terms[k].scale, expected.terms[k].scale,
+                                           rtol=1e-12)
+            for k in (1, 2):
+                np.testing.assert_allclose(problem.terms[k].start_t, expected.terms[k].start_t,
+                                           rtol=1e-12)
     assert want.cost != expected.linearize(x0).cost
 
 
@@ -294,3 +302,42 @@ def test_solve_stops_when_a_round_converges(body):
     assert result.status is LMStatus.COST
     assert 2 <= result.iterations < 40
     assert result.cost < result.initial_cost
+
+
+class CountingBody:
+    """The body model, counting its field evaluations."""
+
+    def __init__(self, body):
+        self.body, self.calls = body, 0
+
+    def evaluate(self, *args, **kwargs):
+        self.calls += 1
+        return self.body.evaluate(*args, **kwargs)
+
+    def __getattr__(self, name):
+        return getattr(self.body, name)
+
+
+def test_a_linearisation_evaluates_the_model_once_for_all_field_terms(body):
+    rng = np.random.default_rng(14)
+    pose, shape = facing_pose(body, rng=rng, spread=0.1), body.default_shape()
+    points = skin_samples(body, pose, shape, 200, rng)
+    rays = silhouette_rays(body, pose, shape, rng, count=30)
+    terms = [PointObservations(points), SilhouetteObservations(rays),
+             SilhouetteObservations(rays, must_hit=True, name='coverage')]
+    counting = CountingBody(body)
+    problem = FitProblem(counting, terms, shape)
+    reference = FitProblem(body, terms, shape)
+    start = problem.prepare_linearize(pose)
+    assert counting.calls == 1
+    reference.prepare(pose)
+    np.testing.assert_allclose(start.cost, reference.linearize(pose).cost, rtol=1e-12)
+    moved = np.clip(pose + rng.normal(0, 0.01, body.n_dof), body.lower, body.upper)
+    trial = problem.linearize(moved)
+    assert counting.calls == 2
+    np.testing.assert_allclose(trial.gradient, reference.linearize(moved).gradient,
+                               rtol=1e-9, atol=1e-9 * np.abs(trial.gradient).max())
+    # Re-freezing at the accepted state: the stereo points' field is reused, the rays
+    # are searched again and evaluated together.
+    problem.prepare_linearize(moved)
+    assert counting.calls == 3
