@@ -71,10 +71,13 @@ class Interpenetration:
         i, j = self.pairs[:, 0], self.pairs[:, 1]
         inv_radii = 1.0 / ell.radii
         delta = ell.centres[i] - ell.centres[j]                                  # (P, 3)
-        a = np.einsum('pji,pj->pi', ell.rotations[j], delta) * inv_radii[j]     # (P, 3)
-        length = np.linalg.norm(a, axis=1)
+        # A_j c for every metaball j and centre c, then a = A_j c_i − A_j c_j per pair.
+        A = ell.rotations.transpose(0, 2, 1) * inv_radii[:, :, None]            # (M, 3, 3)
+        mapped = np.matmul(ell.centres, A.transpose(0, 2, 1))                   # (M, M, 3)
+        a = mapped[j, i] - mapped[j, j]                                          # (P, 3)
+        length = np.sqrt(np.einsum('pi,pi->p', a, a))
         inside = length < REACH
-        rho = ell.radii[j].min(axis=1)
+        rho = ell.radii.min(axis=1)[j]
         residuals = np.where(inside, rho * (REACH - length), 0.0)
         n_dof = body.n_dof
         jac_pose = np.zeros((len(self.pairs), n_dof))

@@ -322,6 +322,9 @@ class SilhouetteObservations:
     # (state, closest points) found by :meth:`stage`, so that :meth:`field_points` at the
     # same state does not search again.
     _staged: tuple | None = field(default=None, compare=False, repr=False)
+    # The latest state's RayQuadratics, shared by the copies of this term (the solver's
+    # trial state is the next re-freeze's state).
+    _memo: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self):
         _points_array(self.rays.origins, 'ray origins')
@@ -349,7 +352,7 @@ class SilhouetteObservations:
 
     def stage(self, body, pose, shape) -> 'SilhouetteObservations':
         """What :meth:`prepare` does before it needs the field: the global search."""
-        quadratics = ray_quadratics(body, self.rays, pose, shape)
+        quadratics = self._quadratics(body, pose, shape)
         start = newton_along_rays(quadratics, search_along_rays(quadratics, self.candidates),
                                   self.refine_steps)
         # Where :meth:`field_points` puts x* at this state: one warm step further.
@@ -372,6 +375,15 @@ class SilhouetteObservations:
         """:meth:`evaluate` from the field at :meth:`field_points`."""
         return self._one_sided(_residual_of_field(body, sample, self.kind, self.scale))
 
+    def _quadratics(self, body, pose, shape) -> 'RayQuadratics':
+        key = _state_key(body, pose, shape)
+        cached = self._memo.get('quadratics')
+        if cached is not None and cached[0] == key and cached[1] is self.rays:
+            return cached[2]
+        quadratics = ray_quadratics(body, self.rays, pose, shape)
+        self._memo['quadratics'] = (key, self.rays, quadratics)
+        return quadratics
+
     def _points(self, t: np.ndarray) -> np.ndarray:
         return self.rays.origins + t[:, None] * self.rays.directions
 
@@ -385,7 +397,7 @@ class SilhouetteObservations:
         the search's result at the start of the fit, skips the global search: the model
         moved little since, one Newton step follows it.
         """
-        quadratics = ray_quadratics(body, self.rays, pose, shape)
+        quadratics = self._quadratics(body, pose, shape)
         if start_t is None:
             t = newton_along_rays(quadratics, search_along_rays(quadratics, self.candidates),
                                   self.refine_steps)
@@ -395,7 +407,7 @@ class SilhouetteObservations:
 
     def closest_distances(self, body, pose, shape) -> np.ndarray:
         """Distances t along the rays of the global search's start, shape (R,)."""
-        return search_along_rays(ray_quadratics(body, self.rays, pose, shape), self.candidates)
+        return search_along_rays(self._quadratics(body, pose, shape), self.candidates)
 
     def evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
         """Residuals and Jacobians of the tangency constraint at ``x*`` (envelope theorem)."""
