@@ -4,7 +4,9 @@ Renders the ``arms`` motion at 320×240 and 15 fps, initialises from simulated c
 times every later frame's stages separately: stereo (SGBM + sub-pixel refinement),
 silhouettes (colour background), building the observations (~4000 points, two
 silhouettes' outline rays), and the tracker's LM fit. Prints medians and the LM
-iterations per frame.
+iterations per frame, and where the fit's time goes per iteration: the solver's
+linearisations at trial states, the re-freezes of the per-fit constants at accepted
+states (:meth:`FitProblem.prepare_linearize`), and the rest (steps, tracker overhead).
 
 Run: ``.venv/bin/python bench/bench_tracker.py [--frames 20]``
 """
@@ -21,9 +23,39 @@ import numpy as np  # noqa: E402
 
 from bodyfit_ros.fit.frame import build_frame_observations  # noqa: E402
 from bodyfit_ros.fit.pipeline import PipelineConfig, StereoTrackingPipeline  # noqa: E402
+from bodyfit_ros.fit.problem import FitProblem  # noqa: E402
 from bodyfit_ros.model.default_body import default_body  # noqa: E402
 from bodyfit_ros.synth import MotionSegment, SequenceConfig, StereoRenderer  # noqa: E402
 from bodyfit_ros.tools.synthetic_eval import simulated_clicks  # noqa: E402
+
+
+class _StageClock:
+    """Wall-clock seconds spent in some methods of a class, while installed."""
+
+    def __init__(self, owner, names):
+        self.owner, self.names = owner, names
+        self.seconds = dict.fromkeys(names, 0.0)
+        self.calls = dict.fromkeys(names, 0)
+        self._originals = {}
+
+    def __enter__(self):
+        for name in self.names:
+            original = getattr(self.owner, name)
+            self._originals[name] = original
+
+            def timed(*args, _original=original, _name=name, **kwargs):
+                t0 = time.perf_counter()
+                try:
+                    return _original(*args, **kwargs)
+                finally:
+                    self.seconds[_name] += time.perf_counter() - t0
+                    self.calls[_name] += 1
+            setattr(self.owner, name, timed)
+        return self
+
+    def __exit__(self, *exc):
+        for name, original in self._originals.items():
+            setattr(self.owner, name, original)
 
 
 def main() -> None:
@@ -43,6 +75,7 @@ def main() -> None:
     pipeline.initialize_from_clicks(simulated_clicks(renderer, empty, 2.0, 0), first.left_raw,
                                     first.right_raw, first.stamp_ns)
     rows = []
+    clock = _StageClock(FitProblem, ('linearize', 'prepare_linearize'))
     for frame in frames[empty + 1:]:
         t0 = time.perf_counter()
         stereo = pipeline.stereo_points(frame.left_raw, frame.right_raw)
@@ -52,7 +85,8 @@ def main() -> None:
         obs = build_frame_observations(pipeline.stereo_model, stereo.points, left, right,
                                        pipeline.config.frame)
         t3 = time.perf_counter()
-        estimate = pipeline.tracker.step(obs, frame.stamp_ns)
+        with clock:
+            estimate = pipeline.tracker.step(obs, frame.stamp_ns)
         t4 = time.perf_counter()
         rays = sum(len(r) for r in obs.rays)
         rows.append((t1 - t0, t2 - t1, t3 - t2, t4 - t3, estimate.iterations, len(obs.points),
@@ -64,9 +98,18 @@ def main() -> None:
     print(f'median per frame: stereo {ms[0]:.1f} ms, silhouettes {ms[1]:.1f} ms, '
           f'observations {ms[2]:.1f} ms, tracker fit {ms[3]:.1f} ms '
           f'(p90 {1e3 * np.percentile(data[:, 3], 90):.1f} ms)')
+    iterations = max(np.sum(data[:, 4]), 1)
     print(f'LM iterations per frame: median {np.median(data[:, 4]):.0f}, '
           f'max {data[:, 4].max():.0f}; ms per iteration '
-          f'{1e3 * np.sum(data[:, 3]) / max(np.sum(data[:, 4]), 1):.1f}')
+          f'{1e3 * np.sum(data[:, 3]) / iterations:.1f}')
+    trial = clock.seconds['linearize']
+    refreeze = clock.seconds['prepare_linearize']
+    rest = np.sum(data[:, 3]) - trial - refreeze
+    print(f'per iteration: trial linearisations {1e3 * trial / iterations:.1f} ms '
+          f'({clock.calls["linearize"] / iterations:.2f} per iteration), re-freezes '
+          f'{1e3 * refreeze / iterations:.1f} ms '
+          f'({clock.calls["prepare_linearize"] / iterations:.2f}), rest '
+          f'{1e3 * rest / iterations:.1f} ms')
     print(f'total per frame: {ms.sum():.1f} ms ({1000 / ms.sum():.1f} fps)')
     compare_with_scipy(pipeline, obs)
 
@@ -76,7 +119,6 @@ def compare_with_scipy(pipeline, obs) -> None:
     import scipy.optimize
 
     from bodyfit_ros.fit.lm import LMOptions
-    from bodyfit_ros.fit.problem import FitProblem
 
     tracker = pipeline.tracker
     pose0 = tracker._track.poses[-1]
