@@ -556,13 +556,15 @@ class BodyModel:
         xh = np.empty((4, N))
         xh[:3] = x.T
         xh[3] = 1.0
-        # u_b = R_b^T (x - t_b), shifted to the box centre: rows (3 B, N)
+        # u_b = R_b^T (x - t_b), shifted to the box centre and divided by the box's half
+        # size: rows (3 B, N), inside where every |row| <= 1.
         Ab = np.concatenate([Rp.transpose(0, 2, 1),
                              (-np.einsum('bka,bk->ba', Rp, tp) - 0.5 * (lo + hi))[:, :, None]],
                             axis=2).reshape(3 * B, 4)
+        Ab /= 0.5 * (hi - lo).reshape(-1, 1)
         U = Ab @ xh
         np.abs(U, out=U)
-        inside = (U <= 0.5 * (hi - lo).reshape(-1, 1)).reshape(B, 3, N)
+        inside = (U <= 1.0).reshape(B, 3, N)
         inside = inside[:, 0] & inside[:, 1] & inside[:, 2]
         # z_i = diag(1/(s l_i)) R_b^T (x - t_b) - c_i/l_i  (eq. 5): rows (3 M, 4) acting on
         # homogeneous points, three rows per metaball.
