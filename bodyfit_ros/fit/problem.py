@@ -87,7 +87,15 @@ class _TermPart(NamedTuple):
     cost: float
     gradient: np.ndarray
     normal: np.ndarray
-    stats: TermStats
+    z: np.ndarray                 # whitened residuals, for :meth:`stats`
+
+    def stats(self, term) -> TermStats:
+        """The term's :class:`TermStats` in this linearisation."""
+        res = self.res
+        inlier = res.valid & (np.abs(self.z) <= term.loss_scale)
+        rms = float(np.sqrt(np.mean(res.residuals[inlier] ** 2))) if inlier.any() else 0.0
+        return TermStats(len(self.z), int(res.valid.sum()), int(inlier.sum()), rms,
+                         self.cost)
 
 
 @dataclass(frozen=True)
@@ -211,10 +219,7 @@ class FitProblem:
         jw = jac * root[:, None]
         gradient = jac.T @ (weight_rows * z_rows / term.sigma)
         normal = jw.T @ jw
-        inlier = res.valid & (np.abs(z) <= term.loss_scale)
-        rms = float(np.sqrt(np.mean(res.residuals[inlier] ** 2))) if inlier.any() else 0.0
-        stats = TermStats(len(z), int(res.valid.sum()), int(inlier.sum()), rms, cost)
-        return _TermPart(res, cost, gradient, normal, stats)
+        return _TermPart(res, cost, gradient, normal, z)
 
     def _combine(self, x: np.ndarray, parts: list) -> Linearization:
         """Sum the terms' parts and the priors at ``x``; remember them for this state."""
@@ -222,12 +227,10 @@ class FitProblem:
         cost = 0.0
         gradient = np.zeros(self.n)
         normal = np.zeros((self.n, self.n))
-        stats = {}
-        for term, part in zip(self.terms, parts, strict=True):
+        for part in parts:
             cost += part.cost
             gradient += part.gradient
             normal += part.normal
-            stats[term.name] = part.stats
         for prior, offset in ((self.pose_prior, 0), (self.shape_prior, n_dof)):
             if prior is None or (offset and not self.free_shape):
                 continue
@@ -239,7 +242,7 @@ class FitProblem:
             normal[index, index] += 1.0 / prior.sigma ** 2
         # The solver's last few states, so that :meth:`statistics` at its solution and
         # :meth:`prepare_linearize` at an accepted state do not evaluate every term again.
-        self._recent[np.asarray(x, dtype=float).tobytes()] = (parts, stats)
+        self._recent[np.asarray(x, dtype=float).tobytes()] = (parts, self.terms)
         while len(self._recent) > 4:
             self._recent.pop(next(iter(self._recent)))
         return Linearization(cost, gradient, normal)
@@ -250,7 +253,8 @@ class FitProblem:
         if cached is None:
             self.linearize(x)
             cached = self._recent[np.asarray(x, dtype=float).tobytes()]
-        return cached[1]
+        parts, terms = cached
+        return {term.name: part.stats(term) for term, part in zip(terms, parts, strict=True)}
 
     def prepare(self, x: np.ndarray) -> None:
         """Freeze every term's per-fit constants (metric scales) at the state ``x``."""
