@@ -319,8 +319,8 @@ class SilhouetteObservations:
     name: str = 'silhouette'
     scale: np.ndarray | None = None
     start_t: np.ndarray | None = None
-    # (state, closest points) found by :meth:`stage`, so that :meth:`field_points` at the
-    # same state does not search again.
+    # (state, rays, closest points) found by :meth:`stage`, so that :meth:`field_points`
+    # at the same state does not search again.
     _staged: tuple | None = field(default=None, compare=False, repr=False)
     # The latest state's RayQuadratics, shared by the copies of this term (the solver's
     # trial state is the next re-freeze's state).
@@ -357,12 +357,15 @@ class SilhouetteObservations:
                                   self.refine_steps)
         # Where :meth:`field_points` puts x* at this state: one warm step further.
         points = self._points(newton_along_rays(quadratics, start, 1))
-        return replace(self, start_t=start, _staged=(_state_key(body, pose, shape), points))
+        return replace(self, start_t=start,
+                       _staged=(_state_key(body, pose, shape), self.rays, points))
 
     def field_points(self, body, pose, shape) -> np.ndarray:
         """Where the residuals need the model's field: the closest points, (R, 3)."""
-        if self._staged is not None and self._staged[0] == _state_key(body, pose, shape):
-            return self._staged[1]
+        staged = self._staged
+        if (staged is not None and staged[1] is self.rays
+                and staged[0] == _state_key(body, pose, shape)):
+            return staged[2]
         return self.closest_points(body, pose, shape, self.start_t)
 
     def freeze(self, body, sample: FieldSample) -> 'SilhouetteObservations':

@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from fit_helpers import facing_pose, skin_samples
@@ -341,3 +343,22 @@ def test_a_linearisation_evaluates_the_model_once_for_all_field_terms(body):
     # are searched again and evaluated together.
     problem.prepare_linearize(moved)
     assert counting.calls == 3
+
+
+def test_a_staged_silhouette_term_follows_its_rays_and_state(body):
+    rng = np.random.default_rng(16)
+    pose, shape = facing_pose(body, rng=rng, spread=0.1), body.default_shape()
+    rays = silhouette_rays(body, pose, shape, rng, count=20)
+    staged = SilhouetteObservations(rays).stage(body, pose, shape)
+    at_stage = staged.field_points(body, pose, shape)
+    np.testing.assert_allclose(at_stage, SilhouetteObservations(rays, start_t=staged.start_t)
+                               .closest_points(body, pose, shape, staged.start_t))
+    # Another state, or other rays on a copy: searched, not the staged points.
+    moved = pose + 0.02
+    np.testing.assert_allclose(staged.field_points(body, moved, shape),
+                               staged.closest_points(body, moved, shape, staged.start_t))
+    other = Rays(rays.origins, rays.directions[::-1].copy())
+    swapped = replace(staged, rays=other)
+    assert not np.allclose(swapped.field_points(body, pose, shape), at_stage)
+    np.testing.assert_allclose(swapped.field_points(body, pose, shape),
+                               swapped.closest_points(body, pose, shape, staged.start_t))
