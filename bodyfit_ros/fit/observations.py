@@ -185,8 +185,24 @@ def _sample(body, points, pose, shape, want_shape: bool) -> FieldSample:
 
 
 def _state_key(body, pose, shape) -> tuple:
-    return (id(body), np.asarray(pose, dtype=float).tobytes(),
+    """What identifies a state: the body model itself (by identity), pose and shape."""
+    return (_Same(body), np.asarray(pose, dtype=float).tobytes(),
             np.asarray(shape, dtype=float).tobytes())
+
+
+class _Same:
+    """Wraps an object so that keys compare it by identity (and keep it alive)."""
+
+    __slots__ = ('obj',)
+
+    def __init__(self, obj):
+        self.obj = obj
+
+    def __eq__(self, other):
+        return isinstance(other, _Same) and other.obj is self.obj
+
+    def __hash__(self):
+        return id(self.obj)
 
 
 def _points_array(points, name: str) -> np.ndarray:
