@@ -122,7 +122,10 @@ class FitProblem:
     terms : sequence
         Observation types with ``evaluate(body, pose, shape, want_shape)`` returning
         :class:`bodyfit_ros.fit.observations.TermResiduals` and attributes ``sigma``,
-        ``loss``, ``loss_scale``, ``name``.
+        ``loss``, ``loss_scale``, ``name``; optionally ``prepare(body, pose, shape)``
+        (per-fit constants), or the staged form of both (``stage``, ``field_points``,
+        ``freeze``, ``residuals_from_field``), with which one evaluation of the model
+        serves all such terms of a state.
     shape : ndarray, shape (n_shape,)
         The shape when it is held, or the start when it is free.
     free_shape : bool
