@@ -12,12 +12,14 @@ anatomical intervals (§1.1).
 """
 
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 
 from bodyfit_ros.errors import InputError
 from bodyfit_ros.fit.lm import Linearization, LMOptions, LMResult, levenberg_marquardt
 from bodyfit_ros.fit.losses import evaluate_loss
+from bodyfit_ros.fit.observations import evaluate_fields
 
 #: Bounds of the shape coefficients (1.0 = the default body).
 SHAPE_LOWER = 0.6
@@ -78,6 +80,24 @@ class TermStats:
         return self.inliers / self.count if self.count else 0.0
 
 
+class _TermPart(NamedTuple):
+    """One term's evaluation and its share of a linearisation."""
+
+    res: object
+    cost: float
+    gradient: np.ndarray
+    normal: np.ndarray
+    z: np.ndarray                 # whitened residuals, for :meth:`stats`
+
+    def stats(self, term) -> TermStats:
+        """The term's :class:`TermStats` in this linearisation."""
+        res = self.res
+        inlier = res.valid & (np.abs(self.z) <= term.loss_scale)
+        rms = float(np.sqrt(np.mean(res.residuals[inlier] ** 2))) if inlier.any() else 0.0
+        return TermStats(len(self.z), int(res.valid.sum()), int(inlier.sum()), rms,
+                         self.cost)
+
+
 @dataclass(frozen=True)
 class FitResult:
     """The outcome of :func:`fit_pose_and_shape`."""
@@ -102,7 +122,10 @@ class FitProblem:
     terms : sequence
         Observation types with ``evaluate(body, pose, shape, want_shape)`` returning
         :class:`bodyfit_ros.fit.observations.TermResiduals` and attributes ``sigma``,
-        ``loss``, ``loss_scale``, ``name``.
+        ``loss``, ``loss_scale``, ``name``; optionally ``prepare(body, pose, shape)``
+        (per-fit constants), or the staged form of both (``stage``, ``field_points``,
+        ``freeze``, ``residuals_from_field``), with which one evaluation of the model
+        serves all such terms of a state.
     shape : ndarray, shape (n_shape,)
         The shape when it is held, or the start when it is free.
     free_shape : bool
@@ -116,7 +139,7 @@ class FitProblem:
                  shape_prior: GaussianPrior | None = None):
         self.body = body
         self.terms = tuple(terms)
-        self._recent_stats: dict = {}
+        self._recent: dict = {}
         self.shape = body.check_shape(shape)
         self.free_shape = bool(free_shape)
         self.pose_prior = pose_prior
@@ -149,37 +172,68 @@ class FitProblem:
 
     def linearize(self, x: np.ndarray) -> Linearization:
         """Cost ½Σρ, gradient and Gauss–Newton normal matrix at ``x`` (eq. 11)."""
-        linearization, stats = self._linearize(x)
-        # The solver's last few states, so that :meth:`statistics` at its solution does
-        # not evaluate every term once more.
-        self._recent_stats[np.asarray(x, dtype=float).tobytes()] = stats
-        while len(self._recent_stats) > 4:
-            self._recent_stats.pop(next(iter(self._recent_stats)))
-        return linearization
-
-    def _linearize(self, x: np.ndarray) -> tuple[Linearization, dict]:
         pose, shape = self.split(x)
+        samples = self._samples(self.terms, pose, shape)
+        parts = [self._part(term, self._residuals(term, samples.get(k), pose, shape))
+                 for k, term in enumerate(self.terms)]
+        return self._combine(x, parts)
+
+    def _samples(self, terms, pose, shape, previous=None) -> dict:
+        """The field at every term's ``field_points``, from one evaluation of the model.
+
+        ``previous[k]`` (TermResiduals of term k at this state, or None) is used instead
+        when it holds the field at the same points. Terms that are None or have no
+        ``field_points`` are left out. Returns ``{k: FieldSample}``.
+        """
+        samples, wanted = {}, {}
+        for k, term in enumerate(terms):
+            if term is None or not hasattr(term, 'field_points'):
+                continue
+            points = term.field_points(self.body, pose, shape)
+            old = None if previous is None or previous[k] is None else previous[k].field
+            if old is not None and old.covers(points, self.free_shape):
+                samples[k] = old
+            else:
+                wanted[k] = points
+        fresh = evaluate_fields(self.body, pose, shape, wanted.values(), self.free_shape)
+        samples.update(zip(wanted, fresh, strict=True))
+        return samples
+
+    def _residuals(self, term, sample, pose, shape):
+        if sample is not None:
+            return term.residuals_from_field(self.body, sample)
+        return term.evaluate(self.body, pose, shape, self.free_shape)
+
+    def _part(self, term, res) -> _TermPart:
+        """One term's whitened, robust share of the cost, gradient and normal matrix."""
+        z = res.residuals / term.sigma
+        value = evaluate_loss(term.loss, z * z, term.loss_scale)
+        weight = np.where(res.valid, value.drho, 0.0)
+        cost = 0.5 * float(np.sum(np.where(res.valid, value.rho, 0.0)))
+        jac_pose, jac_shape, rows = res.jac_pose, res.jac_shape, res.active
+        z_rows, weight_rows = z, weight
+        if rows is not None:                # the other rows' Jacobian is zero
+            jac_pose = jac_pose[rows]
+            jac_shape = None if jac_shape is None else jac_shape[rows]
+            z_rows, weight_rows = z[rows], weight[rows]
+        jac = jac_pose if not self.free_shape else np.hstack([jac_pose, jac_shape])
+        # H = Jᵀ W J / σ² as (√w J / σ)ᵀ (√w J / σ), a symmetric product (ρ′ ≥ 0).
+        root = np.sqrt(np.maximum(weight_rows, 0.0)) / term.sigma
+        jw = jac * root[:, None]
+        gradient = jac.T @ (weight_rows * z_rows / term.sigma)
+        normal = jw.T @ jw
+        return _TermPart(res, cost, gradient, normal, z)
+
+    def _combine(self, x: np.ndarray, parts: list) -> Linearization:
+        """Sum the terms' parts and the priors at ``x``; remember them for this state."""
         n_dof = self.body.n_dof
         cost = 0.0
         gradient = np.zeros(self.n)
         normal = np.zeros((self.n, self.n))
-        stats = {}
-        for term in self.terms:
-            res = term.evaluate(self.body, pose, shape, self.free_shape)
-            jac = res.jac_pose if not self.free_shape else np.hstack([res.jac_pose,
-                                                                       res.jac_shape])
-            z = res.residuals / term.sigma
-            value = evaluate_loss(term.loss, z * z, term.loss_scale)
-            weight = np.where(res.valid, value.drho, 0.0)
-            jw = jac / term.sigma
-            term_cost = 0.5 * float(np.sum(np.where(res.valid, value.rho, 0.0)))
-            cost += term_cost
-            gradient += jw.T @ (weight * z)
-            normal += (jw.T * weight) @ jw
-            inlier = res.valid & (np.abs(z) <= term.loss_scale)
-            rms = float(np.sqrt(np.mean(res.residuals[inlier] ** 2))) if inlier.any() else 0.0
-            stats[term.name] = TermStats(len(z), int(res.valid.sum()), int(inlier.sum()), rms,
-                                         term_cost)
+        for part in parts:
+            cost += part.cost
+            gradient += part.gradient
+            normal += part.normal
         for prior, offset in ((self.pose_prior, 0), (self.shape_prior, n_dof)):
             if prior is None or (offset and not self.free_shape):
                 continue
@@ -189,19 +243,69 @@ class FitProblem:
             index = np.arange(offset, offset + prior.mean.size)
             gradient[index] += z / prior.sigma
             normal[index, index] += 1.0 / prior.sigma ** 2
-        return Linearization(cost, gradient, normal), stats
+        # The solver's last few states, so that :meth:`statistics` at its solution and
+        # :meth:`prepare_linearize` at an accepted state do not evaluate every term again.
+        self._recent[np.asarray(x, dtype=float).tobytes()] = (parts, self.terms)
+        while len(self._recent) > 4:
+            self._recent.pop(next(iter(self._recent)))
+        return Linearization(cost, gradient, normal)
 
     def statistics(self, x: np.ndarray) -> dict:
         """Per-type :class:`TermStats` at ``x``."""
-        cached = self._recent_stats.get(np.asarray(x, dtype=float).tobytes())
-        return cached if cached is not None else self._linearize(x)[1]
+        cached = self._recent.get(np.asarray(x, dtype=float).tobytes())
+        if cached is None:
+            self.linearize(x)
+            cached = self._recent[np.asarray(x, dtype=float).tobytes()]
+        parts, terms = cached
+        return {term.name: part.stats(term) for term, part in zip(terms, parts, strict=True)}
 
     def prepare(self, x: np.ndarray) -> None:
         """Freeze every term's per-fit constants (metric scales) at the state ``x``."""
         pose, shape = self.split(np.clip(x, self.lower, self.upper))
-        self._recent_stats.clear()          # the terms change: earlier states are stale
+        self._recent.clear()                # the terms change: earlier states are stale
         self.terms = tuple(term.prepare(self.body, pose, shape) if hasattr(term, 'prepare')
                            else term for term in self.terms)
+
+    def prepare_linearize(self, x: np.ndarray) -> Linearization:
+        """:meth:`prepare` at ``x`` and :meth:`linearize` there, sharing the work.
+
+        ``x`` must lie inside the bounds. Terms with the staged form (``stage``,
+        ``field_points``, ``freeze``, ``residuals_from_field``; see
+        :class:`bodyfit_ros.fit.observations.PointObservations`) are evaluated together,
+        once. When the terms were evaluated at ``x`` since the last re-freeze (the
+        solver's accepted state), terms without per-fit constants keep that evaluation,
+        and staged terms that ask for the field at the same points (stereo points) re-freeze
+        from it. The result is the same as ``prepare(x); linearize(x)``.
+        """
+        pose, shape = self.split(x)
+        cached = self._recent.get(np.asarray(x, dtype=float).tobytes())
+        self._recent.clear()                # the terms change: earlier states are stale
+        previous = [None] * len(self.terms) if cached is None else [p.res for p in cached[0]]
+        keep, staged = {}, []
+        for k, term in enumerate(self.terms):
+            if hasattr(term, 'stage'):
+                staged.append(term.stage(self.body, pose, shape))
+            elif hasattr(term, 'prepare'):
+                staged.append(term.prepare(self.body, pose, shape))
+            elif cached is not None:
+                keep[k] = cached[0][k]
+                staged.append(None)
+            else:
+                staged.append(term)
+        samples = self._samples(staged, pose, shape, previous)
+        terms, parts = [], []
+        for k, term in enumerate(self.terms):
+            if k in keep:
+                terms.append(term)
+                parts.append(keep[k])
+                continue
+            term = staged[k]
+            if k in samples and hasattr(term, 'freeze'):
+                term = term.freeze(self.body, samples[k])
+            terms.append(term)
+            parts.append(self._part(term, self._residuals(term, samples.get(k), pose, shape)))
+        self.terms = tuple(terms)
+        return self._combine(x, parts)
 
     def solve(self, x0: np.ndarray, options: LMOptions = LMOptions(),
               iterations_per_round: int = 1) -> LMResult:
@@ -212,7 +316,8 @@ class FitProblem:
         current state, so that the solver
         minimises one fixed function with an exact Jacobian within the round, while the
         scales still follow the model as it moves (a scale frozen once, at a far start,
-        would weight points by the wrong metaball).
+        would weight points by the wrong metaball). The fit ends early when a round
+        converges (:class:`bodyfit_ros.fit.lm.LMStatus`).
         """
         per_round = max(1, int(iterations_per_round))
         rounds = -(-options.max_iterations // per_round)
@@ -221,15 +326,20 @@ class FitProblem:
         iterations = evaluations = 0
         result = None
         for _ in range(rounds):
-            self.prepare(x)
+            start = self.prepare_linearize(x)
             result = levenberg_marquardt(self.linearize, x, self.lower, self.upper,
-                                         replace(options, max_iterations=per_round))
+                                         replace(options, max_iterations=per_round),
+                                         initial=start)
             if initial_cost is None:
                 initial_cost = result.initial_cost
             iterations += result.iterations
             evaluations += result.evaluations
             x = result.x
-            if result.iterations == 0 or iterations >= options.max_iterations:
+            # A round that converged (its last step lowered the cost by less than
+            # ``cost_tol``, or no step was left) ends the fit: re-freezing at a state that
+            # hardly moved gives the same function again.
+            if (result.iterations == 0 or result.status.converged
+                    or iterations >= options.max_iterations):
                 break
         return replace(result, initial_cost=initial_cost, iterations=iterations,
                        evaluations=evaluations)

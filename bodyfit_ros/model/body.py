@@ -35,6 +35,8 @@ from bodyfit_ros.keypoints import KEYPOINT_NAMES, SEGMENTS
 from bodyfit_ros.model.skeleton import Skeleton
 
 AXIS_NAMES = ('x', 'y', 'z')
+#: States whose forward kinematics :class:`BodyModel` keeps (:meth:`BodyModel._fk`).
+FK_CACHE_SIZE = 4
 
 
 @dataclass(frozen=True)
@@ -337,7 +339,13 @@ class BodyModel:
             ball_centres=np.concatenate([p.centres for p in parts]),
             ball_radii=np.concatenate([p.radii for p in parts]),
             ball_c_over_l=np.concatenate([(p.centres / p.radii).reshape(-1) for p in parts]),
-            ball_start=np.cumsum([0] + [len(p.centres) for p in parts[:-1]]))
+            ball_start=np.cumsum([0] + [len(p.centres) for p in parts[:-1]]),
+            fk_cache=())
+        chain_mask = np.zeros((n, n), bool)
+        for j, chain in enumerate(sk.chains):
+            chain_mask[j, list(chain)] = True
+        chain_mask.setflags(write=False)
+        self_d['chain_mask'] = chain_mask
         object.__setattr__(self, '_d', self_d)
 
     # ------------------------------------------------------------------ names and sizes
@@ -400,6 +408,16 @@ class BodyModel:
         """All DoF 0 (upright A-pose at the origin), shape (n_dof,)."""
         return np.zeros(self.n_dof)
 
+    def chain_mask(self) -> np.ndarray:
+        """``mask[j, a]``: DoF ``a`` is on the chain from the root to joint ``j``.
+
+        Returns
+        -------
+        ndarray of bool, shape (n_dof, n_dof)
+            Read-only; row j is the set of DoF that move joint j's frame.
+        """
+        return self._d['chain_mask']
+
     # ------------------------------------------------------------------ validation
     def check_pose(self, pose, name: str = 'pose') -> np.ndarray:
         """``pose`` as an array of shape (n_dof,), finite (bounds are not enforced)."""
@@ -433,8 +451,23 @@ class BodyModel:
         return out
 
     def _fk(self, pose: np.ndarray, scales: np.ndarray):
+        """World frames ``(R, t)`` of one pose, read-only; the latest few are cached.
+
+        A fit evaluates every observation type (and the search along every silhouette ray)
+        at the same state, so the kinematics of a state is computed once. The cache is a
+        tuple replaced as a whole, so concurrent readers never see it half updated.
+        """
+        key = pose.tobytes() + scales.tobytes()
+        cache = self._d['fk_cache']
+        for entry in cache:
+            if entry[0] == key:
+                return entry[1], entry[2]
         R, t = self.skeleton.forward(pose[None], self._offset_scale(scales))
-        return R[0], t[0]
+        R, t = R[0], t[0]
+        R.setflags(write=False)
+        t.setflags(write=False)
+        self._d['fk_cache'] = ((key, R, t),) + cache[:FK_CACHE_SIZE - 1]
+        return R, t
 
     def forward_kinematics(self, poses, shape):
         """World frames of every joint for one pose or F poses.
@@ -457,7 +490,8 @@ class BodyModel:
 
     def joint_frames(self, pose, shape) -> Frames:
         """World transforms of every joint and part frame for one pose."""
-        R, t = self.forward_kinematics(self.check_pose(pose), shape)
+        R, t = self._fk(self.check_pose(pose), self.part_scales(shape))
+        R, t = R.copy(), t.copy()
         pf = self._d['part_frame']
         return Frames(self.dof_names, R, t, R[pf].copy(), t[pf].copy())
 
@@ -522,13 +556,15 @@ class BodyModel:
         xh = np.empty((4, N))
         xh[:3] = x.T
         xh[3] = 1.0
-        # u_b = R_b^T (x - t_b), shifted to the box centre: rows (3 B, N)
+        # u_b = R_b^T (x - t_b), shifted to the box centre and divided by the box's half
+        # size: rows (3 B, N), inside where every |row| <= 1.
         Ab = np.concatenate([Rp.transpose(0, 2, 1),
                              (-np.einsum('bka,bk->ba', Rp, tp) - 0.5 * (lo + hi))[:, :, None]],
                             axis=2).reshape(3 * B, 4)
+        Ab /= 0.5 * (hi - lo).reshape(-1, 1)
         U = Ab @ xh
         np.abs(U, out=U)
-        inside = (U <= 0.5 * (hi - lo).reshape(-1, 1)).reshape(B, 3, N)
+        inside = (U <= 1.0).reshape(B, 3, N)
         inside = inside[:, 0] & inside[:, 1] & inside[:, 2]
         # z_i = diag(1/(s l_i)) R_b^T (x - t_b) - c_i/l_i  (eq. 5): rows (3 M, 4) acting on
         # homogeneous points, three rows per metaball.
