@@ -206,6 +206,10 @@
     tracker.hinge_jump_rad: 0.35
     # Silhouette disagreement (coverage + inside cost) above which each arm is re-started from canonical configurations; 0 = never.
     tracker.arm_retry_cost: 40.0
+    # LM steps from every start of a re-try (hinges, arms) before the best goes on.
+    tracker.retry_probe_iterations: 3
+    # A re-try goes on only when its probe costs less than the frame's fit plus this.
+    tracker.retry_probe_margin: 0.0
     # LM steps between re-freezing the metric scales (1 = every step; more is faster and less robust).
     tracker.iterations_per_round: 1
     # Newton steps of the search for each silhouette ray's closest point.

@@ -90,6 +90,10 @@ class TrackerConfig:
         term) cost more than this after a frame's fit, each arm is re-started from the
         canonical configurations of :data:`ARM_HYPOTHESES` (the lower cost wins): a fast
         arm can leave the basin of the previous pose. 0 = never.
+    retry_probe_iterations, retry_probe_margin : int, float
+        Re-tries (hinges, arms) first run this many LM steps from every start; the best
+        goes on for the rest of ``max_iterations`` unless its cost is still above the
+        frame's fit plus the margin.
     iterations_per_round : int
         LM steps between re-freezing the metric scales (1 = every step; more is faster
         and less robust).
@@ -144,6 +148,8 @@ class TrackerConfig:
     max_iterations: int = 10
     hinge_jump_rad: float = 0.35
     arm_retry_cost: float = 40.0
+    retry_probe_iterations: int = 3
+    retry_probe_margin: float = 0.0
     iterations_per_round: int = 1
     ray_refine_steps: int = 3
     shape_frames: int = 0
@@ -328,15 +334,43 @@ class Tracker:
         sigma[3:6] = c.motion_sigma_rad
         return GaussianPrior(mean, sigma, name='motion')
 
-    def _fit(self, frame, terms, pose0, shape, prior_mean, free_shape) -> FitResult:
+    def _fit(self, frame, terms, pose0, shape, prior_mean, free_shape,
+             max_iterations: int | None = None) -> FitResult:
         c = self.config
         shape_prior = (GaussianPrior(shape, c.shape_sigma, name='shape')
                        if free_shape else None)
+        iterations = c.max_iterations if max_iterations is None else max_iterations
         return fit_pose_and_shape(self.body, terms, pose0, shape, free_shape=free_shape,
                                   pose_prior=self._motion_prior(prior_mean),
                                   shape_prior=shape_prior,
-                                  options=LMOptions(max_iterations=c.max_iterations),
+                                  options=LMOptions(max_iterations=iterations),
                                   iterations_per_round=c.iterations_per_round)
+
+    def _best_restart(self, frame, terms, result: FitResult, starts, prediction, free_shape):
+        """The better of ``result`` and a fit from the most promising of ``starts``.
+
+        Every start is probed with ``retry_probe_iterations`` LM steps; only the lowest
+        probe goes on (for the rest of ``max_iterations``), so a re-try costs a few steps
+        per start.
+        """
+        c = self.config
+        iterations = 0
+        probes = []
+        for start in starts:
+            start = np.clip(start, self.body.lower, self.body.upper)
+            probe = self._fit(frame, terms, start, result.shape, prediction, free_shape,
+                              max_iterations=c.retry_probe_iterations)
+            iterations += probe.lm.iterations
+            probes.append(probe)
+        if not probes:
+            return result, iterations
+        best = min(probes, key=lambda r: r.lm.cost)
+        if best.lm.cost >= result.lm.cost + c.retry_probe_margin:
+            return result, iterations
+        final = self._fit(frame, terms, best.pose, result.shape, prediction, free_shape,
+                          max_iterations=max(c.max_iterations - c.retry_probe_iterations, 1))
+        iterations += final.lm.iterations
+        return (final if final.lm.cost < result.lm.cost else result), iterations
 
     def _quality(self, result: FitResult) -> tuple[float, float]:
         points = result.stats.get('points')
@@ -450,10 +484,9 @@ class Tracker:
                 continue
             start = result.pose.copy()
             start[k] = previous[k]
-            retry = self._fit(frame, terms, start, result.shape, prediction, free_shape)
-            iterations += retry.lm.iterations
-            if retry.lm.cost < result.lm.cost:
-                result = retry
+            result, more = self._best_restart(frame, terms, result, [start], prediction,
+                                              free_shape)
+            iterations += more
         return result, iterations
 
     def _silhouette_disagreement(self, result: FitResult) -> float:
@@ -475,14 +508,14 @@ class Tracker:
             if not all(n in self._dof_index for n in names):
                 continue
             index = [self._dof_index[n] for n in names]
+            starts = []
             for angles in ARM_HYPOTHESES:
                 start = result.pose.copy()
                 start[index] = angles
-                start = np.clip(start, self.body.lower, self.body.upper)
-                retry = self._fit(frame, terms, start, result.shape, prediction, free_shape)
-                iterations += retry.lm.iterations
-                if retry.lm.cost < result.lm.cost:
-                    result = retry
+                starts.append(start)
+            result, more = self._best_restart(frame, terms, result, starts, prediction,
+                                              free_shape)
+            iterations += more
         return result, iterations
 
     def _predict(self) -> np.ndarray:
