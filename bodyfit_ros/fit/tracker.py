@@ -90,10 +90,10 @@ class TrackerConfig:
         term) cost more than this after a frame's fit, each arm is re-started from the
         canonical configurations of :data:`ARM_HYPOTHESES` (the lower cost wins): a fast
         arm can leave the basin of the previous pose. 0 = never.
-    retry_probe_iterations, retry_probe_margin : int, float
+    retry_probe_iterations, retry_probe_margin, retry_continued : int, float, int
         Re-tries (hinges, arms) first run this many LM steps from every start; the best
-        goes on for the rest of ``max_iterations`` unless its cost is still above the
-        frame's fit plus the margin.
+        ``retry_continued`` go on for the rest of ``max_iterations``, unless their cost is
+        still above the frame's fit plus the margin.
     iterations_per_round : int
         LM steps between re-freezing the metric scales (1 = every step; more is faster
         and less robust).
@@ -150,6 +150,7 @@ class TrackerConfig:
     arm_retry_cost: float = 40.0
     retry_probe_iterations: int = 3
     retry_probe_margin: float = 0.0
+    retry_continued: int = 1
     iterations_per_round: int = 1
     ray_refine_steps: int = 3
     shape_frames: int = 0
@@ -350,8 +351,8 @@ class Tracker:
         """The better of ``result`` and a fit from the most promising of ``starts``.
 
         Every start is probed with ``retry_probe_iterations`` LM steps; only the lowest
-        probe goes on (for the rest of ``max_iterations``), so a re-try costs a few steps
-        per start.
+        ``retry_continued`` probes go on (for the rest of ``max_iterations``), so a re-try
+        costs a few steps per start.
         """
         c = self.config
         iterations = 0
@@ -362,15 +363,16 @@ class Tracker:
                               max_iterations=c.retry_probe_iterations)
             iterations += probe.lm.iterations
             probes.append(probe)
-        if not probes:
-            return result, iterations
-        best = min(probes, key=lambda r: r.lm.cost)
-        if best.lm.cost >= result.lm.cost + c.retry_probe_margin:
-            return result, iterations
-        final = self._fit(frame, terms, best.pose, result.shape, prediction, free_shape,
-                          max_iterations=max(c.max_iterations - c.retry_probe_iterations, 1))
-        iterations += final.lm.iterations
-        return (final if final.lm.cost < result.lm.cost else result), iterations
+        for probe in sorted(probes, key=lambda r: r.lm.cost)[:c.retry_continued]:
+            if probe.lm.cost >= result.lm.cost + c.retry_probe_margin:
+                break
+            final = self._fit(frame, terms, probe.pose, result.shape, prediction, free_shape,
+                              max_iterations=max(c.max_iterations - c.retry_probe_iterations,
+                                                 1))
+            iterations += final.lm.iterations
+            if final.lm.cost < result.lm.cost:
+                result = final
+        return result, iterations
 
     def _quality(self, result: FitResult) -> tuple[float, float]:
         points = result.stats.get('points')
