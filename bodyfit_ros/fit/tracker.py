@@ -30,10 +30,12 @@ HINGE_JOINTS = ('l_elbow', 'r_elbow', 'l_knee', 'r_knee')
 #: Arm joints re-started by :meth:`Tracker._retry_arms` (``{side}`` = l or r).
 ARM_JOINTS = ('{side}_p_shoulder', '{side}_r_shoulder', '{side}_y_shoulder', '{side}_elbow')
 #: Canonical arm configurations tried there, radians in :data:`ARM_JOINTS` order (flexion,
-#: abduction beyond the rest A-pose, twist, elbow): hanging, sideways, overhead, and the
-#: two waving postures (abducted, twisted either way, forearm bent up).
+#: abduction beyond the rest A-pose, twist, elbow): hanging, sideways, overhead, the two
+#: waving postures (abducted, twisted either way, forearm bent up), forward, and the two
+#: ways of folding the arm across the chest.
 ARM_HYPOTHESES = ((0.0, 0.0, 0.0, 0.2), (0.0, 1.2, 0.0, 0.2), (0.0, 2.3, 0.0, 0.2),
-                  (0.0, 1.2, 1.2, 1.5), (0.0, 1.2, -1.2, 1.5))
+                  (0.0, 1.2, 1.2, 1.5), (0.0, 1.2, -1.2, 1.5), (1.4, 0.0, 0.0, 0.2),
+                  (1.4, -0.4, 1.0, 1.7), (1.4, -0.4, -1.0, 1.7))
 
 
 class TrackState(enum.Enum):
