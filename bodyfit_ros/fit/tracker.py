@@ -507,7 +507,12 @@ class Tracker:
         iterations = 0
         if c.arm_retry_cost <= 0 or self._silhouette_disagreement(result) <= c.arm_retry_cost:
             return result, iterations
-        for side in ('l', 'r'):
+        # The first arm is re-tried once more after the second: while one arm is wrong, the
+        # other's best start may be one that explains the wrong arm's data.
+        first_cost = result.lm.cost
+        for attempt, side in enumerate(('l', 'r', 'l')):
+            if attempt == 2 and result.lm.cost >= first_cost:
+                break                      # the second pass only when something changed
             names = [n.format(side=side) for n in ARM_JOINTS]
             if not all(n in self._dof_index for n in names):
                 continue
