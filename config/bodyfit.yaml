@@ -197,7 +197,7 @@
     # Temporal smoothness: root rotation sigma per frame, radians.
     tracker.motion_sigma_rad: 0.15
     # Temporal smoothness: joint angle sigma per frame, radians.
-    tracker.joint_sigma_rad: 0.35
+    tracker.joint_sigma_rad: 0.25
     # Predict each frame with the last frame-to-frame change.
     tracker.constant_velocity: false
     # LM iterations per frame.

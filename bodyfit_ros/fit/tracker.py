@@ -145,7 +145,7 @@ class TrackerConfig:
     interpenetration_sigma_m: float = 0.01
     motion_sigma_m: float = 0.05
     motion_sigma_rad: float = 0.15
-    joint_sigma_rad: float = 0.35
+    joint_sigma_rad: float = 0.25
     constant_velocity: bool = False
     max_iterations: int = 10
     hinge_jump_rad: float = 0.35
