@@ -10,7 +10,7 @@ Every frame returns a :class:`FrameEstimate` with a :class:`TrackState` and a me
 """
 
 import enum
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -92,10 +92,13 @@ class TrackerConfig:
         term) cost more than this after a frame's fit, each arm is re-started from the
         canonical configurations of :data:`ARM_HYPOTHESES` (the lower cost wins): a fast
         arm can leave the basin of the previous pose. 0 = never.
-    retry_probe_iterations, retry_probe_margin, retry_continued : int, float, int
+    retry_probe_iterations, retry_continued : int
         Re-tries (hinges, arms) first run this many LM steps from every start; the best
-        ``retry_continued`` go on for the rest of ``max_iterations``, unless their cost is
-        still above the frame's fit plus the margin.
+        ``retry_continued`` go on for the rest of ``max_iterations``, and the lower cost
+        wins.
+    retry_prior_scale : float
+        While probing re-started arms, their joints' temporal σ is this many times
+        ``joint_sigma_rad``.
     iterations_per_round : int
         LM steps between re-freezing the metric scales (1 = every step; more is faster
         and less robust).
@@ -151,8 +154,8 @@ class TrackerConfig:
     hinge_jump_rad: float = 0.35
     arm_retry_cost: float = 40.0
     retry_probe_iterations: int = 3
-    retry_probe_margin: float = 0.0
     retry_continued: int = 1
+    retry_prior_scale: float = 3.0
     iterations_per_round: int = 1
     ray_refine_steps: int = 3
     shape_frames: int = 0
@@ -330,31 +333,35 @@ class Tracker:
         pick = even_subsample(len(rows), self.config.max_coverage_rays)
         return view.rays(np.column_stack([cols[pick], rows[pick]]).astype(float))
 
-    def _motion_prior(self, mean: np.ndarray) -> GaussianPrior:
+    def _motion_prior(self, mean: np.ndarray, loose=()) -> GaussianPrior:
         c = self.config
         sigma = np.full(self.body.n_dof, c.joint_sigma_rad)
         sigma[:3] = c.motion_sigma_m
         sigma[3:6] = c.motion_sigma_rad
+        sigma[list(loose)] *= c.retry_prior_scale
         return GaussianPrior(mean, sigma, name='motion')
 
     def _fit(self, frame, terms, pose0, shape, prior_mean, free_shape,
-             max_iterations: int | None = None) -> FitResult:
+             max_iterations: int | None = None, loose=()) -> FitResult:
         c = self.config
         shape_prior = (GaussianPrior(shape, c.shape_sigma, name='shape')
                        if free_shape else None)
         iterations = c.max_iterations if max_iterations is None else max_iterations
         return fit_pose_and_shape(self.body, terms, pose0, shape, free_shape=free_shape,
-                                  pose_prior=self._motion_prior(prior_mean),
+                                  pose_prior=self._motion_prior(prior_mean, loose),
                                   shape_prior=shape_prior,
                                   options=LMOptions(max_iterations=iterations),
                                   iterations_per_round=c.iterations_per_round)
 
-    def _best_restart(self, frame, terms, result: FitResult, starts, prediction, free_shape):
+    def _best_restart(self, frame, terms, result: FitResult, starts, prediction, free_shape,
+                      loose=()):
         """The better of ``result`` and a fit from the most promising of ``starts``.
 
-        Every start is probed with ``retry_probe_iterations`` LM steps; only the lowest
-        ``retry_continued`` probes go on (for the rest of ``max_iterations``), so a re-try
-        costs a few steps per start.
+        Every start is probed with ``retry_probe_iterations`` LM steps, the temporal prior
+        of the re-started DoF ``loose`` widened by ``retry_prior_scale`` (their previous
+        values are what is in doubt); only the lowest ``retry_continued`` probes go on for
+        the rest of ``max_iterations``, so a re-try costs a few steps per start. The
+        winner is chosen by the frame's own cost (the widened prior's share put back).
         """
         c = self.config
         iterations = 0
@@ -362,19 +369,33 @@ class Tracker:
         for start in starts:
             start = np.clip(start, self.body.lower, self.body.upper)
             probe = self._fit(frame, terms, start, result.shape, prediction, free_shape,
-                              max_iterations=c.retry_probe_iterations)
+                              max_iterations=c.retry_probe_iterations, loose=loose)
             iterations += probe.lm.iterations
             probes.append(probe)
         for probe in sorted(probes, key=lambda r: r.lm.cost)[:c.retry_continued]:
-            if probe.lm.cost >= result.lm.cost + c.retry_probe_margin:
-                break
             final = self._fit(frame, terms, probe.pose, result.shape, prediction, free_shape,
                               max_iterations=max(c.max_iterations - c.retry_probe_iterations,
-                                                 1))
+                                                 1), loose=loose)
             iterations += final.lm.iterations
+            final = self._with_frame_cost(final, prediction, loose)
             if final.lm.cost < result.lm.cost:
                 result = final
         return result, iterations
+
+    def _with_frame_cost(self, fit: FitResult, prediction, loose) -> FitResult:
+        """``fit`` with its cost under the frame's own temporal prior.
+
+        Exact: the data terms are the same, only the Gaussian prior of the ``loose`` DoF
+        changes.
+        """
+        if not len(loose):
+            return fit
+        loose = list(loose)
+        wide = self._motion_prior(prediction, loose).sigma[loose]
+        narrow = self._motion_prior(prediction).sigma[loose]
+        d2 = (fit.pose[loose] - prediction[loose]) ** 2
+        extra = 0.5 * float(np.sum(d2 * (1.0 / narrow ** 2 - 1.0 / wide ** 2)))
+        return replace(fit, lm=replace(fit.lm, cost=fit.lm.cost + extra))
 
     def _quality(self, result: FitResult) -> tuple[float, float]:
         points = result.stats.get('points')
@@ -523,7 +544,7 @@ class Tracker:
                 start[index] = angles
                 starts.append(start)
             result, more = self._best_restart(frame, terms, result, starts, prediction,
-                                              free_shape)
+                                              free_shape, loose=index)
             iterations += more
         return result, iterations
 

@@ -111,10 +111,10 @@ _TRACKER_FIELDS = {
                        0.0, 1e9, None),
     'retry_probe_iterations': ('LM steps from every start of a re-try (hinges, arms) '
                                'before the best goes on.', 1, 10000, None),
-    'retry_probe_margin': ('A re-try goes on only when its probe costs less than the '
-                           "frame's fit plus this.", 0.0, 1e9, None),
     'retry_continued': ('Re-try probes (the lowest first) that go on to a full fit.',
                         1, 1000, None),
+    'retry_prior_scale': ("Widening of the re-started arm joints' temporal sigma while "
+                          'probing.', 1.0, 1000.0, None),
     'shape_frames': ('Frames after (re-)initialisation in which the shape is fitted too.',
                      0, 100000, None),
     'shape_sigma': ('Pull toward the previous shape while it is fitted (relative).',
