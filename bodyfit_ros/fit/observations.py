@@ -156,28 +156,39 @@ def _scale_of_field(result) -> np.ndarray:
 
 
 def _residual_of_field(body, sample: FieldSample, kind: str,
-                       scale: np.ndarray | None) -> TermResiduals:
+                       scale: np.ndarray | None, jacobians: bool = True) -> TermResiduals:
     """The point-to-skin residual of ``kind`` from the field at the points (module doc).
 
-    ``scale`` None (metric kind): the scale at these points, from ``dF_dx``.
+    ``scale`` None (metric kind): the scale at these points, from ``dF_dx``. Without
+    ``jacobians`` the Jacobians are None (for the cost alone).
     """
     result = sample.result
     F = result.F
     if kind == 'algebraic':
         valid = F > 0.0
+        if not jacobians:
+            return TermResiduals(F - body.threshold, None, None, valid, sample)
         return TermResiduals(F - body.threshold, result.dF_dpose, result.dF_dshape, valid,
                              sample)
     if scale is None:
         scale = _scale_of_field(result)
-    D, valid, clamped = _field_distance(F)
-    valid &= scale > 0
-    D_T = np.sqrt(-0.5 * np.log(body.threshold))
-    r = np.where(valid, scale * (D - D_T), 0.0)
+    r, valid, D, clamped = _metric_residual(body, F, scale)
+    if not jacobians:
+        return TermResiduals(r, None, None, valid, sample)
     # dD/dθ = −(dF/dθ) / (4 F D); zero where D is clamped.
     factor = np.where(valid & ~clamped, -scale / np.maximum(4.0 * F * D, 1e-300), 0.0)
     jac_pose = result.dF_dpose * factor[:, None]
     jac_shape = None if result.dF_dshape is None else result.dF_dshape * factor[:, None]
     return TermResiduals(r, jac_pose, jac_shape, valid, sample)
+
+
+def _metric_residual(body, F: np.ndarray, scale: np.ndarray):
+    """``(r, valid, D, clamped)``: the metric residual ``s (D − D_T)`` of field values F."""
+    D, valid, clamped = _field_distance(F)
+    valid &= scale > 0
+    D_T = np.sqrt(-0.5 * np.log(body.threshold))
+    r = np.where(valid, scale * (D - D_T), 0.0)
+    return r, valid, D, clamped
 
 
 def _sample(body, points, pose, shape, want_shape: bool) -> FieldSample:
@@ -279,9 +290,13 @@ class PointObservations:
             return self
         return replace(self, scale=_scale_of_field(sample.result))
 
-    def residuals_from_field(self, body, sample: FieldSample) -> TermResiduals:
-        """:meth:`evaluate` from the field at :meth:`field_points`."""
-        return _residual_of_field(body, sample, self.kind, self.scale)
+    def residuals_from_field(self, body, sample: FieldSample,
+                             jacobians: bool = True) -> TermResiduals:
+        """:meth:`evaluate` from the field at :meth:`field_points`.
+
+        Without ``jacobians`` the Jacobians are None (for the cost alone).
+        """
+        return _residual_of_field(body, sample, self.kind, self.scale, jacobians)
 
     def evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
         """Residuals and Jacobians at a state (see the module doc for the formulas)."""
@@ -335,8 +350,8 @@ class SilhouetteObservations:
     name: str = 'silhouette'
     scale: np.ndarray | None = None
     start_t: np.ndarray | None = None
-    # (state, rays, closest points) found by :meth:`stage`, so that :meth:`field_points`
-    # at the same state does not search again.
+    # (state, rays, closest points, their t) found by :meth:`stage`, so that
+    # :meth:`field_points` at the same state does not search again.
     _staged: tuple | None = field(default=None, compare=False, repr=False)
     # The latest state's RayQuadratics, shared by the copies of this term (the solver's
     # trial state is the next re-freeze's state).
@@ -372,9 +387,9 @@ class SilhouetteObservations:
         start = newton_along_rays(quadratics, search_along_rays(quadratics, self.candidates),
                                   self.refine_steps)
         # Where :meth:`field_points` puts x* at this state: one warm step further.
-        points = self._points(newton_along_rays(quadratics, start, 1))
+        t = newton_along_rays(quadratics, start, 1)
         return replace(self, start_t=start,
-                       _staged=(_state_key(body, pose, shape), self.rays, points))
+                       _staged=(_state_key(body, pose, shape), self.rays, self._points(t), t))
 
     def field_points(self, body, pose, shape) -> np.ndarray:
         """Where the residuals need the model's field: the closest points, (R, 3)."""
@@ -384,15 +399,52 @@ class SilhouetteObservations:
             return staged[2]
         return self.closest_points(body, pose, shape, self.start_t)
 
+    def _closest_t(self, body, pose, shape) -> np.ndarray:
+        """Distances along the rays of :meth:`field_points`, shape (R,), metres."""
+        staged = self._staged
+        if (staged is not None and staged[1] is self.rays
+                and staged[0] == _state_key(body, pose, shape)):
+            return staged[3]
+        return self._search(self._quadratics(body, pose, shape), self.start_t)
+
     def freeze(self, body, sample: FieldSample) -> 'SilhouetteObservations':
         """The copy whose metric scale comes from the field at :meth:`field_points`."""
         if self.kind != 'metric':
             return self
         return replace(self, scale=_scale_of_field(sample.result))
 
-    def residuals_from_field(self, body, sample: FieldSample) -> TermResiduals:
-        """:meth:`evaluate` from the field at :meth:`field_points`."""
-        return self._one_sided(_residual_of_field(body, sample, self.kind, self.scale))
+    def residuals_from_field(self, body, sample: FieldSample,
+                             jacobians: bool = True) -> TermResiduals:
+        """:meth:`evaluate` from the field at :meth:`field_points`.
+
+        Without ``jacobians`` the Jacobians are None (for the cost alone).
+        """
+        return self._one_sided(_residual_of_field(body, sample, self.kind, self.scale,
+                                                  jacobians))
+
+    def cost_residuals(self, body, pose, shape) -> TermResiduals | None:
+        """The residuals of :meth:`evaluate` without Jacobians, and without evaluating the body.
+
+        The field at the closest points (the same points as :meth:`field_points`) comes from
+        the rays' quadratics (:func:`field_along_rays`), which the search needs anyway, so a
+        trial state's cost costs no evaluation of the model. None when the residual needs
+        the field's gradient (a metric term whose scale is not frozen).
+
+        Returns
+        -------
+        TermResiduals or None
+            ``jac_pose`` and ``jac_shape`` None, ``field`` None.
+        """
+        if self.kind == 'metric' and self.scale is None:
+            return None
+        quadratics = self._quadratics(body, pose, shape)
+        F = field_along_rays(quadratics, self._closest_t(body, pose, shape), derivatives=False)
+        if self.kind == 'algebraic':
+            result = TermResiduals(F - body.threshold, None, None, F > 0.0)
+        else:
+            r, valid, _, _ = _metric_residual(body, F, self.scale)
+            result = TermResiduals(r, None, None, valid)
+        return self._one_sided(result)
 
     def _quadratics(self, body, pose, shape) -> 'RayQuadratics':
         key = _state_key(body, pose, shape)
@@ -416,13 +468,14 @@ class SilhouetteObservations:
         the search's result at the start of the fit, skips the global search: the model
         moved little since, one Newton step follows it.
         """
-        quadratics = self._quadratics(body, pose, shape)
+        return self._points(self._search(self._quadratics(body, pose, shape), start_t))
+
+    def _search(self, quadratics: 'RayQuadratics', start_t: np.ndarray | None) -> np.ndarray:
+        """Distances along the rays of :meth:`closest_points`, shape (R,), metres."""
         if start_t is None:
-            t = newton_along_rays(quadratics, search_along_rays(quadratics, self.candidates),
-                                  self.refine_steps)
-        else:
-            t = newton_along_rays(quadratics, np.asarray(start_t, dtype=float), 1)
-        return self._points(t)
+            return newton_along_rays(quadratics, search_along_rays(quadratics, self.candidates),
+                                     self.refine_steps)
+        return newton_along_rays(quadratics, np.asarray(start_t, dtype=float), 1)
 
     def closest_distances(self, body, pose, shape) -> np.ndarray:
         """Distances t along the rays of the global search's start, shape (R,)."""
@@ -439,7 +492,7 @@ class SilhouetteObservations:
         # A ray that meets the skin is inside it at x* (F > T): satisfied, no residual.
         miss = result.residuals > 0 if self.kind == 'metric' else result.residuals < 0
         return TermResiduals(np.where(miss, result.residuals, 0.0),
-                             result.jac_pose * miss[:, None],
+                             None if result.jac_pose is None else result.jac_pose * miss[:, None],
                              None if result.jac_shape is None
                              else result.jac_shape * miss[:, None],
                              result.valid, result.field)

@@ -12,7 +12,6 @@ anatomical intervals (§1.1).
 """
 
 from dataclasses import dataclass, field, replace
-from typing import NamedTuple
 
 import numpy as np
 
@@ -80,22 +79,67 @@ class TermStats:
         return self.inliers / self.count if self.count else 0.0
 
 
-class _TermPart(NamedTuple):
-    """One term's evaluation and its share of a linearisation."""
+class _TermPart:
+    """One term's evaluation and its share of a linearisation.
 
-    res: object
-    cost: float
-    gradient: np.ndarray
-    normal: np.ndarray
-    z: np.ndarray                 # whitened residuals, for :meth:`stats`
+    The cost needs the residuals only; the gradient and normal matrix, which need the
+    Jacobian, are filled in by :meth:`FitProblem._products` when the solver first asks for
+    them (it does at the states it accepts and continues from, not at rejected trials nor
+    before a re-freeze).
+    """
 
-    def stats(self, term) -> TermStats:
+    __slots__ = ('term', 'res', 'cost', 'z', 'weight', 'gradient', 'normal')
+
+    def __init__(self, term, res, cost: float, z: np.ndarray, weight: np.ndarray):
+        self.term = term
+        self.res = res                      # TermResiduals, Jacobians possibly None
+        self.cost = cost
+        self.z = z                          # whitened residuals
+        self.weight = weight                # ρ′, 0 for invalid rows
+        self.gradient = None
+        self.normal = None
+
+    def stats(self) -> TermStats:
         """The term's :class:`TermStats` in this linearisation."""
-        res = self.res
+        res, term = self.res, self.term
         inlier = res.valid & (np.abs(self.z) <= term.loss_scale)
         rms = float(np.sqrt(np.mean(res.residuals[inlier] ** 2))) if inlier.any() else 0.0
         return TermStats(len(self.z), int(res.valid.sum()), int(inlier.sum()), rms,
                          self.cost)
+
+
+class _LazyLinearization:
+    """A :class:`Linearization` whose gradient and normal matrix are summed when first read.
+
+    Attributes
+    ----------
+    cost : float
+    gradient : ndarray, shape (n,)
+    normal : ndarray, shape (n, n)
+    """
+
+    __slots__ = ('cost', '_finish', '_gradient', '_normal')
+
+    def __init__(self, cost: float, finish):
+        self.cost = cost
+        self._finish = finish               # () -> (gradient, normal)
+        self._gradient = self._normal = None
+
+    def _done(self):
+        if self._gradient is None:
+            self._gradient, self._normal = self._finish()
+            self._finish = None
+        return self._gradient, self._normal
+
+    @property
+    def gradient(self) -> np.ndarray:
+        """``∂cost/∂θ``, shape (n,)."""
+        return self._done()[0]
+
+    @property
+    def normal(self) -> np.ndarray:
+        """Gauss–Newton normal matrix, shape (n, n)."""
+        return self._done()[1]
 
 
 @dataclass(frozen=True)
@@ -171,12 +215,28 @@ class FitProblem:
         return np.concatenate([pose, self.shape if shape is None else shape])
 
     def linearize(self, x: np.ndarray) -> Linearization:
-        """Cost ½Σρ, gradient and Gauss–Newton normal matrix at ``x`` (eq. 11)."""
+        """Cost ½Σρ, gradient and Gauss–Newton normal matrix at ``x`` (eq. 11).
+
+        The cost is computed at once; the gradient and normal matrix when first read (a
+        trial state the solver rejects, or accepts at the end of a round, needs only its
+        cost). Terms with ``cost_residuals`` give the cost without their Jacobians (the
+        silhouette rays, from their quadratics, without evaluating the body there); the
+        Jacobians follow when asked for, the same as :meth:`evaluate`'s.
+        """
         pose, shape = self.split(x)
-        samples = self._samples(self.terms, pose, shape)
-        parts = [self._part(term, self._residuals(term, samples.get(k), pose, shape))
-                 for k, term in enumerate(self.terms)]
-        return self._combine(x, parts)
+        parts, staged = {}, list(self.terms)
+        for k, term in enumerate(self.terms):
+            res = (term.cost_residuals(self.body, pose, shape)
+                   if hasattr(term, 'cost_residuals') else None)
+            if res is not None:
+                parts[k] = self._part(term, res)
+                staged[k] = None
+        samples = self._samples(staged, pose, shape)
+        for k, term in enumerate(self.terms):
+            if k not in parts:
+                parts[k] = self._part(term, self._residuals(term, samples.get(k), pose, shape,
+                                                            jacobians=False))
+        return self._combine(x, [parts[k] for k in range(len(self.terms))])
 
     def _samples(self, terms, pose, shape, previous=None) -> dict:
         """The field at every term's ``field_points``, from one evaluation of the model.
@@ -199,56 +259,95 @@ class FitProblem:
         samples.update(zip(wanted, fresh, strict=True))
         return samples
 
-    def _residuals(self, term, sample, pose, shape):
+    def _residuals(self, term, sample, pose, shape, jacobians: bool = True):
         if sample is not None:
-            return term.residuals_from_field(self.body, sample)
+            return term.residuals_from_field(self.body, sample, jacobians=jacobians)
         return term.evaluate(self.body, pose, shape, self.free_shape)
 
     def _part(self, term, res) -> _TermPart:
-        """One term's whitened, robust share of the cost, gradient and normal matrix."""
+        """One term's whitened, robust share of the cost (:meth:`_products` adds the rest)."""
         z = res.residuals / term.sigma
         value = evaluate_loss(term.loss, z * z, term.loss_scale)
         weight = np.where(res.valid, value.drho, 0.0)
         cost = 0.5 * float(np.sum(np.where(res.valid, value.rho, 0.0)))
+        return _TermPart(term, res, cost, z, weight)
+
+    def _products(self, parts: list, x: np.ndarray) -> None:
+        """Fill in the parts' gradients and normal matrices at ``x`` (their state).
+
+        Parts evaluated without Jacobians get them here: staged terms from the field at
+        their ``field_points`` (one evaluation of the model for all of them; none when
+        the part holds that field already), the others from ``evaluate``.
+        """
+        todo = [part for part in parts if part.gradient is None]
+        if not todo:
+            return
+        pose, shape = self.split(x)
+        missing = [part for part in todo if part.res.jac_pose is None]
+        staged = [part.term if (hasattr(part.term, 'field_points')
+                                and part.res.field is None) else None for part in missing]
+        samples = self._samples(staged, pose, shape)
+        for k, part in enumerate(missing):
+            sample = part.res.field if part.res.field is not None else samples.get(k)
+            full = self._residuals(part.term, sample, pose, shape)
+            if full is not part.res:
+                part.res = full
+                part.z = full.residuals / part.term.sigma
+                value = evaluate_loss(part.term.loss, part.z * part.z, part.term.loss_scale)
+                part.weight = np.where(full.valid, value.drho, 0.0)
+        for part in todo:
+            self._product(part)
+
+    def _product(self, part: _TermPart) -> None:
+        """``Jᵀ W r / σ`` and ``Jᵀ W J / σ²`` of one part whose residuals hold the Jacobian."""
+        res, term = part.res, part.term
         jac_pose, jac_shape, rows = res.jac_pose, res.jac_shape, res.active
-        z_rows, weight_rows = z, weight
+        z_rows, weight_rows = part.z, part.weight
         if rows is not None:                # the other rows' Jacobian is zero
             jac_pose = jac_pose[rows]
             jac_shape = None if jac_shape is None else jac_shape[rows]
-            z_rows, weight_rows = z[rows], weight[rows]
+            z_rows, weight_rows = z_rows[rows], weight_rows[rows]
         jac = jac_pose if not self.free_shape else np.hstack([jac_pose, jac_shape])
         # H = Jᵀ W J / σ² as (√w J / σ)ᵀ (√w J / σ), a symmetric product (ρ′ ≥ 0).
         root = np.sqrt(np.maximum(weight_rows, 0.0)) / term.sigma
         jw = jac * root[:, None]
-        gradient = jac.T @ (weight_rows * z_rows / term.sigma)
-        normal = jw.T @ jw
-        return _TermPart(res, cost, gradient, normal, z)
+        part.gradient = jac.T @ (weight_rows * z_rows / term.sigma)
+        part.normal = jw.T @ jw
 
-    def _combine(self, x: np.ndarray, parts: list) -> Linearization:
-        """Sum the terms' parts and the priors at ``x``; remember them for this state."""
+    def _priors(self, x: np.ndarray):
+        """``(prior, offset, z)`` of the priors that apply to ``x``."""
         n_dof = self.body.n_dof
-        cost = 0.0
-        gradient = np.zeros(self.n)
-        normal = np.zeros((self.n, self.n))
-        for part in parts:
-            cost += part.cost
-            gradient += part.gradient
-            normal += part.normal
         for prior, offset in ((self.pose_prior, 0), (self.shape_prior, n_dof)):
             if prior is None or (offset and not self.free_shape):
                 continue
-            values = x[offset:offset + prior.mean.size]
-            z = (values - prior.mean) / prior.sigma
+            yield prior, offset, (x[offset:offset + prior.mean.size] - prior.mean) / prior.sigma
+
+    def _combine(self, x: np.ndarray, parts: list) -> Linearization:
+        """Sum the terms' parts and the priors at ``x``; remember them for this state."""
+        x = np.array(x, dtype=float)
+        cost = sum(part.cost for part in parts)
+        for _, _, z in self._priors(x):
             cost += 0.5 * float(z @ z)
-            index = np.arange(offset, offset + prior.mean.size)
-            gradient[index] += z / prior.sigma
-            normal[index, index] += 1.0 / prior.sigma ** 2
+
+        def finish():
+            self._products(parts, x)
+            gradient = np.zeros(self.n)
+            normal = np.zeros((self.n, self.n))
+            for part in parts:
+                gradient += part.gradient
+                normal += part.normal
+            for prior, offset, z in self._priors(x):
+                index = np.arange(offset, offset + prior.mean.size)
+                gradient[index] += z / prior.sigma
+                normal[index, index] += 1.0 / prior.sigma ** 2
+            return gradient, normal
+
         # The solver's last few states, so that :meth:`statistics` at its solution and
         # :meth:`prepare_linearize` at an accepted state do not evaluate every term again.
-        self._recent[np.asarray(x, dtype=float).tobytes()] = (parts, self.terms)
+        self._recent[x.tobytes()] = (parts, self.terms)
         while len(self._recent) > 4:
             self._recent.pop(next(iter(self._recent)))
-        return Linearization(cost, gradient, normal)
+        return _LazyLinearization(float(cost), finish)
 
     def statistics(self, x: np.ndarray) -> dict:
         """Per-type :class:`TermStats` at ``x``."""
@@ -257,7 +356,7 @@ class FitProblem:
             self.linearize(x)
             cached = self._recent[np.asarray(x, dtype=float).tobytes()]
         parts, terms = cached
-        return {term.name: part.stats(term) for term, part in zip(terms, parts, strict=True)}
+        return {term.name: part.stats() for term, part in zip(terms, parts, strict=True)}
 
     def prepare(self, x: np.ndarray) -> None:
         """Freeze every term's per-fit constants (metric scales) at the state ``x``."""

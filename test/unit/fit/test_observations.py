@@ -336,13 +336,42 @@ def test_a_linearisation_evaluates_the_model_once_for_all_field_terms(body):
     np.testing.assert_allclose(start.cost, reference.linearize(pose).cost, rtol=1e-12)
     moved = np.clip(pose + rng.normal(0, 0.01, body.n_dof), body.lower, body.upper)
     trial = problem.linearize(moved)
+    # A trial's cost: the stereo points' field (kept for a re-freeze there); the rays'
+    # field comes from their quadratics.
     assert counting.calls == 2
-    np.testing.assert_allclose(trial.gradient, reference.linearize(moved).gradient,
+    want = reference.linearize(moved)
+    np.testing.assert_allclose(trial.cost, want.cost, rtol=1e-12)
+    # Its gradient, when the solver asks: both ray terms' field in one evaluation.
+    np.testing.assert_allclose(trial.gradient, want.gradient,
                                rtol=1e-9, atol=1e-9 * np.abs(trial.gradient).max())
+    np.testing.assert_allclose(trial.normal, want.normal,
+                               rtol=1e-9, atol=1e-9 * np.abs(want.normal).max())
+    assert counting.calls == 3
     # Re-freezing at the accepted state: the stereo points' field is reused, the rays
     # are searched again and evaluated together.
     problem.prepare_linearize(moved)
-    assert counting.calls == 3
+    assert counting.calls == 4
+
+
+@pytest.mark.parametrize('kind', ['metric', 'algebraic'])
+@pytest.mark.parametrize('must_hit', [False, True])
+def test_silhouette_cost_residuals_equal_the_evaluated_ones(body, kind, must_hit):
+    rng = np.random.default_rng(15)
+    pose, shape = facing_pose(body, rng=rng, spread=0.1), body.default_shape()
+    rays = silhouette_rays(body, pose, shape, rng, count=60)
+    term = SilhouetteObservations(rays, kind=kind, must_hit=must_hit).prepare(body, pose,
+                                                                              shape)
+    moved = np.clip(pose + rng.normal(0, 0.02, body.n_dof), body.lower, body.upper)
+    for state in (pose, moved):             # the staged state, and a later one
+        cheap = term.cost_residuals(body, state, shape)
+        full = term.evaluate(body, state, shape, False)
+        assert cheap.jac_pose is None and cheap.jac_shape is None
+        np.testing.assert_array_equal(cheap.valid, full.valid)
+        np.testing.assert_allclose(cheap.residuals, full.residuals, rtol=1e-10, atol=1e-12)
+        assert np.any(full.residuals != 0)
+    # Without a frozen metric scale the residual needs the field's gradient.
+    if kind == 'metric':
+        assert SilhouetteObservations(rays).cost_residuals(body, pose, shape) is None
 
 
 def test_a_staged_silhouette_term_follows_its_rays_and_state(body):
