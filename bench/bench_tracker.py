@@ -8,7 +8,8 @@ iterations per frame, and where the fit's time goes per iteration: the solver's
 linearisations at trial states, the re-freezes of the per-fit constants at accepted
 states (:meth:`FitProblem.prepare_linearize`), and the rest (steps, tracker overhead).
 
-Run: ``.venv/bin/python bench/bench_tracker.py [--frames 20]``
+Run: ``.venv/bin/python bench/bench_tracker.py [--frames 20] [--tracker JSON]``, e.g.
+``--tracker '{"iterations_per_round": 2}'`` to time other :class:`TrackerConfig` values.
 """
 
 import os
@@ -17,7 +18,9 @@ for _var in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS'):
     os.environ[_var] = '1'
 
 import argparse  # noqa: E402
+import json  # noqa: E402
 import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -61,13 +64,17 @@ class _StageClock:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--frames', type=int, default=20)
+    parser.add_argument('--tracker', default='{}',
+                        help='TrackerConfig fields to change, as a JSON object')
     args = parser.parse_args()
+    base = PipelineConfig()
+    pipeline_config = replace(base, tracker=replace(base.tracker, **json.loads(args.tracker)))
     empty = 2
     config = SequenceConfig(motion=(MotionSegment('arms', (args.frames + 1) / 15.0),),
                             fps=15, empty_frames=empty)
     renderer = StereoRenderer(config)
     pipeline = StereoTrackingPipeline(default_body(), *renderer.calibration,
-                                      PipelineConfig(background_frames=empty))
+                                      replace(pipeline_config, background_frames=empty))
     frames = [renderer.render_frame(i) for i in range(config.frame_count)]
     for frame in frames[:empty]:
         pipeline.process(frame.left_raw, frame.right_raw, frame.stamp_ns)

@@ -340,7 +340,7 @@ class BodyModel:
             ball_radii=np.concatenate([p.radii for p in parts]),
             ball_c_over_l=np.concatenate([(p.centres / p.radii).reshape(-1) for p in parts]),
             ball_start=np.cumsum([0] + [len(p.centres) for p in parts[:-1]]),
-            fk_cache=())
+            fk_cache=(), plan_cache=())
         chain_mask = np.zeros((n, n), bool)
         for j, chain in enumerate(sk.chains):
             chain_mask[j, list(chain)] = True
@@ -469,6 +469,59 @@ class BodyModel:
         self._d['fk_cache'] = ((key, R, t),) + cache[:FK_CACHE_SIZE - 1]
         return R, t
 
+    def _field_plan(self, pose: np.ndarray, scales: np.ndarray, R: np.ndarray,
+                    t: np.ndarray):
+        """What :meth:`evaluate` needs of a state before the points; the latest few cached.
+
+        Returns
+        -------
+        Ab : ndarray, shape (3 B, 4)
+            Acting on homogeneous world points: every part frame's ``u_b = R_bᵀ (x − t_b)``,
+            shifted to the centre of a box around the part's metaballs and divided by the
+            box's half size (metres to units of the box). Outside the box every d_i of the
+            part exceeds the cut-off, so those (point, part) pairs are skipped exactly.
+        A_all : ndarray, shape (3 M, 4)
+            ``z_i = diag(1/(s l_i)) R_bᵀ (x − t_b) − c_i/l_i`` (eq. 5), three rows per
+            metaball, acting on homogeneous points (dimensionless).
+        Psi : ndarray, shape (n_dof, 6)
+            ``dF/dq_j = Psi_j · [x × g; g]`` of eq. 13 (world axes ``w_j``).
+        """
+        key = pose.tobytes() + scales.tobytes()
+        cache = self._d['plan_cache']
+        for entry in cache:
+            if entry[0] == key:
+                return entry[1]
+        D = self._d
+        B = D['B']
+        pf = D['part_frame']
+        Rp, tp = R[pf], t[pf]
+        bp, start = D['ball_part'], D['ball_start']
+        cs = D['ball_centres'] * scales[bp]
+        ls = D['ball_radii'] * scales[bp] * D['sqrt_cut']
+        lo = np.minimum.reduceat(cs - ls, start)
+        hi = np.maximum.reduceat(cs + ls, start)
+        Ab = np.concatenate([Rp.transpose(0, 2, 1),
+                             (-np.einsum('bka,bk->ba', Rp, tp) - 0.5 * (lo + hi))[:, :, None]],
+                            axis=2).reshape(3 * B, 4)
+        Ab /= 0.5 * (hi - lo).reshape(-1, 1)
+        inv = 1.0 / (D['ball_radii'] * scales[bp])                          # (M, 3)
+        A_all = np.empty((3 * len(bp), 4))
+        A3 = (inv[:, :, None] * Rp.transpose(0, 2, 1)[bp]).reshape(-1, 3)
+        A_all[:, :3] = A3
+        A_all[:, 3] = (-np.einsum('ra,ra->r', A3, np.repeat(tp[bp], 3, axis=0))
+                       - D['ball_c_over_l'])
+        w = np.einsum('jab,jb->ja', R, self.skeleton.axes)     # world axes
+        rev = self.skeleton.revolute
+        Psi = np.zeros((self.n_dof, 6))                        # dF/dq_j = Psi_j . Phi
+        Psi[rev, :3] = -w[rev]
+        Psi[rev, 3:] = np.cross(w[rev], t[rev])
+        Psi[~rev, 3:] = -w[~rev]
+        for arr in (Ab, A_all, Psi):
+            arr.setflags(write=False)
+        plan = (Ab, A_all, Psi)
+        self._d['plan_cache'] = ((key, plan),) + cache[:FK_CACHE_SIZE - 1]
+        return plan
+
     def forward_kinematics(self, poses, shape):
         """World frames of every joint for one pose or F poses.
 
@@ -534,7 +587,8 @@ class BodyModel:
         D = self._d
         B, N = D['B'], x.shape[0]
         R, t = self._fk(q, scales)
-        pf = D['part_frame']
+        Ab, A_all, Psi = self._field_plan(q, scales, R, t)
+        start = D['ball_start']
         need_g = want_grad_x or want_jac_pose or want_jac_shape
         Fp = np.zeros((B, N))                     # per-part field sums
         # Per part b: rows 3:6 = sum of grad_x f_i (world, component-major), later rows 0:3
@@ -544,36 +598,15 @@ class BodyModel:
         dsh = np.zeros((2 * B, N)) if want_jac_shape else None
         cut = self.cutoff_d
         f_cut = np.exp(-2.0 * cut)
-        # Cull whole parts: outside a box (in the part frame) around the part's metaballs
-        # every d_i exceeds the cut-off, so those (point, part) pairs are skipped exactly.
-        Rp, tp = R[pf], t[pf]
-        bp, start = D['ball_part'], D['ball_start']
-        cs = D['ball_centres'] * scales[bp]
-        ls = D['ball_radii'] * scales[bp] * D['sqrt_cut']
-        lo = np.minimum.reduceat(cs - ls, start)
-        hi = np.maximum.reduceat(cs + ls, start)
         # Homogeneous points, component-major (4, N): every product below runs along N.
         xh = np.empty((4, N))
         xh[:3] = x.T
         xh[3] = 1.0
-        # u_b = R_b^T (x - t_b), shifted to the box centre and divided by the box's half
-        # size: rows (3 B, N), inside where every |row| <= 1.
-        Ab = np.concatenate([Rp.transpose(0, 2, 1),
-                             (-np.einsum('bka,bk->ba', Rp, tp) - 0.5 * (lo + hi))[:, :, None]],
-                            axis=2).reshape(3 * B, 4)
-        Ab /= 0.5 * (hi - lo).reshape(-1, 1)
+        # Cull whole parts (see :meth:`_field_plan`): inside the box where every |row| <= 1.
         U = Ab @ xh
         np.abs(U, out=U)
         inside = (U <= 1.0).reshape(B, 3, N)
         inside = inside[:, 0] & inside[:, 1] & inside[:, 2]
-        # z_i = diag(1/(s l_i)) R_b^T (x - t_b) - c_i/l_i  (eq. 5): rows (3 M, 4) acting on
-        # homogeneous points, three rows per metaball.
-        inv = 1.0 / (D['ball_radii'] * scales[bp])                          # (M, 3)
-        A_all = np.empty((3 * len(bp), 4))
-        A3 = (inv[:, :, None] * Rp.transpose(0, 2, 1)[bp]).reshape(-1, 3)
-        A_all[:, :3] = A3
-        A_all[:, 3] = (-np.einsum('ra,ra->r', A3, np.repeat(tp[bp], 3, axis=0))
-                       - D['ball_c_over_l'])
         want_torque = want_jac_pose
         for b in range(B):
             idx = np.flatnonzero(inside[b])
@@ -624,12 +657,6 @@ class BodyModel:
         Gx = Gp[D['root_part']]
         jac_pose = None
         if want_jac_pose:
-            w = np.einsum('jab,jb->ja', R, self.skeleton.axes)     # world axes
-            rev = self.skeleton.revolute
-            Psi = np.zeros((self.n_dof, 6))                        # dF/dq_j = Psi_j . Phi
-            Psi[rev, :3] = -w[rev]
-            Psi[rev, 3:] = np.cross(w[rev], t[rev])
-            Psi[~rev, 3:] = -w[~rev]
             jacT = np.zeros((self.n_dof, N))
             for h, sel in D['groups']:
                 if isinstance(sel, slice):
