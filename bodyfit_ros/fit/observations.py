@@ -451,7 +451,11 @@ class SilhouetteObservations:
         cached = self._memo.get('quadratics')
         if cached is not None and cached[0] == key and cached[1] is self.rays:
             return cached[2]
-        quadratics = ray_quadratics(body, self.rays, pose, shape)
+        features = self._memo.get('features')
+        if features is None or features[0] is not self.rays:
+            features = (self.rays, ray_features(self.rays))
+            self._memo['features'] = features
+        quadratics = ray_quadratics(body, self.rays, pose, shape, features[1])
         self._memo['quadratics'] = (key, self.rays, quadratics)
         return quadratics
 
@@ -539,7 +543,8 @@ class RayQuadratics(NamedTuple):
         return self.t_min.shape[0]
 
 
-def ray_quadratics(body, rays: Rays, pose, shape) -> RayQuadratics:
+def ray_quadratics(body, rays: Rays, pose, shape,
+                   features: np.ndarray | None = None) -> RayQuadratics:
     """:class:`RayQuadratics` of ``rays`` against ``body`` at a state.
 
     With ``Q_i = A_iᵀ A_i`` (3 × 3, symmetric) the coefficients are quadratic forms in
@@ -548,8 +553,53 @@ def ray_quadratics(body, rays: Rays, pose, shape) -> RayQuadratics:
         bb = uᵀ Q u,   ab = (o − c)ᵀ Q u,   aa = (o − c)ᵀ Q (o − c)
 
     computed for all pairs as one product of per-ray features
-    ``[u⊗u, o⊗u, u, o⊗o, o, 1]`` (R, 34) by per-metaball coefficients (34, 3 M).
+    ``[u⊗u, o⊗u, u, o⊗o, o, 1]`` (R, 34) (:func:`ray_features`; pass them as
+    ``features`` when the same rays are used again) by per-metaball coefficients
+    (34, 3 M), which the latest states keep (all ray terms of a state share them).
     """
+    if features is None:
+        features = ray_features(rays)
+    coefficients = _ray_coefficients(body, pose, shape)
+    count = coefficients.shape[1] // 3
+    values = (features @ coefficients).reshape(-1, 3, count)
+    aa, ab, bb = values[:, 0], values[:, 1], values[:, 2]
+    t_min = -ab / bb
+    d_min = aa + t_min * ab
+    pairs = np.flatnonzero(d_min < body.cutoff_d)
+    ray, ball = np.divmod(pairs, count)
+    return RayQuadratics(t_min, d_min, ray, aa[ray, ball], ab[ray, ball], bb[ray, ball],
+                         body.cutoff_d)
+
+
+def ray_features(rays: Rays) -> np.ndarray:
+    """Per-ray features ``[u⊗u, o⊗u, u, o⊗o, o, 1]`` of :func:`ray_quadratics`, (R, 34)."""
+    o, u = rays.origins, rays.directions
+    features = np.empty((len(u), 34))
+    features[:, 0:9] = (u[:, :, None] * u[:, None, :]).reshape(-1, 9)
+    features[:, 9:18] = (o[:, :, None] * u[:, None, :]).reshape(-1, 9)
+    features[:, 18:21] = u
+    features[:, 21:30] = (o[:, :, None] * o[:, None, :]).reshape(-1, 9)
+    features[:, 30:33] = o
+    features[:, 33] = 1.0
+    return features
+
+
+#: (state key, coefficients) of :func:`_ray_coefficients` for the latest states, newest
+#: first; a tuple replaced as a whole.
+_COEFFICIENT_CACHE: list = [()]
+_COEFFICIENT_CACHE_SIZE = 4
+
+
+def _ray_coefficients(body, pose, shape) -> np.ndarray:
+    """Per-metaball coefficients of :func:`ray_quadratics`, (34, 3 M), read-only.
+
+    Columns: aa, ab, bb, each a block of M metaballs.
+    """
+    key = _state_key(body, pose, shape)
+    cache = _COEFFICIENT_CACHE[0]
+    for entry in cache:
+        if entry[0] == key:
+            return entry[1]
     ell = body.metaball_ellipsoids(pose, shape)
     # ``ell.radii`` are s l sqrt(G_T): A = diag(1 / (s l)) Rᵀ.
     inv_radii = np.sqrt(-0.5 * np.log(body.threshold)) / ell.radii             # (M, 3)
@@ -565,22 +615,10 @@ def ray_quadratics(body, rays: Rays, pose, shape) -> RayQuadratics:
     coefficients[21:30, 0] = Q9                                 # o⊗o → aa
     coefficients[30:33, 0] = -2.0 * Qc.T                        # o   → aa
     coefficients[33, 0] = np.einsum('mi,mi->m', ell.centres, Qc)    # 1 → aa
-    o, u = rays.origins, rays.directions
-    features = np.empty((len(u), 34))
-    features[:, 0:9] = (u[:, :, None] * u[:, None, :]).reshape(-1, 9)
-    features[:, 9:18] = (o[:, :, None] * u[:, None, :]).reshape(-1, 9)
-    features[:, 18:21] = u
-    features[:, 21:30] = (o[:, :, None] * o[:, None, :]).reshape(-1, 9)
-    features[:, 30:33] = o
-    features[:, 33] = 1.0
-    values = (features @ coefficients.reshape(34, -1)).reshape(-1, 3, count)
-    aa, ab, bb = values[:, 0], values[:, 1], values[:, 2]
-    t_min = -ab / bb
-    d_min = aa + t_min * ab
-    pairs = np.flatnonzero(d_min < body.cutoff_d)
-    ray, ball = np.divmod(pairs, count)
-    return RayQuadratics(t_min, d_min, ray, aa[ray, ball], ab[ray, ball], bb[ray, ball],
-                         body.cutoff_d)
+    coefficients = coefficients.reshape(34, -1)
+    coefficients.setflags(write=False)
+    _COEFFICIENT_CACHE[0] = ((key, coefficients),) + cache[:_COEFFICIENT_CACHE_SIZE - 1]
+    return coefficients
 
 
 def field_along_rays(quadratics: RayQuadratics, t: np.ndarray, derivatives: bool = True):

@@ -13,6 +13,7 @@ from bodyfit_ros.fit.observations import (
     SilhouetteObservations,
     field_along_rays,
     newton_along_rays,
+    ray_features,
     ray_quadratics,
     search_along_rays,
 )
@@ -127,6 +128,24 @@ def test_field_along_rays_is_the_body_field_with_its_derivatives(body):
     several = np.column_stack([t, t + 0.05, t - 0.05])
     np.testing.assert_allclose(field_along_rays(quadratics, several, False)[:, 1],
                                field_along_rays(quadratics, t + 0.05, False), rtol=1e-12)
+
+
+def test_ray_quadratics_follow_the_state_with_their_kept_coefficients(body):
+    # The per-metaball coefficients are kept for the latest states: going back and forth
+    # between states (and shapes) gives each state's own field along the rays.
+    rng = np.random.default_rng(16)
+    pose, shape = facing_pose(body, rng=rng, spread=0.1), body.default_shape()
+    rays = silhouette_rays(body, pose, shape, rng, count=30)
+    t = rng.uniform(2.0, 3.6, len(rays))
+    at = rays.origins + t[:, None] * rays.directions
+    moved = pose + rng.normal(0, 0.05, body.n_dof)
+    features = ray_features(rays)
+    for state, scaled in ((pose, shape), (moved, shape), (pose, shape * 1.1), (pose, shape),
+                          (moved, shape * 1.1)):
+        for given in (None, features):
+            F = field_along_rays(ray_quadratics(body, rays, state, scaled, given), t, False)
+            np.testing.assert_allclose(F, body.field(at, state, scaled), rtol=1e-9,
+                                       atol=1e-12)
 
 
 def test_newton_along_rays_reaches_the_fields_maximum_along_the_ray(body):
