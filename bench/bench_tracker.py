@@ -92,19 +92,22 @@ def main() -> None:
         obs = build_frame_observations(pipeline.stereo_model, stereo.points, left, right,
                                        pipeline.config.frame)
         t3 = time.perf_counter()
+        c3 = time.process_time()
         with clock:
             estimate = pipeline.tracker.step(obs, frame.stamp_ns)
         t4 = time.perf_counter()
+        c4 = time.process_time()
         rays = sum(len(r) for r in obs.rays)
         rows.append((t1 - t0, t2 - t1, t3 - t2, t4 - t3, estimate.iterations, len(obs.points),
-                     rays))
+                     rays, c4 - c3))
     data = np.array(rows)
     ms = 1e3 * np.median(data[:, :4], axis=0)
     print(f'frames: {len(rows)} (320x240, arms, 15 fps), points {int(np.median(data[:, 5]))}, '
           f'outline rays {int(np.median(data[:, 6]))} (two silhouettes)')
     print(f'median per frame: stereo {ms[0]:.1f} ms, silhouettes {ms[1]:.1f} ms, '
           f'observations {ms[2]:.1f} ms, tracker fit {ms[3]:.1f} ms '
-          f'(p90 {1e3 * np.percentile(data[:, 3], 90):.1f} ms)')
+          f'(p90 {1e3 * np.percentile(data[:, 3], 90):.1f} ms; process CPU time median '
+          f'{1e3 * np.median(data[:, 7]):.1f} ms, less sensitive to a loaded machine)')
     iterations = max(np.sum(data[:, 4]), 1)
     print(f'LM iterations per frame: median {np.median(data[:, 4]):.0f}, '
           f'max {data[:, 4].max():.0f}; ms per iteration '
