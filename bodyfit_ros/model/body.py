@@ -341,14 +341,6 @@ class BodyModel:
             ball_c_over_l=np.concatenate([(p.centres / p.radii).reshape(-1) for p in parts]),
             ball_start=np.cumsum([0] + [len(p.centres) for p in parts[:-1]]),
             fk_cache=(), plan_cache=())
-        # Per part, the DoFs that move it (its joint's chain), ascending, and as ranges.
-        chains = [np.array(sorted(sk.chains[part_frame[b]])) for b in range(B)]
-        ranges = []
-        for chain in chains:
-            cuts = np.flatnonzero(np.diff(chain) != 1) + 1
-            ranges.append(tuple((int(c[0]), int(c[-1]) + 1) for c in np.split(chain, cuts)))
-        self_d['chains'] = chains
-        self_d['chain_ranges'] = ranges
         chain_mask = np.zeros((n, n), bool)
         for j, chain in enumerate(sk.chains):
             chain_mask[j, list(chain)] = True
@@ -493,8 +485,6 @@ class BodyModel:
             metaball, acting on homogeneous points (dimensionless).
         Psi : ndarray, shape (n_dof, 6)
             ``dF/dq_j = Psi_j · [x × g; g]`` of eq. 13 (world axes ``w_j``).
-        Psi_chain : tuple of ndarray, shape (chain_b, 6)
-            Per part b, the rows of ``Psi`` of the DoFs on its kinematic chain (ascending).
         """
         key = pose.tobytes() + scales.tobytes()
         cache = self._d['plan_cache']
@@ -526,10 +516,9 @@ class BodyModel:
         Psi[rev, :3] = -w[rev]
         Psi[rev, 3:] = np.cross(w[rev], t[rev])
         Psi[~rev, 3:] = -w[~rev]
-        Psi_chain = tuple(Psi[chain] for chain in D['chains'])
-        for arr in (Ab, A_all, Psi) + Psi_chain:
+        for arr in (Ab, A_all, Psi):
             arr.setflags(write=False)
-        plan = (Ab, A_all, Psi, Psi_chain)
+        plan = (Ab, A_all, Psi)
         self._d['plan_cache'] = ((key, plan),) + cache[:FK_CACHE_SIZE - 1]
         return plan
 
@@ -598,10 +587,14 @@ class BodyModel:
         D = self._d
         B, N = D['B'], x.shape[0]
         R, t = self._fk(q, scales)
-        Ab, A_all, Psi, Psi_chain = self._field_plan(q, scales, R, t)
+        Ab, A_all, Psi = self._field_plan(q, scales, R, t)
         start = D['ball_start']
         need_g = want_grad_x or want_jac_pose or want_jac_shape
         Fp = np.zeros((B, N))                     # per-part field sums
+        # Per part b: rows 3:6 = sum of grad_x f_i (world, component-major), later rows 0:3
+        # = x cross that, both summed over the part's subtree ([torque, force] of eq. 13).
+        Phi = np.zeros((B, 6, N)) if need_g else None
+        Gp = Phi[:, 3:] if need_g else None
         dsh = np.zeros((2 * B, N)) if want_jac_shape else None
         cut = self.cutoff_d
         f_cut = np.exp(-2.0 * cut)
@@ -615,18 +608,6 @@ class BodyModel:
         inside = (U <= 1.0).reshape(B, 3, N)
         inside = inside[:, 0] & inside[:, 1] & inside[:, 2]
         want_torque = want_jac_pose
-        if need_g:
-            Gx = np.zeros((3, N))                 # sum of grad_x f_i over all parts
-        # The pose Jacobian, dF/dq_j = Psi_j . [x × g; g] summed over the parts that DoF j
-        # moves (eq. 13), in one of two ways. Without the shape: each part adds its own
-        # points' rows to the DoFs of its kinematic chain (a few contiguous ranges), so
-        # only the (point, part) pairs inside the part's box are touched. With the shape,
-        # which needs the per-part sums over subtrees anyway: Phi[b] holds [x × g; g] of
-        # part b (rows 0:3 torque, 3:6 force), summed over b's subtree after the loop, and
-        # each DoF takes Psi_j . Phi of the part heading what it moves.
-        by_chain = want_jac_pose and not want_jac_shape
-        jacT = np.zeros((self.n_dof, N)) if want_jac_pose else None
-        Phi = np.zeros((B, 6, N)) if want_jac_shape else None
         for b in range(B):
             idx = np.flatnonzero(inside[b])
             if idx.size == 0:
@@ -652,21 +633,14 @@ class BodyModel:
             blk = np.empty((6, idx.size))
             g = blk[3:]
             np.matmul(A[:, :3].T, gz.reshape(3 * m, -1), out=g)             # sum_i grad_x f_i
-            Gx[:, idx] += g
             if want_torque:                                                 # x cross g
                 blk[0] = xb[1] * g[2] - xb[2] * g[1]
                 blk[1] = xb[2] * g[0] - xb[0] * g[2]
                 blk[2] = xb[0] * g[1] - xb[1] * g[0]
             else:
                 blk[:3] = 0.0
-            if by_chain:
-                rows = Psi_chain[b] @ blk                                   # (chain, n)
-                k = 0
-                for r0, r1 in D['chain_ranges'][b]:
-                    jacT[r0:r1, idx] += rows[k:k + r1 - r0]
-                    k += r1 - r0
+            Phi[b][:, idx] = blk
             if want_jac_shape:
-                Phi[b][:, idx] = blk
                 # eq. 14: dz_a/ds_a = -(z_a + c_a/l_a) / s_a for the part's own scale
                 Z += D['c_over_l_flat'][b][:, None]
                 h = np.einsum('man,man->an', gz, Z3)
@@ -676,19 +650,21 @@ class BodyModel:
         Fv = Fp.sum(axis=0)
         if not need_g:
             return FieldResult(Fv)
-        jac_pose = None if jacT is None else jacT.T
+        for b in D['order'][::-1]:                                 # subtree sums
+            pp = D['parent_part'][b]
+            if pp >= 0:
+                Phi[pp] += Phi[b]
+        Gx = Gp[D['root_part']]
+        jac_pose = None
+        if want_jac_pose:
+            jacT = np.zeros((self.n_dof, N))
+            for h, sel in D['groups']:
+                if isinstance(sel, slice):
+                    np.matmul(Psi[sel], Phi[h], out=jacT[sel])
+                else:
+                    jacT[sel] = Psi[sel] @ Phi[h]
+            jac_pose = jacT.T
         if want_jac_shape:
-            for b in D['order'][::-1]:                             # subtree sums
-                pp = D['parent_part'][b]
-                if pp >= 0:
-                    Phi[pp] += Phi[b]
-            Gp = Phi[:, 3:]
-            if want_jac_pose:
-                for h, sel in D['groups']:
-                    if isinstance(sel, slice):
-                        np.matmul(Psi[sel], Phi[h], out=jacT[sel])
-                    else:
-                        jacT[sel] = Psi[sel] @ Phi[h]
             par = self.skeleton.parents
             for j, P, h in D['offset_joints']:
                 Rpar = R[par[j]]
