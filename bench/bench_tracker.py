@@ -8,7 +8,8 @@ iterations per frame, and where the fit's time goes per iteration: the solver's
 linearisations at trial states, the re-freezes of the per-fit constants at accepted
 states (:meth:`FitProblem.prepare_linearize`), and the rest (steps, tracker overhead).
 
-Run: ``.venv/bin/python bench/bench_tracker.py [--frames 20]``
+Run: ``.venv/bin/python bench/bench_tracker.py [--frames 20] [--tracker JSON]``, e.g.
+``--tracker '{"iterations_per_round": 2}'`` to time other :class:`TrackerConfig` values.
 """
 
 import os
@@ -17,7 +18,9 @@ for _var in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS'):
     os.environ[_var] = '1'
 
 import argparse  # noqa: E402
+import json  # noqa: E402
 import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -61,13 +64,17 @@ class _StageClock:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--frames', type=int, default=20)
+    parser.add_argument('--tracker', default='{}',
+                        help='TrackerConfig fields to change, as a JSON object')
     args = parser.parse_args()
+    base = PipelineConfig()
+    pipeline_config = replace(base, tracker=replace(base.tracker, **json.loads(args.tracker)))
     empty = 2
     config = SequenceConfig(motion=(MotionSegment('arms', (args.frames + 1) / 15.0),),
                             fps=15, empty_frames=empty)
     renderer = StereoRenderer(config)
     pipeline = StereoTrackingPipeline(default_body(), *renderer.calibration,
-                                      PipelineConfig(background_frames=empty))
+                                      replace(pipeline_config, background_frames=empty))
     frames = [renderer.render_frame(i) for i in range(config.frame_count)]
     for frame in frames[:empty]:
         pipeline.process(frame.left_raw, frame.right_raw, frame.stamp_ns)
@@ -85,19 +92,22 @@ def main() -> None:
         obs = build_frame_observations(pipeline.stereo_model, stereo.points, left, right,
                                        pipeline.config.frame)
         t3 = time.perf_counter()
+        c3 = time.process_time()
         with clock:
             estimate = pipeline.tracker.step(obs, frame.stamp_ns)
         t4 = time.perf_counter()
+        c4 = time.process_time()
         rays = sum(len(r) for r in obs.rays)
         rows.append((t1 - t0, t2 - t1, t3 - t2, t4 - t3, estimate.iterations, len(obs.points),
-                     rays))
+                     rays, c4 - c3))
     data = np.array(rows)
     ms = 1e3 * np.median(data[:, :4], axis=0)
     print(f'frames: {len(rows)} (320x240, arms, 15 fps), points {int(np.median(data[:, 5]))}, '
           f'outline rays {int(np.median(data[:, 6]))} (two silhouettes)')
     print(f'median per frame: stereo {ms[0]:.1f} ms, silhouettes {ms[1]:.1f} ms, '
           f'observations {ms[2]:.1f} ms, tracker fit {ms[3]:.1f} ms '
-          f'(p90 {1e3 * np.percentile(data[:, 3], 90):.1f} ms)')
+          f'(p90 {1e3 * np.percentile(data[:, 3], 90):.1f} ms; process CPU time median '
+          f'{1e3 * np.median(data[:, 7]):.1f} ms, less sensitive to a loaded machine)')
     iterations = max(np.sum(data[:, 4]), 1)
     print(f'LM iterations per frame: median {np.median(data[:, 4]):.0f}, '
           f'max {data[:, 4].max():.0f}; ms per iteration '

@@ -156,28 +156,39 @@ def _scale_of_field(result) -> np.ndarray:
 
 
 def _residual_of_field(body, sample: FieldSample, kind: str,
-                       scale: np.ndarray | None) -> TermResiduals:
+                       scale: np.ndarray | None, jacobians: bool = True) -> TermResiduals:
     """The point-to-skin residual of ``kind`` from the field at the points (module doc).
 
-    ``scale`` None (metric kind): the scale at these points, from ``dF_dx``.
+    ``scale`` None (metric kind): the scale at these points, from ``dF_dx``. Without
+    ``jacobians`` the Jacobians are None (for the cost alone).
     """
     result = sample.result
     F = result.F
     if kind == 'algebraic':
         valid = F > 0.0
+        if not jacobians:
+            return TermResiduals(F - body.threshold, None, None, valid, sample)
         return TermResiduals(F - body.threshold, result.dF_dpose, result.dF_dshape, valid,
                              sample)
     if scale is None:
         scale = _scale_of_field(result)
-    D, valid, clamped = _field_distance(F)
-    valid &= scale > 0
-    D_T = np.sqrt(-0.5 * np.log(body.threshold))
-    r = np.where(valid, scale * (D - D_T), 0.0)
+    r, valid, D, clamped = _metric_residual(body, F, scale)
+    if not jacobians:
+        return TermResiduals(r, None, None, valid, sample)
     # dD/dθ = −(dF/dθ) / (4 F D); zero where D is clamped.
     factor = np.where(valid & ~clamped, -scale / np.maximum(4.0 * F * D, 1e-300), 0.0)
     jac_pose = result.dF_dpose * factor[:, None]
     jac_shape = None if result.dF_dshape is None else result.dF_dshape * factor[:, None]
     return TermResiduals(r, jac_pose, jac_shape, valid, sample)
+
+
+def _metric_residual(body, F: np.ndarray, scale: np.ndarray):
+    """``(r, valid, D, clamped)``: the metric residual ``s (D − D_T)`` of field values F."""
+    D, valid, clamped = _field_distance(F)
+    valid &= scale > 0
+    D_T = np.sqrt(-0.5 * np.log(body.threshold))
+    r = np.where(valid, scale * (D - D_T), 0.0)
+    return r, valid, D, clamped
 
 
 def _sample(body, points, pose, shape, want_shape: bool) -> FieldSample:
@@ -279,9 +290,13 @@ class PointObservations:
             return self
         return replace(self, scale=_scale_of_field(sample.result))
 
-    def residuals_from_field(self, body, sample: FieldSample) -> TermResiduals:
-        """:meth:`evaluate` from the field at :meth:`field_points`."""
-        return _residual_of_field(body, sample, self.kind, self.scale)
+    def residuals_from_field(self, body, sample: FieldSample,
+                             jacobians: bool = True) -> TermResiduals:
+        """:meth:`evaluate` from the field at :meth:`field_points`.
+
+        Without ``jacobians`` the Jacobians are None (for the cost alone).
+        """
+        return _residual_of_field(body, sample, self.kind, self.scale, jacobians)
 
     def evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
         """Residuals and Jacobians at a state (see the module doc for the formulas)."""
@@ -335,8 +350,8 @@ class SilhouetteObservations:
     name: str = 'silhouette'
     scale: np.ndarray | None = None
     start_t: np.ndarray | None = None
-    # (state, rays, closest points) found by :meth:`stage`, so that :meth:`field_points`
-    # at the same state does not search again.
+    # (state, rays, closest points, their t) found by :meth:`stage`, so that
+    # :meth:`field_points` at the same state does not search again.
     _staged: tuple | None = field(default=None, compare=False, repr=False)
     # The latest state's RayQuadratics, shared by the copies of this term (the solver's
     # trial state is the next re-freeze's state).
@@ -372,9 +387,9 @@ class SilhouetteObservations:
         start = newton_along_rays(quadratics, search_along_rays(quadratics, self.candidates),
                                   self.refine_steps)
         # Where :meth:`field_points` puts x* at this state: one warm step further.
-        points = self._points(newton_along_rays(quadratics, start, 1))
+        t = newton_along_rays(quadratics, start, 1)
         return replace(self, start_t=start,
-                       _staged=(_state_key(body, pose, shape), self.rays, points))
+                       _staged=(_state_key(body, pose, shape), self.rays, self._points(t), t))
 
     def field_points(self, body, pose, shape) -> np.ndarray:
         """Where the residuals need the model's field: the closest points, (R, 3)."""
@@ -384,22 +399,63 @@ class SilhouetteObservations:
             return staged[2]
         return self.closest_points(body, pose, shape, self.start_t)
 
+    def _closest_t(self, body, pose, shape) -> np.ndarray:
+        """Distances along the rays of :meth:`field_points`, shape (R,), metres."""
+        staged = self._staged
+        if (staged is not None and staged[1] is self.rays
+                and staged[0] == _state_key(body, pose, shape)):
+            return staged[3]
+        return self._search(self._quadratics(body, pose, shape), self.start_t)
+
     def freeze(self, body, sample: FieldSample) -> 'SilhouetteObservations':
         """The copy whose metric scale comes from the field at :meth:`field_points`."""
         if self.kind != 'metric':
             return self
         return replace(self, scale=_scale_of_field(sample.result))
 
-    def residuals_from_field(self, body, sample: FieldSample) -> TermResiduals:
-        """:meth:`evaluate` from the field at :meth:`field_points`."""
-        return self._one_sided(_residual_of_field(body, sample, self.kind, self.scale))
+    def residuals_from_field(self, body, sample: FieldSample,
+                             jacobians: bool = True) -> TermResiduals:
+        """:meth:`evaluate` from the field at :meth:`field_points`.
+
+        Without ``jacobians`` the Jacobians are None (for the cost alone).
+        """
+        return self._one_sided(_residual_of_field(body, sample, self.kind, self.scale,
+                                                  jacobians))
+
+    def cost_residuals(self, body, pose, shape) -> TermResiduals | None:
+        """The residuals of :meth:`evaluate` without Jacobians, and without evaluating the body.
+
+        The field at the closest points (the same points as :meth:`field_points`) comes from
+        the rays' quadratics (:func:`field_along_rays`), which the search needs anyway, so a
+        trial state's cost costs no evaluation of the model. None when the residual needs
+        the field's gradient (a metric term whose scale is not frozen).
+
+        Returns
+        -------
+        TermResiduals or None
+            ``jac_pose`` and ``jac_shape`` None, ``field`` None.
+        """
+        if self.kind == 'metric' and self.scale is None:
+            return None
+        quadratics = self._quadratics(body, pose, shape)
+        F = field_along_rays(quadratics, self._closest_t(body, pose, shape), derivatives=False)
+        if self.kind == 'algebraic':
+            result = TermResiduals(F - body.threshold, None, None, F > 0.0)
+        else:
+            r, valid, _, _ = _metric_residual(body, F, self.scale)
+            result = TermResiduals(r, None, None, valid)
+        return self._one_sided(result)
 
     def _quadratics(self, body, pose, shape) -> 'RayQuadratics':
         key = _state_key(body, pose, shape)
         cached = self._memo.get('quadratics')
         if cached is not None and cached[0] == key and cached[1] is self.rays:
             return cached[2]
-        quadratics = ray_quadratics(body, self.rays, pose, shape)
+        features = self._memo.get('features')
+        if features is None or features[0] is not self.rays:
+            features = (self.rays, ray_features(self.rays))
+            self._memo['features'] = features
+        quadratics = ray_quadratics(body, self.rays, pose, shape, features[1])
         self._memo['quadratics'] = (key, self.rays, quadratics)
         return quadratics
 
@@ -416,13 +472,14 @@ class SilhouetteObservations:
         the search's result at the start of the fit, skips the global search: the model
         moved little since, one Newton step follows it.
         """
-        quadratics = self._quadratics(body, pose, shape)
+        return self._points(self._search(self._quadratics(body, pose, shape), start_t))
+
+    def _search(self, quadratics: 'RayQuadratics', start_t: np.ndarray | None) -> np.ndarray:
+        """Distances along the rays of :meth:`closest_points`, shape (R,), metres."""
         if start_t is None:
-            t = newton_along_rays(quadratics, search_along_rays(quadratics, self.candidates),
-                                  self.refine_steps)
-        else:
-            t = newton_along_rays(quadratics, np.asarray(start_t, dtype=float), 1)
-        return self._points(t)
+            return newton_along_rays(quadratics, search_along_rays(quadratics, self.candidates),
+                                     self.refine_steps)
+        return newton_along_rays(quadratics, np.asarray(start_t, dtype=float), 1)
 
     def closest_distances(self, body, pose, shape) -> np.ndarray:
         """Distances t along the rays of the global search's start, shape (R,)."""
@@ -439,7 +496,7 @@ class SilhouetteObservations:
         # A ray that meets the skin is inside it at x* (F > T): satisfied, no residual.
         miss = result.residuals > 0 if self.kind == 'metric' else result.residuals < 0
         return TermResiduals(np.where(miss, result.residuals, 0.0),
-                             result.jac_pose * miss[:, None],
+                             None if result.jac_pose is None else result.jac_pose * miss[:, None],
                              None if result.jac_shape is None
                              else result.jac_shape * miss[:, None],
                              result.valid, result.field)
@@ -486,7 +543,8 @@ class RayQuadratics(NamedTuple):
         return self.t_min.shape[0]
 
 
-def ray_quadratics(body, rays: Rays, pose, shape) -> RayQuadratics:
+def ray_quadratics(body, rays: Rays, pose, shape,
+                   features: np.ndarray | None = None) -> RayQuadratics:
     """:class:`RayQuadratics` of ``rays`` against ``body`` at a state.
 
     With ``Q_i = A_iᵀ A_i`` (3 × 3, symmetric) the coefficients are quadratic forms in
@@ -495,8 +553,53 @@ def ray_quadratics(body, rays: Rays, pose, shape) -> RayQuadratics:
         bb = uᵀ Q u,   ab = (o − c)ᵀ Q u,   aa = (o − c)ᵀ Q (o − c)
 
     computed for all pairs as one product of per-ray features
-    ``[u⊗u, o⊗u, u, o⊗o, o, 1]`` (R, 34) by per-metaball coefficients (34, 3 M).
+    ``[u⊗u, o⊗u, u, o⊗o, o, 1]`` (R, 34) (:func:`ray_features`; pass them as
+    ``features`` when the same rays are used again) by per-metaball coefficients
+    (34, 3 M), which the latest states keep (all ray terms of a state share them).
     """
+    if features is None:
+        features = ray_features(rays)
+    coefficients = _ray_coefficients(body, pose, shape)
+    count = coefficients.shape[1] // 3
+    values = (features @ coefficients).reshape(-1, 3, count)
+    aa, ab, bb = values[:, 0], values[:, 1], values[:, 2]
+    t_min = -ab / bb
+    d_min = aa + t_min * ab
+    pairs = np.flatnonzero(d_min < body.cutoff_d)
+    ray, ball = np.divmod(pairs, count)
+    return RayQuadratics(t_min, d_min, ray, aa[ray, ball], ab[ray, ball], bb[ray, ball],
+                         body.cutoff_d)
+
+
+def ray_features(rays: Rays) -> np.ndarray:
+    """Per-ray features ``[u⊗u, o⊗u, u, o⊗o, o, 1]`` of :func:`ray_quadratics`, (R, 34)."""
+    o, u = rays.origins, rays.directions
+    features = np.empty((len(u), 34))
+    features[:, 0:9] = (u[:, :, None] * u[:, None, :]).reshape(-1, 9)
+    features[:, 9:18] = (o[:, :, None] * u[:, None, :]).reshape(-1, 9)
+    features[:, 18:21] = u
+    features[:, 21:30] = (o[:, :, None] * o[:, None, :]).reshape(-1, 9)
+    features[:, 30:33] = o
+    features[:, 33] = 1.0
+    return features
+
+
+#: (state key, coefficients) of :func:`_ray_coefficients` for the latest states, newest
+#: first; a tuple replaced as a whole.
+_COEFFICIENT_CACHE: list = [()]
+_COEFFICIENT_CACHE_SIZE = 4
+
+
+def _ray_coefficients(body, pose, shape) -> np.ndarray:
+    """Per-metaball coefficients of :func:`ray_quadratics`, (34, 3 M), read-only.
+
+    Columns: aa, ab, bb, each a block of M metaballs.
+    """
+    key = _state_key(body, pose, shape)
+    cache = _COEFFICIENT_CACHE[0]
+    for entry in cache:
+        if entry[0] == key:
+            return entry[1]
     ell = body.metaball_ellipsoids(pose, shape)
     # ``ell.radii`` are s l sqrt(G_T): A = diag(1 / (s l)) Rᵀ.
     inv_radii = np.sqrt(-0.5 * np.log(body.threshold)) / ell.radii             # (M, 3)
@@ -512,22 +615,10 @@ def ray_quadratics(body, rays: Rays, pose, shape) -> RayQuadratics:
     coefficients[21:30, 0] = Q9                                 # o⊗o → aa
     coefficients[30:33, 0] = -2.0 * Qc.T                        # o   → aa
     coefficients[33, 0] = np.einsum('mi,mi->m', ell.centres, Qc)    # 1 → aa
-    o, u = rays.origins, rays.directions
-    features = np.empty((len(u), 34))
-    features[:, 0:9] = (u[:, :, None] * u[:, None, :]).reshape(-1, 9)
-    features[:, 9:18] = (o[:, :, None] * u[:, None, :]).reshape(-1, 9)
-    features[:, 18:21] = u
-    features[:, 21:30] = (o[:, :, None] * o[:, None, :]).reshape(-1, 9)
-    features[:, 30:33] = o
-    features[:, 33] = 1.0
-    values = (features @ coefficients.reshape(34, -1)).reshape(-1, 3, count)
-    aa, ab, bb = values[:, 0], values[:, 1], values[:, 2]
-    t_min = -ab / bb
-    d_min = aa + t_min * ab
-    pairs = np.flatnonzero(d_min < body.cutoff_d)
-    ray, ball = np.divmod(pairs, count)
-    return RayQuadratics(t_min, d_min, ray, aa[ray, ball], ab[ray, ball], bb[ray, ball],
-                         body.cutoff_d)
+    coefficients = coefficients.reshape(34, -1)
+    coefficients.setflags(write=False)
+    _COEFFICIENT_CACHE[0] = ((key, coefficients),) + cache[:_COEFFICIENT_CACHE_SIZE - 1]
+    return coefficients
 
 
 def field_along_rays(quadratics: RayQuadratics, t: np.ndarray, derivatives: bool = True):
