@@ -2,7 +2,12 @@
 
 Each frame starts from the previous pose, or a constant-velocity prediction, and solves
 the pose with the shape held, under a temporal-smoothness prior centred on the
-prediction. After the fit, the track's health is judged from the fraction of stereo
+prediction. A fit can stay in the basin of the previous pose when a limb moved fast, so
+elbows and knees that folded suddenly are re-fitted from their previous value, and when
+the silhouettes disagree with the fit each arm is re-started from canonical
+configurations (the lower cost wins). The track starts from clicked key points
+(:meth:`Tracker.start_from_keypoints`) or automatically. After the fit, the track's health
+is judged from the fraction of stereo
 points the model explains and from how far the model projects outside the silhouettes; a
 frame that fails both is *lost*, and the tracker re-initialises on it automatically (the
 heading hypotheses of :mod:`bodyfit_ros.fit.initialize`), keeping whichever fits better.
