@@ -454,20 +454,30 @@ class BodyModel:
         """World frames ``(R, t)`` of one pose, read-only; the latest few are cached.
 
         A fit evaluates every observation type (and the search along every silhouette ray)
-        at the same state, so the kinematics of a state is computed once. The cache is a
-        tuple replaced as a whole, so concurrent readers never see it half updated.
+        at the same state, so the kinematics of a state is computed once.
+        """
+        def forward():
+            R, t = self.skeleton.forward(pose[None], self._offset_scale(scales))
+            return R[0], t[0]
+
+        return self._per_state('fk_cache', pose, scales, forward)
+
+    def _per_state(self, cache_name: str, pose: np.ndarray, scales: np.ndarray, make):
+        """``make()`` for this state, from the cache ``cache_name`` of the latest states.
+
+        The arrays made are set read-only. The cache is a tuple replaced as a whole, so
+        concurrent readers never see it half updated.
         """
         key = pose.tobytes() + scales.tobytes()
-        cache = self._d['fk_cache']
+        cache = self._d[cache_name]
         for entry in cache:
             if entry[0] == key:
-                return entry[1], entry[2]
-        R, t = self.skeleton.forward(pose[None], self._offset_scale(scales))
-        R, t = R[0], t[0]
-        R.setflags(write=False)
-        t.setflags(write=False)
-        self._d['fk_cache'] = ((key, R, t),) + cache[:FK_CACHE_SIZE - 1]
-        return R, t
+                return entry[1]
+        value = make()
+        for arr in value:
+            arr.setflags(write=False)
+        self._d[cache_name] = ((key, value),) + cache[:FK_CACHE_SIZE - 1]
+        return value
 
     def _field_plan(self, pose: np.ndarray, scales: np.ndarray, R: np.ndarray,
                     t: np.ndarray):
@@ -486,11 +496,10 @@ class BodyModel:
         Psi : ndarray, shape (n_dof, 6)
             ``dF/dq_j = Psi_j · [x × g; g]`` of eq. 13 (world axes ``w_j``).
         """
-        key = pose.tobytes() + scales.tobytes()
-        cache = self._d['plan_cache']
-        for entry in cache:
-            if entry[0] == key:
-                return entry[1]
+        return self._per_state('plan_cache', pose, scales,
+                               lambda: self._make_field_plan(scales, R, t))
+
+    def _make_field_plan(self, scales: np.ndarray, R: np.ndarray, t: np.ndarray):
         D = self._d
         B = D['B']
         pf = D['part_frame']
@@ -516,11 +525,7 @@ class BodyModel:
         Psi[rev, :3] = -w[rev]
         Psi[rev, 3:] = np.cross(w[rev], t[rev])
         Psi[~rev, 3:] = -w[~rev]
-        for arr in (Ab, A_all, Psi):
-            arr.setflags(write=False)
-        plan = (Ab, A_all, Psi)
-        self._d['plan_cache'] = ((key, plan),) + cache[:FK_CACHE_SIZE - 1]
-        return plan
+        return Ab, A_all, Psi
 
     def forward_kinematics(self, poses, shape):
         """World frames of every joint for one pose or F poses.
