@@ -225,8 +225,18 @@ def _points_array(points, name: str) -> np.ndarray:
     return arr
 
 
+class _FieldScaled:
+    """The metric scale of a term whose residuals come from the field at its points."""
+
+    def freeze(self, body, sample: FieldSample):
+        """The copy whose metric scale comes from the field at :meth:`field_points`."""
+        if self.kind != 'metric':
+            return self
+        return replace(self, scale=_scale_of_field(sample.result))
+
+
 @dataclass(frozen=True)
-class PointObservations:
+class PointObservations(_FieldScaled):
     """Stereo 3-D points that must lie on the skin (paper §2.2).
 
     Attributes
@@ -284,12 +294,6 @@ class PointObservations:
         """Where the residuals need the model's field at a state: the points, (N, 3)."""
         return self.points
 
-    def freeze(self, body, sample: FieldSample) -> 'PointObservations':
-        """The copy whose metric scale comes from the field at :meth:`field_points`."""
-        if self.kind != 'metric':
-            return self
-        return replace(self, scale=_scale_of_field(sample.result))
-
     def residuals_from_field(self, body, sample: FieldSample,
                              jacobians: bool = True) -> TermResiduals:
         """:meth:`evaluate` from the field at :meth:`field_points`.
@@ -305,7 +309,7 @@ class PointObservations:
 
 
 @dataclass(frozen=True)
-class SilhouetteObservations:
+class SilhouetteObservations(_FieldScaled):
     """Silhouette rays that must graze the skin (paper §2.3).
 
     Each outline pixel defines a camera ray ``o + t u``. The constraint applies at the
@@ -406,12 +410,6 @@ class SilhouetteObservations:
                 and staged[0] == _state_key(body, pose, shape)):
             return staged[3]
         return self._search(self._quadratics(body, pose, shape), self.start_t)
-
-    def freeze(self, body, sample: FieldSample) -> 'SilhouetteObservations':
-        """The copy whose metric scale comes from the field at :meth:`field_points`."""
-        if self.kind != 'metric':
-            return self
-        return replace(self, scale=_scale_of_field(sample.result))
 
     def residuals_from_field(self, body, sample: FieldSample,
                              jacobians: bool = True) -> TermResiduals:
