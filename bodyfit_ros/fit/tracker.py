@@ -7,10 +7,10 @@ elbows and knees that folded suddenly are re-fitted from their previous value, a
 the silhouettes disagree with the fit each arm is re-started from canonical
 configurations (the lower cost wins). The track starts from clicked key points
 (:meth:`Tracker.start_from_keypoints`) or automatically. After the fit, the track's health
-is judged from the fraction of stereo
-points the model explains and from how far the model projects outside the silhouettes; a
-frame that fails both is *lost*, and the tracker re-initialises on it automatically (the
-heading hypotheses of :mod:`bodyfit_ros.fit.initialize`), keeping whichever fits better.
+is judged from the fraction of stereo points the model explains and from how far the
+model projects outside the silhouettes; a frame that fails both is *lost*, and the
+tracker re-initialises on it automatically (the heading hypotheses of
+:mod:`bodyfit_ros.fit.initialize`), keeping whichever fits better.
 Every frame returns a :class:`FrameEstimate` with a :class:`TrackState` and a message.
 """
 
