@@ -226,10 +226,12 @@
     tracker.lost_outside_px: 6.0
     # Fewer stereo points than this: no person in the frame.
     tracker.min_points: 150
-    # Sigma of clicked key points across their viewing rays, metres.
-    tracker.click_sigma_m: 0.02
-    # Sigma of clicked key points along their viewing rays, metres.
-    tracker.click_depth_sigma_m: 0.08
+    # Sigma of a clicked key point in the image, pixels.
+    tracker.click_sigma_px: 2.0
+    # Sigma of the stereo disparity a click's depth comes from, pixels.
+    tracker.click_disparity_sigma_px: 0.25
+    # Sigma of how far a clicked joint lies behind the skin, metres.
+    tracker.click_anatomy_sigma_m: 0.02
     # Pull of the width coefficients fitted on the clicked frame toward the keypoint fit (relative sigma).
     tracker.init_width_sigma: 0.03
     # Pull of the length coefficients fitted on the clicked frame toward the keypoint fit (relative sigma).

@@ -179,6 +179,50 @@ def click_targets(clicks: Clicks, stereo: StereoCameraModel, points=None,
     return targets
 
 
+def click_sigmas(targets: dict, f_px: float, baseline_m: float, pixel_sigma_px: float,
+                 disparity_sigma_px: float, anatomy_sigma_m: float) -> tuple[dict, dict]:
+    """A priori σ of clicked key points across and along their viewing rays (eq. 10).
+
+    Across the ray a click is as good as the clicking: ``pixel_sigma_px`` at the target's
+    depth z is ``pixel_sigma_px * z / f`` metres. Along the ray its depth is the stereo
+    points' (:func:`click_targets`), whose disparity error gives ``z**2 / (f * B)``
+    metres per pixel, plus the spread of how far the joint centre lies behind the skin
+    (:data:`JOINT_DEPTH_BEHIND_SURFACE_M`), added in quadrature. At 640×480 (f ≈ 500 px,
+    B = 0.12 m) and 2.7 m with the defaults of the tracker (2 px, 0.25 px, 2 cm) that is
+    1.1 cm across and 3.6 cm along; at 320×240, 2.2 cm and 6.4 cm.
+
+    Parameters
+    ----------
+    targets : dict of str to ndarray, shape (3,)
+        Keypoint positions in the left rectified optical frame, metres.
+    f_px : float
+        Rectified focal length, pixels.
+    baseline_m : float
+        Stereo baseline, metres.
+    pixel_sigma_px : float
+        σ of a click in the image, pixels.
+    disparity_sigma_px : float
+        σ of the stereo disparity a click's depth comes from, pixels.
+    anatomy_sigma_m : float
+        σ of the joint centre's depth behind the visible skin, metres.
+
+    Returns
+    -------
+    across, along : dict of str to float
+        σ by keypoint name, metres.
+    """
+    if f_px <= 0 or baseline_m <= 0:
+        raise FitError(f'click_sigmas: focal length {f_px} px and baseline {baseline_m} m '
+                       'must be positive')
+    across, along = {}, {}
+    for name, target in targets.items():
+        depth = max(float(target[2]), 1e-3)
+        across[name] = pixel_sigma_px * depth / f_px
+        along[name] = float(np.hypot(depth ** 2 / (f_px * baseline_m) * disparity_sigma_px,
+                                     anatomy_sigma_m))
+    return across, along
+
+
 def standing_targets(centre, height_m: float, left_dir, up_dir) -> dict:
     """Keypoints of a person standing at ``centre`` (the pelvis) with given axes.
 

@@ -106,7 +106,8 @@ class KeypointTargets:
 
     @classmethod
     def from_targets(cls, targets: dict, sigma_m: float | dict = 0.03,
-                     depth_sigma_m: float | None = None, **kwargs) -> 'KeypointTargets':
+                     depth_sigma_m: float | dict | None = None,
+                     **kwargs) -> 'KeypointTargets':
         """Targets by keypoint name (see :func:`fit_to_keypoints` for the parameters)."""
         unknown = sorted(set(targets) - set(KEYPOINT_INDEX))
         if unknown:
@@ -116,12 +117,12 @@ class KeypointTargets:
         goal = np.array([np.asarray(targets[n], dtype=float) for n in names])
         if goal.shape != (len(names), 3) or not np.all(np.isfinite(goal)):
             raise FitError('keypoint targets must be finite 3-vectors')
-        sigma = np.array([sigma_m.get(n, 0.03) if isinstance(sigma_m, dict) else sigma_m
-                          for n in names], dtype=float)
+        sigma = _by_name(sigma_m, names, 0.03)
+        depth_sigma = sigma if depth_sigma_m is None else _by_name(depth_sigma_m, names, 0.03)
         view = goal / np.linalg.norm(goal, axis=1, keepdims=True)
         outer = view[:, :, None] * view[:, None, :]
         across = (np.eye(3)[None] - outer) / sigma[:, None, None]
-        along = outer / (depth_sigma_m if depth_sigma_m else sigma[:, None, None])
+        along = outer / depth_sigma[:, None, None]
         rows = np.array([KEYPOINT_INDEX[n] for n in names], dtype=int)
         return cls(rows, goal, across + along, **kwargs)
 
@@ -139,11 +140,18 @@ class KeypointTargets:
                              np.ones(len(self), dtype=bool))
 
 
+def _by_name(value: float | dict, names: list, default: float) -> np.ndarray:
+    """One value per name, from a scalar or a dict by name (``default`` when missing)."""
+    if isinstance(value, dict):
+        return np.array([value.get(n, default) for n in names], dtype=float)
+    return np.full(len(names), float(value))
+
+
 def fit_to_keypoints(body, targets: dict, sigma_m: float | dict = 0.03,
                      pose0: np.ndarray | None = None, shape0: np.ndarray | None = None,
                      free_shape: bool = True, joint_sigma_rad: float = 0.6,
                      shape_sigma: float = 0.1, options: LMOptions = LMOptions(60),
-                     depth_sigma_m: float | None = None):
+                     depth_sigma_m: float | dict | None = None):
     """Pose (and shape) whose keypoints match 3-D targets.
 
     Parameters
@@ -161,9 +169,10 @@ def fit_to_keypoints(body, targets: dict, sigma_m: float | dict = 0.03,
         Fit the shape too.
     joint_sigma_rad, shape_sigma : float
         Weak priors toward the rest pose and toward ``shape0``.
-    depth_sigma_m : float, optional
+    depth_sigma_m : float or dict, optional
         Standard deviation along the viewing ray (the camera at the origin), where
-        clicked targets are least certain; ``sigma_m`` then applies across the ray only.
+        clicked targets are least certain, metres (one for all, or by name); ``sigma_m``
+        then applies across the ray only (:func:`bodyfit_ros.fit.initialize.click_sigmas`).
     options : LMOptions
 
     Returns

@@ -195,5 +195,6 @@ class StereoTrackingPipeline:
         # Depths from the person's points only (gated by the silhouette): around a foot
         # or a hand the raw cloud also holds the floor and the wall.
         targets = click_targets(clicks, self.stereo_model, observations.points)
-        estimate = self.tracker.start_from_keypoints(observations, targets, int(stamp_ns))
+        estimate = self.tracker.start_from_keypoints(observations, targets, int(stamp_ns),
+                                                     self.stereo_model)
         return PipelineResult(estimate, stereo, left_mask, right_mask, observations)

@@ -125,10 +125,12 @@ _TRACKER_FIELDS = {
                         0.0, 100000.0, None),
     'min_points': ('Fewer stereo points than this: no person in the frame.', 1, 10000000,
                    None),
-    'click_sigma_m': ('Sigma of clicked key points across their viewing rays, metres.',
-                      1e-5, 100.0, None),
-    'click_depth_sigma_m': ('Sigma of clicked key points along their viewing rays, metres.',
-                            1e-5, 100.0, None),
+    'click_sigma_px': ('Sigma of a clicked key point in the image, pixels.', 1e-3, 1000.0,
+                       None),
+    'click_disparity_sigma_px': ('Sigma of the stereo disparity a click\'s depth comes '
+                                 'from, pixels.', 1e-3, 100.0, None),
+    'click_anatomy_sigma_m': ('Sigma of how far a clicked joint lies behind the skin, '
+                              'metres.', 1e-5, 10.0, None),
     'init_width_sigma': ('Pull of the width coefficients fitted on the clicked frame '
                          'toward the keypoint fit (relative sigma).', 1e-5, 100.0, None),
     'init_length_sigma': ('Pull of the length coefficients fitted on the clicked frame '
@@ -827,7 +829,8 @@ def make_node():
             estimate = None
             if targets is not None:
                 try:
-                    estimate = self.tracker.start_from_keypoints(observations, targets, stamp)
+                    estimate = self.tracker.start_from_keypoints(observations, targets, stamp,
+                                                                  rig)
                     self.get_logger().info(f'track initialised from {len(targets)} keypoints '
                                            f'of the {how} at {stamp_s:.6f} s')
                 except BodyfitError as err:

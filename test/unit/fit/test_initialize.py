@@ -6,6 +6,7 @@ from bodyfit_ros.errors import FitError, InputError
 from bodyfit_ros.fit.initialize import (
     JOINT_DEPTH_BEHIND_SURFACE_M,
     Clicks,
+    click_sigmas,
     click_targets,
     load_clicks,
 )
@@ -117,3 +118,33 @@ def test_stereo_model_cache_rebuilds_only_when_a_calibration_changes():
         with pytest.raises(CalibrationError):
             cache.get(left, no_baseline)
     assert cache.get(left, right) is not first
+
+
+def test_click_sigmas_match_the_scatter_of_noisy_clicks_and_disparities():
+    # Monte Carlo: clicks with 2 px noise and depths from disparities with 0.25 px noise,
+    # back-projected; their spread across and along the ray is what click_sigmas predicts.
+    stereo = rig()
+    rng = np.random.default_rng(4)
+    target = np.array([0.3, -0.2, 2.7])
+    uv = stereo.left.project(target[None])[0]
+    disparity = stereo.f_px * stereo.baseline_m / target[2]
+    n = 20000
+    noisy_uv = uv + rng.normal(0.0, 2.0, (n, 2))
+    depth = stereo.f_px * stereo.baseline_m / (disparity + rng.normal(0.0, 0.25, n))
+    points = np.array([stereo.left.back_project(noisy_uv[i:i + 1], depth[i],
+                                                rectified=True)[0] for i in range(n)])
+    view = target / np.linalg.norm(target)
+    offsets = points - target
+    along_spread = np.std(offsets @ view)
+    across_spread = np.std(offsets - np.outer(offsets @ view, view), axis=0)
+    across, along = click_sigmas({'neck': target}, stereo.f_px, stereo.baseline_m,
+                                 2.0, 0.25, anatomy_sigma_m=0.0)
+    # the depth noise also moves a point across the ray by its off-axis angle; the
+    # across-ray scatter spans two axes
+    assert along['neck'] == pytest.approx(along_spread, rel=0.1)
+    assert across['neck'] == pytest.approx(np.sqrt(np.sum(across_spread ** 2) / 2), rel=0.1)
+    _, with_anatomy = click_sigmas({'neck': target}, stereo.f_px, stereo.baseline_m, 2.0,
+                                   0.25, anatomy_sigma_m=0.05)
+    assert with_anatomy['neck'] == pytest.approx(np.hypot(along['neck'], 0.05))
+    with pytest.raises(FitError, match='positive'):
+        click_sigmas({'neck': target}, 0.0, 0.12, 2.0, 0.25, 0.02)

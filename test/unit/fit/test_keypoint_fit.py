@@ -91,3 +91,12 @@ def test_keypoint_targets_are_whitened_by_their_view_aligned_sigma(body):
         r = term.evaluate(body, pose, body.default_shape(), False).residuals
         # (the ray is the target's own, a hair off the true keypoint's)
         assert np.linalg.norm(r) == pytest.approx(0.04 / sigma, rel=1e-3)
+    # σ by name (click_sigmas); names without one take 3 cm
+    term = KeypointTargets.from_targets({'neck': truth + 0.04 * view}, sigma_m={'neck': 0.01},
+                                        depth_sigma_m={'neck': 0.05})
+    r = term.evaluate(body, pose, body.default_shape(), False).residuals
+    assert np.linalg.norm(r) == pytest.approx(0.04 / 0.05, rel=1e-3)
+    term = KeypointTargets.from_targets({'neck': truth + 0.04 * across}, sigma_m={},
+                                        depth_sigma_m={})
+    r = term.evaluate(body, pose, body.default_shape(), False).residuals
+    assert np.linalg.norm(r) == pytest.approx(0.04 / 0.03, rel=1e-3)
