@@ -58,6 +58,7 @@ from bodyfit_ros.fit.losses import LOSSES  # noqa: E402
 from bodyfit_ros.fit.observations import POINT_RESIDUALS  # noqa: E402
 from bodyfit_ros.fit.tracker import TrackerConfig  # noqa: E402
 from bodyfit_ros.keypoints import KEYPOINT_NAMES, REQUIRED_CLICKS  # noqa: E402
+from bodyfit_ros.params_file import frame_config_from, tracker_config_from  # noqa: E402
 from bodyfit_ros.ros.params import Param  # noqa: E402
 from bodyfit_ros.ros.qos import QOS_PARAMS  # noqa: E402
 
@@ -298,34 +299,6 @@ def write_yaml_section(path) -> None:
     following = re.compile(r'^\S', re.M).search(text, start + len(head))
     end = following.start() if following else len(text)
     write_text_atomic(path, text[:start] + yaml_section() + text[end:])
-
-
-def _section(values: dict, prefix: str) -> dict:
-    n = len(prefix) + 1
-    return {k[n:]: v for k, v in values.items() if k.startswith(prefix + '.')}
-
-
-def _typed(config_cls, kwargs: dict) -> dict:
-    """Cast ints given for float fields (a params file may say ``1`` for ``1.0``)."""
-    defaults = config_cls()
-    return {k: (float(v) if isinstance(getattr(defaults, k), float)
-                and not isinstance(v, bool) else v) for k, v in kwargs.items()}
-
-
-def tracker_config_from(values: dict) -> TrackerConfig:
-    """The core's TrackerConfig from the node's ``tracker.*`` parameter values."""
-    try:
-        return TrackerConfig(**_typed(TrackerConfig, _section(values, 'tracker')))
-    except (TypeError, ValueError) as err:
-        raise InputError(f'tracker.* parameters: {err}') from err
-
-
-def frame_config_from(values: dict) -> FrameConfig:
-    """The core's FrameConfig from the node's ``frame.*`` parameter values."""
-    try:
-        return FrameConfig(**_typed(FrameConfig, _section(values, 'frame')))
-    except (TypeError, ValueError) as err:
-        raise InputError(f'frame.* parameters: {err}') from err
 
 
 def check_click_order(order) -> tuple[str, ...]:

@@ -14,6 +14,7 @@ use_one_blas_thread()   # before numpy is imported (see bodyfit_ros.threads)
 import argparse
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -22,8 +23,8 @@ from bodyfit_ros.atomic import atomic_directory, write_text_atomic
 from bodyfit_ros.errors import InputError
 from bodyfit_ros.fit.initialize import load_clicks
 from bodyfit_ros.fit.pipeline import PipelineConfig, StereoTrackingPipeline
-from bodyfit_ros.fit.tracker import TrackerConfig
 from bodyfit_ros.model.default_body import default_body
+from bodyfit_ros.params_file import frame_config_from, read_node_parameters, tracker_config_from
 from bodyfit_ros.tools.bagio import StereoTopics, open_bag
 from bodyfit_ros.tools.cli import run_tool
 from bodyfit_ros.tools.evaluate import (
@@ -63,8 +64,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help='leading frames learned as the empty background')
     p.add_argument('--no-silhouettes', action='store_true',
                    help='track from stereo points only')
-    p.add_argument('--point-residual', choices=('metric', 'algebraic'), default='metric',
-                   help='residual of stereo points (default metric)')
+    p.add_argument('--point-residual', choices=('metric', 'algebraic'), default=None,
+                   help='residual of stereo points (default: the params file\'s, else metric)')
+    p.add_argument('--params-file', type=Path, default=None,
+                   help='ROS parameters file (e.g. config/bodyfit.yaml): the tracker_node '
+                   'section\'s tracker.* and frame.* settings apply; --no-silhouettes and '
+                   '--point-residual, when given, override them')
     p.add_argument('--overwrite', action='store_true', help='replace an existing output')
     p.add_argument('--quiet', '-q', action='store_true', help='no progress lines')
     return p
@@ -73,11 +78,16 @@ def build_parser() -> argparse.ArgumentParser:
 def _config(args) -> PipelineConfig:
     if args.background_frames < 0:
         raise InputError('--background-frames must be >= 0')
-    tracker = TrackerConfig(point_kind=args.point_residual,
-                            use_silhouettes=not args.no_silhouettes,
-                            use_inside=not args.no_silhouettes)
+    values = (read_node_parameters(args.params_file, 'tracker_node')
+              if args.params_file is not None else {})
+    tracker, frame = tracker_config_from(values), frame_config_from(values)
+    if args.point_residual is not None:
+        tracker = replace(tracker, point_kind=args.point_residual)
+    if args.no_silhouettes:
+        tracker = replace(tracker, use_silhouettes=False, use_coverage=False, use_inside=False)
+    masks_used = tracker.use_silhouettes or tracker.use_coverage or tracker.use_inside
     return PipelineConfig(background_frames=args.background_frames,
-                          use_silhouettes=not args.no_silhouettes, tracker=tracker)
+                          use_silhouettes=masks_used, frame=frame, tracker=tracker)
 
 
 def track(args, progress=sys.stderr) -> tuple[KeypointTable, list]:

@@ -53,6 +53,25 @@ def test_tracks_the_bag_and_reports_against_truth(small_bag, tmp_path):
     assert digest(small_bag) == before, 'the input bag was modified'
 
 
+def test_the_params_file_sets_the_tracker(small_bag, tmp_path):
+    # Every frame after the clicked one has fewer stereo points than this file asks for:
+    # the track coasts on its prediction instead of fitting.
+    params = tmp_path / 'params.yaml'
+    params.write_text('/**/tracker_node:\n  ros__parameters:\n'
+                      '    tracker.min_points: 100000000\n')
+    out = tmp_path / 'out'
+    result = run(small_bag / 'stereo', '--init-clicks', small_bag / 'clicks.yaml', '--output',
+                 out, '--params-file', params, '-q')
+    assert result.returncode == 0, result.stderr
+    states = [row.split(',')[2] for row in (out / 'track.csv').read_text().splitlines()[1:]]
+    assert states[2] == 'initialized' and set(states[3:]) == {'lost'}
+
+    params.write_text('/**/tracker_node:\n  ros__parameters:\n    tracker.no_such: 1\n')
+    bad = run(small_bag / 'stereo', '--output', tmp_path / 'o', '--params-file', params)
+    assert bad.returncode == 2 and 'no_such' in bad.stderr and 'Traceback' not in bad.stderr
+    assert not (tmp_path / 'o').exists()
+
+
 def test_bad_input_exits_2_with_one_line(small_bag, tmp_path):
     missing = run(tmp_path / 'nope', '--output', tmp_path / 'o1')
     assert missing.returncode == 2

@@ -26,6 +26,7 @@ from geometry_msgs.msg import PointStamped
 from nodes_util import REPO, NodeProcess, TestNode, wait_until
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
+from bodyfit_ros import params_file
 from bodyfit_ros.fit.frame import FrameConfig
 from bodyfit_ros.fit.tracker import TrackerConfig
 from bodyfit_ros.keypoints import KEYPOINT_NAMES, REQUIRED_CLICKS
@@ -243,12 +244,12 @@ def test_every_core_config_field_is_a_parameter_with_the_core_default():
             elif numeric:
                 assert p.min is not None and p.max is not None and p.min <= value <= p.max
     values = {p.name: p.default for p in tracker_node.PARAMS}
-    assert tracker_node.tracker_config_from(values) == TrackerConfig()
-    assert tracker_node.frame_config_from(values) == FrameConfig()
+    assert params_file.tracker_config_from(values) == TrackerConfig()
+    assert params_file.frame_config_from(values) == FrameConfig()
     values['tracker.max_iterations'] = 3
     values['frame.min_depth_m'] = 1    # an int from a params file for a float field
-    assert tracker_node.tracker_config_from(values).max_iterations == 3
-    assert tracker_node.frame_config_from(values).min_depth_m == 1.0
+    assert params_file.tracker_config_from(values).max_iterations == 3
+    assert params_file.frame_config_from(values).min_depth_m == 1.0
 
 
 def test_yaml_section_equals_the_declared_defaults(repo_root):
