@@ -60,12 +60,15 @@ class FrameObservations:
         Rectified silhouettes per camera (for the inside term).
     masks_rectified : tuple of ndarray
         The rectified masks (bool), for diagnostics and re-initialisation.
+    stereo : StereoCameraModel, optional
+        The pair the points come from (their depth resolution), when known.
     """
 
     points: np.ndarray
     rays: tuple = ()
     views: tuple = ()
     masks_rectified: tuple = ()
+    stereo: StereoCameraModel | None = None
 
     @property
     def has_silhouettes(self) -> bool:
@@ -158,7 +161,7 @@ def build_frame_observations(stereo: StereoCameraModel, points, left_mask=None,
         rays.append(camera.rays(uv, rectified=True))
         views.append(SilhouetteView.from_mask(camera.calibration.P, mask))
         rectified.append(mask)
-    return FrameObservations(cloud, tuple(rays), tuple(views), tuple(rectified))
+    return FrameObservations(cloud, tuple(rays), tuple(views), tuple(rectified), stereo)
 
 
 def merge_rays(rays: tuple) -> Rays:

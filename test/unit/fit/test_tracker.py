@@ -59,6 +59,29 @@ def test_frames_without_points_are_reported_and_tracking_resumes(body):
     assert tracker.initialized
 
 
+def test_stereo_points_weigh_less_where_the_pair_resolves_depth_worse(body):
+    from dataclasses import replace
+
+    from bodyfit_ros.fit.tracker import TrackerConfig
+    from bodyfit_ros.vision.camera import StereoCameraModel
+    from bodyfit_ros.vision.scenes import make_rig
+
+    points = np.array([[0.0, 0.0, 2.0], [0.1, 0.2, 3.0], [0.0, 0.5, 4.0]])   # median 3 m
+    tracker = Tracker(body)
+    c = tracker.config
+    for width in (320, 640):
+        stereo = StereoCameraModel(*make_rig(width, width * 3 // 4, f_px=0.8 * width,
+                                             baseline_m=0.12))
+        frame = FrameObservations(points, stereo=stereo)
+        depth_sigma = 3.0 ** 2 / (0.8 * width * 0.12) * c.point_disparity_sigma_px
+        assert tracker.point_sigma(frame) == pytest.approx(np.hypot(c.point_sigma_m,
+                                                                    depth_sigma))
+        assert tracker.terms(frame)[0].sigma == tracker.point_sigma(frame)
+    assert tracker.point_sigma(FrameObservations(points)) == c.point_sigma_m
+    algebraic = Tracker(body, replace(TrackerConfig(), point_kind='algebraic'))
+    assert algebraic.point_sigma(frame) == algebraic.config.point_sigma_m
+
+
 def test_an_arm_that_left_the_previous_basin_is_found_again():
     """Both arms jump from hanging to half raised in one frame: the re-starts help."""
     from dataclasses import replace
