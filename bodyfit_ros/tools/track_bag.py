@@ -93,6 +93,7 @@ def _config(args) -> PipelineConfig:
 def track(args, progress=sys.stderr) -> tuple[KeypointTable, list]:
     """Run the pipeline over the bag; returns the keypoints and the per-frame rows."""
     clicks = load_clicks(args.init_clicks) if args.init_clicks else None
+    config = _config(args)
     body = default_body()
     topics = StereoTopics.under(args.namespace)
     pipeline = None
@@ -104,7 +105,7 @@ def track(args, progress=sys.stderr) -> tuple[KeypointTable, list]:
         for pair in pairs:
             if pipeline is None:
                 pipeline = StereoTrackingPipeline(body, pair.left_info, pair.right_info,
-                                                  _config(args))
+                                                  config)
             t0 = time.perf_counter()
             if clicks is not None and not pipeline.tracker.initialized \
                     and pair.stamp_ns >= clicks.stamp_ns:
