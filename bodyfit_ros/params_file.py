@@ -8,11 +8,10 @@ file (``track_bag --params-file``), so a setting tuned on a bag means the same l
 
 from pathlib import Path
 
-import yaml
-
 from bodyfit_ros.errors import InputError
 from bodyfit_ros.fit.frame import FrameConfig
 from bodyfit_ros.fit.tracker import TrackerConfig
+from bodyfit_ros.yaml_file import read_yaml
 
 
 def _section(values: dict, prefix: str) -> dict:
@@ -67,12 +66,7 @@ def read_node_parameters(path, node: str) -> dict:
         The file is missing, is not YAML, or is not a parameters file.
     """
     path = Path(path)
-    try:
-        document = yaml.safe_load(path.read_text())
-    except OSError as err:
-        raise InputError(f'{path}: cannot read the parameters file ({err.strerror})') from err
-    except yaml.YAMLError as err:
-        raise InputError(f'{path}: not YAML ({str(err).splitlines()[0]})') from err
+    document = read_yaml(path, 'parameters file')
     if not isinstance(document, dict):
         raise InputError(f'{path}: a parameters file maps node names to ros__parameters')
     for key, section in document.items():

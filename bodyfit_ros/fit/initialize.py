@@ -18,12 +18,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from bodyfit_ros.errors import FitError, InputError
 from bodyfit_ros.fit.keypoint_fit import fit_to_keypoints
 from bodyfit_ros.keypoints import KEYPOINT_INDEX, REQUIRED_CLICKS
 from bodyfit_ros.vision.camera import StereoCameraModel
+from bodyfit_ros.yaml_file import read_yaml
 
 #: Rest-pose keypoints of a 1.75 m person relative to the pelvis, in a frame with x = the
 #: person's left, y = up, z = forward (metres); used to build heading hypotheses.
@@ -96,12 +96,7 @@ def load_clicks(path) -> Clicks:
         The file is missing, not YAML, or not of the documented form.
     """
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as err:
-        raise InputError(f'clicks: cannot read {path}: {err.strerror}') from None
-    except yaml.YAMLError as err:
-        raise InputError(f'clicks: {path} is not valid YAML: {err}') from None
+    data = read_yaml(path, 'clicks')
     if not isinstance(data, dict):
         raise InputError(f'clicks: {path} must hold a mapping with frame, stamp_ns, left, '
                          f'right')

@@ -36,6 +36,7 @@ from bodyfit_ros.errors import InputError, ModelError
 from bodyfit_ros.keypoints import KEYPOINT_NAMES
 from bodyfit_ros.model.body import AXIS_NAMES, BodyModel, KeypointDef, Part
 from bodyfit_ros.model.skeleton import Skeleton
+from bodyfit_ros.yaml_file import read_yaml
 
 FORMAT = 'bodyfit_body_model'
 VERSION = 1
@@ -239,14 +240,7 @@ def load_body(path: str | os.PathLike):
     body : BodyModel
     shape : ndarray, shape (n_shape,) or None
     """
-    try:
-        text = Path(path).read_text(encoding='utf-8')
-    except UnicodeDecodeError as err:
-        raise ModelError(f'{path}: not a text file ({err})') from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise ModelError(f'{path}: invalid YAML: {err}') from None
+    data = read_yaml(path, 'body model', ModelError)
     try:
         return body_from_dict(data)
     except ModelError as err:

@@ -36,11 +36,11 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from bodyfit_ros.errors import EvaluationError
 from bodyfit_ros.keypoints import KEYPOINT_INDEX, KEYPOINT_NAMES, SEGMENTS
 from bodyfit_ros.tools.cli import run_tool
+from bodyfit_ros.yaml_file import read_yaml
 
 CSV_COLUMNS = ('frame', 'stamp_ns', 'name', 'x', 'y', 'z')
 
@@ -160,10 +160,7 @@ def write_keypoints_csv(path: str | os.PathLike, table: KeypointTable) -> Path:
 def read_shape_yaml(path: str | os.PathLike) -> dict[str, float]:
     """True segment lengths (metres) from a ``shape.yaml`` (key ``segment_lengths_m``)."""
     path = Path(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as err:
-        raise EvaluationError(f'cannot read shape file {path}: {err}') from err
+    doc = read_yaml(path, 'shape file', EvaluationError)
     lengths = doc.get('segment_lengths_m') if isinstance(doc, dict) else None
     if not isinstance(lengths, dict):
         raise EvaluationError(f'{path}: expected a mapping segment_lengths_m')

@@ -78,12 +78,12 @@ def test_invalid_files_name_the_field(body, tmp_path, edit, message):
 
 def test_unreadable_files(tmp_path):
     (tmp_path / 'a.yaml').write_text('joints: [unclosed')
-    with pytest.raises(ModelError, match='invalid YAML'):
+    with pytest.raises(ModelError, match='not valid YAML'):
         load_body(tmp_path / 'a.yaml')
     (tmp_path / 'b.yaml').write_text('- 1\n- 2\n')
     with pytest.raises(ModelError, match='mapping'):
         load_body(tmp_path / 'b.yaml')
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(ModelError, match='cannot read'):
         load_body(tmp_path / 'missing.yaml')
 
 

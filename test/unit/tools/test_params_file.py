@@ -41,7 +41,7 @@ def test_bad_files_and_unknown_settings_are_input_errors(tmp_path):
         read_node_parameters(tmp_path / 'missing.yaml', 'tracker_node')
     bad = tmp_path / 'bad.yaml'
     bad.write_text('a: [')
-    with pytest.raises(InputError, match='not YAML'):
+    with pytest.raises(InputError, match='not valid YAML'):
         read_node_parameters(bad, 'tracker_node')
     bad.write_text('- 1\n- 2\n')
     with pytest.raises(InputError, match='maps node names'):
