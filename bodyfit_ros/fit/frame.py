@@ -12,6 +12,7 @@ import numpy as np
 
 from bodyfit_ros.errors import InputError
 from bodyfit_ros.fit.inside import SilhouetteView
+from bodyfit_ros.fit.observations import even_subsample
 from bodyfit_ros.vision.camera import Rays, StereoCameraModel
 from bodyfit_ros.vision.silhouette import outline_pixels
 
@@ -71,13 +72,6 @@ class FrameObservations:
     def has_silhouettes(self) -> bool:
         """Whether any silhouette came with the frame."""
         return bool(self.views)
-
-
-def even_subsample(count: int, keep: int) -> np.ndarray:
-    """Indices of an even (deterministic) subsample of ``keep`` out of ``count``."""
-    if count <= keep:
-        return np.arange(count)
-    return np.round(np.linspace(0, count - 1, keep)).astype(int)
 
 
 def build_frame_observations(stereo: StereoCameraModel, points, left_mask=None,

@@ -225,8 +225,32 @@ def _points_array(points, name: str) -> np.ndarray:
     return arr
 
 
+def even_subsample(count: int, keep: int) -> np.ndarray:
+    """Indices of an even (deterministic) subsample of ``keep`` out of ``count``."""
+    if count <= keep:
+        return np.arange(count)
+    return np.round(np.linspace(0, count - 1, keep)).astype(int)
+
+
 class _FieldScaled:
     """The metric scale of a term whose residuals come from the field at its points."""
+
+    def subsample(self, keep: int):
+        """An even subsample of ``keep`` observations that stands for all of them.
+
+        Each kept observation carries the weight ``w = len(self) / keep`` of those it
+        stands for: σ is divided and the loss scale multiplied by ``√w``, which makes
+        every robust loss ``ρ(s) = c² ρ₁(s / c²)`` exactly ``w ρ``, so the cost estimates
+        the full set's and keeps its balance with the other terms and the priors (coarse
+        fits, :class:`bodyfit_ros.fit.tracker.Tracker`). Returns ``self`` when ``keep``
+        covers all.
+        """
+        pick = even_subsample(len(self), keep)
+        if len(pick) == len(self):
+            return self
+        root = np.sqrt(len(self) / len(pick))
+        return replace(self, sigma=self.sigma / root, loss_scale=self.loss_scale * root,
+                       **self._subset(pick))
 
     def freeze(self, body, sample: FieldSample):
         """The copy whose metric scale comes from the field at :meth:`field_points`."""
@@ -275,6 +299,10 @@ class PointObservations(_FieldScaled):
 
     def __len__(self) -> int:
         return len(self.points)
+
+    def _subset(self, pick: np.ndarray) -> dict:
+        return dict(points=self.points[pick],
+                    scale=None if self.scale is None else self.scale[pick])
 
     def prepare(self, body, pose, shape) -> 'PointObservations':
         """A copy whose metric scale is frozen at this state (for one fit)."""
@@ -372,6 +400,12 @@ class SilhouetteObservations(_FieldScaled):
 
     def __len__(self) -> int:
         return len(self.rays)
+
+    def _subset(self, pick: np.ndarray) -> dict:
+        return dict(rays=Rays(self.rays.origins[pick], self.rays.directions[pick]),
+                    scale=None if self.scale is None else self.scale[pick],
+                    start_t=None if self.start_t is None else self.start_t[pick],
+                    _staged=None, _memo={})
 
     def prepare(self, body, pose, shape) -> 'SilhouetteObservations':
         """A copy holding this state's closest-point search and metric scale.

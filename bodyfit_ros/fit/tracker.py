@@ -20,13 +20,17 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from bodyfit_ros.fit.frame import FrameObservations, even_subsample, merge_rays
+from bodyfit_ros.fit.frame import FrameObservations, merge_rays
 from bodyfit_ros.fit.initialize import guess_placement, heading_hypotheses
 from bodyfit_ros.fit.inside import InsideSilhouette, model_silhouette
 from bodyfit_ros.fit.interpenetration import Interpenetration
 from bodyfit_ros.fit.keypoint_fit import KeypointTargets, fit_to_keypoints
 from bodyfit_ros.fit.lm import LMOptions
-from bodyfit_ros.fit.observations import PointObservations, SilhouetteObservations
+from bodyfit_ros.fit.observations import (
+    PointObservations,
+    SilhouetteObservations,
+    even_subsample,
+)
 from bodyfit_ros.fit.problem import FitResult, GaussianPrior, fit_pose_and_shape
 
 #: Hinge joints whose sudden folding is double-checked (:meth:`Tracker._unfold_hinges`).
@@ -89,6 +93,9 @@ class TrackerConfig:
         sequences it overshoots where limbs turn around, and the fit then loses them).
     max_iterations : int
         LM iterations per frame.
+    cost_tol : float
+        A fit (each of its coarse and fine stages) ends when an LM step lowers the cost
+        by less than this fraction (:class:`LMOptions`).
     hinge_jump_rad : float
         An elbow or knee that changed by more than this in one frame is re-fitted from
         its previous value (the lower cost wins).
@@ -104,6 +111,14 @@ class TrackerConfig:
     retry_prior_scale : float
         While probing re-started arms, their joints' temporal σ is this many times
         ``joint_sigma_rad``.
+    coarse_points, coarse_rays : int
+        Coarse to fine: the early LM iterations of a frame's fits, and the probes of the
+        re-tries (which only rank the starts), fit an even subsample of this many stereo
+        points and rays per silhouette term, weighted to stand for all
+        (:meth:`PointObservations.subsample`).
+    fine_iterations : int
+        The last LM iterations of a frame's fits (and of a continued re-try), on all
+        the data (≥ ``max_iterations``: no coarse stage).
     iterations_per_round : int
         LM steps between re-freezing the metric scales (1 = every step; more is faster
         and less robust).
@@ -156,11 +171,15 @@ class TrackerConfig:
     joint_sigma_rad: float = 0.25
     constant_velocity: bool = False
     max_iterations: int = 10
+    cost_tol: float = 1e-3
     hinge_jump_rad: float = 0.35
     arm_retry_cost: float = 40.0
     retry_probe_iterations: int = 3
     retry_continued: int = 1
     retry_prior_scale: float = 3.0
+    coarse_points: int = 1000
+    coarse_rays: int = 300
+    fine_iterations: int = 3
     iterations_per_round: int = 1
     ray_refine_steps: int = 3
     shape_frames: int = 0
@@ -347,15 +366,37 @@ class Tracker:
         return GaussianPrior(mean, sigma, name='motion')
 
     def _fit(self, frame, terms, pose0, shape, prior_mean, free_shape,
-             max_iterations: int | None = None, loose=()) -> FitResult:
+             max_iterations: int | None = None, loose=(),
+             fine_iterations: int | None = None) -> FitResult:
+        """LM from ``pose0``: coarse to fine.
+
+        All but the last ``fine_iterations`` LM iterations (None: all of them are fine)
+        fit the coarse subsample of ``terms`` (:meth:`_coarse`), the last ones the full
+        ``terms``. The result's iterations count both stages.
+        """
+        c = self.config
+        iterations = c.max_iterations if max_iterations is None else max_iterations
+        fine = iterations if fine_iterations is None else min(fine_iterations, iterations)
+        spent = 0
+        if fine < iterations:
+            first = self._solve(self._coarse(terms), pose0, shape, prior_mean, free_shape,
+                                iterations - fine, loose)
+            pose0, shape, spent = first.pose, first.shape, first.lm.iterations
+            if not fine:
+                return first
+        result = self._solve(terms, pose0, shape, prior_mean, free_shape, fine, loose)
+        return replace(result, lm=replace(result.lm, iterations=spent + result.lm.iterations))
+
+    def _solve(self, terms, pose0, shape, prior_mean, free_shape, iterations: int,
+               loose) -> FitResult:
         c = self.config
         shape_prior = (GaussianPrior(shape, c.shape_sigma, name='shape')
                        if free_shape else None)
-        iterations = c.max_iterations if max_iterations is None else max_iterations
         return fit_pose_and_shape(self.body, terms, pose0, shape, free_shape=free_shape,
                                   pose_prior=self._motion_prior(prior_mean, loose),
                                   shape_prior=shape_prior,
-                                  options=LMOptions(max_iterations=iterations),
+                                  options=LMOptions(max_iterations=iterations,
+                                                    cost_tol=c.cost_tol),
                                   iterations_per_round=c.iterations_per_round)
 
     def _best_restart(self, frame, terms, result: FitResult, starts, prediction, free_shape,
@@ -374,18 +415,27 @@ class Tracker:
         for start in starts:
             start = np.clip(start, self.body.lower, self.body.upper)
             probe = self._fit(frame, terms, start, result.shape, prediction, free_shape,
-                              max_iterations=c.retry_probe_iterations, loose=loose)
+                              max_iterations=c.retry_probe_iterations, loose=loose,
+                              fine_iterations=0)
             iterations += probe.lm.iterations
             probes.append(probe)
         for probe in sorted(probes, key=lambda r: r.lm.cost)[:c.retry_continued]:
             final = self._fit(frame, terms, probe.pose, result.shape, prediction, free_shape,
                               max_iterations=max(c.max_iterations - c.retry_probe_iterations,
-                                                 1), loose=loose)
+                                                 1), loose=loose,
+                              fine_iterations=c.fine_iterations)
             iterations += final.lm.iterations
             final = self._with_frame_cost(final, prediction, loose)
             if final.lm.cost < result.lm.cost:
                 result = final
         return result, iterations
+
+    def _coarse(self, terms) -> list:
+        """``terms`` with the stereo points and rays evenly subsampled (``coarse_*``)."""
+        c = self.config
+        return [term.subsample(c.coarse_points if isinstance(term, PointObservations)
+                               else c.coarse_rays) if hasattr(term, 'subsample') else term
+                for term in terms]
 
     def _with_frame_cost(self, fit: FitResult, prediction, loose) -> FitResult:
         """``fit`` with its cost under the frame's own temporal prior.
@@ -473,7 +523,8 @@ class Tracker:
         prediction = self._predict()
         terms = self.terms(frame, prediction, track.shape)
         free_shape = track.frames_since_init < c.shape_frames
-        result = self._fit(frame, terms, prediction, track.shape, prediction, free_shape)
+        result = self._fit(frame, terms, prediction, track.shape, prediction, free_shape,
+                           fine_iterations=c.fine_iterations)
         iterations = result.lm.iterations
         result, more = self._unfold_hinges(frame, terms, result, track.poses[-1], prediction,
                                            free_shape)

@@ -410,3 +410,32 @@ def test_a_staged_silhouette_term_follows_its_rays_and_state(body):
     assert not np.allclose(swapped.field_points(body, pose, shape), at_stage)
     np.testing.assert_allclose(swapped.field_points(body, pose, shape),
                                swapped.closest_points(body, pose, shape, staged.start_t))
+
+
+def test_a_subsample_stands_for_all_its_observations(body):
+    """Even, deterministic, and its cost is exactly w times the kept observations' cost."""
+    rng = np.random.default_rng(21)
+    pose, shape = facing_pose(body, rng=rng, spread=0.1), body.default_shape()
+    moved = np.clip(pose + rng.normal(0, 0.05, body.n_dof), body.lower, body.upper)
+    points = skin_samples(body, pose, shape, 400, rng) + rng.normal(0, 0.02, (400, 3))
+    rays = silhouette_rays(body, pose, shape, rng, count=60)
+
+    def cost(term):
+        problem = FitProblem(body, [term], shape)
+        problem.prepare(moved)
+        return problem.linearize(moved).cost
+
+    for full, keep, kept_of in (
+            (PointObservations(points, loss='cauchy'), 100, lambda t: t.points),
+            (SilhouetteObservations(rays, loss='huber'), 20, lambda t: t.rays.directions)):
+        coarse = full.subsample(keep)
+        assert len(coarse) == keep and full.subsample(len(full)) is full
+        np.testing.assert_array_equal(kept_of(coarse), kept_of(full.subsample(keep)))
+        np.testing.assert_array_equal(kept_of(coarse)[[0, -1]], kept_of(full)[[0, -1]])
+        # The same observations unweighted: the coarse cost is len/keep times theirs.
+        pick = [np.flatnonzero(np.all(kept_of(full) == row, axis=1))[0]
+                for row in kept_of(coarse)]
+        kept = (replace(full, points=points[pick]) if isinstance(full, PointObservations)
+                else replace(full, rays=Rays(rays.origins[pick], rays.directions[pick])))
+        assert cost(coarse) == pytest.approx(len(full) / keep * cost(kept), rel=1e-9)
+        assert cost(coarse) == pytest.approx(cost(full), rel=0.5)
