@@ -202,7 +202,7 @@
     tracker.constant_velocity: false
     # LM iterations per frame.
     tracker.max_iterations: 10
-    # A fit (each of its coarse and fine stages) ends when an LM step lowers the cost by less than this fraction.
+    # A fit ends when an LM step lowers the cost by less than this fraction, or a re-freeze leaves it no lower than the one before.
     tracker.cost_tol: 0.001
     # An elbow or knee that changed by more than this in one frame is re-fitted from its previous value, radians.
     tracker.hinge_jump_rad: 0.35
@@ -214,12 +214,10 @@
     tracker.retry_continued: 1
     # Widening of the re-started arm joints' temporal sigma while probing.
     tracker.retry_prior_scale: 3.0
-    # Stereo points (an even subsample, weighted to stand for all) in the coarse stage of a fit and in the probes of the re-tries.
+    # Stereo points (an even subsample, weighted to stand for all) in the probes of the re-tries.
     tracker.coarse_points: 1000
-    # Rays per silhouette term in the coarse stage of a fit and in the probes of the re-tries.
+    # Rays per silhouette term (an even subsample) in the probes of the re-tries.
     tracker.coarse_rays: 300
-    # The last LM iterations of a fit, on all the data (>= max_iterations: no coarse stage).
-    tracker.fine_iterations: 3
     # LM steps between re-freezing the metric scales (1 = every step; more is faster and less robust).
     tracker.iterations_per_round: 1
     # Newton steps of the search for each silhouette ray's closest point.

@@ -94,8 +94,8 @@ class TrackerConfig:
     max_iterations : int
         LM iterations per frame.
     cost_tol : float
-        A fit (each of its coarse and fine stages) ends when an LM step lowers the cost
-        by less than this fraction (:class:`LMOptions`).
+        A fit ends when an LM step lowers the cost by less than this fraction, or when a
+        re-freeze leaves it no lower than the one before (:meth:`FitProblem.solve`).
     hinge_jump_rad : float
         An elbow or knee that changed by more than this in one frame is re-fitted from
         its previous value (the lower cost wins).
@@ -112,13 +112,9 @@ class TrackerConfig:
         While probing re-started arms, their joints' temporal σ is this many times
         ``joint_sigma_rad``.
     coarse_points, coarse_rays : int
-        Coarse to fine: the early LM iterations of a frame's fits, and the probes of the
-        re-tries (which only rank the starts), fit an even subsample of this many stereo
-        points and rays per silhouette term, weighted to stand for all
-        (:meth:`PointObservations.subsample`).
-    fine_iterations : int
-        The last LM iterations of a frame's fits (and of a continued re-try), on all
-        the data (≥ ``max_iterations``: no coarse stage).
+        The probes of the re-tries, which only rank the starts, fit an even subsample of
+        this many stereo points and rays per silhouette term, weighted to stand for all
+        (:meth:`PointObservations.subsample`); the continued fits use all the data.
     iterations_per_round : int
         LM steps between re-freezing the metric scales (1 = every step; more is faster
         and less robust).
@@ -179,7 +175,6 @@ class TrackerConfig:
     retry_prior_scale: float = 3.0
     coarse_points: int = 1000
     coarse_rays: int = 300
-    fine_iterations: int = 3
     iterations_per_round: int = 1
     ray_refine_steps: int = 3
     shape_frames: int = 0
@@ -366,32 +361,11 @@ class Tracker:
         return GaussianPrior(mean, sigma, name='motion')
 
     def _fit(self, frame, terms, pose0, shape, prior_mean, free_shape,
-             max_iterations: int | None = None, loose=(),
-             fine_iterations: int | None = None) -> FitResult:
-        """LM from ``pose0``: coarse to fine.
-
-        All but the last ``fine_iterations`` LM iterations (None: all of them are fine)
-        fit the coarse subsample of ``terms`` (:meth:`_coarse`), the last ones the full
-        ``terms``. The result's iterations count both stages.
-        """
-        c = self.config
-        iterations = c.max_iterations if max_iterations is None else max_iterations
-        fine = iterations if fine_iterations is None else min(fine_iterations, iterations)
-        spent = 0
-        if fine < iterations:
-            first = self._solve(self._coarse(terms), pose0, shape, prior_mean, free_shape,
-                                iterations - fine, loose)
-            pose0, shape, spent = first.pose, first.shape, first.lm.iterations
-            if not fine:
-                return first
-        result = self._solve(terms, pose0, shape, prior_mean, free_shape, fine, loose)
-        return replace(result, lm=replace(result.lm, iterations=spent + result.lm.iterations))
-
-    def _solve(self, terms, pose0, shape, prior_mean, free_shape, iterations: int,
-               loose) -> FitResult:
+             max_iterations: int | None = None, loose=()) -> FitResult:
         c = self.config
         shape_prior = (GaussianPrior(shape, c.shape_sigma, name='shape')
                        if free_shape else None)
+        iterations = c.max_iterations if max_iterations is None else max_iterations
         return fit_pose_and_shape(self.body, terms, pose0, shape, free_shape=free_shape,
                                   pose_prior=self._motion_prior(prior_mean, loose),
                                   shape_prior=shape_prior,
@@ -403,7 +377,8 @@ class Tracker:
                       loose=()):
         """The better of ``result`` and a fit from the most promising of ``starts``.
 
-        Every start is probed with ``retry_probe_iterations`` LM steps, the temporal prior
+        Every start is probed with ``retry_probe_iterations`` LM steps on the coarse
+        subsample of the data (:meth:`_coarse`: a probe only ranks), the temporal prior
         of the re-started DoF ``loose`` widened by ``retry_prior_scale`` (their previous
         values are what is in doubt); only the lowest ``retry_continued`` probes go on for
         the rest of ``max_iterations``, so a re-try costs a few steps per start. The
@@ -412,18 +387,17 @@ class Tracker:
         c = self.config
         iterations = 0
         probes = []
+        coarse = self._coarse(terms)
         for start in starts:
             start = np.clip(start, self.body.lower, self.body.upper)
-            probe = self._fit(frame, terms, start, result.shape, prediction, free_shape,
-                              max_iterations=c.retry_probe_iterations, loose=loose,
-                              fine_iterations=0)
+            probe = self._fit(frame, coarse, start, result.shape, prediction, free_shape,
+                              max_iterations=c.retry_probe_iterations, loose=loose)
             iterations += probe.lm.iterations
             probes.append(probe)
         for probe in sorted(probes, key=lambda r: r.lm.cost)[:c.retry_continued]:
             final = self._fit(frame, terms, probe.pose, result.shape, prediction, free_shape,
                               max_iterations=max(c.max_iterations - c.retry_probe_iterations,
-                                                 1), loose=loose,
-                              fine_iterations=c.fine_iterations)
+                                                 1), loose=loose)
             iterations += final.lm.iterations
             final = self._with_frame_cost(final, prediction, loose)
             if final.lm.cost < result.lm.cost:
@@ -523,8 +497,7 @@ class Tracker:
         prediction = self._predict()
         terms = self.terms(frame, prediction, track.shape)
         free_shape = track.frames_since_init < c.shape_frames
-        result = self._fit(frame, terms, prediction, track.shape, prediction, free_shape,
-                           fine_iterations=c.fine_iterations)
+        result = self._fit(frame, terms, prediction, track.shape, prediction, free_shape)
         iterations = result.lm.iterations
         result, more = self._unfold_hinges(frame, terms, result, track.poses[-1], prediction,
                                            free_shape)

@@ -35,7 +35,8 @@ from bodyfit_ros.keypoints import KEYPOINT_NAMES, SEGMENTS
 from bodyfit_ros.model.skeleton import Skeleton
 
 AXIS_NAMES = ('x', 'y', 'z')
-#: States whose forward kinematics :class:`BodyModel` keeps (:meth:`BodyModel._fk`).
+#: States whose forward kinematics (:meth:`BodyModel._fk`), field plan and metaball
+#: ellipsoids :class:`BodyModel` keeps.
 FK_CACHE_SIZE = 4
 
 
@@ -340,7 +341,7 @@ class BodyModel:
             ball_radii=np.concatenate([p.radii for p in parts]),
             ball_c_over_l=np.concatenate([(p.centres / p.radii).reshape(-1) for p in parts]),
             ball_start=np.cumsum([0] + [len(p.centres) for p in parts[:-1]]),
-            fk_cache=(), plan_cache=())
+            fk_cache=(), plan_cache=(), ellipsoid_cache=())
         chain_mask = np.zeros((n, n), bool)
         for j, chain in enumerate(sk.chains):
             chain_mask[j, list(chain)] = True
@@ -554,15 +555,24 @@ class BodyModel:
         return Frames(self.dof_names, R, t, R[pf].copy(), t[pf].copy())
 
     def metaball_ellipsoids(self, pose, shape) -> Ellipsoids:
-        """World centre, orientation and iso-``T`` semi-axes of every metaball."""
+        """World centre, orientation and iso-``T`` semi-axes of every metaball.
+
+        The arrays are read-only: the latest few states' are kept (several observation
+        types ask for the same state's).
+        """
+        q = self.check_pose(pose)
         scales = self.part_scales(shape)
-        R, t = self._fk(self.check_pose(pose), scales)
-        D = self._d
-        bp = D['ball_part']
-        Rb, tb = R[D['part_frame'][bp]], t[D['part_frame'][bp]]
-        centres = np.einsum('mab,mb->ma', Rb, D['ball_centres'] * scales[bp]) + tb
-        radii = D['ball_radii'] * scales[bp] * np.sqrt(-0.5 * np.log(self.threshold))
-        return Ellipsoids(bp.copy(), centres, Rb, radii)
+        R, t = self._fk(q, scales)
+
+        def make():
+            D = self._d
+            bp = D['ball_part']
+            Rb, tb = R[D['part_frame'][bp]], t[D['part_frame'][bp]]
+            centres = np.einsum('mab,mb->ma', Rb, D['ball_centres'] * scales[bp]) + tb
+            radii = D['ball_radii'] * scales[bp] * np.sqrt(-0.5 * np.log(self.threshold))
+            return bp.copy(), centres, Rb, radii
+
+        return Ellipsoids(*self._per_state('ellipsoid_cache', q, scales, make))
 
     # ------------------------------------------------------------------ field
     def evaluate(self, points, pose, shape, want_grad_x: bool = True,

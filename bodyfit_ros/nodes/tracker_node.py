@@ -100,8 +100,8 @@ _TRACKER_FIELDS = {
     'constant_velocity': ('Predict each frame with the last frame-to-frame change.',
                           None, None, None),
     'max_iterations': ('LM iterations per frame.', 1, 10000, None),
-    'cost_tol': ('A fit (each of its coarse and fine stages) ends when an LM step lowers '
-                 'the cost by less than this fraction.', 0.0, 1.0, None),
+    'cost_tol': ('A fit ends when an LM step lowers the cost by less than this fraction, '
+                 'or a re-freeze leaves it no lower than the one before.', 0.0, 1.0, None),
     'hinge_jump_rad': ('An elbow or knee that changed by more than this in one frame is '
                        're-fitted from its previous value, radians.', 0.0, 10.0, None),
     'iterations_per_round': ('LM steps between re-freezing the metric scales (1 = every '
@@ -118,12 +118,9 @@ _TRACKER_FIELDS = {
     'retry_prior_scale': ("Widening of the re-started arm joints' temporal sigma while "
                           'probing.', 1.0, 1000.0, None),
     'coarse_points': ('Stereo points (an even subsample, weighted to stand for all) in the '
-                      'coarse stage of a fit and in the probes of the re-tries.',
-                      1, 10000000, None),
-    'coarse_rays': ('Rays per silhouette term in the coarse stage of a fit and in the '
-                    'probes of the re-tries.', 1, 10000000, None),
-    'fine_iterations': ('The last LM iterations of a fit, on all the data (>= '
-                        'max_iterations: no coarse stage).', 1, 10000, None),
+                      'probes of the re-tries.', 1, 10000000, None),
+    'coarse_rays': ('Rays per silhouette term (an even subsample) in the probes of the '
+                    're-tries.', 1, 10000000, None),
     'shape_frames': ('Frames after (re-)initialisation in which the shape is fitted too.',
                      0, 100000, None),
     'shape_sigma': ('Pull toward the previous shape while it is fitted (relative).',

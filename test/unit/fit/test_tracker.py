@@ -96,3 +96,50 @@ def test_an_arm_that_left_the_previous_basin_is_found_again():
     assert costs[40.0] < 0.8 * costs[0.0], costs
     assert errors[40.0].min() < 0.3, errors         # one arm found again
     assert errors[40.0].mean() < 0.6 * errors[0.0].mean(), errors
+
+
+def test_coarse_probes_rank_the_arm_starts_like_the_full_data():
+    """The re-tries' probes fit a weighted subsample: it must pick the same start."""
+    from bodyfit_ros.fit.frame import build_frame_observations
+    from bodyfit_ros.fit.pipeline import StereoTrackingPipeline
+    from bodyfit_ros.fit.tracker import ARM_HYPOTHESES, ARM_JOINTS
+    from bodyfit_ros.model.default_body import default_body
+    from bodyfit_ros.synth import StereoRenderer
+    from bodyfit_ros.tools.synthetic_eval import simulated_clicks
+
+    renderer = StereoRenderer(SequenceConfig(motion=(MotionSegment('arms', 1.5),), fps=15,
+                                             empty_frames=2))
+    pipeline = StereoTrackingPipeline(default_body(), *renderer.calibration,
+                                      PipelineConfig(background_frames=2))
+    for index in (0, 1):
+        frame = renderer.render_frame(index)
+        pipeline.process(frame.left_raw, frame.right_raw, frame.stamp_ns)
+    first = renderer.render_frame(2)
+    pipeline.initialize_from_clicks(simulated_clicks(renderer, 2, 2.0, 0), first.left_raw,
+                                    first.right_raw, first.stamp_ns)
+    frame = renderer.render_frame(2 + 3)          # both arms raised by ~95 degrees at once
+    left, right = pipeline.silhouettes(frame.left_raw, frame.right_raw)
+    obs = build_frame_observations(pipeline.stereo_model,
+                                   pipeline.stereo_points(frame.left_raw,
+                                                          frame.right_raw).points,
+                                   left, right, pipeline.config.frame)
+    tracker = pipeline.tracker
+    prediction = tracker._predict()
+    terms = tracker.terms(obs, prediction, tracker.shape)
+    coarse = tracker._coarse(terms)
+    assert len(coarse[0]) == tracker.config.coarse_points < len(terms[0])
+    index = [tracker._dof_index[name.format(side='l')] for name in ARM_JOINTS]
+    costs = {}
+    for name, data in (('full', terms), ('coarse', coarse)):
+        costs[name] = []
+        for angles in ARM_HYPOTHESES:
+            start = prediction.copy()
+            start[index] = angles
+            probe = tracker._fit(obs, data, np.clip(start, tracker.body.lower,
+                                                    tracker.body.upper),
+                                 tracker.shape, prediction, False, max_iterations=3,
+                                 loose=index)
+            costs[name].append(probe.lm.cost)
+    full, cheap = np.array(costs['full']), np.array(costs['coarse'])
+    assert np.argmin(cheap) == np.argmin(full), (full, cheap)
+    np.testing.assert_allclose(cheap, full, rtol=0.15)      # it estimates the full cost
