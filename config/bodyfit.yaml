@@ -203,7 +203,7 @@
     # LM iterations per frame.
     tracker.max_iterations: 10
     # A fit ends when an LM step lowers the cost by less than this fraction, or a re-freeze leaves it no lower than the one before.
-    tracker.cost_tol: 0.001
+    tracker.cost_tol: 0.003
     # An elbow or knee that changed by more than this in one frame is re-fitted from its previous value, radians.
     tracker.hinge_jump_rad: 0.35
     # Silhouette disagreement (coverage + inside cost) above which each arm is re-started from canonical configurations; 0 = never.

@@ -167,7 +167,7 @@ class TrackerConfig:
     joint_sigma_rad: float = 0.25
     constant_velocity: bool = False
     max_iterations: int = 10
-    cost_tol: float = 1e-3
+    cost_tol: float = 3e-3
     hinge_jump_rad: float = 0.35
     arm_retry_cost: float = 40.0
     retry_probe_iterations: int = 3
