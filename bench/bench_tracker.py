@@ -10,6 +10,13 @@ states (:meth:`FitProblem.prepare_linearize`), and the rest (steps, tracker over
 
 Run: ``.venv/bin/python bench/bench_tracker.py [--frames 20] [--tracker JSON]``, e.g.
 ``--tracker '{"iterations_per_round": 2}'`` to time other :class:`TrackerConfig` values.
+
+A tracked sequence is chaotic: a small change of the fit changes the later frames' start
+states, and with them which re-tries run, so two configurations are best compared on the
+same frames. ``--compare JSON [JSON ...]`` replays the tracked frames (observations and
+the tracker's state before each) with every configuration given, and prints per
+configuration the fit's median, p90 and mean process time per frame, the LM iterations
+and the summed final cost of all frames (lower: the fits went further).
 """
 
 import os
@@ -18,6 +25,7 @@ for _var in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS'):
     os.environ[_var] = '1'
 
 import argparse  # noqa: E402
+import copy  # noqa: E402
 import json  # noqa: E402
 import time  # noqa: E402
 from dataclasses import replace  # noqa: E402
@@ -27,6 +35,7 @@ import numpy as np  # noqa: E402
 from bodyfit_ros.fit.frame import build_frame_observations  # noqa: E402
 from bodyfit_ros.fit.pipeline import PipelineConfig, StereoTrackingPipeline  # noqa: E402
 from bodyfit_ros.fit.problem import FitProblem  # noqa: E402
+from bodyfit_ros.fit.tracker import Tracker  # noqa: E402
 from bodyfit_ros.model.default_body import default_body  # noqa: E402
 from bodyfit_ros.synth import MotionSegment, SequenceConfig, StereoRenderer  # noqa: E402
 from bodyfit_ros.tools.synthetic_eval import simulated_clicks  # noqa: E402
@@ -66,6 +75,9 @@ def main() -> None:
     parser.add_argument('--frames', type=int, default=20)
     parser.add_argument('--tracker', default='{}',
                         help='TrackerConfig fields to change, as a JSON object')
+    parser.add_argument('--compare', nargs='+', metavar='JSON',
+                        help='replay the tracked frames with each of these TrackerConfig '
+                        'changes')
     args = parser.parse_args()
     base = PipelineConfig()
     pipeline_config = replace(base, tracker=replace(base.tracker, **json.loads(args.tracker)))
@@ -81,7 +93,7 @@ def main() -> None:
     first = frames[empty]
     pipeline.initialize_from_clicks(simulated_clicks(renderer, empty, 2.0, 0), first.left_raw,
                                     first.right_raw, first.stamp_ns)
-    rows = []
+    rows, replay = [], []
     clock = _StageClock(FitProblem, ('linearize', 'prepare_linearize'))
     for frame in frames[empty + 1:]:
         t0 = time.perf_counter()
@@ -92,6 +104,7 @@ def main() -> None:
         obs = build_frame_observations(pipeline.stereo_model, stereo.points, left, right,
                                        pipeline.config.frame)
         t3 = time.perf_counter()
+        replay.append((obs, copy.deepcopy(pipeline.tracker._track)))
         c3 = time.process_time()
         with clock:
             estimate = pipeline.tracker.step(obs, frame.stamp_ns)
@@ -122,6 +135,26 @@ def main() -> None:
           f'{1e3 * rest / iterations:.1f} ms')
     print(f'total per frame: {ms.sum():.1f} ms ({1000 / ms.sum():.1f} fps)')
     compare_with_scipy(pipeline, obs)
+    for changes in args.compare or ():
+        compare_on_replay(pipeline, replay, changes)
+
+
+def compare_on_replay(pipeline, replay, changes: str) -> None:
+    """Every recorded frame fitted from its recorded state with a changed configuration."""
+    tracker = Tracker(pipeline.tracker.body,
+                      replace(pipeline.tracker.config, **json.loads(changes)))
+    rows = []
+    for obs, track in replay:
+        tracker._track = copy.deepcopy(track)
+        c0 = time.process_time()
+        estimate = tracker.step(obs, 0)
+        rows.append((time.process_time() - c0, estimate.iterations, estimate.cost))
+    data = np.array(rows)
+    ms = 1e3 * data[:, 0]
+    print(f'replayed with {changes}: fit median {np.median(ms):.1f} ms, p90 '
+          f'{np.percentile(ms, 90):.1f} ms, mean {ms.mean():.1f} ms (process time); LM '
+          f'iterations {data[:, 1].sum():.0f} (median {np.median(data[:, 1]):.0f}); summed '
+          f'cost {data[:, 2].sum():.1f}')
 
 
 def compare_with_scipy(pipeline, obs) -> None:
