@@ -133,6 +133,19 @@ def attached_points(body, pose, shape):
     return world[keep], joints[keep]
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a × b`` over the last axis of two broadcastable arrays.
+
+    The same products as ``np.cross``, about twice as fast on the small arrays of one
+    state.
+    """
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
 def point_jacobian(body, pose, shape, points, joints) -> np.ndarray:
     """``∂X/∂pose`` of points rigid with joint frames, shape (K, 3, n_dof) (eq. 13).
 
@@ -144,7 +157,7 @@ def point_jacobian(body, pose, shape, points, joints) -> np.ndarray:
     axes_world = np.einsum('jab,jb->ja', frames.R, skeleton.axes)            # (n, 3)
     moves = body.chain_mask()[np.asarray(joints)]                             # (K, n)
     lever = points[:, None, :] - frames.t[None, :, :]                         # (K, n, 3)
-    columns = np.cross(np.broadcast_to(axes_world, lever.shape), lever)       # (K, n, 3)
+    columns = cross(axes_world, lever)                                        # (K, n, 3)
     prismatic = ~np.asarray(skeleton.revolute)
     columns[:, prismatic, :] = axes_world[prismatic]
     columns *= moves[..., None]

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bodyfit_ros.fit.inside import point_jacobian
+from bodyfit_ros.fit.inside import cross, point_jacobian
 from bodyfit_ros.fit.observations import TermResiduals
 
 #: Reach κ of the penalty, in units of the ellipsoid's radii.
@@ -95,7 +95,7 @@ class Interpenetration:
             revolute = np.asarray(skeleton.revolute)
             ui, uj = index[:rows.size], index[rows.size:]
             rel = jac_c[ui] - jac_c[uj]                                            # (R, 3, n)
-            turn = np.cross(axes[None, :, :], delta[rows][:, None, :])             # (R, n, 3)
+            turn = cross(axes[None, :, :], delta[rows][:, None, :])                # (R, n, 3)
             turn *= (moves[uj] & revolute[None, :])[..., None]
             rel -= np.transpose(turn, (0, 2, 1))
             da = np.einsum('rji,rjn->rin', ell.rotations[jj], rel) * inv_radii[jj][..., None]
