@@ -202,7 +202,7 @@
     tracker.constant_velocity: false
     # LM iterations per frame.
     tracker.max_iterations: 10
-    # A fit ends when an LM step lowers the cost by less than this fraction, or a re-freeze leaves it no lower than the one before.
+    # A fit ends when an LM step lowers the cost by less than this fraction.
     tracker.cost_tol: 0.003
     # An elbow or knee that changed by more than this in one frame is re-fitted from its previous value, radians.
     tracker.hinge_jump_rad: 0.35

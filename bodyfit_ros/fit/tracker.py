@@ -94,8 +94,8 @@ class TrackerConfig:
     max_iterations : int
         LM iterations per frame.
     cost_tol : float
-        A fit ends when an LM step lowers the cost by less than this fraction, or when a
-        re-freeze leaves it no lower than the one before (:meth:`FitProblem.solve`).
+        A fit ends when an LM step lowers the cost by less than this fraction
+        (:class:`LMOptions`).
     hinge_jump_rad : float
         An elbow or knee that changed by more than this in one frame is re-fitted from
         its previous value (the lower cost wins).
