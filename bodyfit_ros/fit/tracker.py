@@ -20,13 +20,17 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from bodyfit_ros.fit.frame import FrameObservations, even_subsample, merge_rays
+from bodyfit_ros.fit.frame import FrameObservations, merge_rays
 from bodyfit_ros.fit.initialize import click_sigmas, guess_placement, heading_hypotheses
 from bodyfit_ros.fit.inside import InsideSilhouette, model_silhouette
 from bodyfit_ros.fit.interpenetration import Interpenetration
 from bodyfit_ros.fit.keypoint_fit import KeypointTargets, fit_to_keypoints
 from bodyfit_ros.fit.lm import LMOptions
-from bodyfit_ros.fit.observations import PointObservations, SilhouetteObservations
+from bodyfit_ros.fit.observations import (
+    PointObservations,
+    SilhouetteObservations,
+    even_subsample,
+)
 from bodyfit_ros.fit.problem import FitResult, GaussianPrior, fit_pose_and_shape
 from bodyfit_ros.vision.camera import StereoCameraModel
 
@@ -98,6 +102,9 @@ class TrackerConfig:
         sequences it overshoots where limbs turn around, and the fit then loses them).
     max_iterations : int
         LM iterations per frame.
+    cost_tol : float
+        A fit ends when an LM step lowers the cost by less than this fraction
+        (:class:`LMOptions`).
     hinge_jump_rad : float
         An elbow or knee that changed by more than this in one frame is re-fitted from
         its previous value (the lower cost wins).
@@ -113,6 +120,10 @@ class TrackerConfig:
     retry_prior_scale : float
         While probing re-started arms, their joints' temporal σ is this many times
         ``joint_sigma_rad``.
+    coarse_points, coarse_rays : int
+        The probes of the re-tries, which only rank the starts, fit an even subsample of
+        this many stereo points and rays per silhouette term, weighted to stand for all
+        (:meth:`PointObservations.subsample`); the continued fits use all the data.
     iterations_per_round : int
         LM steps between re-freezing the metric scales (1 = every step; more is faster
         and less robust).
@@ -170,11 +181,14 @@ class TrackerConfig:
     joint_sigma_rad: float = 0.25
     constant_velocity: bool = False
     max_iterations: int = 10
+    cost_tol: float = 3e-3
     hinge_jump_rad: float = 0.35
     arm_retry_cost: float = 40.0
     retry_probe_iterations: int = 3
     retry_continued: int = 1
     retry_prior_scale: float = 3.0
+    coarse_points: int = 1000
+    coarse_rays: int = 300
     iterations_per_round: int = 1
     ray_refine_steps: int = 3
     shape_frames: int = 0
@@ -388,14 +402,16 @@ class Tracker:
         return fit_pose_and_shape(self.body, terms, pose0, shape, free_shape=free_shape,
                                   pose_prior=self._motion_prior(prior_mean, loose),
                                   shape_prior=shape_prior,
-                                  options=LMOptions(max_iterations=iterations),
+                                  options=LMOptions(max_iterations=iterations,
+                                                    cost_tol=c.cost_tol),
                                   iterations_per_round=c.iterations_per_round)
 
     def _best_restart(self, frame, terms, result: FitResult, starts, prediction, free_shape,
                       loose=()):
         """The better of ``result`` and a fit from the most promising of ``starts``.
 
-        Every start is probed with ``retry_probe_iterations`` LM steps, the temporal prior
+        Every start is probed with ``retry_probe_iterations`` LM steps on the coarse
+        subsample of the data (:meth:`_coarse`: a probe only ranks), the temporal prior
         of the re-started DoF ``loose`` widened by ``retry_prior_scale`` (their previous
         values are what is in doubt); only the lowest ``retry_continued`` probes go on for
         the rest of ``max_iterations``, so a re-try costs a few steps per start. The
@@ -404,9 +420,10 @@ class Tracker:
         c = self.config
         iterations = 0
         probes = []
+        coarse = self._coarse(terms)
         for start in starts:
             start = np.clip(start, self.body.lower, self.body.upper)
-            probe = self._fit(frame, terms, start, result.shape, prediction, free_shape,
+            probe = self._fit(frame, coarse, start, result.shape, prediction, free_shape,
                               max_iterations=c.retry_probe_iterations, loose=loose)
             iterations += probe.lm.iterations
             probes.append(probe)
@@ -419,6 +436,13 @@ class Tracker:
             if final.lm.cost < result.lm.cost:
                 result = final
         return result, iterations
+
+    def _coarse(self, terms) -> list:
+        """``terms`` with the stereo points and rays evenly subsampled (``coarse_*``)."""
+        c = self.config
+        return [term.subsample(c.coarse_points if isinstance(term, PointObservations)
+                               else c.coarse_rays) if hasattr(term, 'subsample') else term
+                for term in terms]
 
     def _with_frame_cost(self, fit: FitResult, prediction, loose) -> FitResult:
         """``fit`` with its cost under the frame's own temporal prior.
