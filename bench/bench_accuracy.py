@@ -7,7 +7,9 @@ evaluator reports MPJPE, PA-MPJPE, limb-length error and coverage. Ablations re-
 same sequences without silhouettes (points only: the paper's Figure 1 set-up) and with
 the paper's algebraic point residual instead of the metric one.
 
-Run: ``.venv/bin/python bench/bench_accuracy.py [--quick] [--ablations] [--size 320x240]``
+Run: ``.venv/bin/python bench/bench_accuracy.py [--quick] [--ablations] [--size 320x240]
+[--seed N]`` (``--seed``: another draw of the click noise; the tracked sequences are
+chaotic, so a second draw shows how much of a difference is luck).
 """
 
 import os
@@ -70,11 +72,13 @@ def main() -> None:
     parser.add_argument('--size', default='640x480',
                         help='image size WIDTHxHEIGHT of the rendered cameras (default '
                         '640x480; the focal length scales with the width)')
+    parser.add_argument('--seed', type=int, default=0,
+                        help='seed of the simulated click noise (default 0)')
     parser.add_argument('--only', default='',
                         help='run only the sequences whose name contains this text')
     args = parser.parse_args()
     width_px, height_px = (int(v) for v in args.size.lower().split('x'))
-    print(f'rendered {width_px}x{height_px}, 15 fps')
+    print(f'rendered {width_px}x{height_px}, 15 fps, click noise seed {args.seed}')
     print(f'{"sequence":<34s} {"variant":<28s} {"MPJPE":>7s} {"PA-MPJPE":>9s} '
           f'{"limb %":>7s} {"cover %":>8s} {"lost":>5s} {"ms/frame":>9s} {"width":>6s}')
     for variant, config in variants(args.ablations):
@@ -83,7 +87,7 @@ def main() -> None:
             if args.only not in name:
                 continue
             started = time.perf_counter()
-            run = track_rendered(sequence, config, init='clicks')
+            run = track_rendered(sequence, config, init='clicks', seed=args.seed)
             e = run.evaluation
             lost = sum(s in ('lost', 'reinitialized') for s in run.states)
             # Mean width coefficient (1 = the default body): Figure 1's inflation.
