@@ -280,7 +280,12 @@ def yaml_section(params=None) -> str:
         if isinstance(v, bool):
             return 'true' if v else 'false'
         if isinstance(v, list):
-            return '[' + ', '.join(repr(x) for x in v) + ']'
+            return '[' + ', '.join(value(x) for x in v) + ']'
+        if isinstance(v, float):
+            # YAML 1.1 (PyYAML, the ROS 2 parameter loader) reads 1e-06 as a string: the
+            # mantissa needs a dot.
+            text = repr(v)
+            return text.replace('e', '.0e', 1) if 'e' in text and '.' not in text else text
         return repr(v)
 
     lines = [f'/**/{NODE_NAME}:', '  ros__parameters:']

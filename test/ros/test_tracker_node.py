@@ -35,7 +35,7 @@ from bodyfit_ros.model.rotations import quaternion_to_matrix
 from bodyfit_ros.nodes import tracker_node
 from bodyfit_ros.ros import conversions as conv
 from bodyfit_ros.ros import markers
-from bodyfit_ros.ros.params import parameters_help
+from bodyfit_ros.ros.params import Param, parameters_help
 from bodyfit_ros.synth import MotionSegment, SequenceConfig, render_sequence
 from bodyfit_ros.vision.camera import StereoCameraModel
 from bodyfit_ros.vision.stereo import StereoProcessor
@@ -250,6 +250,15 @@ def test_every_core_config_field_is_a_parameter_with_the_core_default():
     values['frame.min_depth_m'] = 1    # an int from a params file for a float field
     assert params_file.tracker_config_from(values).max_iterations == 3
     assert params_file.frame_config_from(values).min_depth_m == 1.0
+
+
+def test_yaml_section_writes_floats_that_read_back_as_floats():
+    params = (Param('t.tiny', 1e-6, 'tiny'), Param('t.big', 2.5e20, 'big'),
+              Param('t.list', [1e-7, 0.5], 'list'), Param('t.count', 3, 'count'))
+    read = yaml.safe_load(tracker_node.yaml_section(params))
+    values = read['/**/tracker_node']['ros__parameters']
+    assert values == {'t.tiny': 1e-6, 't.big': 2.5e20, 't.list': [1e-7, 0.5], 't.count': 3}
+    assert isinstance(values['t.tiny'], float)
 
 
 def test_yaml_section_equals_the_declared_defaults(repo_root):
