@@ -171,7 +171,7 @@
     # A priori standard deviation of a stereo point (eq. 10), metres (field units for algebraic); for metric points the depth resolution is added in quadrature.
     tracker.point_sigma_m: 0.03
     # Disparity standard deviation of the stereo points, pixels (metric points).
-    tracker.point_disparity_sigma_px: 0.25
+    tracker.point_disparity_sigma_px: 0.1
     # Robust loss of the stereo points.
     tracker.point_loss: 'cauchy'
     # Scale of the robust loss, in standard deviations.

@@ -73,11 +73,14 @@ class TrackerConfig:
         what the model's shape leaves unexplained, and the pair's depth resolution at the
         person is added in quadrature (``point_disparity_sigma_px``).
     point_disparity_sigma_px : float
-        Disparity σ of the stereo points, pixels: at depth z it is ``z**2 / (f B)`` times
-        this in metres (:meth:`Tracker.point_sigma`). At 2.7 m that is 3.0 cm at 640×480
-        and 6.1 cm at 320×240, so the points weigh less where stereo sees less: with it
-        the demo bag (320×240) went 46.4 → 42.0 mm MPJPE and the rendered sequences at
-        320×240 56.3 → 53.0 mm, while those at 640×480 stayed at 28.3–28.5 mm.
+        Disparity σ of the stereo points after the sub-pixel refinement, pixels: at depth z
+        it is ``z**2 / (f B)`` times this in metres (:meth:`Tracker.point_sigma`). At
+        2.7 m and 0.1 px that is 1.2 cm at 640×480 and 2.4 cm at 320×240, so the points
+        weigh less where stereo sees less: the demo bag went 46.7 → 42.9 mm MPJPE with
+        it. 0.25 px (4.3 and 6.8 cm) gave the demo 41.1 mm, but 28.4 mm at 640×480 against
+        27.9 mm, 61.4 / 53.2 mm at 320×240 (click noise seeds 0 / 1) against 55.6 /
+        52.1 mm, and more arm re-starts at 320×240 (replayed frames: mean fit 334 against
+        205 ms).
     use_silhouettes : bool
         Outline rays must graze the skin (paper §2.3).
     silhouette_sigma_m : float
@@ -164,7 +167,7 @@ class TrackerConfig:
 
     point_kind: str = 'metric'
     point_sigma_m: float = 0.03
-    point_disparity_sigma_px: float = 0.25
+    point_disparity_sigma_px: float = 0.1
     point_loss: str = 'cauchy'
     point_loss_scale: float = 2.0
     use_silhouettes: bool = True
