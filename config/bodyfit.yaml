@@ -168,10 +168,10 @@
     log.throttle_s: 5.0
     # Residual of stereo points: metric pseudo-distance (metres) or the paper's algebraic field distance.
     tracker.point_kind: 'metric'
-    # A priori standard deviation of a stereo point (eq. 10), metres (field units for algebraic); for metric points the depth resolution is added in quadrature.
+    # A priori standard deviation of a stereo point (eq. 10), metres (field units for algebraic); point_disparity_sigma_px adds the depth resolution in quadrature.
     tracker.point_sigma_m: 0.03
-    # Disparity standard deviation of the stereo points, pixels (metric points).
-    tracker.point_disparity_sigma_px: 0.1
+    # Disparity standard deviation of the stereo points, pixels, added to metric points' sigma (0 = off).
+    tracker.point_disparity_sigma_px: 0.0
     # Robust loss of the stereo points.
     tracker.point_loss: 'cauchy'
     # Scale of the robust loss, in standard deviations.

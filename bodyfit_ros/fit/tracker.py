@@ -69,18 +69,18 @@ class TrackerConfig:
         (:mod:`bodyfit_ros.fit.observations`).
     point_sigma_m, point_loss, point_loss_scale
         A priori σ of stereo points (metres; field units for ``'algebraic'``) and their
-        robust loss. For ``'metric'`` points of a known stereo pair, ``point_sigma_m`` is
-        what the model's shape leaves unexplained, and the pair's depth resolution at the
-        person is added in quadrature (``point_disparity_sigma_px``).
+        robust loss. For ``'metric'`` points of a known stereo pair, the pair's depth
+        resolution at the person can be added in quadrature (``point_disparity_sigma_px``).
     point_disparity_sigma_px : float
-        Disparity σ of the stereo points after the sub-pixel refinement, pixels: at depth z
-        it is ``z**2 / (f B)`` times this in metres (:meth:`Tracker.point_sigma`). At
-        2.7 m and 0.1 px that is 1.2 cm at 640×480 and 2.4 cm at 320×240, so the points
-        weigh less where stereo sees less: the demo bag went 46.7 → 42.9 mm MPJPE with
-        it. 0.25 px (4.3 and 6.8 cm) gave the demo 41.1 mm, but 28.4 mm at 640×480 against
-        27.9 mm, 61.4 / 53.2 mm at 320×240 (click noise seeds 0 / 1) against 55.6 /
-        52.1 mm, and more arm re-starts at 320×240 (replayed frames: mean fit 334 against
-        205 ms).
+        Disparity σ of the stereo points, pixels (0 = off, the default): at depth z it
+        adds ``z**2 / (f B)`` times this in metres (:meth:`Tracker.point_sigma`), so that
+        the points weigh less where stereo sees less (at 2.7 m and 0.25 px, 3.0 cm at
+        640×480 and 6.1 cm at 320×240). Measured with two click-noise draws (commit
+        ``143d629``): off, 640×480 28.5 / 27.8 mm, 320×240 53.7 / 55.1 mm, the demo bag
+        46.7 mm; 0.1 px 27.9 / 27.9, 55.6 / 52.1 and 42.9 mm; 0.25 px 28.4 / 27.9,
+        61.4 / 53.2 and 41.1 mm. It helps the demo, but at 320×240 it runs more arm
+        re-starts (replayed frames: mean fit 381 ms off, 458 ms at 0.25 px) and at 0.05–0.1
+        px the arm re-starts of the tests stop finding a jumped arm, so it is left off.
     use_silhouettes : bool
         Outline rays must graze the skin (paper §2.3).
     silhouette_sigma_m : float
@@ -167,7 +167,7 @@ class TrackerConfig:
 
     point_kind: str = 'metric'
     point_sigma_m: float = 0.03
-    point_disparity_sigma_px: float = 0.1
+    point_disparity_sigma_px: float = 0.0
     point_loss: str = 'cauchy'
     point_loss_scale: float = 2.0
     use_silhouettes: bool = True

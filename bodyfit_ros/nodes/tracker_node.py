@@ -72,10 +72,11 @@ _TRACKER_FIELDS = {
     'point_kind': ('Residual of stereo points: metric pseudo-distance (metres) or the '
                    "paper's algebraic field distance.", None, None, POINT_RESIDUALS),
     'point_sigma_m': ('A priori standard deviation of a stereo point (eq. 10), metres '
-                      '(field units for algebraic); for metric points the depth '
-                      'resolution is added in quadrature.', 1e-5, 10.0, None),
+                      '(field units for algebraic); point_disparity_sigma_px adds the '
+                      'depth resolution in quadrature.', 1e-5, 10.0, None),
     'point_disparity_sigma_px': ('Disparity standard deviation of the stereo points, '
-                                 'pixels (metric points).', 0.0, 100.0, None),
+                                 'pixels, added to metric points\' sigma (0 = off).',
+                                 0.0, 100.0, None),
     'point_loss': ('Robust loss of the stereo points.', None, None, tuple(LOSSES)),
     'point_loss_scale': ('Scale of the robust loss, in standard deviations.', 1e-3, 1000.0,
                          None),

@@ -67,8 +67,9 @@ def test_stereo_points_weigh_less_where_the_pair_resolves_depth_worse(body):
     from bodyfit_ros.vision.scenes import make_rig
 
     points = np.array([[0.0, 0.0, 2.0], [0.1, 0.2, 3.0], [0.0, 0.5, 4.0]])   # median 3 m
-    tracker = Tracker(body)
+    tracker = Tracker(body, TrackerConfig(point_disparity_sigma_px=0.25))
     c = tracker.config
+    sigmas = []
     for width in (320, 640):
         stereo = StereoCameraModel(*make_rig(width, width * 3 // 4, f_px=0.8 * width,
                                              baseline_m=0.12))
@@ -77,7 +78,10 @@ def test_stereo_points_weigh_less_where_the_pair_resolves_depth_worse(body):
         assert tracker.point_sigma(frame) == pytest.approx(np.hypot(c.point_sigma_m,
                                                                     depth_sigma))
         assert tracker.terms(frame)[0].sigma == tracker.point_sigma(frame)
+        sigmas.append(tracker.point_sigma(frame))
+    assert sigmas[0] > sigmas[1] > c.point_sigma_m
     assert tracker.point_sigma(FrameObservations(points)) == c.point_sigma_m
+    assert Tracker(body).point_sigma(frame) == TrackerConfig().point_sigma_m  # off by default
     algebraic = Tracker(body, replace(TrackerConfig(), point_kind='algebraic'))
     assert algebraic.point_sigma(frame) == algebraic.config.point_sigma_m
 
