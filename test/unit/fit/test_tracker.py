@@ -86,39 +86,48 @@ def test_stereo_points_weigh_less_where_the_pair_resolves_depth_worse(body):
     assert algebraic.point_sigma(frame) == algebraic.config.point_sigma_m
 
 
-def test_an_arm_that_left_the_previous_basin_is_found_again():
-    """Both arms jump from hanging to half raised in one frame: the re-starts help."""
-    from dataclasses import replace
+RAISED = 2 + 3           # the frame of ARMS_JUMP where both arms are up by about 95 degrees
+ARMS_JUMP = SequenceConfig(motion=(MotionSegment('arms', 1.5),), fps=15, empty_frames=2)
 
+
+def _clicked_before_the_arms_jump(config: PipelineConfig):
+    """A pipeline started from clicks on ARMS_JUMP's first person frame, and the renderer."""
     from bodyfit_ros.fit.pipeline import StereoTrackingPipeline
-    from bodyfit_ros.keypoints import KEYPOINT_INDEX
     from bodyfit_ros.model.default_body import default_body
     from bodyfit_ros.synth import StereoRenderer
     from bodyfit_ros.tools.synthetic_eval import simulated_clicks
 
-    sequence = SequenceConfig(motion=(MotionSegment('arms', 1.5),), fps=15, empty_frames=2)
-    renderer = StereoRenderer(sequence)
-    raised = 2 + 3                       # the arms abducted by about 95 degrees
+    renderer = StereoRenderer(ARMS_JUMP)
+    pipeline = StereoTrackingPipeline(default_body(), *renderer.calibration, config)
+    for index in (0, 1):
+        frame = renderer.render_frame(index)
+        pipeline.process(frame.left_raw, frame.right_raw, frame.stamp_ns)
+    first = renderer.render_frame(2)
+    pipeline.initialize_from_clicks(simulated_clicks(renderer, 2, 2.0, 0), first.left_raw,
+                                    first.right_raw, first.stamp_ns)
+    return pipeline, renderer
+
+
+def test_an_arm_that_left_the_previous_basin_is_found_again():
+    """Both arms jump from hanging to half raised in one frame: the re-starts help."""
+    from dataclasses import replace
+
+    from bodyfit_ros.keypoints import KEYPOINT_INDEX
+
     wrists = [KEYPOINT_INDEX['l_wrist'], KEYPOINT_INDEX['r_wrist']]
     errors, costs = {}, {}
     for retry_cost in (0.0, 40.0):
         base = PipelineConfig(background_frames=2)
         config = replace(base, tracker=replace(base.tracker, arm_retry_cost=retry_cost))
-        pipeline = StereoTrackingPipeline(default_body(), *renderer.calibration, config)
-        for index in (0, 1):
-            frame = renderer.render_frame(index)
-            pipeline.process(frame.left_raw, frame.right_raw, frame.stamp_ns)
-        first = renderer.render_frame(2)
-        pipeline.initialize_from_clicks(simulated_clicks(renderer, 2, 2.0, 0), first.left_raw,
-                                        first.right_raw, first.stamp_ns)
-        frame = renderer.render_frame(raised)
+        pipeline, renderer = _clicked_before_the_arms_jump(config)
+        frame = renderer.render_frame(RAISED)
         estimate = pipeline.process(frame.left_raw, frame.right_raw, frame.stamp_ns).estimate
         errors[retry_cost] = np.linalg.norm(estimate.keypoints[wrists]
                                             - frame.keypoints[wrists], axis=1)
         costs[retry_cost] = estimate.cost
-    # Measured (320x240 stereo): stuck 0.76 / 0.82 m off (cost 2338); re-started
-    # 0.24 / 0.51 m (cost 1671). The left arm is found; the right one comes back only part
-    # of the way within this single frame (a 95 degree jump is 6.6 temporal sigmas).
+    # Measured (320x240 stereo): stuck 0.81 / 0.82 m off (cost 2308); re-started 0.47 /
+    # 0.21 m (cost 1797). One arm is found; the other comes back only part of the way
+    # within this single frame (a 95 degree jump is 6.6 temporal sigmas).
     assert errors[0.0].min() > 0.5, errors          # stuck: both wrists far off
     assert costs[40.0] < 0.8 * costs[0.0], costs
     assert errors[40.0].min() < 0.3, errors         # one arm found again
@@ -128,23 +137,10 @@ def test_an_arm_that_left_the_previous_basin_is_found_again():
 def test_coarse_probes_rank_the_arm_starts_like_the_full_data():
     """The re-tries' probes fit a weighted subsample: it must pick the same start."""
     from bodyfit_ros.fit.frame import build_frame_observations
-    from bodyfit_ros.fit.pipeline import StereoTrackingPipeline
     from bodyfit_ros.fit.tracker import ARM_HYPOTHESES, ARM_JOINTS
-    from bodyfit_ros.model.default_body import default_body
-    from bodyfit_ros.synth import StereoRenderer
-    from bodyfit_ros.tools.synthetic_eval import simulated_clicks
 
-    renderer = StereoRenderer(SequenceConfig(motion=(MotionSegment('arms', 1.5),), fps=15,
-                                             empty_frames=2))
-    pipeline = StereoTrackingPipeline(default_body(), *renderer.calibration,
-                                      PipelineConfig(background_frames=2))
-    for index in (0, 1):
-        frame = renderer.render_frame(index)
-        pipeline.process(frame.left_raw, frame.right_raw, frame.stamp_ns)
-    first = renderer.render_frame(2)
-    pipeline.initialize_from_clicks(simulated_clicks(renderer, 2, 2.0, 0), first.left_raw,
-                                    first.right_raw, first.stamp_ns)
-    frame = renderer.render_frame(2 + 3)          # both arms raised by ~95 degrees at once
+    pipeline, renderer = _clicked_before_the_arms_jump(PipelineConfig(background_frames=2))
+    frame = renderer.render_frame(RAISED)
     left, right = pipeline.silhouettes(frame.left_raw, frame.right_raw)
     obs = build_frame_observations(pipeline.stereo_model,
                                    pipeline.stereo_points(frame.left_raw,
