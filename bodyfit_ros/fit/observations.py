@@ -616,22 +616,18 @@ def ray_features(rays: Rays) -> np.ndarray:
     return features
 
 
-#: (state key, coefficients) of :func:`_ray_coefficients` for the latest states, newest
-#: first; a tuple replaced as a whole.
-_COEFFICIENT_CACHE: list = [()]
-_COEFFICIENT_CACHE_SIZE = 4
-
-
 def _ray_coefficients(body, pose, shape) -> np.ndarray:
     """Per-metaball coefficients of :func:`ray_quadratics`, (34, 3 M), read-only.
 
-    Columns: aa, ab, bb, each a block of M metaballs.
+    Columns: aa, ab, bb, each a block of M metaballs. The latest states' are kept by the
+    body (:meth:`~bodyfit_ros.model.body.BodyModel.per_state`): all ray terms of a state
+    share them.
     """
-    key = _state_key(body, pose, shape)
-    cache = _COEFFICIENT_CACHE[0]
-    for entry in cache:
-        if entry[0] == key:
-            return entry[1]
+    return body.per_state('ray_coefficients', pose, shape,
+                          lambda: (_make_ray_coefficients(body, pose, shape),))[0]
+
+
+def _make_ray_coefficients(body, pose, shape) -> np.ndarray:
     ell = body.metaball_ellipsoids(pose, shape)
     # ``ell.radii`` are s l sqrt(G_T): A = diag(1 / (s l)) Rᵀ.
     inv_radii = np.sqrt(-0.5 * np.log(body.threshold)) / ell.radii             # (M, 3)

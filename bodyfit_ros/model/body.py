@@ -463,6 +463,16 @@ class BodyModel:
 
         return self._per_state('fk_cache', pose, scales, forward)
 
+    def per_state(self, cache_name: str, pose, shape, make):
+        """``make()`` (a tuple of arrays) for this state, cached for the latest few states.
+
+        For quantities that others derive from a state of this body and ask for again at
+        the same state (the silhouette rays' quadratic coefficients,
+        :mod:`bodyfit_ros.fit.observations`); ``cache_name`` names one such quantity.
+        """
+        return self._per_state(cache_name, self.check_pose(pose), self.part_scales(shape),
+                               make)
+
     def _per_state(self, cache_name: str, pose: np.ndarray, scales: np.ndarray, make):
         """``make()`` for this state, from the cache ``cache_name`` of the latest states.
 
@@ -470,7 +480,7 @@ class BodyModel:
         concurrent readers never see it half updated.
         """
         key = pose.tobytes() + scales.tobytes()
-        cache = self._d[cache_name]
+        cache = self._d.get(cache_name, ())
         for entry in cache:
             if entry[0] == key:
                 return entry[1]
