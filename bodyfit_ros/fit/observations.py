@@ -431,19 +431,25 @@ class SilhouetteObservations(_FieldScaled):
 
     def field_points(self, body, pose, shape) -> np.ndarray:
         """Where the residuals need the model's field: the closest points, (R, 3)."""
-        staged = self._staged
-        if (staged is not None and staged[1] is self.rays
-                and staged[0] == _state_key(body, pose, shape)):
+        staged = self._staged_at(body, pose, shape)
+        if staged is not None:
             return staged[2]
         return self.closest_points(body, pose, shape, self.start_t)
 
     def _closest_t(self, body, pose, shape) -> np.ndarray:
         """Distances along the rays of :meth:`field_points`, shape (R,), metres."""
+        staged = self._staged_at(body, pose, shape)
+        if staged is not None:
+            return staged[3]
+        return self._search(self._quadratics(body, pose, shape), self.start_t)
+
+    def _staged_at(self, body, pose, shape) -> tuple | None:
+        """What :meth:`stage` found, when it was at this state and for these rays."""
         staged = self._staged
         if (staged is not None and staged[1] is self.rays
                 and staged[0] == _state_key(body, pose, shape)):
-            return staged[3]
-        return self._search(self._quadratics(body, pose, shape), self.start_t)
+            return staged
+        return None
 
     def residuals_from_field(self, body, sample: FieldSample,
                              jacobians: bool = True) -> TermResiduals:
@@ -643,10 +649,7 @@ def _make_ray_coefficients(body, pose, shape) -> np.ndarray:
     coefficients[21:30, 0] = Q9                                 # o⊗o → aa
     coefficients[30:33, 0] = -2.0 * Qc.T                        # o   → aa
     coefficients[33, 0] = np.einsum('mi,mi->m', ell.centres, Qc)    # 1 → aa
-    coefficients = coefficients.reshape(34, -1)
-    coefficients.setflags(write=False)
-    _COEFFICIENT_CACHE[0] = ((key, coefficients),) + cache[:_COEFFICIENT_CACHE_SIZE - 1]
-    return coefficients
+    return coefficients.reshape(34, -1)
 
 
 def field_along_rays(quadratics: RayQuadratics, t: np.ndarray, derivatives: bool = True):
