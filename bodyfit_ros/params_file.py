@@ -26,20 +26,21 @@ def _typed(config_cls, kwargs: dict) -> dict:
                 and not isinstance(v, bool) else v) for k, v in kwargs.items()}
 
 
+def _config_from(config_cls, prefix: str, values: dict):
+    try:
+        return config_cls(**_typed(config_cls, _section(values, prefix)))
+    except (TypeError, ValueError) as err:
+        raise InputError(f'{prefix}.* parameters: {err}') from err
+
+
 def tracker_config_from(values: dict) -> TrackerConfig:
     """The core's TrackerConfig from ``tracker.*`` parameter values (others ignored)."""
-    try:
-        return TrackerConfig(**_typed(TrackerConfig, _section(values, 'tracker')))
-    except (TypeError, ValueError) as err:
-        raise InputError(f'tracker.* parameters: {err}') from err
+    return _config_from(TrackerConfig, 'tracker', values)
 
 
 def frame_config_from(values: dict) -> FrameConfig:
     """The core's FrameConfig from ``frame.*`` parameter values (others ignored)."""
-    try:
-        return FrameConfig(**_typed(FrameConfig, _section(values, 'frame')))
-    except (TypeError, ValueError) as err:
-        raise InputError(f'frame.* parameters: {err}') from err
+    return _config_from(FrameConfig, 'frame', values)
 
 
 def read_node_parameters(path, node: str) -> dict:

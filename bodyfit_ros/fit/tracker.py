@@ -151,7 +151,7 @@ class TrackerConfig:
         the disparity its depth comes from (pixels), and how far the joint lies behind
         the skin (metres). On the rendered sequences at 640×480 these σ (1.1 cm across
         the ray, 3.6 cm along it) gave 28.7 mm MPJPE against 30.4 mm with the earlier
-        fixed 2 cm and 8 cm, mostly on the short, broad body (44.5 → 30.7 mm).
+        fixed 2 cm and 8 cm, mostly on the short, broad body (44.5 → 31.0 mm).
     init_width_sigma, init_length_sigma : float
         Pull of the shape fitted on the clicked frame toward the keypoint fit's (relative
         σ of the width and of the length coefficients). The clicks fix the skeleton and
