@@ -291,10 +291,8 @@ class FitProblem:
             sample = part.res.field if part.res.field is not None else samples.get(k)
             full = self._residuals(part.term, sample, pose, shape)
             if full is not part.res:
-                part.res = full
-                part.z = full.residuals / part.term.sigma
-                value = evaluate_loss(part.term.loss, part.z * part.z, part.term.loss_scale)
-                part.weight = np.where(full.valid, value.drho, 0.0)
+                fresh = self._part(part.term, full)
+                part.res, part.z, part.weight = fresh.res, fresh.z, fresh.weight
         for part in todo:
             self._product(part)
 
