@@ -39,6 +39,10 @@ def test_sections_are_found_by_node_name_and_nested_groups_flattened(tmp_path):
 def test_bad_files_and_unknown_settings_are_input_errors(tmp_path):
     with pytest.raises(InputError, match='cannot read'):
         read_node_parameters(tmp_path / 'missing.yaml', 'tracker_node')
+    binary = tmp_path / 'binary.yaml'
+    binary.write_bytes(b'\xff\xfe\x00tracker')
+    with pytest.raises(InputError, match='not a text file'):
+        read_node_parameters(binary, 'tracker_node')
     bad = tmp_path / 'bad.yaml'
     bad.write_text('a: [')
     with pytest.raises(InputError, match='not valid YAML'):
