@@ -8,8 +8,9 @@ same sequences without silhouettes (points only: the paper's Figure 1 set-up) an
 the paper's algebraic point residual instead of the metric one.
 
 Run: ``.venv/bin/python bench/bench_accuracy.py [--quick] [--ablations] [--size 320x240]
-[--seed N]`` (``--seed``: another draw of the click noise; the tracked sequences are
-chaotic, so a second draw shows how much of a difference is luck).
+[--seed N] [--tracker JSON]`` (``--seed``: another draw of the click noise; the tracked
+sequences are chaotic, so a second draw shows how much of a difference is luck;
+``--tracker``: :class:`TrackerConfig` changes, e.g. ``'{"cost_tol": 0.01}'``).
 """
 
 import os
@@ -18,6 +19,7 @@ for _var in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS'):
     os.environ[_var] = '1'
 
 import argparse  # noqa: E402
+import json  # noqa: E402
 import time  # noqa: E402
 from dataclasses import replace  # noqa: E402
 
@@ -54,8 +56,9 @@ def sequences(quick: bool, width_px: int, height_px: int):
                               fps=15, empty_frames=3, rig=rig))
 
 
-def variants(ablations: bool):
+def variants(ablations: bool, tracker_changes: dict):
     base = PipelineConfig()
+    base = replace(base, tracker=replace(base.tracker, **tracker_changes))
     yield 'full (metric, silhouettes)', base
     if ablations:
         yield 'points only', replace(base, tracker=replace(
@@ -76,12 +79,17 @@ def main() -> None:
                         help='seed of the simulated click noise (default 0)')
     parser.add_argument('--only', default='',
                         help='run only the sequences whose name contains this text')
+    parser.add_argument('--tracker', default='{}',
+                        help='TrackerConfig fields to change in every variant, as a JSON '
+                        'object (e.g. \'{"cost_tol": 0.01}\')')
     args = parser.parse_args()
     width_px, height_px = (int(v) for v in args.size.lower().split('x'))
-    print(f'rendered {width_px}x{height_px}, 15 fps, click noise seed {args.seed}')
+    tracker_changes = json.loads(args.tracker)
+    print(f'rendered {width_px}x{height_px}, 15 fps, click noise seed {args.seed}, '
+          f'tracker changes {tracker_changes}')
     print(f'{"sequence":<34s} {"variant":<28s} {"MPJPE":>7s} {"PA-MPJPE":>9s} '
           f'{"limb %":>7s} {"cover %":>8s} {"lost":>5s} {"ms/frame":>9s} {"width":>6s}')
-    for variant, config in variants(args.ablations):
+    for variant, config in variants(args.ablations, tracker_changes):
         scores = []
         for name, sequence in sequences(args.quick, width_px, height_px):
             if args.only not in name:

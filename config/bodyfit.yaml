@@ -204,7 +204,7 @@
     tracker.constant_velocity: false
     # LM iterations per frame.
     tracker.max_iterations: 10
-    # A fit ends when an LM step lowers the cost by less than this fraction.
+    # A fit ends when its rounds lower the cost by less than this fraction.
     tracker.cost_tol: 0.003
     # An elbow or knee that changed by more than this in one frame is re-fitted from its previous value, radians.
     tracker.hinge_jump_rad: 0.35
@@ -222,6 +222,8 @@
     tracker.coarse_rays: 300
     # LM steps between re-freezing the metric scales (1 = every step; more is faster and less robust).
     tracker.iterations_per_round: 1
+    # Rounds in a row without a lower re-frozen cost that end a fit.
+    tracker.stall_rounds: 2
     # Newton steps of the search for each silhouette ray's closest point.
     tracker.ray_refine_steps: 3
     # Frames after (re-)initialisation in which the shape is fitted too.

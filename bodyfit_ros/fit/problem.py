@@ -16,7 +16,13 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from bodyfit_ros.errors import InputError
-from bodyfit_ros.fit.lm import Linearization, LMOptions, LMResult, levenberg_marquardt
+from bodyfit_ros.fit.lm import (
+    Linearization,
+    LMOptions,
+    LMResult,
+    LMStatus,
+    levenberg_marquardt,
+)
 from bodyfit_ros.fit.losses import evaluate_loss
 from bodyfit_ros.fit.observations import evaluate_fields
 
@@ -405,48 +411,78 @@ class FitProblem:
         return self._combine(x, parts)
 
     def solve(self, x0: np.ndarray, options: LMOptions = LMOptions(),
-              iterations_per_round: int = 1) -> LMResult:
+              iterations_per_round: int = 1, stall_rounds: int = 2) -> LMResult:
         """Bounded LM from ``x0`` in rounds, re-freezing the per-fit constants.
 
         Each round (of ``iterations_per_round`` accepted LM steps) freezes the terms'
-        constants (the metric scales of :mod:`bodyfit_ros.fit.observations`) at the
-        current state, so that the solver
+        constants (the metric scales and the silhouette rays' closest points of
+        :mod:`bodyfit_ros.fit.observations`) at the current state, so that the solver
         minimises one fixed function with an exact Jacobian within the round, while the
-        scales still follow the model as it moves (a scale frozen once, at a far start,
-        would weight points by the wrong metaball). The fit ends early when a round
-        converges (:class:`bodyfit_ros.fit.lm.LMStatus`).
+        constants still follow the model as it moves (a scale frozen once, at a far start,
+        would weight points by the wrong metaball).
+
+        A re-freeze changes the function: the cost a round ends with is not the cost the
+        next round starts from (on the tracked sequences the re-frozen cost is often
+        higher, by up to a quarter on fast frames). What the rounds minimise is the cost
+        each state has with the constants frozen at itself, so rounds are compared by
+        their starting costs: the fit ends when ``stall_rounds`` rounds in a row start
+        less than ``cost_tol`` below the best start so far, and returns that best state,
+        with its terms (for :meth:`statistics`) and its cost. So the costs of two fits of
+        the same data compare like for like (the tracker's re-tries keep the lower).
+
+        On the rendered sequences at 640×480 (commit of this change, two click-noise
+        draws) ``stall_rounds=2`` gave 28.4 / 27.5 mm MPJPE against 28.5 / 27.8 mm of
+        the earlier rounds (which ended when a round's own step lowered the cost by less
+        than ``cost_tol`` and returned the last state); ``stall_rounds=1`` ends sooner
+        (18 % fewer LM steps without re-tries) but gave 28.2 / 30.2 mm.
+
+        Returns
+        -------
+        LMResult
+            ``x`` the best re-frozen state, ``cost`` its cost, ``iterations`` the accepted
+            steps of all rounds.
         """
         per_round = max(1, int(iterations_per_round))
-        rounds = -(-options.max_iterations // per_round)
         x = np.clip(np.asarray(x0, dtype=float), self.lower, self.upper)
-        initial_cost = None
         iterations = evaluations = 0
-        result = None
-        for _ in range(rounds):
+        initial_cost = best = None
+        status = LMStatus.MAX_ITERATIONS
+        stalls = 0
+        while True:
             start = self.prepare_linearize(x)
-            result = levenberg_marquardt(self.linearize, x, self.lower, self.upper,
-                                         replace(options, max_iterations=per_round),
-                                         initial=start)
+            evaluations += 1
             if initial_cost is None:
-                initial_cost = result.initial_cost
-            iterations += result.iterations
-            evaluations += result.evaluations
-            x = result.x
-            # A round that converged (its last step lowered the cost by less than
-            # ``cost_tol``, or no step was left) ends the fit: re-freezing at a state that
-            # hardly moved gives the same function again.
-            if (result.iterations == 0 or result.status.converged
-                    or iterations >= options.max_iterations):
+                initial_cost = start.cost
+            elif not start.cost < best[1] * (1.0 - options.cost_tol):
+                stalls += 1
+                if stalls >= stall_rounds:
+                    status = LMStatus.COST
+            else:
+                stalls = 0
+            if best is None or start.cost < best[1]:
+                best = (x, start.cost, self.terms, dict(self._recent))
+            if status is LMStatus.COST or iterations >= options.max_iterations:
                 break
-        return replace(result, initial_cost=initial_cost, iterations=iterations,
-                       evaluations=evaluations)
+            result = levenberg_marquardt(
+                self.linearize, x, self.lower, self.upper,
+                replace(options, max_iterations=min(per_round,
+                                                    options.max_iterations - iterations)),
+                initial=start)
+            iterations += result.iterations
+            evaluations += result.evaluations - 1      # its first is ``start``
+            if result.iterations == 0:                  # no step lowers the cost
+                status = result.status
+                break
+            x = result.x
+        x, cost, self.terms, self._recent = best
+        return LMResult(x.copy(), cost, initial_cost, iterations, evaluations, status)
 
 
 def fit_pose_and_shape(body, terms, pose0, shape0, free_shape: bool = False,
                        pose_prior: GaussianPrior | None = None,
                        shape_prior: GaussianPrior | None = None,
                        options: LMOptions = LMOptions(),
-                       iterations_per_round: int = 1) -> FitResult:
+                       iterations_per_round: int = 1, stall_rounds: int = 2) -> FitResult:
     """Fit one frame's pose (and optionally the shape) to observations.
 
     Parameters
@@ -463,6 +499,9 @@ def fit_pose_and_shape(body, terms, pose0, shape0, free_shape: bool = False,
     options : LMOptions
     iterations_per_round : int
         LM steps between re-freezing the terms' constants (:meth:`FitProblem.solve`).
+    stall_rounds : int
+        Rounds in a row without a lower re-frozen cost that end the fit
+        (:meth:`FitProblem.solve`).
 
     Returns
     -------
@@ -470,6 +509,7 @@ def fit_pose_and_shape(body, terms, pose0, shape0, free_shape: bool = False,
         With per-type statistics at the solution.
     """
     problem = FitProblem(body, terms, shape0, free_shape, pose_prior, shape_prior)
-    lm = problem.solve(problem.pack(pose0, shape0), options, iterations_per_round)
+    lm = problem.solve(problem.pack(pose0, shape0), options, iterations_per_round,
+                       stall_rounds)
     pose, shape = problem.split(lm.x)
     return FitResult(pose.copy(), np.array(shape, dtype=float), lm, problem.statistics(lm.x))

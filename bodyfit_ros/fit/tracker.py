@@ -106,8 +106,8 @@ class TrackerConfig:
     max_iterations : int
         LM iterations per frame.
     cost_tol : float
-        A fit ends when an LM step lowers the cost by less than this fraction
-        (:class:`LMOptions`).
+        A fit ends when its rounds lower the cost by less than this fraction
+        (``stall_rounds``, :meth:`FitProblem.solve`).
     hinge_jump_rad : float
         An elbow or knee that changed by more than this in one frame is re-fitted from
         its previous value (the lower cost wins).
@@ -130,6 +130,9 @@ class TrackerConfig:
     iterations_per_round : int
         LM steps between re-freezing the metric scales (1 = every step; more is faster
         and less robust).
+    stall_rounds : int
+        A fit ends when this many rounds in a row do not lower the cost the state has
+        with the scales re-frozen at itself (:meth:`FitProblem.solve`).
     ray_refine_steps : int
         Newton steps of the search for each silhouette ray's closest point.
     shape_frames : int
@@ -193,6 +196,7 @@ class TrackerConfig:
     coarse_points: int = 1000
     coarse_rays: int = 300
     iterations_per_round: int = 1
+    stall_rounds: int = 2
     ray_refine_steps: int = 3
     shape_frames: int = 0
     shape_sigma: float = 0.05
@@ -407,7 +411,8 @@ class Tracker:
                                   shape_prior=shape_prior,
                                   options=LMOptions(max_iterations=iterations,
                                                     cost_tol=c.cost_tol),
-                                  iterations_per_round=c.iterations_per_round)
+                                  iterations_per_round=c.iterations_per_round,
+                                  stall_rounds=c.stall_rounds)
 
     def _best_restart(self, frame, terms, result: FitResult, starts, prediction, free_shape,
                       loose=()):

@@ -105,8 +105,10 @@ _TRACKER_FIELDS = {
     'constant_velocity': ('Predict each frame with the last frame-to-frame change.',
                           None, None, None),
     'max_iterations': ('LM iterations per frame.', 1, 10000, None),
-    'cost_tol': ('A fit ends when an LM step lowers the cost by less than this fraction.',
+    'cost_tol': ('A fit ends when its rounds lower the cost by less than this fraction.',
                  0.0, 1.0, None),
+    'stall_rounds': ('Rounds in a row without a lower re-frozen cost that end a fit.',
+                     1, 1000, None),
     'hinge_jump_rad': ('An elbow or knee that changed by more than this in one frame is '
                        're-fitted from its previous value, radians.', 0.0, 10.0, None),
     'iterations_per_round': ('LM steps between re-freezing the metric scales (1 = every '

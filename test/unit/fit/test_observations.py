@@ -325,6 +325,41 @@ def test_solve_stops_when_a_round_converges(body):
     assert result.cost < result.initial_cost
 
 
+def test_solve_returns_the_best_state_with_its_own_re_frozen_cost(body):
+    # Points and silhouette rays: both freeze constants (scales, closest points) per round.
+    rng = np.random.default_rng(22)
+    truth, shape = facing_pose(body, rng=rng, spread=0.1), body.default_shape()
+    points = skin_samples(body, truth, shape, 600, rng, visible_from=np.zeros(3))
+    points += rng.normal(0, 0.01, points.shape)
+    rays = silhouette_rays(body, truth, shape, rng, count=120, graze_offset_m=0.0)
+    terms = [PointObservations(points), SilhouetteObservations(rays)]
+    start = np.clip(truth + np.r_[0.08, -0.05, 0.1, rng.normal(0, 0.15, body.n_dof - 3)],
+                    body.lower, body.upper)
+    problem = FitProblem(body, terms, shape)
+    starts = []
+    original = problem.prepare_linearize
+
+    def recording(x):
+        linearization = original(x)
+        starts.append(linearization.cost)
+        return linearization
+
+    problem.prepare_linearize = recording
+    result = problem.solve(start, LMOptions(max_iterations=8, cost_tol=1e-3))
+    # The cost is the one the state has with the constants frozen at itself: a new
+    # problem frozen there gives it again, and it is the lowest of the rounds' starts.
+    fresh = FitProblem(body, terms, shape).prepare_linearize(result.x).cost
+    assert result.cost == pytest.approx(fresh, rel=1e-9)
+    assert result.cost == pytest.approx(min(starts), rel=1e-12)
+    assert result.initial_cost == pytest.approx(starts[0], rel=1e-12)
+    assert result.cost < 0.5 * result.initial_cost
+    # Its statistics are those of the returned state's own terms.
+    other = FitProblem(body, terms, shape)
+    other.prepare_linearize(result.x)
+    assert problem.statistics(result.x)['points'].cost == pytest.approx(
+        other.statistics(result.x)['points'].cost, rel=1e-9)
+
+
 class CountingBody:
     """The body model, counting its field evaluations."""
 

@@ -135,7 +135,12 @@ def test_an_arm_that_left_the_previous_basin_is_found_again():
 
 
 def test_coarse_probes_rank_the_arm_starts_like_the_full_data():
-    """The re-tries' probes fit a weighted subsample: it must pick the same start."""
+    """The re-tries' probes fit a weighted subsample: it must pick a start as good as the best.
+
+    After three steps several starts end within a fraction of a percent of each other on
+    all the data (the arm is found from more than one), so the coarse pick must cost no
+    more than 1 % above the best start's, not be the same start.
+    """
     from bodyfit_ros.fit.frame import build_frame_observations
     from bodyfit_ros.fit.tracker import ARM_HYPOTHESES, ARM_JOINTS
 
@@ -164,5 +169,6 @@ def test_coarse_probes_rank_the_arm_starts_like_the_full_data():
                                  loose=index)
             costs[name].append(probe.lm.cost)
     full, cheap = np.array(costs['full']), np.array(costs['coarse'])
-    assert np.argmin(cheap) == np.argmin(full), (full, cheap)
+    assert full[np.argmin(cheap)] <= 1.01 * full.min(), (full, cheap)
+    assert full.max() > 1.05 * full.min(), full              # the starts do differ
     np.testing.assert_allclose(cheap, full, rtol=0.15)      # it estimates the full cost
