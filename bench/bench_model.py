@@ -69,6 +69,9 @@ def main():
         ('value + dF/dx', dict(want_grad_x=True, want_jac_pose=False, want_jac_shape=False)),
         ('value + full pose Jacobian', dict(want_grad_x=False, want_jac_pose=True,
                                             want_jac_shape=False)),
+        # What the tracker asks for (fit.observations.field_samples without free shape).
+        ('value + dF/dx + pose', dict(want_grad_x=True, want_jac_pose=True,
+                                      want_jac_shape=False)),
         ('value + dF/dx + pose + shape', dict()),
     ]
     print(f'bench_model: {args.points} points near the skin, {body.n_metaballs} metaballs, '
