@@ -32,6 +32,7 @@ import numpy as np
 
 from bodyfit_ros.errors import InputError, ModelError
 from bodyfit_ros.keypoints import KEYPOINT_NAMES, SEGMENTS
+from bodyfit_ros.model import field_kernel
 from bodyfit_ros.model.skeleton import Skeleton
 
 AXIS_NAMES = ('x', 'y', 'z')
@@ -347,6 +348,18 @@ class BodyModel:
             chain_mask[j, list(chain)] = True
         chain_mask.setflags(write=False)
         self_d['chain_mask'] = chain_mask
+        group_of = dict(groups)
+        self_d['tree'] = field_kernel.TreeLayout(
+            ball_rows=tuple(slice(3 * int(start), 3 * (int(start) + len(p.centres)))
+                            for start, p in zip(self_d['ball_start'], parts, strict=True)),
+            n_balls=tuple(self_d['n_balls']), ones=tuple(self_d['ones']),
+            reverse_order=tuple(int(b) for b in order[::-1]),
+            parent=tuple(int(p) for p in parent_part),
+            group=tuple(group_of[b] for b in range(B)),
+            c_over_l=tuple((p.centres / p.radii)[:, :, None] for p in parts))
+        # Offset joints by the part that heads them (shape Jacobian, see evaluate).
+        self_d['offsets_of_head'] = [[k for k, (_, _, h) in enumerate(offset_joints) if h == b]
+                                     for b in range(B)]
         object.__setattr__(self, '_d', self_d)
 
     # ------------------------------------------------------------------ names and sizes
@@ -504,6 +517,8 @@ class BodyModel:
         A_all : ndarray, shape (3 M, 4)
             ``z_i = diag(1/(s l_i)) R_bᵀ (x − t_b) − c_i/l_i`` (eq. 5), three rows per
             metaball, acting on homogeneous points (dimensionless).
+        A_grad : ndarray, shape (3 M, 4)
+            ``-4 A_all``: ``grad_x f_i = A_grad_i[:, :3]ᵀ (e_i z_i)`` (eq. 6).
         Psi : ndarray, shape (n_dof, 6)
             ``dF/dq_j = Psi_j · [x × g; g]`` of eq. 13 (world axes ``w_j``).
         """
@@ -536,7 +551,7 @@ class BodyModel:
         Psi[rev, :3] = -w[rev]
         Psi[rev, 3:] = np.cross(w[rev], t[rev])
         Psi[~rev, 3:] = -w[~rev]
-        return Ab, A_all, Psi
+        return Ab, A_all, -4.0 * A_all, Psi
 
     def forward_kinematics(self, poses, shape):
         """World frames of every joint for one pose or F poses.
@@ -612,92 +627,50 @@ class BodyModel:
         D = self._d
         B, N = D['B'], x.shape[0]
         R, t = self._fk(q, scales)
-        Ab, A_all, Psi = self._field_plan(q, scales, R, t)
-        start = D['ball_start']
-        need_g = want_grad_x or want_jac_pose or want_jac_shape
-        Fp = np.zeros((B, N))                     # per-part field sums
-        # Per part b: rows 3:6 = sum of grad_x f_i (world, component-major), later rows 0:3
-        # = x cross that, both summed over the part's subtree ([torque, force] of eq. 13).
-        Phi = np.zeros((B, 6, N)) if need_g else None
-        Gp = Phi[:, 3:] if need_g else None
-        dsh = np.zeros((2 * B, N)) if want_jac_shape else None
-        cut = self.cutoff_d
-        f_cut = np.exp(-2.0 * cut)
-        # Homogeneous points, component-major (4, N): every product below runs along N.
-        xh = np.empty((4, N))
-        xh[:3] = x.T
-        xh[3] = 1.0
-        # Cull whole parts (see :meth:`_field_plan`): inside the box where every |row| <= 1.
-        U = Ab @ xh
-        np.abs(U, out=U)
-        inside = (U <= 1.0).reshape(B, 3, N)
-        inside = inside[:, 0] & inside[:, 1] & inside[:, 2]
-        want_torque = want_jac_pose
-        for b in range(B):
-            idx = np.flatnonzero(inside[b])
-            if idx.size == 0:
-                continue
-            m = D['n_balls'][b]
-            A = A_all[3 * start[b]:3 * (start[b] + m)]
-            xb = xh[:, idx]
-            Z = A @ xb                                                      # (3 m, n)
-            Z3 = Z.reshape(m, 3, -1)
-            d = np.einsum('man,man->mn', Z3, Z3)
-            near = d < cut
-            np.minimum(d, cut, out=d)             # no slow underflow path in exp
-            np.multiply(d, -2.0, out=d)
-            e = np.exp(d, out=d)
-            e *= near                              # exp(-2 d_i), 0 beyond the cut-off
-            f = e - f_cut                          # continuous at the cut-off (eq. 6')
-            np.maximum(f, 0.0, out=f)
-            Fp[b, idx] = D['ones'][b] @ f
-            if not need_g:
-                continue
-            e *= -4.0
-            gz = Z3 * e[:, None, :]                                        # df_i/dz_i
-            blk = np.empty((6, idx.size))
-            g = blk[3:]
-            np.matmul(A[:, :3].T, gz.reshape(3 * m, -1), out=g)             # sum_i grad_x f_i
-            if want_torque:                                                 # x cross g
-                blk[0] = xb[1] * g[2] - xb[2] * g[1]
-                blk[1] = xb[2] * g[0] - xb[0] * g[2]
-                blk[2] = xb[0] * g[1] - xb[1] * g[0]
-            else:
-                blk[:3] = 0.0
-            Phi[b][:, idx] = blk
-            if want_jac_shape:
-                # eq. 14: dz_a/ds_a = -(z_a + c_a/l_a) / s_a for the part's own scale
-                Z += D['c_over_l_flat'][b][:, None]
-                h = np.einsum('man,man->an', gz, Z3)
-                h /= -scales[b][:, None]
-                dsh[b, idx] += D['across'][b] @ h
-                dsh[B + b, idx] += h[D['axis'][b]]
-        Fv = Fp.sum(axis=0)
-        if not need_g:
-            return FieldResult(Fv)
-        for b in D['order'][::-1]:                                 # subtree sums
-            pp = D['parent_part'][b]
-            if pp >= 0:
-                Phi[pp] += Phi[b]
-        Gx = Gp[D['root_part']]
-        jac_pose = None
-        if want_jac_pose:
-            jacT = np.zeros((self.n_dof, N))
-            for h, sel in D['groups']:
-                if isinstance(sel, slice):
-                    np.matmul(Psi[sel], Phi[h], out=jacT[sel])
-                else:
-                    jacT[sel] = Psi[sel] @ Phi[h]
-            jac_pose = jacT.T
+        Ab, A_all, A_grad, Psi = self._field_plan(q, scales, R, t)
+        want_grad = want_grad_x or want_jac_pose or want_jac_shape
+        tree = D['tree']
+        pairs = field_kernel.cull(Ab, x)
+        F_pair, G, shape_own = field_kernel.part_sums(
+            tree, pairs, A_all, A_grad, self.cutoff_d, want_grad, want_jac_pose,
+            scales if want_jac_shape else None, (D['across'], D['axis']))
+        point = pairs.point
+        # F = sum over the pairs of every point, parts in order (as a sum over dense rows).
+        F = np.bincount(point, F_pair, minlength=N) if point.size else np.zeros(N)
+        if not want_grad:
+            return FieldResult(F)
+        offset_terms = None
+        on_head = None
         if want_jac_shape:
-            par = self.skeleton.parents
-            for j, P, h in D['offset_joints']:
-                Rpar = R[par[j]]
-                off = self.skeleton.offsets[j]
-                dsh[P] -= (Rpar @ (off * D['across'][P])) @ Gp[h]
-                dsh[B + P] -= (Rpar @ (off * D['along'][P])) @ Gp[h]
+            # The skeleton's part of eq. 14: scaling part P's offset to joint j moves
+            # everything below j (headed by h) by R_parent(j) (offset_j * mask).
+            par, offsets = self.skeleton.parents, self.skeleton.offsets
+            offset_terms = [None] * len(D['offset_joints'])
+
+            def on_head(h, g_h):
+                for k in D['offsets_of_head'][h]:
+                    j, P, _ = D['offset_joints'][k]
+                    Rpar, off = R[par[j]], offsets[j]
+                    offset_terms[k] = ((Rpar @ (off * D['across'][P])) @ g_h,
+                                       (Rpar @ (off * D['along'][P])) @ g_h)
+
+        jac_T, g_root = field_kernel.subtree_sums(tree, pairs, G, N,
+                                                  Psi if want_jac_pose else None, on_head)
+        dsh = None
+        if want_jac_shape:
+            dsh = np.zeros((2 * B, N))
+            bounds = pairs.bounds
+            for b in range(B):
+                idx = point[bounds[b]:bounds[b + 1]]
+                dsh[b, idx] = shape_own[0, bounds[b]:bounds[b + 1]]
+                dsh[B + b, idx] = shape_own[1, bounds[b]:bounds[b + 1]]
+            for (_, P, _), (t_width, t_length) in zip(D['offset_joints'], offset_terms,
+                                                      strict=True):
+                dsh[P] -= t_width
+                dsh[B + P] -= t_length
             dsh = dsh.T
-        return FieldResult(Fv, Gx.T.copy() if want_grad_x else None, jac_pose, dsh)
+        return FieldResult(F, g_root.T.copy() if want_grad_x else None,
+                           None if jac_T is None else jac_T.T, dsh)
 
     def field(self, points, pose, shape) -> np.ndarray:
         """Field value only, shape (N,) (see :meth:`evaluate`)."""
