@@ -109,8 +109,12 @@ def cull(Ab: np.ndarray, x: np.ndarray) -> Pairs:
     bounds = np.searchsorted(flat, N * np.arange(B + 1))
     point = flat - np.repeat(N * np.arange(B), np.diff(bounds))
     # Row-major (K, 4) like the former per-part gather xh[:, idx]: its transpose is what
-    # the products take (same layout, hence same rounding).
-    rows = np.take(xh.T, point, axis=0)
+    # the products take (same layout, hence same rounding). Gathered from a row-major
+    # copy: a row of xh.T spans four cache lines.
+    xr = np.empty((N, 4))
+    xr[:, :3] = x
+    xr[:, 3] = 1.0
+    rows = np.take(xr, point, axis=0)
     return Pairs(point, bounds.tolist(), rows.T)
 
 
@@ -171,7 +175,10 @@ def part_sums(layout: TreeLayout, pairs: Pairs, A_all: np.ndarray, A_grad: np.nd
     np.minimum(d_all, cut, out=d_all)         # no slow underflow path in exp
     np.multiply(d_all, -2.0, out=d_all)
     e = np.exp(d_all, out=d_all)
-    e *= near                                 # exp(-2 d_i), 0 beyond the cut-off
+    # f_i: exp(-2 d_i) - exp(-2 cut), 0 beyond the cut-off, where the clamped e equals
+    # exp(-2 cut) (the same exp of the same number); the order of the former code.
+    if want_grad:
+        e *= near                             # exp(-2 d_i), 0 beyond the cut-off
     f = e - np.exp(-2.0 * cut)                # continuous at the cut-off
     np.maximum(f, 0.0, out=f)
     F_pair = np.empty(K)
@@ -199,11 +206,12 @@ def part_sums(layout: TreeLayout, pairs: Pairs, A_all: np.ndarray, A_grad: np.nd
             h /= -scales[b][:, None]
             np.matmul(across[b], h, out=shape_own[0, s0:s1])
             shape_own[1, s0:s1] = h[axis[b]]
-    if want_torque:
-        g = g_all
-        G[0] = X[1] * g[2] - X[2] * g[1]
-        G[1] = X[2] * g[0] - X[0] * g[2]
-        G[2] = X[0] * g[1] - X[1] * g[0]
+    if want_torque:                           # x × g_b, as x_i g_j - x_j g_i
+        tmp = np.empty(K)
+        for r, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
+            np.multiply(X[i], g_all[j], out=G[r])
+            np.multiply(X[j], g_all[i], out=tmp)
+            G[r] -= tmp
     return F_pair, G, shape_own
 
 
@@ -270,9 +278,12 @@ def subtree_sums(layout: TreeLayout, pairs: Pairs, G: np.ndarray, N: int,
             P = Psi[sel]
             if phi is None and P.shape[0] >= 2 and s1 - s0 >= 2:
                 # A (k>=2, 6) @ (6, n>=2) product rounds every column as the dense one.
-                block = np.zeros((P.shape[0], N))
-                block[:, idx] = P @ own
-                jac_T[sel] = block
+                block = jac_T[sel] if isinstance(sel, slice) else np.empty((len(sel), N))
+                block.fill(0.0)
+                for row, values in zip(block, P @ own, strict=True):
+                    row[idx] = values
+                if not isinstance(sel, slice):
+                    jac_T[sel] = block
             else:
                 if phi is None:
                     phi = _dense(own, idx, N)
