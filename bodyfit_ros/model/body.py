@@ -334,9 +334,6 @@ class BodyModel:
             order=order, groups=groups, offset_joints=offset_joints, ball_part=ball_part,
             along=along, across=1.0 - along, axis=axis,
             sqrt_cut=np.sqrt(float(self.cutoff_d)),
-            c_over_l_flat=[(p.centres / p.radii).reshape(-1) for p in parts],
-            ones=[np.ones(len(p.centres)) for p in parts],
-            n_balls=[len(p.centres) for p in parts],
             root_part=int(np.flatnonzero(parent_part < 0)[0]),
             ball_centres=np.concatenate([p.centres for p in parts]),
             ball_radii=np.concatenate([p.radii for p in parts]),
@@ -348,15 +345,7 @@ class BodyModel:
             chain_mask[j, list(chain)] = True
         chain_mask.setflags(write=False)
         self_d['chain_mask'] = chain_mask
-        group_of = dict(groups)
-        self_d['tree'] = field_kernel.TreeLayout(
-            ball_rows=tuple(slice(3 * int(start), 3 * (int(start) + len(p.centres)))
-                            for start, p in zip(self_d['ball_start'], parts, strict=True)),
-            n_balls=tuple(self_d['n_balls']), ones=tuple(self_d['ones']),
-            reverse_order=tuple(int(b) for b in order[::-1]),
-            parent=tuple(int(p) for p in parent_part),
-            group=tuple(group_of[b] for b in range(B)),
-            c_over_l=tuple((p.centres / p.radii)[:, :, None] for p in parts))
+        self_d['tree'] = field_kernel.TreeLayout.of(parts, order, parent_part, groups)
         # Offset joints by the part that heads them (shape Jacobian, see evaluate).
         self_d['offsets_of_head'] = [[k for k, (_, _, h) in enumerate(offset_joints) if h == b]
                                      for b in range(B)]
@@ -625,52 +614,94 @@ class BodyModel:
         q = self.check_pose(pose)
         scales = self.part_scales(shape)
         D = self._d
-        B, N = D['B'], x.shape[0]
+        N = x.shape[0]
         R, t = self._fk(q, scales)
         Ab, A_all, A_grad, Psi = self._field_plan(q, scales, R, t)
         want_grad = want_grad_x or want_jac_pose or want_jac_shape
         tree = D['tree']
-        pairs = field_kernel.cull(Ab, x)
+        pairs = field_kernel.cull(Ab, x)          # (point, part): the point in the part's box
         F_pair, G, shape_own = field_kernel.part_sums(
             tree, pairs, A_all, A_grad, self.cutoff_d, want_grad, want_jac_pose,
-            scales if want_jac_shape else None, (D['across'], D['axis']))
-        point = pairs.point
-        # F = sum over the pairs of every point, parts in order (as a sum over dense rows).
-        F = np.bincount(point, F_pair, minlength=N) if point.size else np.zeros(N)
+            (scales, D['across'], D['axis']) if want_jac_shape else None)
+        # A point's parts added in order, as the rows of the former (B, N) array were.
+        F = np.bincount(pairs.point, F_pair, minlength=N) if pairs.point.size else np.zeros(N)
         if not want_grad:
             return FieldResult(F)
-        offset_terms = None
-        on_head = None
-        if want_jac_shape:
-            # The skeleton's part of eq. 14: scaling part P's offset to joint j moves
-            # everything below j (headed by h) by R_parent(j) (offset_j * mask).
-            par, offsets = self.skeleton.parents, self.skeleton.offsets
-            offset_terms = [None] * len(D['offset_joints'])
+        offset_terms = {}                          # offset joint -> its two eq. 14 terms
 
-            def on_head(h, g_h):
-                for k in D['offsets_of_head'][h]:
-                    j, P, _ = D['offset_joints'][k]
-                    Rpar, off = R[par[j]], offsets[j]
-                    offset_terms[k] = ((Rpar @ (off * D['across'][P])) @ g_h,
-                                       (Rpar @ (off * D['along'][P])) @ g_h)
+        def on_head(h, g_h):                       # g_h is valid during the call only
+            offset_terms.update(self._offset_terms(h, R, g_h))
 
         jac_T, g_root = field_kernel.subtree_sums(tree, pairs, G, N,
-                                                  Psi if want_jac_pose else None, on_head)
-        dsh = None
-        if want_jac_shape:
-            dsh = np.zeros((2 * B, N))
-            bounds = pairs.bounds
-            for b in range(B):
-                idx = point[bounds[b]:bounds[b + 1]]
-                dsh[b, idx] = shape_own[0, bounds[b]:bounds[b + 1]]
-                dsh[B + b, idx] = shape_own[1, bounds[b]:bounds[b + 1]]
-            for (_, P, _), (t_width, t_length) in zip(D['offset_joints'], offset_terms,
-                                                      strict=True):
-                dsh[P] -= t_width
-                dsh[B + P] -= t_length
-            dsh = dsh.T
+                                                  Psi if want_jac_pose else None,
+                                                  on_head if want_jac_shape else None)
         return FieldResult(F, g_root.T.copy() if want_grad_x else None,
-                           None if jac_T is None else jac_T.T, dsh)
+                           None if jac_T is None else jac_T.T,
+                           self._shape_jacobian(pairs, shape_own, offset_terms, N)
+                           if want_jac_shape else None)
+
+    def _offset_terms(self, h: int, R: np.ndarray, g_h: np.ndarray) -> dict:
+        """The skeleton's part of eq. 14 for the scaled offsets that move the parts below h.
+
+        Scaling part P's coefficients scales its offsets to the child joints; the offset
+        of joint j moves everything below j (the subtree of part h) by
+        ``R_parent(j) (offset_j * mask)``, mask the width or the length axes of P.
+
+        Parameters
+        ----------
+        h : int
+            A part.
+        R : ndarray, shape (n_dof, 3, 3)
+            World rotations of the joint frames.
+        g_h : ndarray, shape (3, N)
+            ``dF/dx`` of the parts below h (transposed), 1/m.
+
+        Returns
+        -------
+        dict
+            ``k -> (dF/d width_P, dF/d length_P)`` through the offset of
+            ``offset_joints[k] = (j, P, h)``, two arrays of shape (N,), to subtract.
+        """
+        D = self._d
+        out = {}
+        for k in D['offsets_of_head'][h]:
+            j, P, _ = D['offset_joints'][k]
+            Rpar, off = R[self.skeleton.parents[j]], self.skeleton.offsets[j]
+            out[k] = ((Rpar @ (off * D['across'][P])) @ g_h,
+                      (Rpar @ (off * D['along'][P])) @ g_h)
+        return out
+
+    def _shape_jacobian(self, pairs, shape_own: np.ndarray, offset_terms: dict,
+                        N: int) -> np.ndarray:
+        """dF/dshape (eq. 14) from the parts' own terms and the scaled offsets' terms.
+
+        Parameters
+        ----------
+        pairs : field_kernel.Pairs
+        shape_own : ndarray, shape (2, K)
+            Per pair, ``dF_b/d width_b`` and ``dF_b/d length_b`` through the metaballs.
+        offset_terms : dict
+            :meth:`_offset_terms` of every part.
+        N : int
+            Number of points.
+
+        Returns
+        -------
+        ndarray, shape (N, n_shape)
+        """
+        D = self._d
+        B = D['B']
+        dsh = np.zeros((2 * B, N))
+        point, bounds = pairs.point, pairs.bounds
+        for b in range(B):                         # a part's points are distinct
+            idx = point[bounds[b]:bounds[b + 1]]
+            dsh[b, idx] = shape_own[0, bounds[b]:bounds[b + 1]]
+            dsh[B + b, idx] = shape_own[1, bounds[b]:bounds[b + 1]]
+        for k, (_, P, _) in enumerate(D['offset_joints']):     # in the former order
+            t_width, t_length = offset_terms[k]
+            dsh[P] -= t_width
+            dsh[B + P] -= t_length
+        return dsh.T
 
     def field(self, points, pose, shape) -> np.ndarray:
         """Field value only, shape (N,) (see :meth:`evaluate`)."""

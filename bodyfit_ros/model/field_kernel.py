@@ -1,27 +1,32 @@
 """Kernel of :meth:`BodyModel.evaluate`: the field and its derivatives on (point, part) pairs.
 
 :meth:`BodyModel.evaluate` validates its inputs and looks up the state's forward kinematics
-and field plan; this module does the per-point work in three steps:
+and field plan (:meth:`BodyModel._field_plan`); this module does the per-point work:
 
-1. :func:`cull`: the (point, part) pairs whose point lies in the part's box (outside it
-   every metaball of the part is beyond the cut-off and contributes exactly 0). A point
-   usually lies in 2-3 of the 15 boxes, so the pairs are a few times N, not 15 N.
-2. :func:`part_sums`: for every pair, the part's field ``F_b = sum_i f_i`` (eq. 2, 6'),
-   its gradient ``g_b = sum_i grad_x f_i`` and the torque ``x × g_b`` (eq. 13), and the
-   part's own shape derivatives (eq. 14). One matrix product per part for ``z_i`` (eq. 5)
-   and one for ``g_b``; everything elementwise runs once over the pairs of all parts.
-3. :func:`subtree_sums`: ``Phi_h = sum_{b below h} [x × g_b; g_b]`` for every part h and
-   the pose Jacobian ``dF/dq_j = Psi_j · Phi_head(j)`` (eq. 12-13).
+1. :func:`cull`: the (point, part) pairs whose point lies in the part's box. Outside it
+   every metaball of the part is beyond the cut-off and contributes exactly 0. A point
+   near the skin lies in 2-3 of the 15 boxes, so there are a few times N pairs, not 15 N.
+2. :func:`part_sums`: for every pair, the part's field ``F_b = sum_i f_i`` (eq. 2, 6'), its
+   gradient ``g_b = sum_i grad_x f_i`` and torque ``x × g_b`` (eq. 13), and the part's own
+   shape derivatives (eq. 14). One matrix product per part gives ``z_i`` (eq. 5) and one
+   gives ``g_b``; ``exp`` and the rest of eq. 6' run once over the pairs of all parts.
+3. :func:`subtree_sums`: ``Phi_h = sum_{b below h} [x × g_b; g_b]`` for every part h, and
+   from it the pose Jacobian ``dF/dq_j = Psi_j · Phi_head(j)`` (eq. 12-13).
 
-Exactness. The results are bit for bit those of the former dense implementation (per part
-arrays of all N points, subtree sums over them): every number goes through the same
-floating-point operations. That matters because the pose Jacobian is a difference of
-terms of ~|x| |∇F| (3 m × 50/m), so one ulp in any term moves entries near zero by ~1e-14.
-Hence: the same BLAS calls with the same operand layouts for ``z_i``, ``g_b`` and
-``Psi_j · Phi_h`` (OpenBLAS rounds differently for other layouts, and a one-row or
-one-column product goes through gemv, whose rounding depends on the column's position);
-subtree sums added in the same order; and zeros where the dense arrays held zeros (adding
-an exact 0 changes nothing, so those additions are skipped).
+Exactness. Every output is bit for bit what the former implementation gave (it kept dense
+per-part arrays of all N points and summed them up the part tree): each number goes
+through the same floating-point operations. Merely equal up to rounding would not do: a
+pose-Jacobian entry is a difference of terms of about |x| |grad F| (3 m × 50/m), so an
+ulp in any term moves entries near zero by ~1e-14, as much as the tolerance allows.
+Hence, and each point below was checked against the former code:
+
+* the same BLAS products with the same operand layouts (OpenBLAS rounds differently for
+  another layout or leading dimension, and a product with one row or one column goes
+  through gemv, whose rounding depends on where the column lies in the array);
+* the subtree sums added in the same order (``a + b == b + a`` holds exactly, but
+  ``(a + b) + c == a + (b + c)`` does not);
+* an addition of an exact zero is skipped, which changes nothing: that is where the pairs
+  save work over the dense arrays.
 """
 
 from dataclasses import dataclass
@@ -40,40 +45,68 @@ class TreeLayout:
     n_balls : tuple of int
         Per part, its number of metaballs m.
     ones : tuple of ndarray
-        Per part, ``np.ones(m)`` (sums over the part's metaballs).
+        Per part, ``np.ones(m)``: the sum over its metaballs as the former code took it.
+    c_over_l : tuple of ndarray
+        Per part, ``c_i / l_i`` of its metaballs, shape (m, 3, 1).
     reverse_order : tuple of int
-        Parts, children before parents (the order of the subtree sums).
+        Parts, children before parents: the order of the subtree sums.
     parent : tuple of int
         Per part, the part above it (-1 for the root part).
     group : tuple
-        Per part, the DoF it heads (a slice, or an index array when not contiguous): the
-        joints whose motion moves exactly the part and everything below it.
-    c_over_l : tuple of ndarray
-        Per part, ``c_i / l_i`` of its metaballs, shape (m, 3, 1).
+        Per part, the DoF it heads, a slice (or an index array where not contiguous): the
+        joints whose motion moves exactly this part and the parts below it.
     """
 
     ball_rows: tuple
     n_balls: tuple
     ones: tuple
+    c_over_l: tuple
     reverse_order: tuple
     parent: tuple
     group: tuple
-    c_over_l: tuple
+
+    @classmethod
+    def of(cls, parts, order, parent_part, groups) -> 'TreeLayout':
+        """The layout of ``parts`` (:class:`Part`), whose tree :class:`BodyModel` found.
+
+        Parameters
+        ----------
+        parts : sequence of Part
+        order : ndarray of int
+            Parts, parents before children.
+        parent_part : ndarray of int
+            Per part, the part above it (-1 for the root part).
+        groups : list of (int, slice or ndarray)
+            ``(part, DoF)`` for every part: the DoF it heads.
+        """
+        group_of = dict(groups)
+        n_balls = tuple(len(p.centres) for p in parts)
+        first = np.cumsum((0,) + n_balls)
+        ones = tuple(np.ones(m) for m in n_balls)
+        c_over_l = tuple((p.centres / p.radii)[:, :, None] for p in parts)
+        for arr in ones + c_over_l:
+            arr.setflags(write=False)
+        return cls(ball_rows=tuple(slice(3 * int(a), 3 * int(b))
+                                   for a, b in zip(first[:-1], first[1:], strict=True)),
+                   n_balls=n_balls, ones=ones, c_over_l=c_over_l,
+                   reverse_order=tuple(int(b) for b in order[::-1]),
+                   parent=tuple(int(p) for p in parent_part),
+                   group=tuple(group_of[b] for b in range(len(parts))))
 
 
 @dataclass(frozen=True)
 class Pairs:
-    """The (point, part) pairs of one :func:`cull`.
+    """The (point, part) pairs of :func:`cull`.
 
     Attributes
     ----------
     point : ndarray of int, shape (K,)
-        Point index of every pair; the pairs of part b are ``bounds[b]:bounds[b + 1]``,
-        their points ascending.
+        Point of every pair. The pairs of part b are ``bounds[b]:bounds[b + 1]``, their
+        points ascending.
     bounds : list of int, length B + 1
     xh : ndarray, shape (4, K)
-        Homogeneous world points of the pairs (a transposed view of a (K, 4) array: the
-        layout the per-part products expect).
+        Homogeneous world points of the pairs, metres: the transpose of a row-major
+        (K, 4) array, the layout that the per-part products were always given.
     """
 
     point: np.ndarray
@@ -87,8 +120,8 @@ def cull(Ab: np.ndarray, x: np.ndarray) -> Pairs:
     Parameters
     ----------
     Ab : ndarray, shape (3 B, 4)
-        Box coordinates of every part as a function of homogeneous world points (field
-        plan, :meth:`BodyModel._field_plan`): inside the box all three are in [-1, 1].
+        Every part's box coordinates of a homogeneous world point (field plan): the
+        point is inside the box where all three are in [-1, 1].
     x : ndarray, shape (N, 3)
         World points, metres.
 
@@ -98,29 +131,25 @@ def cull(Ab: np.ndarray, x: np.ndarray) -> Pairs:
     """
     N = x.shape[0]
     B = Ab.shape[0] // 3
-    xh = np.empty((4, N))                   # component-major: every product runs along N
+    xh = np.empty((4, N))                    # component-major: the product runs along N
     xh[:3] = x.T
     xh[3] = 1.0
     U = Ab @ xh
     np.abs(U, out=U)
     inside = (U <= 1.0).reshape(B, 3, N)
     inside = inside[:, 0] & inside[:, 1] & inside[:, 2]
-    flat = np.flatnonzero(inside)           # b N + n, by part, then point
+    flat = np.flatnonzero(inside)            # b N + n: by part, then point
     bounds = np.searchsorted(flat, N * np.arange(B + 1))
     point = flat - np.repeat(N * np.arange(B), np.diff(bounds))
-    # Row-major (K, 4) like the former per-part gather xh[:, idx]: its transpose is what
-    # the products take (same layout, hence same rounding). Gathered from a row-major
-    # copy: a row of xh.T spans four cache lines.
+    # Gathered from a row-major copy: a row of xh.T would span four cache lines.
     xr = np.empty((N, 4))
     xr[:, :3] = x
     xr[:, 3] = 1.0
-    rows = np.take(xr, point, axis=0)
-    return Pairs(point, bounds.tolist(), rows.T)
+    return Pairs(point, bounds.tolist(), np.take(xr, point, axis=0).T)
 
 
 def part_sums(layout: TreeLayout, pairs: Pairs, A_all: np.ndarray, A_grad: np.ndarray,
-              cutoff_d: float, want_grad: bool, want_torque: bool,
-              scales: np.ndarray | None = None, shape_axes=None):
+              cutoff_d: float, want_grad: bool, want_torque: bool, shape=None):
     """Per pair: the part's field, its gradient and torque, and its own shape derivatives.
 
     Parameters
@@ -128,95 +157,94 @@ def part_sums(layout: TreeLayout, pairs: Pairs, A_all: np.ndarray, A_grad: np.nd
     layout : TreeLayout
     pairs : Pairs
     A_all : ndarray, shape (3 M, 4)
-        ``z_i`` of every metaball from homogeneous world points (eq. 5, field plan).
+        ``z_i`` of every metaball from a homogeneous world point (eq. 5, field plan).
     A_grad : ndarray, shape (3 M, 4)
-        ``-4 A_all``: ``grad_x f_i = -4 e_i A_i[:, :3]ᵀ z_i`` for ``e_i = exp(-2 d_i)``
-        (the factor -4 is exact in binary floating point, so folding it in changes no bit).
+        ``-4 A_all``: ``grad_x f_i = A_grad_i[:, :3]ᵀ (e_i z_i)`` with ``e_i = exp(-2 d_i)``
+        (eq. 6). Scaling by -4 is exact in binary floating point, so the product rounds
+        as ``A_i[:, :3]ᵀ (-4 e_i z_i)`` does.
     cutoff_d : float
-        ``d_i >= cutoff_d`` contributes exactly 0 (eq. 6').
+        Metaballs with ``d_i >= cutoff_d`` contribute exactly 0 (eq. 6').
     want_grad : bool
-        Also the gradient ``g_b`` (1/m); otherwise only the field.
+        Also ``g_b`` (1/m).
     want_torque : bool
-        Also the torque ``x × g_b`` (eq. 13), for the pose Jacobian.
-    scales : ndarray, shape (B, 3), optional
-        Part scales; given, also the part's own shape derivatives (eq. 14).
-    shape_axes : tuple (across (B, 3), axis (B,)), optional
-        With ``scales``: the width mask and the length axis of every part.
+        Also the torque ``x × g_b`` (eq. 13; needs ``want_grad``).
+    shape : tuple (scales (B, 3), across (B, 3), axis (B,)), optional
+        Given: also the part's own shape derivatives (eq. 14), from the part scales, the
+        masks of the width axes and the index of the length axis of every part.
 
     Returns
     -------
     F_pair : ndarray, shape (K,)
         ``F_b`` of every pair.
-    G : ndarray, shape (6, K), (3, K) or None
-        ``[x × g_b; g_b]`` with the torque, ``g_b`` without, None without the gradient.
+    G : ndarray, shape (6, K) with the torque, (3, K) without, or None
+        ``[x × g_b; g_b]`` (or ``g_b``) of every pair, world axes.
     shape_own : ndarray, shape (2, K) or None
-        ``dF_b/d width_b`` and ``dF_b/d length_b`` (through the metaballs only; the
-        skeleton's part is added by :meth:`BodyModel.evaluate`).
+        ``dF_b/d width_b`` and ``dF_b/d length_b`` through the part's own metaballs (the
+        scaled joint offsets are :meth:`BodyModel.evaluate`'s).
     """
     bounds, X = pairs.bounds, pairs.xh
     K = X.shape[1]
-    B = len(layout.n_balls)
     m_of = layout.n_balls
-    # Pair-ball offsets: part b's (m, n) block of d starts at off[b].
-    off = [0]
-    for b in range(B):
-        off.append(off[-1] + m_of[b] * (bounds[b + 1] - bounds[b]))
-    parts = [b for b in range(B) if bounds[b + 1] > bounds[b]]
-    d_all = np.empty(off[-1])
-    Z = [None] * B
+    parts = [b for b in range(len(m_of)) if bounds[b + 1] > bounds[b]]
+    # d_i of every (pair, metaball): part b's is an (m, n) block from off[b].
+    off = {}
+    n_pb = 0
     for b in parts:
-        m, s0, s1 = m_of[b], bounds[b], bounds[b + 1]
-        Zb = (A_all[layout.ball_rows[b]] @ X[:, s0:s1]).reshape(m, 3, -1)     # eq. 5
-        np.einsum('man,man->mn', Zb, Zb, out=d_all[off[b]:off[b + 1]].reshape(m, -1))
+        off[b] = (n_pb, n_pb + m_of[b] * (bounds[b + 1] - bounds[b]))
+        n_pb = off[b][1]
+    d = np.empty(n_pb)
+    Z = {}
+    for b in parts:
+        m, (o0, o1) = m_of[b], off[b]
+        Zb = (A_all[layout.ball_rows[b]] @ X[:, bounds[b]:bounds[b + 1]]).reshape(m, 3, -1)
+        np.einsum('man,man->mn', Zb, Zb, out=d[o0:o1].reshape(m, -1))          # eq. 5
         Z[b] = Zb
-    # f_i (eq. 6') of every pair-ball at once.
-    cut = float(cutoff_d)
-    near = d_all < cut
-    np.minimum(d_all, cut, out=d_all)         # no slow underflow path in exp
-    np.multiply(d_all, -2.0, out=d_all)
-    e = np.exp(d_all, out=d_all)
-    # f_i: exp(-2 d_i) - exp(-2 cut), 0 beyond the cut-off, where the clamped e equals
-    # exp(-2 cut) (the same exp of the same number); the order of the former code.
+    # eq. 6' on every pair-ball at once; e is then exp(-2 d_i), 0 beyond the cut-off.
+    near = d < cutoff_d
+    np.minimum(d, cutoff_d, out=d)            # no slow underflow path in exp
+    np.multiply(d, -2.0, out=d)
+    e = np.exp(d, out=d)
     if want_grad:
-        e *= near                             # exp(-2 d_i), 0 beyond the cut-off
-    f = e - np.exp(-2.0 * cut)                # continuous at the cut-off
+        e *= near
+    # Beyond the cut-off the clamped e is exp(-2 cut) exactly, so f is 0 with or without
+    # the mask: the value alone skips it.
+    f = e - np.exp(-2.0 * cutoff_d)
     np.maximum(f, 0.0, out=f)
     F_pair = np.empty(K)
     G = np.empty((6 if want_torque else 3, K)) if want_grad else None
-    g_all = G[-3:] if want_grad else None
-    shape_own = np.empty((2, K)) if scales is not None else None
+    shape_own = np.empty((2, K)) if shape is not None else None
     for b in parts:
-        m, s0, s1 = m_of[b], bounds[b], bounds[b + 1]
-        o0, o1 = off[b], off[b + 1]
+        m, (o0, o1), s0, s1 = m_of[b], off[b], bounds[b], bounds[b + 1]
         np.matmul(layout.ones[b], f[o0:o1].reshape(m, -1), out=F_pair[s0:s1])
         if not want_grad:
             continue
         Zb = Z[b]
         eb = e[o0:o1].reshape(m, 1, -1)
         # e_i z_i, in place unless z_i is still needed for the shape derivatives
-        ez = Zb * eb if scales is not None else np.multiply(Zb, eb, out=Zb)
+        ez = np.multiply(Zb, eb, out=None if shape is not None else Zb)
         np.matmul(A_grad[layout.ball_rows[b]][:, :3].T, ez.reshape(3 * m, -1),
-                  out=g_all[:, s0:s1])
-        if scales is not None:
-            # eq. 14: dz_a/ds_a = -(z_a + c_a/l_a) / s_a for the part's own scale
-            across, axis = shape_axes
+                  out=G[-3:, s0:s1])
+        if shape is not None:
+            # eq. 14: dz_a/ds_a = -(z_a + c_a/l_a) / s_a for the part's own scale s
+            scales, across, axis = shape
             Zb += layout.c_over_l[b]
             h = np.einsum('man,man->an', ez, Zb)
-            h *= -4.0
+            h *= -4.0                        # exact: as if ez had been -4 e z
             h /= -scales[b][:, None]
             np.matmul(across[b], h, out=shape_own[0, s0:s1])
             shape_own[1, s0:s1] = h[axis[b]]
-    if want_torque:                           # x × g_b, as x_i g_j - x_j g_i
+    if want_torque:                           # x × g_b, each row as x_i g_j - x_j g_i
+        g = G[3:]
         tmp = np.empty(K)
         for r, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
-            np.multiply(X[i], g_all[j], out=G[r])
-            np.multiply(X[j], g_all[i], out=tmp)
+            np.multiply(X[i], g[j], out=G[r])
+            np.multiply(X[j], g[i], out=tmp)
             G[r] -= tmp
     return F_pair, G, shape_own
 
 
 def _dense(own: np.ndarray, idx: np.ndarray, N: int) -> np.ndarray:
-    """``own`` (r, n) at the columns ``idx`` of an (r, N) array of zeros."""
+    """``own`` (r, n) in the columns ``idx`` of an (r, N) array of zeros."""
     out = np.zeros((own.shape[0], N))
     for row, values in zip(out, own, strict=True):
         row[idx] = values
@@ -224,7 +252,7 @@ def _dense(own: np.ndarray, idx: np.ndarray, N: int) -> np.ndarray:
 
 
 def _add_at(dense: np.ndarray, idx: np.ndarray, own: np.ndarray):
-    """``dense[:, idx] += own`` (``idx`` unique), row by row: faster than 2-D indexing."""
+    """``dense[:, idx] += own`` for unique ``idx``, row by row (faster than 2-D indexing)."""
     for row, values in zip(dense, own, strict=True):
         np.add.at(row, idx, values)
 
@@ -233,51 +261,50 @@ def subtree_sums(layout: TreeLayout, pairs: Pairs, G: np.ndarray, N: int,
                  Psi: np.ndarray | None = None, on_head=None):
     """Sums of ``G`` over every part's subtree, and the pose Jacobian from them (eq. 13).
 
-    For a part h, ``Phi_h = sum_{b below h} G_b`` where ``G_b`` is the part's own
-    per-point ``[x × g_b; g_b]`` (zero at the points outside its box). They are added as
-    the dense implementation did, ``Phi_p = ((G_p + Phi_c1) + Phi_c2) + ...`` with the
-    children in ``layout.reverse_order`` (``a + b == b + a`` exactly, so the first child's
-    array can take ``G_p`` in place), but a part's ``Phi`` is a dense (rows, N) array
-    only once something has been added below it: a leaf part's stays on its pairs.
+    ``Phi_h = sum_{b below h} G_b``, where ``G_b`` is part b's ``G`` at its pairs and zero
+    at the other points, is summed as the former dense arrays were:
+    ``Phi_p = ((G_p + Phi_c1) + Phi_c2) + ...`` over the children in
+    ``layout.reverse_order``. But a part's Phi becomes a dense (rows, N) array only once
+    something is added to it: a leaf part's stays on its pairs, and the first dense child
+    array takes its parent's ``G_p`` in place (``G_p + Phi_c1 == Phi_c1 + G_p``).
 
     Parameters
     ----------
     layout : TreeLayout
     pairs : Pairs
-    G : ndarray, shape (r, K)
-        Per pair rows to sum (``[x × g_b; g_b]``, or ``g_b`` alone); the last three rows
-        are ``g_b``.
+    G : ndarray, shape (rows, K)
+        Per pair ``[x × g_b; g_b]`` or ``g_b``: the last three rows are ``g_b``.
     N : int
         Number of points.
     Psi : ndarray, shape (n_dof, 6), optional
-        ``dF/dq_j = Psi_j · Phi_head(j)`` (field plan); given, ``G`` has 6 rows and the
+        ``dF/dq_j = Psi_j · Phi_head(j)`` (field plan). Given, ``G`` has six rows and the
         pose Jacobian is returned.
     on_head : callable, optional
-        ``on_head(h, g_h)`` is called with every part's subtree sum of ``g_b``, a dense
-        (3, N) array valid during the call only.
+        Called as ``on_head(h, g_h)`` with every part h and its subtree sum of ``g_b``, a
+        dense (3, N) array that is valid during the call only.
 
     Returns
     -------
     jac_T : ndarray, shape (n_dof, N) or None
-        ``dF/dq`` (transposed), None without ``Psi``.
+        ``dF/dq``, transposed (None without ``Psi``).
     g_root : ndarray, shape (3, N)
-        ``dF/dx`` (transposed): the root part's subtree sum of ``g_b``.
+        ``dF/dx``, transposed: the root part's subtree sum of ``g_b``.
     """
     point, bounds = pairs.point, pairs.bounds
     rows = G.shape[0]
     jac_T = np.empty((Psi.shape[0], N)) if Psi is not None else None
-    acc = [None] * len(layout.parent)    # dense Phi of parts something was added into
+    acc = [None] * len(layout.parent)         # dense Phi of the parts added into
     g_root = None
     for b in layout.reverse_order:
         s0, s1 = bounds[b], bounds[b + 1]
         idx, own = point[s0:s1], G[:, s0:s1]
-        phi = acc[b]                     # None: Phi_b is own, on its pairs
+        phi = acc[b]                          # None: Phi_b is own, at its pairs
         acc[b] = None
         if jac_T is not None:
             sel = layout.group[b]
             P = Psi[sel]
             if phi is None and P.shape[0] >= 2 and s1 - s0 >= 2:
-                # A (k>=2, 6) @ (6, n>=2) product rounds every column as the dense one.
+                # A (k >= 2, 6) @ (6, n >= 2) product rounds a column as the dense one.
                 block = jac_T[sel] if isinstance(sel, slice) else np.empty((len(sel), N))
                 block.fill(0.0)
                 for row, values in zip(block, P @ own, strict=True):
@@ -301,18 +328,17 @@ def subtree_sums(layout: TreeLayout, pairs: Pairs, G: np.ndarray, N: int,
                 g_root = phi[rows - 3:]
                 continue
         if phi is None and s0 == s1:
-            continue                     # nothing below b: adds exact zeros
+            continue                          # Phi_b is 0: adding it changes nothing
         p0, p1 = bounds[parent], bounds[parent + 1]
         if acc[parent] is None:
-            if phi is not None:          # G_p + Phi_b == Phi_b + G_p
-                _add_at(phi, point[p0:p1], G[:, p0:p1])
-                acc[parent] = phi
-            else:
+            if phi is None:
                 phi = _dense(G[:, p0:p1], point[p0:p1], N)
                 _add_at(phi, idx, own)
-                acc[parent] = phi
-        elif phi is not None:
-            acc[parent] += phi
-        else:
+            else:
+                _add_at(phi, point[p0:p1], G[:, p0:p1])
+            acc[parent] = phi
+        elif phi is None:
             _add_at(acc[parent], idx, own)
+        else:
+            acc[parent] += phi
     return jac_T, g_root
