@@ -200,7 +200,7 @@ def part_sums(layout: TreeLayout, pairs: Pairs, A_all: np.ndarray, A_grad: np.nd
         np.einsum('man,man->mn', Zb, Zb, out=d[o0:o1].reshape(m, -1))          # eq. 5
         Z[b] = Zb
     # eq. 6' on every pair-ball at once; e is then exp(-2 d_i), 0 beyond the cut-off.
-    near = d < cutoff_d
+    near = d < cutoff_d if want_grad else None
     np.minimum(d, cutoff_d, out=d)            # no slow underflow path in exp
     np.multiply(d, -2.0, out=d)
     e = np.exp(d, out=d)
