@@ -20,9 +20,11 @@ pose-Jacobian entry is a difference of terms of about |x| |grad F| (3 m × 50/m)
 ulp in any term moves entries near zero by ~1e-14, as much as the tolerance allows.
 Hence, and each point below was checked against the former code:
 
-* the same BLAS products with the same operand layouts (OpenBLAS rounds differently for
-  another layout or leading dimension, and a product with one row or one column goes
-  through gemv, whose rounding depends on where the column lies in the array);
+* the same BLAS products with the same operands: the same layouts (OpenBLAS rounds
+  differently for another layout or leading dimension), and for ``z_i`` the same columns,
+  i.e. exactly the pairs of the former box test (its ``(3m, 4) @ (4, n)`` product rounds a
+  column differently when other columns are added or removed; a product with one row or
+  one column goes through gemv, whose rounding depends on where the column lies);
 * the subtree sums added in the same order (``a + b == b + a`` holds exactly, but
   ``(a + b) + c == a + (b + c)`` does not);
 * an addition of an exact zero is skipped, which changes nothing: that is where the pairs
@@ -208,7 +210,7 @@ def part_sums(layout: TreeLayout, pairs: Pairs, A_all: np.ndarray, A_grad: np.nd
         e *= near
     # Beyond the cut-off the clamped e is exp(-2 cut) exactly, so f is 0 with or without
     # the mask: the value alone skips it.
-    f = e - np.exp(-2.0 * cutoff_d)
+    f = np.subtract(e, np.exp(-2.0 * cutoff_d), out=None if want_grad else e)
     np.maximum(f, 0.0, out=f)
     F_pair = np.empty(K)
     G = np.empty((6 if want_torque else 3, K)) if want_grad else None
