@@ -32,6 +32,7 @@ import numpy as np
 
 from bodyfit_ros.errors import InputError, ModelError
 from bodyfit_ros.keypoints import KEYPOINT_NAMES, SEGMENTS
+from bodyfit_ros.model import field_kernel
 from bodyfit_ros.model.skeleton import Skeleton
 
 AXIS_NAMES = ('x', 'y', 'z')
@@ -333,9 +334,6 @@ class BodyModel:
             order=order, groups=groups, offset_joints=offset_joints, ball_part=ball_part,
             along=along, across=1.0 - along, axis=axis,
             sqrt_cut=np.sqrt(float(self.cutoff_d)),
-            c_over_l_flat=[(p.centres / p.radii).reshape(-1) for p in parts],
-            ones=[np.ones(len(p.centres)) for p in parts],
-            n_balls=[len(p.centres) for p in parts],
             root_part=int(np.flatnonzero(parent_part < 0)[0]),
             ball_centres=np.concatenate([p.centres for p in parts]),
             ball_radii=np.concatenate([p.radii for p in parts]),
@@ -347,6 +345,10 @@ class BodyModel:
             chain_mask[j, list(chain)] = True
         chain_mask.setflags(write=False)
         self_d['chain_mask'] = chain_mask
+        self_d['tree'] = field_kernel.TreeLayout.of(parts, order, parent_part, groups)
+        # Offset joints by the part that heads them (shape Jacobian, see evaluate).
+        self_d['offsets_of_head'] = [[k for k, (_, _, h) in enumerate(offset_joints) if h == b]
+                                     for b in range(B)]
         object.__setattr__(self, '_d', self_d)
 
     # ------------------------------------------------------------------ names and sizes
@@ -504,6 +506,8 @@ class BodyModel:
         A_all : ndarray, shape (3 M, 4)
             ``z_i = diag(1/(s l_i)) R_bᵀ (x − t_b) − c_i/l_i`` (eq. 5), three rows per
             metaball, acting on homogeneous points (dimensionless).
+        A_grad : ndarray, shape (3 M, 4)
+            ``-4 A_all``: ``grad_x f_i = A_grad_i[:, :3]ᵀ (e_i z_i)`` (eq. 6).
         Psi : ndarray, shape (n_dof, 6)
             ``dF/dq_j = Psi_j · [x × g; g]`` of eq. 13 (world axes ``w_j``).
         """
@@ -536,7 +540,7 @@ class BodyModel:
         Psi[rev, :3] = -w[rev]
         Psi[rev, 3:] = np.cross(w[rev], t[rev])
         Psi[~rev, 3:] = -w[~rev]
-        return Ab, A_all, Psi
+        return Ab, A_all, -4.0 * A_all, Psi
 
     def forward_kinematics(self, poses, shape):
         """World frames of every joint for one pose or F poses.
@@ -610,94 +614,94 @@ class BodyModel:
         q = self.check_pose(pose)
         scales = self.part_scales(shape)
         D = self._d
-        B, N = D['B'], x.shape[0]
+        N = x.shape[0]
         R, t = self._fk(q, scales)
-        Ab, A_all, Psi = self._field_plan(q, scales, R, t)
-        start = D['ball_start']
-        need_g = want_grad_x or want_jac_pose or want_jac_shape
-        Fp = np.zeros((B, N))                     # per-part field sums
-        # Per part b: rows 3:6 = sum of grad_x f_i (world, component-major), later rows 0:3
-        # = x cross that, both summed over the part's subtree ([torque, force] of eq. 13).
-        Phi = np.zeros((B, 6, N)) if need_g else None
-        Gp = Phi[:, 3:] if need_g else None
-        dsh = np.zeros((2 * B, N)) if want_jac_shape else None
-        cut = self.cutoff_d
-        f_cut = np.exp(-2.0 * cut)
-        # Homogeneous points, component-major (4, N): every product below runs along N.
-        xh = np.empty((4, N))
-        xh[:3] = x.T
-        xh[3] = 1.0
-        # Cull whole parts (see :meth:`_field_plan`): inside the box where every |row| <= 1.
-        U = Ab @ xh
-        np.abs(U, out=U)
-        inside = (U <= 1.0).reshape(B, 3, N)
-        inside = inside[:, 0] & inside[:, 1] & inside[:, 2]
-        want_torque = want_jac_pose
-        for b in range(B):
-            idx = np.flatnonzero(inside[b])
-            if idx.size == 0:
-                continue
-            m = D['n_balls'][b]
-            A = A_all[3 * start[b]:3 * (start[b] + m)]
-            xb = xh[:, idx]
-            Z = A @ xb                                                      # (3 m, n)
-            Z3 = Z.reshape(m, 3, -1)
-            d = np.einsum('man,man->mn', Z3, Z3)
-            near = d < cut
-            np.minimum(d, cut, out=d)             # no slow underflow path in exp
-            np.multiply(d, -2.0, out=d)
-            e = np.exp(d, out=d)
-            e *= near                              # exp(-2 d_i), 0 beyond the cut-off
-            f = e - f_cut                          # continuous at the cut-off (eq. 6')
-            np.maximum(f, 0.0, out=f)
-            Fp[b, idx] = D['ones'][b] @ f
-            if not need_g:
-                continue
-            e *= -4.0
-            gz = Z3 * e[:, None, :]                                        # df_i/dz_i
-            blk = np.empty((6, idx.size))
-            g = blk[3:]
-            np.matmul(A[:, :3].T, gz.reshape(3 * m, -1), out=g)             # sum_i grad_x f_i
-            if want_torque:                                                 # x cross g
-                blk[0] = xb[1] * g[2] - xb[2] * g[1]
-                blk[1] = xb[2] * g[0] - xb[0] * g[2]
-                blk[2] = xb[0] * g[1] - xb[1] * g[0]
-            else:
-                blk[:3] = 0.0
-            Phi[b][:, idx] = blk
-            if want_jac_shape:
-                # eq. 14: dz_a/ds_a = -(z_a + c_a/l_a) / s_a for the part's own scale
-                Z += D['c_over_l_flat'][b][:, None]
-                h = np.einsum('man,man->an', gz, Z3)
-                h /= -scales[b][:, None]
-                dsh[b, idx] += D['across'][b] @ h
-                dsh[B + b, idx] += h[D['axis'][b]]
-        Fv = Fp.sum(axis=0)
-        if not need_g:
-            return FieldResult(Fv)
-        for b in D['order'][::-1]:                                 # subtree sums
-            pp = D['parent_part'][b]
-            if pp >= 0:
-                Phi[pp] += Phi[b]
-        Gx = Gp[D['root_part']]
-        jac_pose = None
-        if want_jac_pose:
-            jacT = np.zeros((self.n_dof, N))
-            for h, sel in D['groups']:
-                if isinstance(sel, slice):
-                    np.matmul(Psi[sel], Phi[h], out=jacT[sel])
-                else:
-                    jacT[sel] = Psi[sel] @ Phi[h]
-            jac_pose = jacT.T
-        if want_jac_shape:
-            par = self.skeleton.parents
-            for j, P, h in D['offset_joints']:
-                Rpar = R[par[j]]
-                off = self.skeleton.offsets[j]
-                dsh[P] -= (Rpar @ (off * D['across'][P])) @ Gp[h]
-                dsh[B + P] -= (Rpar @ (off * D['along'][P])) @ Gp[h]
-            dsh = dsh.T
-        return FieldResult(Fv, Gx.T.copy() if want_grad_x else None, jac_pose, dsh)
+        Ab, A_all, A_grad, Psi = self._field_plan(q, scales, R, t)
+        want_grad = want_grad_x or want_jac_pose or want_jac_shape
+        tree = D['tree']
+        pairs = field_kernel.cull(Ab, x)          # (point, part): the point in the part's box
+        F_pair, G, shape_own = field_kernel.part_sums(
+            tree, pairs, A_all, A_grad, self.cutoff_d, want_grad, want_jac_pose,
+            (scales, D['across'], D['axis']) if want_jac_shape else None)
+        # A point's parts added in order, as the rows of the former (B, N) array were.
+        F = np.bincount(pairs.point, F_pair, minlength=N) if pairs.point.size else np.zeros(N)
+        if not want_grad:
+            return FieldResult(F)
+        offset_terms = {}                          # offset joint -> its two eq. 14 terms
+
+        def on_head(h, g_h):                       # g_h is valid during the call only
+            offset_terms.update(self._offset_terms(h, R, g_h))
+
+        jac_T, g_root = field_kernel.subtree_sums(tree, pairs, G, N,
+                                                  Psi if want_jac_pose else None,
+                                                  on_head if want_jac_shape else None)
+        return FieldResult(F, g_root.T.copy() if want_grad_x else None,
+                           None if jac_T is None else jac_T.T,
+                           self._shape_jacobian(pairs, shape_own, offset_terms, N)
+                           if want_jac_shape else None)
+
+    def _offset_terms(self, h: int, R: np.ndarray, g_h: np.ndarray) -> dict:
+        """The skeleton's part of eq. 14 for the scaled offsets that move the parts below h.
+
+        Scaling part P's coefficients scales its offsets to the child joints; the offset
+        of joint j moves everything below j (the subtree of part h) by
+        ``R_parent(j) (offset_j * mask)``, mask the width or the length axes of P.
+
+        Parameters
+        ----------
+        h : int
+            A part.
+        R : ndarray, shape (n_dof, 3, 3)
+            World rotations of the joint frames.
+        g_h : ndarray, shape (3, N)
+            ``dF/dx`` of the parts below h (transposed), 1/m.
+
+        Returns
+        -------
+        dict
+            ``k -> (dF/d width_P, dF/d length_P)`` through the offset of
+            ``offset_joints[k] = (j, P, h)``, two arrays of shape (N,), to subtract.
+        """
+        D = self._d
+        out = {}
+        for k in D['offsets_of_head'][h]:
+            j, P, _ = D['offset_joints'][k]
+            Rpar, off = R[self.skeleton.parents[j]], self.skeleton.offsets[j]
+            out[k] = ((Rpar @ (off * D['across'][P])) @ g_h,
+                      (Rpar @ (off * D['along'][P])) @ g_h)
+        return out
+
+    def _shape_jacobian(self, pairs, shape_own: np.ndarray, offset_terms: dict,
+                        N: int) -> np.ndarray:
+        """dF/dshape (eq. 14) from the parts' own terms and the scaled offsets' terms.
+
+        Parameters
+        ----------
+        pairs : field_kernel.Pairs
+        shape_own : ndarray, shape (2, K)
+            Per pair, ``dF_b/d width_b`` and ``dF_b/d length_b`` through the metaballs.
+        offset_terms : dict
+            :meth:`_offset_terms` of every part.
+        N : int
+            Number of points.
+
+        Returns
+        -------
+        ndarray, shape (N, n_shape)
+        """
+        D = self._d
+        B = D['B']
+        dsh = np.zeros((2 * B, N))
+        point, bounds = pairs.point, pairs.bounds
+        for b in range(B):                         # a part's points are distinct
+            idx = point[bounds[b]:bounds[b + 1]]
+            dsh[b, idx] = shape_own[0, bounds[b]:bounds[b + 1]]
+            dsh[B + b, idx] = shape_own[1, bounds[b]:bounds[b + 1]]
+        for k, (_, P, _) in enumerate(D['offset_joints']):     # in the former order
+            t_width, t_length = offset_terms[k]
+            dsh[P] -= t_width
+            dsh[B + P] -= t_length
+        return dsh.T
 
     def field(self, points, pose, shape) -> np.ndarray:
         """Field value only, shape (N,) (see :meth:`evaluate`)."""
