@@ -95,6 +95,8 @@ def main() -> None:
                                     first.right_raw, first.stamp_ns)
     rows, replay = [], []
     clock = _StageClock(FitProblem, ('linearize', 'prepare_linearize'))
+    retries = _StageClock(Tracker, ('_unfold_hinges', '_retry_arms'))
+    retried_frames = 0
     for frame in frames[empty + 1:]:
         t0 = time.perf_counter()
         stereo = pipeline.stereo_points(frame.left_raw, frame.right_raw)
@@ -106,8 +108,12 @@ def main() -> None:
         t3 = time.perf_counter()
         replay.append((obs, copy.deepcopy(pipeline.tracker._track)))
         c3 = time.process_time()
-        with clock:
+        before = dict(retries.seconds)
+        with clock, retries:
             estimate = pipeline.tracker.step(obs, frame.stamp_ns)
+        # A re-try that ran spends more than a check (a start fitted at least once).
+        retried_frames += any(retries.seconds[name] - before[name] > 2e-3
+                              for name in retries.names)
         t4 = time.perf_counter()
         c4 = time.process_time()
         rays = sum(len(r) for r in obs.rays)
@@ -133,6 +139,10 @@ def main() -> None:
           f'{1e3 * refreeze / iterations:.1f} ms '
           f'({clock.calls["prepare_linearize"] / iterations:.2f}), rest '
           f'{1e3 * rest / iterations:.1f} ms')
+    print(f're-tries (folded hinges, arms): {retried_frames} of {len(rows)} frames; they took '
+          f'{1e3 * retries.seconds["_unfold_hinges"] / len(rows):.1f} + '
+          f'{1e3 * retries.seconds["_retry_arms"] / len(rows):.1f} ms per frame on average '
+          f'(of {1e3 * np.mean(data[:, 3]):.1f} ms)')
     print(f'total per frame: {ms.sum():.1f} ms ({1000 / ms.sum():.1f} fps)')
     compare_with_scipy(pipeline, obs)
     for changes in args.compare or ():
