@@ -216,6 +216,8 @@
     tracker.retry_continued: 1
     # Widening of the re-started arm joints' temporal sigma while probing.
     tracker.retry_prior_scale: 3.0
+    # A re-try's probe whose re-started joints came back within this of the fit's (radians) does not go on; 0 = always.
+    tracker.retry_same_basin_rad: 0.175
     # Stereo points (an even subsample, weighted to stand for all) in the probes of the re-tries.
     tracker.coarse_points: 1000
     # Rays per silhouette term (an even subsample) in the probes of the re-tries.

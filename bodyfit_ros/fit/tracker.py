@@ -123,6 +123,10 @@ class TrackerConfig:
     retry_prior_scale : float
         While probing re-started arms, their joints' temporal σ is this many times
         ``joint_sigma_rad``.
+    retry_same_basin_rad : float
+        A probe whose re-started joints came back within this of the fit's own values
+        (radians, largest difference) found the fit's minimum again and does not go on
+        (0 = every probe goes on).
     coarse_points, coarse_rays : int
         The probes of the re-tries, which only rank the starts, fit an even subsample of
         this many stereo points and rays per silhouette term, weighted to stand for all
@@ -193,6 +197,7 @@ class TrackerConfig:
     retry_probe_iterations: int = 3
     retry_continued: int = 1
     retry_prior_scale: float = 3.0
+    retry_same_basin_rad: float = 0.175
     coarse_points: int = 1000
     coarse_rays: int = 300
     iterations_per_round: int = 1
@@ -415,15 +420,17 @@ class Tracker:
                                   stall_rounds=c.stall_rounds)
 
     def _best_restart(self, frame, terms, result: FitResult, starts, prediction, free_shape,
-                      loose=()):
+                      checked, loose=()):
         """The better of ``result`` and a fit from the most promising of ``starts``.
 
         Every start is probed with ``retry_probe_iterations`` LM steps on the coarse
         subsample of the data (:meth:`_coarse`: a probe only ranks), the temporal prior
         of the re-started DoF ``loose`` widened by ``retry_prior_scale`` (their previous
         values are what is in doubt); only the lowest ``retry_continued`` probes go on for
-        the rest of ``max_iterations``, so a re-try costs a few steps per start. The
-        winner is chosen by the frame's own cost (the widened prior's share put back).
+        the rest of ``max_iterations``, so a re-try costs a few steps per start, and not
+        those whose re-started DoF ``checked`` came back within ``retry_same_basin_rad``
+        of ``result``'s (the same minimum). The winner is chosen by the frame's own cost
+        (the widened prior's share put back).
         """
         c = self.config
         iterations = 0
@@ -436,6 +443,9 @@ class Tracker:
             iterations += probe.lm.iterations
             probes.append(probe)
         for probe in sorted(probes, key=lambda r: r.lm.cost)[:c.retry_continued]:
+            if np.max(np.abs(probe.pose[checked] - result.pose[checked])) \
+                    < c.retry_same_basin_rad:
+                continue                   # back in the fit's own basin: nothing new
             final = self._fit(frame, terms, probe.pose, result.shape, prediction, free_shape,
                               max_iterations=max(c.max_iterations - c.retry_probe_iterations,
                                                  1), loose=loose)
@@ -580,7 +590,7 @@ class Tracker:
             start = result.pose.copy()
             start[k] = previous[k]
             result, more = self._best_restart(frame, terms, result, [start], prediction,
-                                              free_shape)
+                                              free_shape, checked=[k])
             iterations += more
         return result, iterations
 
@@ -614,7 +624,7 @@ class Tracker:
                 start[index] = angles
                 starts.append(start)
             result, more = self._best_restart(frame, terms, result, starts, prediction,
-                                              free_shape, loose=index)
+                                              free_shape, checked=index, loose=index)
             iterations += more
         return result, iterations
 

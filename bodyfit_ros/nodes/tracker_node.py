@@ -124,6 +124,9 @@ _TRACKER_FIELDS = {
                         1, 1000, None),
     'retry_prior_scale': ("Widening of the re-started arm joints' temporal sigma while "
                           'probing.', 1.0, 1000.0, None),
+    'retry_same_basin_rad': ("A re-try's probe whose re-started joints came back within this "
+                             "of the fit's (radians) does not go on; 0 = always.", 0.0, 10.0,
+                             None),
     'coarse_points': ('Stereo points (an even subsample, weighted to stand for all) in the '
                       'probes of the re-tries.', 1, 10000000, None),
     'coarse_rays': ('Rays per silhouette term (an even subsample) in the probes of the '

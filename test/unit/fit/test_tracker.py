@@ -172,3 +172,31 @@ def test_coarse_probes_rank_the_arm_starts_like_the_full_data():
     assert full[np.argmin(cheap)] <= 1.01 * full.min(), (full, cheap)
     assert full.max() > 1.05 * full.min(), full              # the starts do differ
     np.testing.assert_allclose(cheap, full, rtol=0.15)      # it estimates the full cost
+
+
+def test_a_re_try_whose_probe_returns_to_the_fits_basin_stops_there(body):
+    from dataclasses import replace
+
+    from fit_helpers import facing_pose, skin_samples
+
+    from bodyfit_ros.fit.tracker import TrackerConfig
+
+    rng = np.random.default_rng(3)
+    truth, shape = facing_pose(body, rng=rng, spread=0.1), body.default_shape()
+    points = skin_samples(body, truth, shape, 1500, rng, visible_from=np.zeros(3))
+    frame = FrameObservations(points + rng.normal(0, 0.005, points.shape))
+    config = TrackerConfig(use_silhouettes=False, use_coverage=False, use_inside=False)
+    tracker = Tracker(body, config)
+    terms = tracker.terms(frame)
+    fit = tracker._fit(frame, terms, truth, shape, truth, False)
+    elbow = list(body.dof_names).index('l_elbow')
+    start = fit.pose.copy()
+    start[elbow] += 0.1                    # the probe walks back to the fit's elbow
+    kept, iterations = tracker._best_restart(frame, terms, fit, [start], truth, False,
+                                             checked=[elbow])
+    assert kept is fit
+    assert 0 < iterations <= config.retry_probe_iterations
+    # Without the check the same probe goes on with all the data, for nothing new.
+    always = Tracker(body, replace(config, retry_same_basin_rad=0.0))
+    _, more = always._best_restart(frame, terms, fit, [start], truth, False, checked=[elbow])
+    assert more > iterations
