@@ -560,11 +560,15 @@ class RayQuadratics(NamedTuple):
     d_min : ndarray, shape (R, M)
         That smallest d_i, dimensionless.
     ray : ndarray of int, shape (P,)
-        Ray of every (ray, metaball) pair with ``d_min`` below the cut-off.
+        Ray of every (ray, metaball) pair with ``d_min`` below the cut-off, ascending
+        (pairs in ray-major order, metaballs ascending within a ray).
     aa, ab, bb : ndarray, shape (P,)
         The pairs' coefficients (``bb > 0``): dimensionless, per metre, per m².
     cutoff_d : float
         The body's cut-off of d (:attr:`BodyModel.cutoff_d`).
+    four_bb : ndarray, shape (P,)
+        ``4 bb`` (1/m²), the constant part of ``∂²f_i/∂t²`` (:func:`field_along_rays`),
+        computed once per state for the Newton steps that all use it.
     """
 
     t_min: np.ndarray
@@ -574,6 +578,7 @@ class RayQuadratics(NamedTuple):
     ab: np.ndarray
     bb: np.ndarray
     cutoff_d: float
+    four_bb: np.ndarray
 
     @property
     def count(self) -> int:
@@ -599,14 +604,26 @@ def ray_quadratics(body, rays: Rays, pose, shape,
         features = ray_features(rays)
     coefficients = _ray_coefficients(body, pose, shape)
     count = coefficients.shape[1] // 3
-    values = (features @ coefficients).reshape(-1, 3, count)
-    aa, ab, bb = values[:, 0], values[:, 1], values[:, 2]
-    t_min = -ab / bb
-    d_min = aa + t_min * ab
-    pairs = np.flatnonzero(d_min < body.cutoff_d)
-    ray, ball = np.divmod(pairs, count)
-    return RayQuadratics(t_min, d_min, ray, aa[ray, ball], ab[ray, ball], bb[ray, ball],
-                         body.cutoff_d)
+    # The one product is kept as it is (not split per coefficient): BLAS's rounding of an
+    # element depends on the shapes, and the pairs below depend on these exact values.
+    values = features @ coefficients                                    # (R, 3 M)
+    per_ball = values.reshape(-1, 3, count)
+    aa, ab, bb = per_ball[:, 0], per_ball[:, 1], per_ball[:, 2]
+    # t_min = −ab / bb and d_min = aa + t_min ab, in place: the same roundings with two
+    # (R, M) arrays made instead of four.
+    t_min = np.divide(ab, bb)
+    np.negative(t_min, out=t_min)
+    d_min = np.multiply(t_min, ab)
+    d_min += aa
+    pairs = np.flatnonzero(d_min < body.cutoff_d)           # ray * M + ball, ray-major
+    ray = pairs // count
+    # Where each pair's aa sits in the flat product (row ray, column ball; ab and bb
+    # follow M and 2 M further): gathers along one axis instead of fancy (ray, ball).
+    at = pairs + (2 * count) * ray
+    flat = values.reshape(-1)
+    pair_bb = flat[at + 2 * count]
+    return RayQuadratics(t_min, d_min, ray, flat[at], flat[at + count], pair_bb,
+                         body.cutoff_d, 4.0 * pair_bb)
 
 
 def ray_features(rays: Rays) -> np.ndarray:
@@ -672,33 +689,52 @@ def field_along_rays(quadratics: RayQuadratics, t: np.ndarray, derivatives: bool
             f_i = exp(−2 d_i) − exp(−2 d_cut)    (0 beyond the cut-off)
             ∂f_i/∂t = −2 d_i′ exp(−2 d_i),       d_i′ = 2 (ab + bb t)
             ∂²f_i/∂t² = (4 d_i′² − 4 bb) exp(−2 d_i)
+
+    Notes
+    -----
+    Every pair's terms are computed in one pass each, mostly in place (making fresh
+    (P,) arrays costs about as much as the arithmetic), then summed per ray by
+    ``np.bincount`` in pair order. ``f_i`` needs no mask: beyond the cut-off
+    ``min(d_i, d_cut) = d_cut`` makes it exactly 0; the derivatives do. The (R, k) form
+    is evaluated one column at a time, which is faster than one (P, k) pass.
     """
-    q = quadratics
-    aa, ab, bb = q.aa, q.ab, q.bb
-    count = q.count
-    tp = t[q.ray]                                               # (P,) or (P, k)
-    index = q.ray
     if t.ndim == 2:
-        k = t.shape[1]
-        aa, ab, bb = aa[:, None], ab[:, None], bb[:, None]
-        index = (q.ray[:, None] * k + np.arange(k)).reshape(-1)
-        count = count * k
-    half_slope = ab + bb * tp                                   # ½ ∂d_i/∂t
-    d = aa + tp * (ab + half_slope)
-    cut = q.cutoff_d
-    near = d < cut
-    e = np.exp(-2.0 * np.minimum(d, cut))
-    e *= near
-    f = e - np.exp(-2.0 * cut) * near
-
-    def total(values):
-        return np.bincount(index, values.reshape(-1), minlength=count).reshape(t.shape)
-
-    F = total(f)
+        columns = [field_along_rays(quadratics, t[:, j], derivatives)
+                   for j in range(t.shape[1])]
+        if not derivatives:
+            return np.column_stack(columns)
+        return tuple(np.column_stack(values) for values in zip(*columns, strict=True))
+    q = quadratics
+    ray, cut, count = q.ray, q.cutoff_d, len(t)
+    tp = t[ray]                                                         # (P,)
+    if derivatives:
+        half_slope = q.bb * tp                                  # ½ ∂d_i/∂t = ab + bb t
+        half_slope += q.ab
+        d = q.ab + half_slope
+    else:
+        d = q.bb * tp
+        d += q.ab
+        d += q.ab
+    d *= tp
+    d += q.aa                                                   # d_i = aa + t (2 ab + bb t)
+    if derivatives:
+        near = d < cut
+    np.minimum(d, cut, out=d)
+    d *= -2.0
+    e = np.exp(d, out=d)                                        # exp(−2 min(d_i, d_cut))
     if not derivatives:
-        return F
-    return F, -4.0 * total(half_slope * e), total((16.0 * half_slope * half_slope - 4.0 * bb)
-                                                   * e)
+        e -= np.exp(-2.0 * cut)                                 # f_i, in place
+        return np.bincount(ray, e, minlength=count)
+    f = e - np.exp(-2.0 * cut)
+    F = np.bincount(ray, f, minlength=count)
+    e *= near
+    slope_term = np.multiply(half_slope, e, out=f)
+    dF = -4.0 * np.bincount(ray, slope_term, minlength=count)
+    curvature_term = np.multiply(half_slope, 16.0, out=tp)
+    curvature_term *= half_slope
+    curvature_term -= q.four_bb
+    curvature_term *= e
+    return F, dF, np.bincount(ray, curvature_term, minlength=count)
 
 
 def search_along_rays(quadratics: RayQuadratics, candidates: int) -> np.ndarray:
@@ -706,14 +742,56 @@ def search_along_rays(quadratics: RayQuadratics, candidates: int) -> np.ndarray:
 
     Each metaball's d_i is smallest at ``t_i``; blending can put the field's maximum near
     another metaball than the closest, so the ``candidates`` metaballs with the smallest
-    minimum are tried and the one where the field is largest wins.
+    minimum are tried and the one where the field is largest wins. A tie (typically a ray
+    the field reaches at none of its candidates, F = 0 at all) goes to the first of the
+    candidates in the order ``np.argpartition`` lists them, as it always did.
     """
     d_min = quadratics.d_min
-    k = max(1, min(int(candidates), d_min.shape[1]))
-    nearest = np.argpartition(d_min, k - 1, axis=1)[:, :k]
-    t_candidates = np.maximum(np.take_along_axis(quadratics.t_min, nearest, axis=1), 0.0)
+    rays, balls = d_min.shape
+    k = max(1, min(int(candidates), balls))
+    # The k smallest of a row are those at or below its k-th smallest value whenever
+    # exactly k are (no tie at that value): sorting the short rows is about 3 times
+    # faster than np.argpartition, which only the rows with such ties need.
+    kth = np.sort(d_min, axis=1)[:, k - 1]
+    chosen = d_min <= kth[:, None]
+    # Every row has at least k chosen (its k smallest) unless its k-th value is NaN.
+    if np.count_nonzero(chosen) == rays * k and not np.isnan(kth).any():
+        exact = np.ones(rays, dtype=bool)
+        nearest = np.flatnonzero(chosen).reshape(rays, k)       # flat (ray, ball) index
+    else:
+        exact = np.count_nonzero(chosen, axis=1) == k
+        chosen &= exact[:, None]
+        nearest = np.empty((rays, k), dtype=np.intp)
+        nearest[exact] = np.flatnonzero(chosen).reshape(-1, k)
+        nearest[~exact] = _partition_nearest(d_min, np.flatnonzero(~exact), k)
+    t_min = quadratics.t_min.reshape(-1)
+    t_candidates = np.maximum(t_min[nearest], 0.0)
     F = field_along_rays(quadratics, t_candidates, derivatives=False)              # (R, k)
-    return t_candidates[np.arange(len(t_candidates)), np.argmax(F, axis=1)]
+    best = np.argmax(F, axis=1)
+    every = np.arange(rays)
+    # Rows from the sort list their candidates by metaball, not in np.argpartition's
+    # order: where the largest F is not unique, take the first of the tied candidates in
+    # that order.
+    tied = np.flatnonzero(exact & (np.count_nonzero(F == F[every, best][:, None], axis=1)
+                                   > 1))
+    winner = nearest[every, best]
+    if tied.size:
+        listed = _partition_nearest(d_min, tied, k)                                # (T, k)
+        is_max = F[tied] == F[tied, best[tied]][:, None]                           # (T, k)
+        # Of the listed candidates, those among the maxima (by flat index).
+        listed_max = np.any((listed[:, :, None] == nearest[tied][:, None, :])
+                            & is_max[:, None, :], axis=2)
+        winner[tied] = listed[np.arange(tied.size), np.argmax(listed_max, axis=1)]
+    return np.maximum(t_min[winner], 0.0)
+
+
+def _partition_nearest(d_min: np.ndarray, rows: np.ndarray, k: int) -> np.ndarray:
+    """Flat indices (ray · M + ball) of ``rows``' k smallest ``d_min``, (len(rows), k).
+
+    In the order ``np.argpartition`` lists them (row by row, independent of the others).
+    """
+    nearest = np.argpartition(d_min[rows], k - 1, axis=1)[:, :k]
+    return nearest + (rows * d_min.shape[1])[:, None]
 
 
 def newton_along_rays(quadratics: RayQuadratics, t: np.ndarray, steps: int,
@@ -730,11 +808,18 @@ def newton_along_rays(quadratics: RayQuadratics, t: np.ndarray, steps: int,
     (F = 0) keep their t.
     """
     t = np.asarray(t, dtype=float)
+    limit = 3.0 * step_m
     for _ in range(int(steps)):
         F, dF, d2F = field_along_rays(quadratics, t)
-        curvature = dF * dF - F * d2F
-        convex = (F > 0) & (curvature > 0)
-        newton = np.where(convex, F * dF / np.where(convex, curvature, 1.0),
-                          np.sign(dF) * step_m)
-        t = np.maximum(t + np.clip(newton, -3.0 * step_m, 3.0 * step_m), 0.0)
+        curvature = dF * dF
+        curvature -= F * d2F
+        convex = F > 0
+        convex &= curvature > 0
+        step = np.sign(dF)
+        step *= step_m
+        np.divide(F * dF, curvature, out=step, where=convex)
+        np.maximum(step, -limit, out=step)
+        np.minimum(step, limit, out=step)
+        t = t + step
+        np.maximum(t, 0.0, out=t)
     return t
