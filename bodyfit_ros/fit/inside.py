@@ -15,6 +15,7 @@ rectified pinhole projection ``P`` and ``∂X/∂θ_j = a_j × (X − o_j)`` dow
 chain (eq. 13; for a point that moves with the model, no sign change).
 """
 
+import weakref
 from dataclasses import dataclass
 
 import cv2
@@ -100,37 +101,57 @@ def model_silhouette(body, pose, shape, P, size: tuple[int, int]) -> np.ndarray:
     return mask.astype(bool)
 
 
+#: The two axes other than each axis, in order.
+_OTHER_AXES = np.array([[1, 2], [0, 2], [0, 1]])
+
+
 def attached_points(body, pose, shape):
     """Model points rigid with their parts, and the kinematic chain of each.
 
     Returns
     -------
     points : ndarray, shape (K, 3)
-        World positions: each metaball's centre and four points across it.
+        World positions: each metaball's centre, then the points at ``∓ACROSS_FRACTION``
+        of its radius along the two axes across the part (its two largest radii, in axis
+        order), ``K = 5 M``.
     joints : ndarray of int, shape (K,)
         Index of the joint (DoF) each point moves with.
     """
     ell = body.metaball_ellipsoids(pose, shape)
-    offsets = [np.zeros(3)]
-    for axis in (0, 1, 2):
-        for sign in (-1.0, 1.0):
-            e = np.zeros(3)
-            e[axis] = sign
-            offsets.append(e)
-    offsets = np.array(offsets)                                    # (7, 3) unit offsets
-    local = offsets[None, :, :] * (ACROSS_FRACTION * ell.radii)[:, None, :]   # (M, 7, 3)
-    # Keep the centre and the two axes across the part (the largest two radii).
-    order = np.argsort(ell.radii, axis=1)[:, 1:]                   # (M, 2) largest axes
-    keep = np.zeros((len(ell.centres), 7), bool)
-    keep[:, 0] = True
-    for column in (0, 1):
-        axis = order[:, column]
-        keep[np.arange(len(axis)), 1 + 2 * axis] = True
-        keep[np.arange(len(axis)), 2 + 2 * axis] = True
-    world = ell.centres[:, None, :] + np.einsum('mij,mkj->mki', ell.rotations, local)
-    part_joint = np.array([body.skeleton.index(part.joint) for part in body.parts])
-    joints = np.broadcast_to(part_joint[ell.part][:, None], keep.shape)
-    return world[keep], joints[keep]
+    count = len(ell.centres)
+    # The two axes other than the smallest (np.argsort's pick among equal radii), in axis
+    # order.
+    across = _OTHER_AXES[np.argsort(ell.radii, axis=1)[:, 0]]                # (M, 2)
+    balls = np.arange(count)[:, None]
+    reach = ACROSS_FRACTION * ell.radii[balls, across]                      # (M, 2), m
+    # Rotation columns of those axes, scaled: R e_a (0.6 r_a), exactly what R applied to
+    # the offset (0.6 r_a) e_a gives (its other products are zeros).
+    step = ell.rotations[balls, :, across] * reach[:, :, None]              # (M, 2, 3)
+    world = np.empty((count, 5, 3))
+    world[:, 0] = ell.centres
+    world[:, 1::2] = ell.centres[:, None, :] - step
+    world[:, 2::2] = ell.centres[:, None, :] + step
+    joints = np.repeat(part_joints(body)[ell.part], 5)
+    return world.reshape(-1, 3), joints
+
+
+#: Joint index of every part, per body model (by identity; dropped with the body).
+_PART_JOINTS: dict = {}
+
+
+def part_joints(body) -> np.ndarray:
+    """Index of the joint (DoF) every part moves with, shape (B,), read-only.
+
+    Made once per body model instead of by name lookups at every evaluation.
+    """
+    entry = _PART_JOINTS.get(id(body))
+    if entry is not None and entry[0]() is body:
+        return entry[1]
+    joints = np.array([body.skeleton.index(part.joint) for part in body.parts])
+    joints.setflags(write=False)
+    _PART_JOINTS[id(body)] = (weakref.ref(body), joints)
+    weakref.finalize(body, _PART_JOINTS.pop, id(body), None)
+    return joints
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -146,13 +167,15 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def point_jacobian(body, pose, shape, points, joints) -> np.ndarray:
+def point_jacobian(body, pose, shape, points, joints, frames=None) -> np.ndarray:
     """``∂X/∂pose`` of points rigid with joint frames, shape (K, 3, n_dof) (eq. 13).
 
     A revolute DoF ``a`` on the chain of a point's joint contributes ``w_a × (X − o_a)``,
     a prismatic one ``w_a`` (world axis ``w_a`` through the joint origin ``o_a``).
+    ``frames``: :meth:`BodyModel.joint_frames` at this state, when the caller has them.
     """
-    frames = body.joint_frames(pose, shape)
+    if frames is None:
+        frames = body.joint_frames(pose, shape)
     skeleton = body.skeleton
     axes_world = np.einsum('jab,jb->ja', frames.R, skeleton.axes)            # (n, 3)
     moves = body.chain_mask()[np.asarray(joints)]                             # (K, n)
@@ -165,20 +188,69 @@ def point_jacobian(body, pose, shape, points, joints) -> np.ndarray:
 
 
 def _bilinear(image: np.ndarray, uv: np.ndarray):
-    """Bilinear value and gradient (d/du, d/dv) of an image at sub-pixel points."""
+    """Bilinear value and gradient (d/du, d/dv) of an image at sub-pixel points.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W)
+        C-contiguous.
+    uv : ndarray, shape (N, 2)
+        Pixel coordinates; outside the image the value grows by the distance to it.
+
+    Returns
+    -------
+    value, du, dv : ndarray, shape (N,)
+        Value (image units) and its slopes per pixel.
+    """
     h, w = image.shape
-    u = np.clip(uv[:, 0], 0.0, w - 1.001)
-    v = np.clip(uv[:, 1], 0.0, h - 1.001)
-    u0, v0 = np.floor(u).astype(int), np.floor(v).astype(int)
+    u = np.minimum(np.maximum(uv[:, 0], 0.0), w - 1.001)          # np.clip, faster
+    v = np.minimum(np.maximum(uv[:, 1], 0.0), h - 1.001)
+    u0, v0 = np.floor(u), np.floor(v)
     fu, fv = u - u0, v - v0
-    a, b = image[v0, u0], image[v0, u0 + 1]
-    c, d = image[v0 + 1, u0], image[v0 + 1, u0 + 1]
-    value = (a * (1 - fu) + b * fu) * (1 - fv) + (c * (1 - fu) + d * fu) * fv
-    du = (b - a) * (1 - fv) + (d - c) * fv
-    dv = (c - a) * (1 - fu) + (d - b) * fu
+    # The four neighbours by flat index (one gather each instead of 2-D fancy indexing).
+    corner = v0.astype(np.intp) * w + u0.astype(np.intp)
+    flat = image.reshape(-1)
+    a, b = flat[corner], flat[corner + 1]
+    c, d = flat[corner + w], flat[corner + (w + 1)]
+    gu, gv = 1 - fu, 1 - fv
+    value = (a * gu + b * fu) * gv + (c * gu + d * fu) * fv
+    du = (b - a) * gv + (d - c) * fv
+    dv = (c - a) * gu + (d - b) * fu
     # Beyond the border the distance keeps growing at one pixel per pixel.
     outside = np.hypot(uv[:, 0] - u, uv[:, 1] - v)
     return value + outside, du, dv
+
+
+def _view_distance(view: SilhouetteView, points: np.ndarray):
+    """Pixel distance of world points outside one silhouette, and its gradient.
+
+    Returns
+    -------
+    residual : ndarray, shape (K,)
+        ``DT(π(X))``, pixels; 0 for points behind the camera.
+    slope : ndarray, shape (K, 3)
+        ``∂r/∂X``, pixels per metre; zero where the distance is flat (inside the
+        silhouette) or the point is behind the camera.
+    in_front : ndarray of bool, shape (K,)
+    """
+    homogeneous = points @ view.P[:, :3].T + view.P[:, 3]
+    z = homogeneous[:, 2]
+    in_front = z > 1e-3
+    z_safe = np.where(in_front, z, 1.0)
+    uv = homogeneous[:, :2] / z_safe[:, None]
+    value, du, dv = _bilinear(view.outside_distance, uv)
+    slope = np.zeros((len(points), 3))
+    # Most points project inside the silhouette, where du = dv = 0: the chain rule only
+    # for the others.
+    on_slope = np.flatnonzero(in_front & ((du != 0) | (dv != 0)))
+    if on_slope.size:
+        # ∂(u, v)/∂X for u = (P₀·X)/(P₂·X): (P₀ − u P₂)/z, likewise v.
+        M = view.P[:, :3]
+        duv_dX = ((M[None, :2, :] - uv[on_slope, :, None] * M[None, 2:3, :])
+                  / z_safe[on_slope, None, None])
+        slope[on_slope] = (du[on_slope, None] * duv_dX[:, 0, :]
+                           + dv[on_slope, None] * duv_dX[:, 1, :])
+    return np.where(in_front, value, 0.0), slope, in_front
 
 
 @dataclass(frozen=True)
@@ -209,26 +281,18 @@ class InsideSilhouette:
     def evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
         """Pixel distances outside the silhouettes, with pose (and shape) Jacobians."""
         points, joints = attached_points(body, pose, shape)
+        count = len(points)
         residuals, slopes, valid = [], [], []
+        sloped = np.zeros(count, dtype=bool)
         for view in self.views:
-            homogeneous = points @ view.P[:, :3].T + view.P[:, 3]
-            z = homogeneous[:, 2]
-            in_front = z > 1e-3
-            z_safe = np.where(in_front, z, 1.0)
-            uv = homogeneous[:, :2] / z_safe[:, None]
-            value, du, dv = _bilinear(view.outside_distance, uv)
-            # ∂(u, v)/∂X for u = (P₀·X)/(P₂·X): (P₀ − u P₂)/z, likewise v.
-            M = view.P[:, :3]
-            duv_dX = (M[None, :2, :] - uv[:, :, None] * M[None, 2:3, :]) / z_safe[:, None, None]
-            dr_dX = du[:, None] * duv_dX[:, 0, :] + dv[:, None] * duv_dX[:, 1, :]
-            residuals.append(np.where(in_front, value, 0.0))
-            slopes.append(dr_dX * in_front[:, None])
+            residual, slope, in_front = _view_distance(view, points)
+            residuals.append(residual)
+            slopes.append(slope)
             valid.append(in_front)
+            sloped |= np.any(slope != 0, axis=1)
         # Only points on a slope of the distance (outside a silhouette, or at its border)
         # have Jacobian rows; inside every silhouette the rows are zero.
-        count = len(points)
-        rows = np.flatnonzero(np.any([np.any(slope != 0, axis=1) for slope in slopes],
-                                     axis=0))
+        rows = np.flatnonzero(sloped)
         jac_points = point_jacobian(body, pose, shape, points[rows], joints[rows])
         jac_pose = np.zeros((count * len(self.views), body.n_dof))
         for v, slope in enumerate(slopes):

@@ -23,17 +23,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bodyfit_ros.fit.inside import cross, point_jacobian
+from bodyfit_ros.fit.inside import cross, part_joints, point_jacobian
 from bodyfit_ros.fit.observations import TermResiduals
 
 #: Reach κ of the penalty, in units of the ellipsoid's radii.
 REACH = 1.5
 #: Pairs closer than this (in units of the ellipsoid) in the rest pose are neighbours.
 REST_CLEARANCE = 1.8
-
-
-def _part_joints(body) -> np.ndarray:
-    return np.array([body.skeleton.index(part.joint) for part in body.parts])
+#: Relative margin of the distance cull in :meth:`Interpenetration.evaluate`, far above
+#: the rounding of the distances (~1e-15).
+_CULL_MARGIN = 1.01
 
 
 @dataclass(frozen=True)
@@ -68,42 +67,65 @@ class Interpenetration:
     def evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
         """Penetration depths (metres) of the pairs, with pose Jacobians."""
         ell = body.metaball_ellipsoids(pose, shape)
-        i, j = self.pairs[:, 0], self.pairs[:, 1]
+        pairs = self.pairs
+        count = len(pairs)
         inv_radii = 1.0 / ell.radii
-        delta = ell.centres[i] - ell.centres[j]                                  # (P, 3)
         # A_j c for every metaball j and centre c, then a = A_j c_i − A_j c_j per pair.
         A = ell.rotations.transpose(0, 2, 1) * inv_radii[:, :, None]            # (M, 3, 3)
         mapped = np.matmul(ell.centres, A.transpose(0, 2, 1))                   # (M, M, 3)
-        a = mapped[j, i] - mapped[j, j]                                          # (P, 3)
+        # Few pairs are near: |a| ≥ |c_i − c_j| / r_max,j, so a pair whose centres are
+        # further apart than κ r_max,j is not inside and needs no a; the others get
+        # exactly the arithmetic of every pair. |c_i − c_j|² from the Gram matrix (one
+        # small product) is off by ~1e-15 |c|², far inside the cull's margin.
+        centres = ell.centres
+        norms = np.einsum('ij,ij->i', centres, centres)
+        apart = norms[:, None] + norms[None, :] - 2.0 * (centres @ centres.T)   # (M, M), m²
+        reach = np.square(_CULL_MARGIN * REACH * ell.radii.max(axis=1))         # (M,), m²
+        near = np.flatnonzero((apart < reach).reshape(-1)[self._flat_pairs(len(centres))])
+        i, j = pairs[:, 0], pairs[:, 1]
+        i_near, j_near = i[near], j[near]
+        a = mapped[j_near, i_near] - mapped[j_near, j_near]                     # (N, 3)
         length = np.sqrt(np.einsum('pi,pi->p', a, a))
         inside = length < REACH
-        rho = ell.radii.min(axis=1)[j]
-        residuals = np.where(inside, rho * (REACH - length), 0.0)
-        n_dof = body.n_dof
-        jac_pose = np.zeros((len(self.pairs), n_dof))
-        rows = np.flatnonzero(inside)
+        rho = ell.radii.min(axis=1)[j_near]
+        residuals = np.zeros(count)
+        residuals[near] = np.where(inside, rho * (REACH - length), 0.0)
+        jac_pose = np.zeros((count, body.n_dof))
+        rows = near[inside]
         if rows.size:
-            ii, jj = i[rows], j[rows]
+            ii, jj = i_near[inside], j_near[inside]
+            delta = ell.centres[ii] - ell.centres[jj]                             # (R, 3)
             # Centre Jacobians of the metaballs involved only (few pairs are inside).
             balls, index = np.unique(np.concatenate([ii, jj]), return_inverse=True)
-            joints = _part_joints(body)[ell.part[balls]]
-            jac_c = point_jacobian(body, pose, shape, ell.centres[balls], joints)  # (U, 3, n)
+            joints = part_joints(body)[ell.part[balls]]
             frames = body.joint_frames(pose, shape)
+            jac_c = point_jacobian(body, pose, shape, ell.centres[balls], joints,
+                                   frames=frames)                                  # (U, 3, n)
             skeleton = body.skeleton
             axes = np.einsum('jab,jb->ja', frames.R, skeleton.axes)               # (n, 3)
             moves = body.chain_mask()[joints]                                      # (U, n)
             revolute = np.asarray(skeleton.revolute)
             ui, uj = index[:rows.size], index[rows.size:]
             rel = jac_c[ui] - jac_c[uj]                                            # (R, 3, n)
-            turn = cross(axes[None, :, :], delta[rows][:, None, :])                # (R, n, 3)
+            turn = cross(axes[None, :, :], delta[:, None, :])                      # (R, n, 3)
             turn *= (moves[uj] & revolute[None, :])[..., None]
             rel -= np.transpose(turn, (0, 2, 1))
             da = np.einsum('rji,rjn->rin', ell.rotations[jj], rel) * inv_radii[jj][..., None]
-            unit = a[rows] / np.maximum(length[rows], 1e-9)[:, None]
-            jac_pose[rows] = -rho[rows][:, None] * np.einsum('ri,rin->rn', unit, da)
-        jac_shape = np.zeros((len(self.pairs), body.n_shape)) if want_shape else None
-        return TermResiduals(residuals, jac_pose, jac_shape, np.ones(len(residuals), bool),
+            a_in, length_in = a[inside], length[inside]
+            unit = a_in / np.maximum(length_in, 1e-9)[:, None]
+            jac_pose[rows] = -rho[inside][:, None] * np.einsum('ri,rin->rn', unit, da)
+        jac_shape = np.zeros((count, body.n_shape)) if want_shape else None
+        return TermResiduals(residuals, jac_pose, jac_shape, np.ones(count, bool),
                              active=rows)
+
+    def _flat_pairs(self, balls: int) -> np.ndarray:
+        """``i · M + j`` of every pair (index into an (M, M) array), made once."""
+        cached = self._cache.get('flat_pairs')
+        # Keyed by the pairs array itself too: copies made by ``replace`` share the cache.
+        if cached is None or cached[0] is not self.pairs or cached[1] != balls:
+            cached = (self.pairs, balls, self.pairs[:, 0] * balls + self.pairs[:, 1])
+            self._cache['flat_pairs'] = cached
+        return cached[2]
 
 
 def _normalised_offsets(ell) -> np.ndarray:
