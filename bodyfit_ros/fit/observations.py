@@ -693,20 +693,25 @@ def field_along_rays(quadratics: RayQuadratics, t: np.ndarray, derivatives: bool
     Notes
     -----
     Every pair's terms are computed in one pass each, mostly in place (making fresh
-    (P,) arrays costs about as much as the arithmetic), then summed per ray by
-    ``np.bincount`` in pair order. ``f_i`` needs no mask: beyond the cut-off
+    arrays of the pairs' size costs about as much as the arithmetic), then summed per ray
+    by ``np.bincount`` in pair order. ``f_i`` needs no mask: beyond the cut-off
     ``min(d_i, d_cut) = d_cut`` makes it exactly 0; the derivatives do. The (R, k) form
-    is evaluated one column at a time, which is faster than one (P, k) pass.
+    runs over (k, P) rows (long contiguous passes) and sums them in one ``np.bincount``.
     """
-    if t.ndim == 2:
-        columns = [field_along_rays(quadratics, t[:, j], derivatives)
-                   for j in range(t.shape[1])]
-        if not derivatives:
-            return np.column_stack(columns)
-        return tuple(np.column_stack(values) for values in zip(*columns, strict=True))
     q = quadratics
-    ray, cut, count = q.ray, q.cutoff_d, len(t)
-    tp = t[ray]                                                         # (P,)
+    ray, cut = q.ray, q.cutoff_d
+    count = t.shape[0]
+    if t.ndim == 2:
+        k = t.shape[1]
+        tp = np.take(np.ascontiguousarray(t.T), ray, axis=1)                # (k, P)
+        index = (ray + count * np.arange(k)[:, None]).reshape(-1)          # row-major bins
+    else:
+        k, tp, index = 1, t[ray], ray                                       # (P,)
+
+    def total(values):
+        sums = np.bincount(index, values.reshape(-1), minlength=count * k)
+        return sums.reshape(k, count).T if t.ndim == 2 else sums
+
     if derivatives:
         half_slope = q.bb * tp                                  # ½ ∂d_i/∂t = ab + bb t
         half_slope += q.ab
@@ -724,17 +729,16 @@ def field_along_rays(quadratics: RayQuadratics, t: np.ndarray, derivatives: bool
     e = np.exp(d, out=d)                                        # exp(−2 min(d_i, d_cut))
     if not derivatives:
         e -= np.exp(-2.0 * cut)                                 # f_i, in place
-        return np.bincount(ray, e, minlength=count)
+        return total(e)
     f = e - np.exp(-2.0 * cut)
-    F = np.bincount(ray, f, minlength=count)
+    F = total(f)
     e *= near
-    slope_term = np.multiply(half_slope, e, out=f)
-    dF = -4.0 * np.bincount(ray, slope_term, minlength=count)
+    dF = -4.0 * total(np.multiply(half_slope, e, out=f))
     curvature_term = np.multiply(half_slope, 16.0, out=tp)
     curvature_term *= half_slope
     curvature_term -= q.four_bb
     curvature_term *= e
-    return F, dF, np.bincount(ray, curvature_term, minlength=count)
+    return F, dF, total(curvature_term)
 
 
 def search_along_rays(quadratics: RayQuadratics, candidates: int) -> np.ndarray:
@@ -765,8 +769,9 @@ def search_along_rays(quadratics: RayQuadratics, candidates: int) -> np.ndarray:
         nearest[exact] = np.flatnonzero(chosen).reshape(-1, k)
         nearest[~exact] = _partition_nearest(d_min, np.flatnonzero(~exact), k)
     t_min = quadratics.t_min.reshape(-1)
-    t_candidates = np.maximum(t_min[nearest], 0.0)
-    F = field_along_rays(quadratics, t_candidates, derivatives=False)              # (R, k)
+    # The field at each rank of candidate in turn (faster than the (R, k) form for few).
+    F = np.column_stack([field_along_rays(quadratics, np.maximum(t_min[column], 0.0),
+                                          derivatives=False) for column in nearest.T])
     best = np.argmax(F, axis=1)
     every = np.arange(rays)
     # Rows from the sort list their candidates by metaball, not in np.argpartition's

@@ -10,6 +10,7 @@ from bodyfit_ros.fit.interpenetration import Interpenetration
 from bodyfit_ros.fit.lm import LMOptions, LMStatus
 from bodyfit_ros.fit.observations import (
     PointObservations,
+    RayQuadratics,
     SilhouetteObservations,
     field_along_rays,
     newton_along_rays,
@@ -166,6 +167,31 @@ def test_newton_along_rays_reaches_the_fields_maximum_along_the_ray(body):
     np.testing.assert_allclose(refined, best, atol=2e-4)
     F, dF, _ = field_along_rays(quadratics, refined)
     assert np.all(np.abs(dF) < 1e-6 * np.abs(F).max() / 0.01)
+
+
+def test_search_along_rays_is_the_best_of_the_argpartition_candidates():
+    # The search picks its candidates by sorting; the result must be that of its
+    # definition: the k metaballs np.argpartition puts first, the largest field among
+    # them, ties (rays the field misses, F = 0) to the first listed. Quantised values
+    # make ties in d_min and in F common.
+    rng = np.random.default_rng(3)
+    for trial in range(200):
+        rays, balls = int(rng.integers(1, 40)), int(rng.integers(1, 10))
+        d_min = rng.integers(0, 6, size=(rays, balls)) * 0.25
+        t_min = rng.integers(-2, 5, size=(rays, balls)) * 0.5
+        pairs = np.sort(rng.integers(0, rays, int(rng.integers(0, 3 * rays))))
+        bb = rng.uniform(0.5, 3.0, pairs.size)
+        aa = np.full(pairs.size, 9.0) if trial % 4 == 0 else rng.uniform(0.0, 2.0, pairs.size)
+        ab = -bb * rng.integers(0, 4, pairs.size) * 0.5
+        quadratics = RayQuadratics(t_min, d_min, pairs, aa, ab, bb, 1.0, 4.0 * bb)
+        for candidates in (1, 3, 4, 12):
+            k = min(candidates, balls)
+            nearest = np.argpartition(d_min, k - 1, axis=1)[:, :k]
+            t = np.maximum(np.take_along_axis(t_min, nearest, axis=1), 0.0)
+            F = field_along_rays(quadratics, t, derivatives=False)
+            expected = t[np.arange(rays), np.argmax(F, axis=1)]
+            np.testing.assert_array_equal(search_along_rays(quadratics, candidates),
+                                          expected)
 
 
 def test_prepare_linearize_equals_prepare_then_linearize(body):
