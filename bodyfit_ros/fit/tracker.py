@@ -405,7 +405,7 @@ class Tracker:
         sigma[list(loose)] *= c.retry_prior_scale
         return GaussianPrior(mean, sigma, name='motion')
 
-    def _fit(self, frame, terms, pose0, shape, prior_mean, free_shape,
+    def _fit(self, terms, pose0, shape, prior_mean, free_shape,
              max_iterations: int | None = None, loose=()) -> FitResult:
         c = self.config
         shape_prior = (GaussianPrior(shape, c.shape_sigma, name='shape')
@@ -419,7 +419,7 @@ class Tracker:
                                   iterations_per_round=c.iterations_per_round,
                                   stall_rounds=c.stall_rounds)
 
-    def _best_restart(self, frame, terms, result: FitResult, starts, prediction, free_shape,
+    def _best_restart(self, terms, result: FitResult, starts, prediction, free_shape,
                       checked, loose=()):
         """The better of ``result`` and a fit from the most promising of ``starts``.
 
@@ -438,7 +438,7 @@ class Tracker:
         coarse = self._coarse(terms)
         for start in starts:
             start = np.clip(start, self.body.lower, self.body.upper)
-            probe = self._fit(frame, coarse, start, result.shape, prediction, free_shape,
+            probe = self._fit(coarse, start, result.shape, prediction, free_shape,
                               max_iterations=c.retry_probe_iterations, loose=loose)
             iterations += probe.lm.iterations
             probes.append(probe)
@@ -446,7 +446,7 @@ class Tracker:
             if np.max(np.abs(probe.pose[checked] - result.pose[checked])) \
                     < c.retry_same_basin_rad:
                 continue                   # back in the fit's own basin: nothing new
-            final = self._fit(frame, terms, probe.pose, result.shape, prediction, free_shape,
+            final = self._fit(terms, probe.pose, result.shape, prediction, free_shape,
                               max_iterations=max(c.max_iterations - c.retry_probe_iterations,
                                                  1), loose=loose)
             iterations += final.lm.iterations
@@ -502,7 +502,7 @@ class Tracker:
             return None, 0
         best, iterations = None, 0
         for pose0, shape0 in heading_hypotheses(self.body, guess):
-            result = self._fit(frame, terms, pose0, shape0, pose0, free_shape=False)
+            result = self._fit(terms, pose0, shape0, pose0, free_shape=False)
             iterations += result.lm.iterations
             if best is None or result.lm.cost < best.lm.cost:
                 best = result
@@ -548,12 +548,12 @@ class Tracker:
         prediction = self._predict()
         terms = self.terms(frame, prediction, track.shape)
         free_shape = track.frames_since_init < c.shape_frames
-        result = self._fit(frame, terms, prediction, track.shape, prediction, free_shape)
+        result = self._fit(terms, prediction, track.shape, prediction, free_shape)
         iterations = result.lm.iterations
-        result, more = self._unfold_hinges(frame, terms, result, track.poses[-1], prediction,
+        result, more = self._unfold_hinges(terms, result, track.poses[-1], prediction,
                                            free_shape)
         iterations += more
-        result, more = self._retry_arms(frame, terms, result, prediction, free_shape)
+        result, more = self._retry_arms(terms, result, prediction, free_shape)
         iterations += more
         inlier, outside = self._quality(result)
         if not self._is_lost(inlier, outside):
@@ -570,7 +570,7 @@ class Tracker:
                                 f'track lost: inliers {inlier:.0%}, outside {outside:.1f} px')
         return estimate
 
-    def _unfold_hinges(self, frame, terms, result: FitResult, previous, prediction,
+    def _unfold_hinges(self, terms, result: FitResult, previous, prediction,
                        free_shape):
         """Second opinions on elbows and knees that bent a lot in one frame.
 
@@ -589,7 +589,7 @@ class Tracker:
                 continue
             start = result.pose.copy()
             start[k] = previous[k]
-            result, more = self._best_restart(frame, terms, result, [start], prediction,
+            result, more = self._best_restart(terms, result, [start], prediction,
                                               free_shape, checked=[k])
             iterations += more
         return result, iterations
@@ -599,7 +599,7 @@ class Tracker:
         return float(sum(result.stats[name].cost for name in ('coverage', 'inside')
                          if name in result.stats))
 
-    def _retry_arms(self, frame, terms, result: FitResult, prediction, free_shape):
+    def _retry_arms(self, terms, result: FitResult, prediction, free_shape):
         """Re-start each arm from canonical configurations when the silhouettes disagree.
 
         Returns the best fit (lowest cost) and the LM iterations spent.
@@ -623,7 +623,7 @@ class Tracker:
                 start = result.pose.copy()
                 start[index] = angles
                 starts.append(start)
-            result, more = self._best_restart(frame, terms, result, starts, prediction,
+            result, more = self._best_restart(terms, result, starts, prediction,
                                               free_shape, checked=index, loose=index)
             iterations += more
         return result, iterations

@@ -163,8 +163,8 @@ def test_coarse_probes_rank_the_arm_starts_like_the_full_data():
         for angles in ARM_HYPOTHESES:
             start = prediction.copy()
             start[index] = angles
-            probe = tracker._fit(obs, data, np.clip(start, tracker.body.lower,
-                                                    tracker.body.upper),
+            probe = tracker._fit(data, np.clip(start, tracker.body.lower,
+                                               tracker.body.upper),
                                  tracker.shape, prediction, False, max_iterations=3,
                                  loose=index)
             costs[name].append(probe.lm.cost)
@@ -188,15 +188,15 @@ def test_a_re_try_whose_probe_returns_to_the_fits_basin_stops_there(body):
     config = TrackerConfig(use_silhouettes=False, use_coverage=False, use_inside=False)
     tracker = Tracker(body, config)
     terms = tracker.terms(frame)
-    fit = tracker._fit(frame, terms, truth, shape, truth, False)
+    fit = tracker._fit(terms, truth, shape, truth, False)
     elbow = list(body.dof_names).index('l_elbow')
     start = fit.pose.copy()
     start[elbow] += 0.1                    # the probe walks back to the fit's elbow
-    kept, iterations = tracker._best_restart(frame, terms, fit, [start], truth, False,
+    kept, iterations = tracker._best_restart(terms, fit, [start], truth, False,
                                              checked=[elbow])
     assert kept is fit
     assert 0 < iterations <= config.retry_probe_iterations
     # Without the check the same probe goes on with all the data, for nothing new.
     always = Tracker(body, replace(config, retry_same_basin_rad=0.0))
-    _, more = always._best_restart(frame, terms, fit, [start], truth, False, checked=[elbow])
+    _, more = always._best_restart(terms, fit, [start], truth, False, checked=[elbow])
     assert more > iterations
