@@ -22,9 +22,9 @@ for _var in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS'):
 
 import argparse  # noqa: E402
 import time  # noqa: E402
-from dataclasses import replace  # noqa: E402
 
 import numpy as np  # noqa: E402
+from arms_track import start_arms_track  # noqa: E402
 
 from bodyfit_ros.fit.frame import build_frame_observations  # noqa: E402
 from bodyfit_ros.fit.inside import InsideSilhouette  # noqa: E402
@@ -36,27 +36,12 @@ from bodyfit_ros.fit.observations import (  # noqa: E402
     ray_quadratics,
     search_along_rays,
 )
-from bodyfit_ros.fit.pipeline import PipelineConfig, StereoTrackingPipeline  # noqa: E402
-from bodyfit_ros.model.default_body import default_body  # noqa: E402
-from bodyfit_ros.synth import MotionSegment, SequenceConfig, StereoRenderer  # noqa: E402
-from bodyfit_ros.tools.synthetic_eval import simulated_clicks  # noqa: E402
 
 
 def tracked_frame(frames: int):
     """The pipeline after tracking ``frames`` rendered frames, and the last frame's terms."""
-    empty = 2
-    config = SequenceConfig(motion=(MotionSegment('arms', (frames + 1) / 15.0),), fps=15,
-                            empty_frames=empty)
-    renderer = StereoRenderer(config)
-    pipeline = StereoTrackingPipeline(default_body(), *renderer.calibration,
-                                      replace(PipelineConfig(), background_frames=empty))
-    rendered = [renderer.render_frame(i) for i in range(config.frame_count)]
-    for frame in rendered[:empty]:
-        pipeline.process(frame.left_raw, frame.right_raw, frame.stamp_ns)
-    first = rendered[empty]
-    pipeline.initialize_from_clicks(simulated_clicks(renderer, empty, 2.0, 0), first.left_raw,
-                                    first.right_raw, first.stamp_ns)
-    for frame in rendered[empty + 1:]:
+    pipeline, to_track = start_arms_track(frames)
+    for frame in to_track:
         stereo = pipeline.stereo_points(frame.left_raw, frame.right_raw)
         left, right = pipeline.silhouettes(frame.left_raw, frame.right_raw)
         obs = build_frame_observations(pipeline.stereo_model, stereo.points, left, right,

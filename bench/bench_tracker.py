@@ -31,14 +31,12 @@ import time  # noqa: E402
 from dataclasses import replace  # noqa: E402
 
 import numpy as np  # noqa: E402
+from arms_track import start_arms_track  # noqa: E402
 
 from bodyfit_ros.fit.frame import build_frame_observations  # noqa: E402
-from bodyfit_ros.fit.pipeline import PipelineConfig, StereoTrackingPipeline  # noqa: E402
+from bodyfit_ros.fit.pipeline import PipelineConfig  # noqa: E402
 from bodyfit_ros.fit.problem import FitProblem  # noqa: E402
 from bodyfit_ros.fit.tracker import Tracker  # noqa: E402
-from bodyfit_ros.model.default_body import default_body  # noqa: E402
-from bodyfit_ros.synth import MotionSegment, SequenceConfig, StereoRenderer  # noqa: E402
-from bodyfit_ros.tools.synthetic_eval import simulated_clicks  # noqa: E402
 
 
 class _StageClock:
@@ -81,23 +79,12 @@ def main() -> None:
     args = parser.parse_args()
     base = PipelineConfig()
     pipeline_config = replace(base, tracker=replace(base.tracker, **json.loads(args.tracker)))
-    empty = 2
-    config = SequenceConfig(motion=(MotionSegment('arms', (args.frames + 1) / 15.0),),
-                            fps=15, empty_frames=empty)
-    renderer = StereoRenderer(config)
-    pipeline = StereoTrackingPipeline(default_body(), *renderer.calibration,
-                                      replace(pipeline_config, background_frames=empty))
-    frames = [renderer.render_frame(i) for i in range(config.frame_count)]
-    for frame in frames[:empty]:
-        pipeline.process(frame.left_raw, frame.right_raw, frame.stamp_ns)
-    first = frames[empty]
-    pipeline.initialize_from_clicks(simulated_clicks(renderer, empty, 2.0, 0), first.left_raw,
-                                    first.right_raw, first.stamp_ns)
+    pipeline, to_track = start_arms_track(args.frames, pipeline_config)
     rows, replay = [], []
     clock = _StageClock(FitProblem, ('linearize', 'prepare_linearize'))
     retries = _StageClock(Tracker, ('_unfold_hinges', '_retry_arms'))
     retried_frames = 0
-    for frame in frames[empty + 1:]:
+    for frame in to_track:
         t0 = time.perf_counter()
         stereo = pipeline.stereo_points(frame.left_raw, frame.right_raw)
         t1 = time.perf_counter()
