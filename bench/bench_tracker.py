@@ -141,17 +141,25 @@ def compare_on_replay(pipeline, replay, changes: str) -> None:
     tracker = Tracker(pipeline.tracker.body,
                       replace(pipeline.tracker.config, **json.loads(changes)))
     rows = []
+    clock = _StageClock(FitProblem, ('linearize', 'prepare_linearize'))
+    retries = _StageClock(Tracker, ('_unfold_hinges', '_retry_arms'))
     for obs, track in replay:
         tracker._track = copy.deepcopy(track)
         c0 = time.process_time()
-        estimate = tracker.step(obs, 0)
+        with clock, retries:
+            estimate = tracker.step(obs, 0)
         rows.append((time.process_time() - c0, estimate.iterations, estimate.cost))
     data = np.array(rows)
     ms = 1e3 * data[:, 0]
     print(f'replayed with {changes}: fit median {np.median(ms):.1f} ms, p90 '
           f'{np.percentile(ms, 90):.1f} ms, mean {ms.mean():.1f} ms (process time); LM '
           f'iterations {data[:, 1].sum():.0f} (median {np.median(data[:, 1]):.0f}); summed '
-          f'cost {data[:, 2].sum():.1f}')
+          f'cost {data[:, 2].sum():.1f}; evaluations: trials {clock.calls["linearize"]} '
+          f'({1e3 * clock.seconds["linearize"]:.0f} ms), re-freezes '
+          f'{clock.calls["prepare_linearize"]} '
+          f'({1e3 * clock.seconds["prepare_linearize"]:.0f} ms); re-tries '
+          f'{1e3 * retries.seconds["_unfold_hinges"]:.0f} + '
+          f'{1e3 * retries.seconds["_retry_arms"]:.0f} ms in all')
 
 
 def compare_with_scipy(pipeline, obs) -> None:
@@ -195,12 +203,16 @@ def compare_with_scipy(pipeline, obs) -> None:
                                           bounds=(problem.lower, problem.upper),
                                           loss='cauchy', f_scale=2.0, max_nfev=20)
     theirs_s = time.perf_counter() - t0
-    ours_cost = problem.linearize(ours.x).cost
-    theirs_cost = problem.linearize(theirs.x).cost
-    print(f'one frame, same problem: ours {1e3 * ours_s:.0f} ms ({ours.iterations} iterations, '
-          f'cost {ours_cost:.1f}); scipy least_squares TRF {1e3 * theirs_s:.0f} ms '
-          f'({theirs.nfev} evaluations, cost {theirs_cost:.1f}) from cost '
-          f'{problem.linearize(pose0).cost:.1f}')
+    # Two costs per state: with the constants re-frozen at the state itself (what our
+    # rounds compare), and frozen at the start (what scipy's residuals minimise).
+    def costs(x):
+        return build().prepare_linearize(x).cost, problem.linearize(x).cost
+
+    print('one frame, same problem (cost re-frozen at the state / frozen at the start): ours '
+          f'{1e3 * ours_s:.0f} ms ({ours.iterations} iterations, cost %.1f / %.1f); scipy '
+          f'least_squares TRF {1e3 * theirs_s:.0f} ms ({theirs.nfev} evaluations, cost '
+          '%.1f / %.1f) from cost %.1f' % (*costs(ours.x), *costs(theirs.x),
+                                           problem.linearize(pose0).cost))
 
 
 if __name__ == '__main__':
