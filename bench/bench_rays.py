@@ -26,7 +26,6 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 from arms_track import start_arms_track  # noqa: E402
 
-from bodyfit_ros.fit.frame import build_frame_observations  # noqa: E402
 from bodyfit_ros.fit.inside import InsideSilhouette  # noqa: E402
 from bodyfit_ros.fit.interpenetration import Interpenetration  # noqa: E402
 from bodyfit_ros.fit.observations import (  # noqa: E402
@@ -42,11 +41,7 @@ def tracked_frame(frames: int):
     """The pipeline after tracking ``frames`` rendered frames, and the last frame's terms."""
     pipeline, to_track = start_arms_track(frames)
     for frame in to_track:
-        stereo = pipeline.stereo_points(frame.left_raw, frame.right_raw)
-        left, right = pipeline.silhouettes(frame.left_raw, frame.right_raw)
-        obs = build_frame_observations(pipeline.stereo_model, stereo.points, left, right,
-                                       pipeline.config.frame)
-        pipeline.tracker.step(obs, frame.stamp_ns)
+        obs = pipeline.process(frame.left_raw, frame.right_raw, frame.stamp_ns).observations
     tracker = pipeline.tracker
     pose, shape = tracker._track.poses[-1], tracker.shape
     # Coverage rays spread over the whole silhouettes (without a pose): the tracker picks

@@ -68,6 +68,12 @@ class _StageClock:
             setattr(self.owner, name, original)
 
 
+def _fit_clocks():
+    """Clocks of the solver's evaluations (trials, re-freezes) and of the re-tries."""
+    return (_StageClock(FitProblem, ('linearize', 'prepare_linearize')),
+            _StageClock(Tracker, ('_unfold_hinges', '_retry_arms')))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--frames', type=int, default=20)
@@ -81,8 +87,7 @@ def main() -> None:
     pipeline_config = replace(base, tracker=replace(base.tracker, **json.loads(args.tracker)))
     pipeline, to_track = start_arms_track(args.frames, pipeline_config)
     rows, replay = [], []
-    clock = _StageClock(FitProblem, ('linearize', 'prepare_linearize'))
-    retries = _StageClock(Tracker, ('_unfold_hinges', '_retry_arms'))
+    clock, retries = _fit_clocks()
     retried_frames = 0
     for frame in to_track:
         t0 = time.perf_counter()
@@ -91,7 +96,7 @@ def main() -> None:
         left, right = pipeline.silhouettes(frame.left_raw, frame.right_raw)
         t2 = time.perf_counter()
         obs = build_frame_observations(pipeline.stereo_model, stereo.points, left, right,
-                                       pipeline.config.frame)
+                                       pipeline.config.frame, floor=pipeline.floor)
         t3 = time.perf_counter()
         replay.append((obs, copy.deepcopy(pipeline.tracker._track)))
         c3 = time.process_time()
@@ -141,8 +146,7 @@ def compare_on_replay(pipeline, replay, changes: str) -> None:
     tracker = Tracker(pipeline.tracker.body,
                       replace(pipeline.tracker.config, **json.loads(changes)))
     rows = []
-    clock = _StageClock(FitProblem, ('linearize', 'prepare_linearize'))
-    retries = _StageClock(Tracker, ('_unfold_hinges', '_retry_arms'))
+    clock, retries = _fit_clocks()
     for obs, track in replay:
         tracker._track = copy.deepcopy(track)
         c0 = time.process_time()
@@ -206,7 +210,8 @@ def compare_with_scipy(pipeline, obs) -> None:
     # Two costs per state: with the constants re-frozen at the state itself (what our
     # rounds compare), and frozen at the start (what scipy's residuals minimise).
     def costs(x):
-        return build().prepare_linearize(x).cost, problem.linearize(x).cost
+        refrozen = FitProblem(tracker.body, terms, shape, pose_prior=prior)
+        return refrozen.prepare_linearize(x).cost, problem.linearize(x).cost
 
     print('one frame, same problem (cost re-frozen at the state / frozen at the start): ours '
           f'{1e3 * ours_s:.0f} ms ({ours.iterations} iterations, cost %.1f / %.1f); scipy '
