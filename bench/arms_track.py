@@ -6,7 +6,7 @@ terms on its last frame. Both start the track the same way, here.
 
 from dataclasses import replace
 
-from bodyfit_ros.fit.pipeline import PipelineConfig, StereoTrackingPipeline
+from bodyfit_ros.driver import DriverConfig, StereoFrameDriver
 from bodyfit_ros.model.default_body import default_body
 from bodyfit_ros.synth import MotionSegment, SequenceConfig, StereoRenderer
 from bodyfit_ros.tools.synthetic_eval import simulated_clicks
@@ -15,7 +15,7 @@ from bodyfit_ros.tools.synthetic_eval import simulated_clicks
 EMPTY_FRAMES = 2
 
 
-def start_arms_track(frames: int, pipeline_config: PipelineConfig = PipelineConfig()):
+def start_arms_track(frames: int, driver_config: DriverConfig = DriverConfig()):
     """Render the ``arms`` motion at 320×240, 15 fps, and start tracking it from clicks.
 
     The whole motion is played over ``frames`` tracked frames (fewer frames: faster
@@ -26,12 +26,13 @@ def start_arms_track(frames: int, pipeline_config: PipelineConfig = PipelineConf
     ----------
     frames : int
         Frames to track after the clicked one.
-    pipeline_config : PipelineConfig
-        Its ``background_frames`` is set to the empty frames rendered first.
+    driver_config : DriverConfig
+        Its silhouettes' ``background.learn_frames`` is set to the empty frames rendered
+        first.
 
     Returns
     -------
-    pipeline : StereoTrackingPipeline
+    driver : StereoFrameDriver
         Initialised on the clicked frame.
     to_track : list of SyntheticFrame
         The ``frames`` rendered frames after the clicked one.
@@ -39,13 +40,12 @@ def start_arms_track(frames: int, pipeline_config: PipelineConfig = PipelineConf
     config = SequenceConfig(motion=(MotionSegment('arms', (frames + 1) / 15.0),), fps=15,
                             empty_frames=EMPTY_FRAMES)
     renderer = StereoRenderer(config)
-    pipeline = StereoTrackingPipeline(default_body(), *renderer.calibration,
-                                      replace(pipeline_config,
-                                              background_frames=EMPTY_FRAMES))
+    silhouettes = driver_config.silhouettes
+    driver_config = replace(driver_config, silhouettes=replace(silhouettes, background=replace(
+        silhouettes.background, learn_frames=EMPTY_FRAMES)))
+    driver = StereoFrameDriver(default_body(), *renderer.calibration, driver_config,
+                               clicks=simulated_clicks(renderer, EMPTY_FRAMES, 2.0, 0))
     rendered = [renderer.render_frame(i) for i in range(config.frame_count)]
-    for frame in rendered[:EMPTY_FRAMES]:
-        pipeline.process(frame.left_raw, frame.right_raw, frame.stamp_ns)
-    first = rendered[EMPTY_FRAMES]
-    pipeline.initialize_from_clicks(simulated_clicks(renderer, EMPTY_FRAMES, 2.0, 0),
-                                    first.left_raw, first.right_raw, first.stamp_ns)
-    return pipeline, rendered[EMPTY_FRAMES + 1:]
+    for frame in rendered[:EMPTY_FRAMES + 1]:
+        driver.process(frame.left_raw, frame.right_raw, frame.stamp_ns)
+    return driver, rendered[EMPTY_FRAMES + 1:]

@@ -26,7 +26,7 @@ from dataclasses import replace  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from bodyfit_ros.fit.pipeline import PipelineConfig  # noqa: E402
+from bodyfit_ros.driver import DriverConfig  # noqa: E402
 from bodyfit_ros.synth import (  # noqa: E402
     BodyShape,
     MotionSegment,
@@ -58,15 +58,22 @@ def sequences(quick: bool, width_px: int, height_px: int):
 
 
 def variants(ablations: bool, tracker_changes: dict, frame_changes: dict):
-    base = PipelineConfig()
-    base = replace(base, tracker=replace(base.tracker, **tracker_changes),
-                   frame=replace(base.frame, **frame_changes))
+    base = DriverConfig()
+
+    def with_tracker(config, **changes):
+        tracking = config.tracking
+        return replace(config, tracking=replace(tracking,
+                                                tracker=replace(tracking.tracker, **changes)))
+
+    base = with_tracker(base, **tracker_changes)
+    base = replace(base, tracking=replace(base.tracking, frame=replace(base.tracking.frame,
+                                                                       **frame_changes)))
     yield 'full (metric, silhouettes)', base
     if ablations:
-        yield 'points only', replace(base, tracker=replace(
-            base.tracker, use_silhouettes=False, use_coverage=False, use_inside=False))
-        yield 'algebraic residual', replace(base, tracker=replace(
-            base.tracker, point_kind='algebraic', point_sigma_m=0.05))
+        yield 'points only', with_tracker(base, use_silhouettes=False, use_coverage=False,
+                                          use_inside=False)
+        yield 'algebraic residual', with_tracker(base, point_kind='algebraic',
+                                                 point_sigma_m=0.05)
 
 
 def main() -> None:

@@ -38,11 +38,11 @@ from bodyfit_ros.fit.observations import (  # noqa: E402
 
 
 def tracked_frame(frames: int):
-    """The pipeline after tracking ``frames`` rendered frames, and the last frame's terms."""
-    pipeline, to_track = start_arms_track(frames)
+    """The body and state after tracking ``frames`` rendered frames, and the last terms."""
+    driver, to_track = start_arms_track(frames)
     for frame in to_track:
-        obs = pipeline.process(frame.left_raw, frame.right_raw, frame.stamp_ns).observations
-    tracker = pipeline.tracker
+        obs = driver.process(frame.left_raw, frame.right_raw, frame.stamp_ns).observations
+    tracker = driver.tracker
     pose, shape = tracker._track.poses[-1], tracker.shape
     # Coverage rays spread over the whole silhouettes (without a pose): the tracker picks
     # those the model leaves uncovered, which at a converged state can be none.

@@ -33,8 +33,7 @@ from dataclasses import replace  # noqa: E402
 import numpy as np  # noqa: E402
 from arms_track import start_arms_track  # noqa: E402
 
-from bodyfit_ros.fit.frame import build_frame_observations  # noqa: E402
-from bodyfit_ros.fit.pipeline import PipelineConfig  # noqa: E402
+from bodyfit_ros.driver import DriverConfig, cloud_as_published  # noqa: E402
 from bodyfit_ros.fit.problem import FitProblem  # noqa: E402
 from bodyfit_ros.fit.tracker import Tracker  # noqa: E402
 
@@ -83,26 +82,30 @@ def main() -> None:
                         help='replay the tracked frames with each of these TrackerConfig '
                         'changes')
     args = parser.parse_args()
-    base = PipelineConfig()
-    pipeline_config = replace(base, tracker=replace(base.tracker, **json.loads(args.tracker)))
-    pipeline, to_track = start_arms_track(args.frames, pipeline_config)
+    base = DriverConfig()
+    driver_config = replace(base, tracking=replace(
+        base.tracking, tracker=replace(base.tracking.tracker, **json.loads(args.tracker))))
+    driver, to_track = start_arms_track(args.frames, driver_config)
+    model = driver.stereo_model
     rows, replay = [], []
     clock, retries = _fit_clocks()
     retried_frames = 0
     for frame in to_track:
         t0 = time.perf_counter()
-        stereo = pipeline.stereo_points(frame.left_raw, frame.right_raw)
+        cloud = cloud_as_published(driver.stereo.process(model, frame.left_raw,
+                                                         frame.right_raw))
         t1 = time.perf_counter()
-        left, right = pipeline.silhouettes(frame.left_raw, frame.right_raw)
+        left = driver.silhouettes['left'].mask(frame.left_raw)
+        right = driver.silhouettes['right'].mask(frame.right_raw)
         t2 = time.perf_counter()
-        obs = build_frame_observations(pipeline.stereo_model, stereo.points, left, right,
-                                       pipeline.config.frame, floor=pipeline.floor)
-        t3 = time.perf_counter()
-        replay.append((obs, copy.deepcopy(pipeline.tracker._track)))
+        track_before = copy.deepcopy(driver.tracker._track)
         c3 = time.process_time()
         before = dict(retries.seconds)
         with clock, retries:
-            estimate = pipeline.tracker.step(obs, frame.stamp_ns)
+            result = driver.tracking.track(model, cloud, left, right, frame.stamp_ns)
+        obs, estimate = result.observations, result.estimate
+        replay.append((obs, track_before))
+        t3 = time.perf_counter() - result.fit_s
         # A re-try that ran spends more than a check (a start fitted at least once).
         retried_frames += any(retries.seconds[name] - before[name] > 2e-3
                               for name in retries.names)
@@ -136,15 +139,14 @@ def main() -> None:
           f'{1e3 * retries.seconds["_retry_arms"] / len(rows):.1f} ms per frame on average '
           f'(of {1e3 * np.mean(data[:, 3]):.1f} ms)')
     print(f'total per frame: {ms.sum():.1f} ms ({1000 / ms.sum():.1f} fps)')
-    compare_with_scipy(pipeline, obs)
+    compare_with_scipy(driver.tracker, obs)
     for changes in args.compare or ():
-        compare_on_replay(pipeline, replay, changes)
+        compare_on_replay(driver.tracker, replay, changes)
 
 
-def compare_on_replay(pipeline, replay, changes: str) -> None:
+def compare_on_replay(recorded, replay, changes: str) -> None:
     """Every recorded frame fitted from its recorded state with a changed configuration."""
-    tracker = Tracker(pipeline.tracker.body,
-                      replace(pipeline.tracker.config, **json.loads(changes)))
+    tracker = Tracker(recorded.body, replace(recorded.config, **json.loads(changes)))
     rows = []
     clock, retries = _fit_clocks()
     for obs, track in replay:
@@ -166,13 +168,12 @@ def compare_on_replay(pipeline, replay, changes: str) -> None:
           f'{1e3 * retries.seconds["_retry_arms"]:.0f} ms in all')
 
 
-def compare_with_scipy(pipeline, obs) -> None:
+def compare_with_scipy(tracker, obs) -> None:
     """Solve one frame's problem with our LM and with scipy's least_squares (TRF)."""
     import scipy.optimize
 
     from bodyfit_ros.fit.lm import LMOptions
 
-    tracker = pipeline.tracker
     pose0 = tracker._track.poses[-1]
     shape = tracker.shape
     terms = tracker.terms(obs, pose0, shape)

@@ -21,7 +21,7 @@ import numpy as np
 
 from bodyfit_ros.errors import FitError, InputError
 from bodyfit_ros.fit.keypoint_fit import fit_to_keypoints
-from bodyfit_ros.keypoints import KEYPOINT_INDEX, REQUIRED_CLICKS
+from bodyfit_ros.keypoints import KEYPOINT_INDEX, KEYPOINT_NAMES, REQUIRED_CLICKS
 from bodyfit_ros.vision.camera import StereoCameraModel
 from bodyfit_ros.yaml_file import read_yaml
 
@@ -297,3 +297,66 @@ def heading_hypotheses(body, guess: PlacementGuess, count: int = 4) -> list:
         pose, shape, _ = fit_to_keypoints(body, targets, shape0=shape0, free_shape=False)
         out.append((pose, shape))
     return out
+
+
+def check_click_order(order) -> tuple[str, ...]:
+    """Validate ``init.click_order``: known, distinct names including the pelvis or hips."""
+    order = tuple(str(n) for n in order)
+    unknown = [n for n in order if n not in KEYPOINT_NAMES]
+    if unknown:
+        raise InputError(f'init.click_order: unknown keypoint names {unknown}; known: '
+                         f'{", ".join(KEYPOINT_NAMES)}')
+    if len(set(order)) != len(order):
+        raise InputError(f'init.click_order names a keypoint twice: {list(order)}')
+    if 'pelvis' not in order and not {'l_hip', 'r_hip'} <= set(order):
+        raise InputError('init.click_order must include the pelvis (or both hips)')
+    return order
+
+
+class ClickCollector:
+    """3-D points clicked one after the other, named by a fixed order (no ROS).
+
+    Parameters
+    ----------
+    order : sequence of str
+        Keypoint names in click order.
+    """
+
+    def __init__(self, order):
+        self.order = check_click_order(order)
+        self.points: list[np.ndarray] = []
+        self.frame_id: str | None = None
+
+    @property
+    def next_name(self) -> str:
+        """The keypoint to click next."""
+        return self.order[len(self.points)]
+
+    def prompt(self) -> str:
+        """One line telling the user what to click next."""
+        k = len(self.points)
+        return (f'/clicked_point: click the {self.order[k]} next ({k + 1} of '
+                f'{len(self.order)}; order: {", ".join(self.order)})')
+
+    def add(self, point, frame_id: str) -> dict | None:
+        """Take one click; returns ``{name: (3,)}`` when the set is complete.
+
+        Raises
+        ------
+        InputError
+            A non-finite point, or a frame differing from the set's first click.
+        """
+        p = np.asarray(point, dtype=float).reshape(3)
+        if not np.all(np.isfinite(p)):
+            raise InputError(f'clicked point {p.tolist()} is not finite')
+        if self.points and frame_id != self.frame_id:
+            raise InputError(f'clicked point in frame {frame_id!r}, the previous ones in '
+                             f'{self.frame_id!r}; click all in one frame')
+        if not self.points:
+            self.frame_id = frame_id
+        self.points.append(p)
+        if len(self.points) < len(self.order):
+            return None
+        targets = dict(zip(self.order, self.points, strict=True))
+        self.points = []
+        return targets

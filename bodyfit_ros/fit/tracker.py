@@ -49,8 +49,14 @@ ARM_HYPOTHESES = ((0.0, 0.0, 0.0, 0.2), (0.0, 1.2, 0.0, 0.2), (0.0, 2.3, 0.0, 0.
 
 
 class TrackState(enum.Enum):
-    """Health of the track after a frame."""
+    """The status of a frame: the same meaning live and offline, with or without silhouettes.
 
+    Frames before the track can start are ``waiting``; frames whose data could not be used
+    are ``skipped`` (the track is kept); every other frame was fitted (or found empty).
+    """
+
+    WAITING = 'waiting'                #: before the clicked pair, or learning the background
+    SKIPPED = 'skipped'                #: the frame's data was unusable; the track is kept
     NO_PERSON = 'no_person'            #: not initialised yet, and no person in view
     INITIALIZED = 'initialized'        #: this frame started the track
     TRACKING = 'tracking'              #: fitted from the previous frame
@@ -288,6 +294,12 @@ class Tracker:
     def shape(self) -> np.ndarray | None:
         """The current shape estimate."""
         return self._track.shape
+
+    def reconfigure(self, config: TrackerConfig) -> None:
+        """Use ``config`` from the next frame on, rebuilding what depends on it."""
+        self.config = config
+        self._interpenetration = Interpenetration.for_body(
+            self.body, config.interpenetration_sigma_m) if config.use_interpenetration else None
 
     def reset(self) -> None:
         """Forget the track (the next frame initialises automatically)."""

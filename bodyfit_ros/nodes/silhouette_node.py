@@ -24,10 +24,15 @@ Topics (relative, so ``--ros-args -r __ns:=/stereo`` places them):
 from __future__ import annotations
 
 import sys
-from collections import deque
 
 import numpy as np
 
+from bodyfit_ros.driver.config import (
+    SILHOUETTE_METHODS,
+    BackgroundConfig,
+    MedianConfig,
+    SilhouetteStageConfig,
+)
 from bodyfit_ros.errors import BodyfitError, CalibrationError, ImageError
 from bodyfit_ros.ros.params import Param
 from bodyfit_ros.ros.qos import QOS_PARAMS
@@ -39,7 +44,7 @@ NODE_NAME = 'silhouette_node'
 PARAMS = (
     Param('method', 'background', 'How the person is found.',
           choices=('background', 'median', 'disparity'), read_only=True),
-    Param('background.learn_frames', 4,
+    Param('background.learn_frames', 3,
           'Frames with nobody in view learned as the background at start-up.',
           min=1, max=1000, read_only=True),
     Param('background.left_image', '', 'Background image file of the left camera (PNG/JPG '
@@ -96,6 +101,20 @@ PARAMS = (
 SIDES = ('left', 'right')
 
 
+def silhouette_config_from(values: dict) -> SilhouetteStageConfig:
+    """The silhouette stage's settings (colour methods) from the node's parameter values."""
+    color, _, cleanup = configs_from(values)
+    method = values['method'] if values['method'] in SILHOUETTE_METHODS else 'background'
+    return SilhouetteStageConfig(
+        method=method,
+        background=BackgroundConfig(learn_frames=values['background.learn_frames'],
+                                    left_image=values['background.left_image'],
+                                    right_image=values['background.right_image']),
+        median=MedianConfig(window=values['median.window'],
+                            every_n=values['median.every_n']),
+        color=color, cleanup=cleanup)
+
+
 def configs_from(values: dict):
     """Core configs ``(color, disparity, cleanup)`` from the node's parameter values."""
     color = sil.ColorBackgroundConfig(threshold=values['color.threshold'],
@@ -144,6 +163,7 @@ def make_node():
     from sensor_msgs.msg import CameraInfo, Image
     from stereo_msgs.msg import DisparityImage
 
+    from bodyfit_ros.driver.stages import CameraSilhouette
     from bodyfit_ros.ros import conversions as conv
     from bodyfit_ros.ros.diagnostics import ERROR, WARN, Diagnostics
     from bodyfit_ros.ros.params import declare_parameters
@@ -159,6 +179,7 @@ def make_node():
             self.values = declare_parameters(self, PARAMS)
             v = self.values
             self.color_cfg, self.disp_cfg, self.cleanup_cfg = configs_from(v)
+            self.stage_config = silhouette_config_from(v)
             self.diagnostics = Diagnostics(self, period_s=v['diagnostics.period_s'],
                                            log_period_s=v['log.throttle_s'])
             self.method = v['method']
@@ -198,9 +219,7 @@ def make_node():
                         self, CameraInfo, f'{s}/camera_info',
                         guard(lambda m, s=s: self._on_info(s, m)), sub_qos))
             else:
-                self.models = dict.fromkeys(SIDES)
-                self.windows = {s: deque(maxlen=v['median.window']) for s in SIDES}
-                self.seen = dict.fromkeys(SIDES, 0)
+                self.extractors = dict.fromkeys(SIDES)
                 self.workers = {s: LatestWorker(lambda m, s=s: self._process_image(s, m),
                                                 on_error=self._on_worker_error,
                                                 name=f'silhouette-{s}') for s in SIDES}
@@ -222,6 +241,10 @@ def make_node():
                 return SetParametersResult(successful=False, reason=str(err))
             self.values = merged
             self.color_cfg, self.disp_cfg, self.cleanup_cfg = configs
+            self.stage_config = silhouette_config_from(merged)
+            for extractor in getattr(self, 'extractors', {}).values():
+                if extractor is not None:
+                    extractor.config = self.stage_config
             return SetParametersResult(successful=True)
 
         def _on_worker_error(self, err: BaseException) -> None:
@@ -255,36 +278,17 @@ def make_node():
                 self._publish(side, mask, msg.header.stamp, msg.header.frame_id)
 
         def _color_mask(self, side: str, image: np.ndarray, encoding: str):
-            v = self.values
-            model = self.models[side]
-            if model is not None and model.mean.shape[:2] != image.shape[:2]:
+            extractor = self.extractors[side]
+            if extractor is None:
+                path = self.values[f'background.{side}_image']
+                extractor = self.extractors[side] = CameraSilhouette(
+                    self.stage_config, load_background(path, encoding) if path else None)
+            learned = extractor.image_shape
+            if learned is not None and learned != image.shape[:2]:
                 self.diagnostics.problem(
                     'image', f'{side} image size changed to {image.shape[1]}x'
                     f'{image.shape[0]}; relearning the background', WARN)
-                model = self.models[side] = None
-                self.windows[side].clear()
-                self.seen[side] = 0
-            self.seen[side] += 1
-            if self.method == 'median':
-                if (self.seen[side] - 1) % v['median.every_n'] == 0:
-                    self.windows[side].append(image.copy())
-                if len(self.windows[side]) < 3:
-                    return None
-                model = sil.ColorBackground.from_image(
-                    sil.median_background(list(self.windows[side])), self.color_cfg)
-            else:
-                if model is None:
-                    path = v[f'background.{side}_image']
-                    model = sil.ColorBackground(self.color_cfg)
-                    if path:
-                        model.learn(load_background(path, encoding))
-                    self.models[side] = model
-                if not v[f'background.{side}_image'] and \
-                        model.frames_learned < v['background.learn_frames']:
-                    model.learn(image)
-                    return None
-                model.config = self.color_cfg
-            return sil.clean_mask(model.foreground(image), self.cleanup_cfg)
+            return extractor.mask(image)
 
         # -- disparity method ----------------------------------------------------------
         def _on_sync_drop(self, event) -> None:

@@ -23,10 +23,12 @@ import sys
 
 import numpy as np
 
+from bodyfit_ros.driver.config import StereoStageConfig
 from bodyfit_ros.errors import BodyfitError, CalibrationError, ImageError
 from bodyfit_ros.ros.params import Param
 from bodyfit_ros.ros.qos import QOS_PARAMS
 from bodyfit_ros.vision.stereo import StereoConfig
+from bodyfit_ros.vision.subpixel import SubpixelConfig
 
 NODE_NAME = 'stereo_node'
 
@@ -63,6 +65,17 @@ PARAMS = (
     Param('full_dp', False, 'SGBM full 8-direction dynamic programming (mode HH).'),
     Param('sgbm_mode', 2, 'SGBM mode: 0 SGBM, 1 HH, 2 SGBM_3WAY (parallel), 3 HH4 '
           '(full_dp forces 1).', choices=(0, 1, 2, 3)),
+    Param('subpixel.enabled', True,
+          'Refine the matcher\'s disparity to sub-pixel by one local registration step '
+          '(removes SGBM\'s pixel locking).'),
+    Param('subpixel.iterations', 1, 'Registration steps (1 is enough after SGBM).',
+          min=0, max=20),
+    Param('subpixel.window_px', 9, 'Odd side of the registration window, pixels.',
+          min=3, max=101),
+    Param('subpixel.max_step_px', 0.5, 'Largest correction per step, pixels.',
+          min=0.01, max=10.0),
+    Param('subpixel.min_texture', 1.0, 'Smallest summed squared gradient for a '
+          'correction (grey levels squared per pixel squared).', min=0.0, max=1e9),
     Param('points.organized', False,
           'Publish points2 organized (height x width, NaN invalid) instead of valid points '
           'only (height 1).'),
@@ -102,6 +115,16 @@ def stereo_config_from(values: dict) -> StereoConfig:
         p1=int(values['P1']), p2=int(values['P2']), sgbm_mode=mode)
 
 
+def stereo_stage_config_from(values: dict) -> StereoStageConfig:
+    """The stereo stage's settings (matcher and sub-pixel step) from parameter values."""
+    return StereoStageConfig(
+        matcher=stereo_config_from(values), refine_subpixel=values['subpixel.enabled'],
+        subpixel=SubpixelConfig(iterations=int(values['subpixel.iterations']),
+                                window_px=int(values['subpixel.window_px']),
+                                max_step_px=float(values['subpixel.max_step_px']),
+                                min_texture=float(values['subpixel.min_texture'])))
+
+
 def make_node():
     """Create the node (imports rclpy lazily so ``--help`` never needs it)."""
     from rcl_interfaces.msg import SetParametersResult
@@ -109,13 +132,13 @@ def make_node():
     from sensor_msgs.msg import CameraInfo, Image, PointCloud2
     from stereo_msgs.msg import DisparityImage
 
+    from bodyfit_ros.driver.stages import StereoStage
     from bodyfit_ros.ros import conversions as conv
     from bodyfit_ros.ros.diagnostics import ERROR, WARN, Diagnostics
     from bodyfit_ros.ros.params import declare_parameters
     from bodyfit_ros.ros.qos import create_publisher, create_subscription, qos_from_parameters
     from bodyfit_ros.ros.sync import LatestWorker, Synchronizer
     from bodyfit_ros.vision.camera import StereoModelCache
-    from bodyfit_ros.vision.stereo import StereoProcessor
 
     class StereoNode(Node):
         """Disparity and point cloud from a synchronized stereo pair."""
@@ -126,7 +149,7 @@ def make_node():
             v = self.values
             self.diagnostics = Diagnostics(self, period_s=v['diagnostics.period_s'],
                                            log_period_s=v['log.throttle_s'])
-            self.processor = StereoProcessor(stereo_config_from(v))
+            self.stage = StereoStage(stereo_stage_config_from(v))
             self._rigs = StereoModelCache()
             self.infos = {'left': conv.CameraInfoCache(), 'right': conv.CameraInfoCache()}
             self.frames = 0
@@ -158,9 +181,9 @@ def make_node():
             self.add_on_set_parameters_callback(self._on_params)
             self.get_logger().info(
                 f'stereo_node: {kind} → {self.resolve_topic_name("disparity")}, '
-                f'{self.resolve_topic_name("points2")}; {self.processor.config.algorithm} '
-                f'disparities [{self.processor.config.min_disparity}, '
-                f'{self.processor.config.max_disparity}], sync tolerance '
+                f'{self.resolve_topic_name("points2")}; {self.stage.config.matcher.algorithm} '
+                f'disparities [{self.stage.config.matcher.min_disparity}, '
+                f'{self.stage.config.matcher.max_disparity}], sync tolerance '
                 f'{v["sync.tolerance_ms"]} ms')
 
         # -- parameters ---------------------------------------------------------------
@@ -170,12 +193,12 @@ def make_node():
             merged = dict(self.values)
             merged.update(changed)
             try:
-                config = stereo_config_from(merged)
+                config = stereo_stage_config_from(merged)
             except BodyfitError as err:
                 return SetParametersResult(successful=False, reason=str(err))
             self.values = merged
-            if stereo_names & set(changed):
-                self.processor = StereoProcessor(config)
+            if stereo_names & set(changed) or any(n.startswith('subpixel.') for n in changed):
+                self.stage = StereoStage(config)
             if 'sync.tolerance_ms' in changed:
                 self.sync.tolerance_ns = int(round(changed['sync.tolerance_ms'] * 1e6))
             return SetParametersResult(successful=True)
@@ -218,7 +241,7 @@ def make_node():
                 return
             v = self.values
             order = 'bgr' if left_msg.encoding == 'bgr8' else 'rgb'
-            result = self.processor.process(rig, left, right,
+            result = self.stage.process(rig, left, right,
                                             rectified=v['use_rectified_input'],
                                             color_order=order)
             self.publisher.submit((result, rig, order, left_msg))

@@ -52,12 +52,14 @@ from collections import deque  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from bodyfit_ros.driver.config import FloorConfig, InitConfig, TrackingConfig  # noqa: E402
 from bodyfit_ros.errors import BodyfitError, CalibrationError, ImageError, InputError  # noqa: E402
 from bodyfit_ros.fit.frame import FrameConfig  # noqa: E402
+from bodyfit_ros.fit.initialize import ClickCollector, check_click_order  # noqa: E402
 from bodyfit_ros.fit.losses import LOSSES  # noqa: E402
 from bodyfit_ros.fit.observations import POINT_RESIDUALS  # noqa: E402
 from bodyfit_ros.fit.tracker import TrackerConfig  # noqa: E402
-from bodyfit_ros.keypoints import KEYPOINT_NAMES, REQUIRED_CLICKS  # noqa: E402
+from bodyfit_ros.keypoints import KEYPOINT_NAMES, REQUIRED_CLICKS  # noqa: E402,F401
 from bodyfit_ros.params_file import frame_config_from, tracker_config_from  # noqa: E402
 from bodyfit_ros.ros.params import Param  # noqa: E402
 from bodyfit_ros.ros.qos import QOS_PARAMS  # noqa: E402
@@ -250,10 +252,12 @@ PARAMS = (
     Param('silhouettes.startup_timeout_s', 10.0,
           'Before the first silhouette arrives, clouds wait this long (from the first '
           'cloud) before being tracked with points only, seconds.', min=0.0, max=3600.0),
-    Param('floor.remove', True,
+    Param('floor.remove', False,
           'Find the floor plane (RANSAC, near-horizontal for an upright camera) in the '
-          'first clouds and drop its points (frame.floor_margin_m), as the offline '
-          'pipeline does.', read_only=True),
+          'first clouds and drop its points (frame.floor_margin_m); off by default: on the '
+          'rendered sequences it removed the soles and the track degraded.', read_only=True),
+    Param('floor.tries', 10, 'Clouds searched for the floor before giving up.',
+          min=1, max=10000, read_only=True),
     Param('init.clicks_file', '',
           'clicks.yaml (DESIGN.md §5): start the track at the clicked pair (first frame '
           'with stamp >= stamp_ns); empty = /clicked_point or automatic.', read_only=True),
@@ -278,6 +282,16 @@ PARAMS = (
           min=0.0, max=3600.0, read_only=True),
 ) + TRACKER_PARAMS + FRAME_PARAMS + QOS_PARAMS
 SPECS = {p.name: p for p in PARAMS}
+
+
+def tracking_config_from(values: dict) -> TrackingConfig:
+    """The tracking stage's settings from the node's parameter values."""
+    return TrackingConfig(
+        frame=frame_config_from(values), tracker=tracker_config_from(values),
+        floor=FloorConfig(remove=values['floor.remove'], tries=values['floor.tries']),
+        init=InitConfig(clicks_file=values['init.clicks_file'],
+                        clicks_max_delay_s=values['init.clicks_max_delay_s'],
+                        click_order=check_click_order(values['init.click_order'])))
 
 
 def yaml_section(params=None) -> str:
@@ -321,106 +335,6 @@ def write_yaml_section(path) -> None:
     write_text_atomic(path, text[:start] + yaml_section() + text[end:])
 
 
-def check_click_order(order) -> tuple[str, ...]:
-    """Validate ``init.click_order``: known, distinct names including the pelvis or hips."""
-    order = tuple(str(n) for n in order)
-    unknown = [n for n in order if n not in KEYPOINT_NAMES]
-    if unknown:
-        raise InputError(f'init.click_order: unknown keypoint names {unknown}; known: '
-                         f'{", ".join(KEYPOINT_NAMES)}')
-    if len(set(order)) != len(order):
-        raise InputError(f'init.click_order names a keypoint twice: {list(order)}')
-    if 'pelvis' not in order and not {'l_hip', 'r_hip'} <= set(order):
-        raise InputError('init.click_order must include the pelvis (or both hips)')
-    return order
-
-
-class ClickCollector:
-    """3-D points clicked one after the other, named by a fixed order (no ROS).
-
-    Parameters
-    ----------
-    order : sequence of str
-        Keypoint names in click order.
-    """
-
-    def __init__(self, order):
-        self.order = check_click_order(order)
-        self.points: list[np.ndarray] = []
-        self.frame_id: str | None = None
-
-    @property
-    def next_name(self) -> str:
-        """The keypoint to click next."""
-        return self.order[len(self.points)]
-
-    def prompt(self) -> str:
-        """One line telling the user what to click next."""
-        k = len(self.points)
-        return (f'/clicked_point: click the {self.order[k]} next ({k + 1} of '
-                f'{len(self.order)}; order: {", ".join(self.order)})')
-
-    def add(self, point, frame_id: str) -> dict | None:
-        """Take one click; returns ``{name: (3,)}`` when the set is complete.
-
-        Raises
-        ------
-        InputError
-            A non-finite point, or a frame differing from the set's first click.
-        """
-        p = np.asarray(point, dtype=float).reshape(3)
-        if not np.all(np.isfinite(p)):
-            raise InputError(f'clicked point {p.tolist()} is not finite')
-        if self.points and frame_id != self.frame_id:
-            raise InputError(f'clicked point in frame {frame_id!r}, the previous ones in '
-                             f'{self.frame_id!r}; click all in one frame')
-        if not self.points:
-            self.frame_id = frame_id
-        self.points.append(p)
-        if len(self.points) < len(self.order):
-            return None
-        targets = dict(zip(self.order, self.points, strict=True))
-        self.points = []
-        return targets
-
-
-def organize_cloud(points: np.ndarray, stereo) -> np.ndarray:
-    """An unorganized stereo cloud laid out on the left rectified image grid.
-
-    A point of the stereo frame projects through the left ``P`` onto the pixel it was
-    triangulated from, so the organized cloud is rebuilt exactly (points off the image
-    are dropped; of two points on one pixel the later wins). This lets the silhouette gate
-    of :func:`bodyfit_ros.fit.frame.build_frame_observations` (which needs pixels) work on
-    stereo_node's default, unorganized ``points2``.
-
-    Parameters
-    ----------
-    points : ndarray, shape (N, 3), metres, left rectified optical frame (NaN = invalid)
-    stereo : StereoCameraModel
-
-    Returns
-    -------
-    ndarray, shape (H, W, 3), NaN where no point
-    """
-    width, height = stereo.size
-    grid = np.full((height, width, 3), np.nan, dtype=float)
-    pts = np.asarray(points, dtype=float).reshape(-1, 3)
-    pts = pts[np.isfinite(pts.sum(axis=1))]       # finite sum <=> all three finite
-    if not len(pts):
-        return grid
-    # [u v 1] ~ P [x 1], column by column (faster than a (N, 4) @ (4, 3) product here).
-    P = stereo.left.calibration.P
-    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
-    w = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3]
-    front = w > 1e-9
-    pts, x, y, z, w = pts[front], x[front], y[front], z[front], w[front]
-    u = np.rint((P[0, 0] * x + P[0, 1] * y + P[0, 2] * z + P[0, 3]) / w)
-    v = np.rint((P[1, 0] * x + P[1, 1] * y + P[1, 2] * z + P[1, 3]) / w)
-    inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
-    grid[v[inside].astype(np.intp), u[inside].astype(np.intp)] = pts[inside]
-    return grid
-
-
 # -- the node -------------------------------------------------------------------------------
 def make_node():
     """Create the node (imports rclpy lazily so ``--help`` never needs it)."""
@@ -431,9 +345,9 @@ def make_node():
     from std_msgs.msg import String
     from visualization_msgs.msg import MarkerArray
 
-    from bodyfit_ros.fit.frame import build_frame_observations
-    from bodyfit_ros.fit.initialize import click_targets, load_clicks
-    from bodyfit_ros.fit.tracker import Tracker, TrackState
+    from bodyfit_ros.driver import Severity, TrackingDriver
+    from bodyfit_ros.fit.initialize import load_clicks
+    from bodyfit_ros.fit.tracker import TrackState
     from bodyfit_ros.model import default_body, to_urdf
     from bodyfit_ros.ros import conversions as conv
     from bodyfit_ros.ros import markers
@@ -447,9 +361,9 @@ def make_node():
     )
     from bodyfit_ros.ros.sync import LatestWorker, Synchronizer
     from bodyfit_ros.vision.camera import StereoModelCache
-    from bodyfit_ros.vision.floor import fit_floor
 
     state_level = {TrackState.LOST: WARN, TrackState.REINITIALIZED: WARN}
+    severity_level = {Severity.WARN: WARN, Severity.ERROR: ERROR}
 
     class TrackerNode(Node):
         """Body pose per frame from points2 and silhouettes."""
@@ -459,15 +373,13 @@ def make_node():
             self.values = declare_parameters(self, PARAMS)
             v = self.values
             self.body = default_body()
-            self.tracker = Tracker(self.body, tracker_config_from(v))
-            self.frame_config = frame_config_from(v)
             self.click_collector = ClickCollector(v['init.click_order'])
             self.diagnostics = Diagnostics(self, period_s=v['diagnostics.period_s'],
                                            log_period_s=v['log.throttle_s'])
             self.infos = {'left': conv.CameraInfoCache(), 'right': conv.CameraInfoCache()}
             self._rigs = StereoModelCache()
             self._lock = threading.Lock()
-            self._pending_configs = None          # (TrackerConfig, FrameConfig) to apply
+            self._pending_config = None           # TrackingConfig to apply
             self._click_targets = None            # (targets, frame_id) from /clicked_point
             self._pending_cloud = None            # (msg, monotonic arrival) awaiting sils
             self._last_sil_time = None
@@ -475,8 +387,6 @@ def make_node():
             self._last_stamp = None               # newest frame stamp processed
             self._newest_ns = None                # newest input stamp received
             self._reset_pending = False
-            self.floor = None
-            self._floor_tries = 0
             self._published_shape = None
             self._published_frame = None
             self.frames = 0
@@ -484,6 +394,7 @@ def make_node():
             self.points_only = 0
             self.latencies_ms = deque(maxlen=100)
             self.clicks = self._load_clicks(v['init.clicks_file'])
+            self.driver = TrackingDriver(self.body, tracking_config_from(v), self.clicks)
 
             sub_qos = qos_from_parameters(v, 'subscriber')
             pub_qos = qos_from_parameters(v, 'publisher')
@@ -548,12 +459,12 @@ def make_node():
             merged = dict(self.values)
             merged.update({p.name: p.value for p in params})
             try:
-                configs = (tracker_config_from(merged), frame_config_from(merged))
+                config = tracking_config_from(merged)
             except BodyfitError as err:
                 return SetParametersResult(successful=False, reason=str(err))
             self.values = merged
             with self._lock:
-                self._pending_configs = configs
+                self._pending_config = config
             if self.sync is not None:
                 self.sync.tolerance_ns = int(round(merged['sync.tolerance_ms'] * 1e6))
             return SetParametersResult(successful=True)
@@ -722,8 +633,8 @@ def make_node():
             return self._rigs.get(self.infos['left'].calibration,
                                   self.infos['right'].calibration)
 
-        def _mask(self, side: str, msg, rig, stamp_s: float):
-            """A silhouette as a bool array, or None (reported) when unusable."""
+        def _mask(self, side: str, msg, stamp_s: float):
+            """A silhouette message as an array, or None (reported) when unusable."""
             if msg is None:
                 return None
             try:
@@ -732,27 +643,21 @@ def make_node():
                                      ' supported: mono8')
                 if msg.encoding == '8UC1':
                     msg.encoding = 'mono8'
-                mask = conv.image_to_numpy(msg) > 0
+                return conv.image_to_numpy(msg)
             except ImageError as err:
                 self.diagnostics.problem('silhouette', f'{side} silhouette at {stamp_s:.6f} s'
                                          f' ignored: {err}', ERROR)
                 return None
-            width, height = rig.size
-            if mask.shape != (height, width):
-                self.diagnostics.problem(
-                    'silhouette', f'{side} silhouette at {stamp_s:.6f} s ignored: size '
-                    f'{mask.shape[1]}x{mask.shape[0]} differs from camera_info size '
-                    f'{width}x{height}', ERROR)
-                return None
-            return mask
 
-        def _apply_pending(self):
+        def _apply_pending(self) -> None:
+            """Settings changed and points clicked since the last frame (worker thread)."""
             with self._lock:
-                configs, self._pending_configs = self._pending_configs, None
+                config, self._pending_config = self._pending_config, None
                 clicked, self._click_targets = self._click_targets, None
-            if configs is not None:
-                self.tracker.config, self.frame_config = configs
-            return clicked
+            if config is not None:
+                self.driver.reconfigure(config)
+            if clicked is not None:
+                self.driver.use_clicked_points(*clicked)
 
         def _process(self, item) -> None:
             cloud_msg, left_msg, right_msg, arrival = item
@@ -761,12 +666,12 @@ def make_node():
             with self._lock:
                 reset, self._reset_pending = self._reset_pending, False
             if reset:
-                self.tracker.reset()
+                self.driver.reset()
                 self._last_stamp = None
             if self._last_stamp is not None and stamp <= self._last_stamp:
                 self.stale += 1
                 return
-            clicked = self._apply_pending()
+            self._apply_pending()
             try:
                 rig = self._stereo()
             except CalibrationError as err:
@@ -782,127 +687,36 @@ def make_node():
                     'the left optical frame)', ERROR)
                 return
             try:
-                organized = cloud_msg.height > 1
-                points, _ = conv.pointcloud2_to_numpy(cloud_msg, organized=organized)
+                points, _ = conv.pointcloud2_to_numpy(cloud_msg,
+                                                      organized=cloud_msg.height > 1)
             except InputError as err:
                 self.diagnostics.problem('cloud', f'cloud at {stamp_s:.6f} s skipped: {err}',
                                          ERROR)
                 return
-            n_total = points.size // 3
-            n_valid = int(np.count_nonzero(np.isfinite(points.reshape(-1, 3).sum(axis=1))))
-            if n_valid == 0:
-                what = 'is empty' if n_total == 0 else f'has no valid point ({n_total} NaN)'
-                self.diagnostics.problem('cloud', f'cloud at {stamp_s:.6f} s {what}; '
-                                         'skipped, track kept', WARN)
+            result = self.driver.track(rig, points, self._mask('left', left_msg, stamp_s),
+                                       self._mask('right', right_msg, stamp_s), stamp,
+                                       frame_id)
+            for problem in result.problems:
+                self.diagnostics.problem(problem.key, f'frame at {stamp_s:.6f} s: '
+                                         f'{problem.message}',
+                                         severity_level.get(problem.severity, WARN))
+            if result.state == TrackState.SKIPPED:
                 return
             self._last_stamp = stamp
-            left = self._mask('left', left_msg, rig, stamp_s)
-            right = self._mask('right', right_msg, rig, stamp_s)
-            width, height = rig.size
-            fit_points = points
-            if left is not None and self.frame_config.mask_points and \
-                    points.shape[:2] != (height, width):
-                fit_points = organize_cloud(points, rig)
-            self._learn_floor(points)
-            try:
-                observations = build_frame_observations(rig, fit_points, left, right,
-                                                        self.frame_config, floor=self.floor)
-            except InputError as err:
-                self.diagnostics.problem('cloud', f'cloud at {stamp_s:.6f} s skipped: {err}',
-                                         ERROR)
+            if result.state == TrackState.WAITING:
+                self.diagnostics.ok(f'{result.message} (frame at {stamp_s:.6f} s skipped)')
                 return
-            how, targets = self._initialise(clicked, rig, observations.points, stamp,
-                                            frame_id)
-            if how == 'wait':
-                self.diagnostics.ok(f'waiting for the clicked pair at '
-                                    f'{self.clicks.stamp_ns / 1e9:.6f} s (frame at '
-                                    f'{stamp_s:.6f} s skipped)')
-                return
-            started = time.monotonic()
-            estimate = None
-            if targets is not None:
-                try:
-                    estimate = self.tracker.start_from_keypoints(observations, targets, stamp,
-                                                                  rig)
-                    self.get_logger().info(f'track initialised from {len(targets)} keypoints '
-                                           f'of the {how} at {stamp_s:.6f} s')
-                except BodyfitError as err:
-                    self.diagnostics.problem('clicks', f'{how}: {err}; initialising '
-                                             'automatically instead', ERROR)
-                    how = None
-            if estimate is None:
-                estimate = self.tracker.step(observations, stamp)
-            fit_ms = (time.monotonic() - started) * 1e3
-            if estimate.has_pose and not (np.all(np.isfinite(estimate.pose))
-                                          and np.all(np.isfinite(estimate.shape))):
-                self.tracker.reset()
-                self.diagnostics.problem('track', f'frame at {stamp_s:.6f} s: the fit gave a '
-                                         'non-finite pose or shape; not published, track '
-                                         'reset', ERROR)
-                return
-            self._publish(estimate, cloud_msg, how)
+            if result.started_from is not None:
+                self.get_logger().info(f'track initialised ({result.started_from}) at '
+                                       f'{stamp_s:.6f} s: {result.message}')
+            self._publish(result, cloud_msg)
             latency_ms = (time.monotonic() - arrival) * 1e3
             self.latencies_ms.append(latency_ms)
-            self._report(estimate, observations, how, fit_ms, latency_ms)
+            self._report(result, latency_ms)
 
-        def _learn_floor(self, points) -> None:
-            """Fit the floor plane once (tries the first clouds until one shows it)."""
-            if self.floor is not None or not self.values['floor.remove'] \
-                    or self._floor_tries >= 10:
-                return
-            self._floor_tries += 1
-            self.floor = fit_floor(points)
-            if self.floor is not None:
-                n = self.floor.normal
-                self.get_logger().info(
-                    f'floor plane: normal ({n[0]:.3f}, {n[1]:.3f}, {n[2]:.3f}), offset '
-                    f'{self.floor.offset:.3f} m, {self.floor.inliers} points; its points are '
-                    f'dropped')
-            elif self._floor_tries == 10:
-                self.get_logger().warning('no floor plane found in the first 10 clouds; '
-                                          'floor points are kept')
-
-        def _initialise(self, clicked, rig, points, stamp: int, frame_id: str):
-            """The clicked key points to start the track on, when they apply.
-
-            Returns ``(source, targets)``: ``('wait', None)`` before the clicked pair,
-            ``(None, None)`` without usable clicks; ``points`` are the person's points
-            (gated by the silhouettes), where each click's depth is looked up.
-            """
-            targets, source = None, None
-            if clicked is not None:
-                targets, click_frame = clicked
-                source = '/clicked_point'
-                if click_frame and click_frame != frame_id:
-                    self.diagnostics.problem(
-                        'clicks', f'/clicked_point points are in frame {click_frame!r}, not '
-                        f'the cloud frame {frame_id!r}; ignored (set RViz\'s fixed frame to '
-                        f'{frame_id!r} and click again)', ERROR)
-                    targets = None
-            elif self.clicks is not None:
-                if stamp < self.clicks.stamp_ns:
-                    return 'wait', None
-                clicks, self.clicks = self.clicks, None
-                source = 'clicks file'
-                late_s = (stamp - clicks.stamp_ns) / 1e9
-                max_late_s = self.values['init.clicks_max_delay_s']
-                try:
-                    if max_late_s > 0 and late_s > max_late_s:
-                        raise InputError(
-                            f'the clicked pair at {clicks.stamp_ns / 1e9:.6f} s was not '
-                            f'received; the first frame after it is {late_s:.2f} s later '
-                            f'(init.clicks_max_delay_s = {max_late_s:g} s), the person has '
-                            'moved')
-                    targets = click_targets(clicks, rig, points)
-                except BodyfitError as err:
-                    self.diagnostics.problem('clicks', f'clicks file: {err}; initialising '
-                                             'automatically instead', ERROR)
-            if targets is None:
-                return None, None
-            return source, targets
-
-        def _publish(self, estimate, cloud_msg, how) -> None:
-            if not estimate.has_pose:
+        def _publish(self, result, cloud_msg) -> None:
+            estimate = result.estimate
+            if not result.has_pose:
                 return
             if estimate.state == TrackState.LOST and not self.values['publish.lost_frames']:
                 return
@@ -929,27 +743,31 @@ def make_node():
                 self._published_shape, self._published_frame = shape.copy(), frame_id
             self.frames += 1
 
-        def _report(self, estimate, observations, how, fit_ms, latency_ms) -> None:
-            state = estimate.state
-            message = f'{state.value}: {estimate.message}'
-            if how is not None:
-                message = f'{state.value} (initialised from the {how}): {estimate.message}'
+        def _report(self, result, latency_ms) -> None:
+            estimate, observations = result.estimate, result.observations
+            state = result.state
+            message = f'{state.value}: {result.message}'
             p50 = float(np.median(self.latencies_ms))
-            self.diagnostics.set_values(
-                state=state.value, cost=f'{estimate.cost:.6g}',
-                iterations=estimate.iterations, inlier_ratio=f'{estimate.inlier_ratio:.3f}',
-                outside_px=f'{estimate.outside_px:.2f}', fit_ms=f'{fit_ms:.1f}',
-                latency_ms=f'{latency_ms:.1f}', latency_p50_ms=f'{p50:.1f}',
-                stamp_age_ms=f'{(time.time_ns() - estimate.stamp_ns) / 1e6:.1f}',
-                points=len(observations.points), rays=sum(len(r) for r in observations.rays),
-                silhouettes=len(observations.views), frames_published=self.frames,
-                frames_points_only=self.points_only,
-                dropped_worker=self.worker.dropped, dropped_stale=self.stale,
-                dropped_sync=sum(self.sync.dropped.values()) if self.sync else 0)
+            values = dict(state=state.value, fit_ms=f'{result.fit_s * 1e3:.1f}',
+                          latency_ms=f'{latency_ms:.1f}', latency_p50_ms=f'{p50:.1f}',
+                          frames_published=self.frames, frames_points_only=self.points_only,
+                          dropped_worker=self.worker.dropped, dropped_stale=self.stale,
+                          dropped_sync=sum(self.sync.dropped.values()) if self.sync else 0)
+            if estimate is not None:
+                values.update(
+                    cost=f'{estimate.cost:.6g}', iterations=estimate.iterations,
+                    inlier_ratio=f'{estimate.inlier_ratio:.3f}',
+                    outside_px=f'{estimate.outside_px:.2f}',
+                    stamp_age_ms=f'{(time.time_ns() - estimate.stamp_ns) / 1e6:.1f}')
+            if observations is not None:
+                values.update(points=len(observations.points),
+                              rays=sum(len(r) for r in observations.rays),
+                              silhouettes=len(observations.views))
+            self.diagnostics.set_values(**values)
             # After the values, so the status published at once carries this frame's state.
             level = state_level.get(state)
             if level is not None:
-                self.diagnostics.problem('track', f'frame at {estimate.stamp_ns / 1e9:.6f} s '
+                self.diagnostics.problem('track', f'frame at {result.stamp_ns / 1e9:.6f} s '
                                          f'{message}', level)
             else:
                 self.diagnostics.ok(message)

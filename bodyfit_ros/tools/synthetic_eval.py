@@ -3,7 +3,7 @@
 Used by the accuracy benchmark (``bench/bench_accuracy.py``) and the tracker's known-answer
 tests: render a :class:`bodyfit_ros.synth.SequenceConfig`, simulate the user's clicks on
 the first frame with a person (Gaussian pixel noise, as ``make_demo_bag`` does), run the
-same pipeline as ``track_bag`` and evaluate with the evaluator of ``evaluate``.
+same per-frame driver as ``track_bag`` and evaluate with the evaluator of ``evaluate``.
 """
 
 import time
@@ -11,8 +11,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from bodyfit_ros.driver import DriverConfig, StereoFrameDriver
 from bodyfit_ros.fit.initialize import Clicks
-from bodyfit_ros.fit.pipeline import PipelineConfig, StereoTrackingPipeline
 from bodyfit_ros.keypoints import KEYPOINT_NAMES
 from bodyfit_ros.model.default_body import default_body
 from bodyfit_ros.synth import StereoRenderer, segment_lengths
@@ -58,7 +58,7 @@ def simulated_clicks(renderer: StereoRenderer, index: int, noise_px: float,
     return Clicks(index, renderer.stamp_ns(index), sides['left'], sides['right'])
 
 
-def track_rendered(sequence, config: PipelineConfig = PipelineConfig(),
+def track_rendered(sequence, config: DriverConfig = DriverConfig(),
                    init: str = 'clicks', click_noise_px: float = 2.0,
                    seed: int = 0) -> SyntheticRun:
     """Render, track and evaluate one synthetic sequence.
@@ -67,8 +67,9 @@ def track_rendered(sequence, config: PipelineConfig = PipelineConfig(),
     ----------
     sequence : SequenceConfig
         What to render; its ``empty_frames`` leading frames train the background.
-    config : PipelineConfig
-        Its ``background_frames`` is set to the sequence's empty frames.
+    config : DriverConfig
+        Its silhouettes' ``background.learn_frames`` is set to the sequence's empty
+        frames.
     init : {'clicks', 'auto'}
         Start from simulated clicks on the first person frame, or automatically.
     click_noise_px : float
@@ -81,34 +82,32 @@ def track_rendered(sequence, config: PipelineConfig = PipelineConfig(),
     """
     renderer = StereoRenderer(sequence)
     left, right = renderer.calibration
-    config = replace(config, background_frames=sequence.empty_frames)
-    pipeline = StereoTrackingPipeline(default_body(), left, right, config)
+    silhouettes = config.silhouettes
+    config = replace(config, silhouettes=replace(silhouettes, background=replace(
+        silhouettes.background, learn_frames=sequence.empty_frames)))
+    first = sequence.empty_frames
+    clicks = simulated_clicks(renderer, first, click_noise_px, seed) if init == 'clicks' \
+        else None
+    driver = StereoFrameDriver(default_body(), left, right, config, clicks=clicks)
     truth, predicted = {}, {}
     states, times, iterations = [], [], []
-    first = sequence.empty_frames
     for index in range(sequence.frame_count):
         frame = renderer.render_frame(index)
         if frame.keypoints is not None:
             truth[frame.stamp_ns] = frame.keypoints
         start = time.perf_counter()
-        if index == first and init == 'clicks':
-            clicks = simulated_clicks(renderer, index, click_noise_px, seed)
-            result = pipeline.initialize_from_clicks(clicks, frame.left_raw, frame.right_raw,
-                                                     frame.stamp_ns)
-        else:
-            result = pipeline.process(frame.left_raw, frame.right_raw, frame.stamp_ns)
+        result = driver.process(frame.left_raw, frame.right_raw, frame.stamp_ns)
         elapsed = time.perf_counter() - start
         if index < first:
             continue
-        estimate = result.estimate
-        states.append(estimate.state.value)
+        states.append(result.state.value)
         times.append(elapsed)
-        iterations.append(estimate.iterations)
-        if estimate.keypoints is not None:
-            predicted[frame.stamp_ns] = estimate.keypoints
+        iterations.append(result.estimate.iterations if result.estimate is not None else 0)
+        if result.frame.keypoints is not None:
+            predicted[frame.stamp_ns] = result.frame.keypoints
     truth_table = KeypointTable.from_mapping(truth, source='rendered truth')
     pred_table = (KeypointTable.from_mapping(predicted, source='tracker') if predicted else
                   KeypointTable.from_arrays([], np.zeros((0, 15, 3)), source='tracker'))
     evaluation = evaluate_keypoints(truth_table, pred_table,
                                     segment_truth=segment_lengths(sequence.body))
-    return SyntheticRun(evaluation, states, times, iterations, pipeline.tracker.shape)
+    return SyntheticRun(evaluation, states, times, iterations, driver.tracker.shape)

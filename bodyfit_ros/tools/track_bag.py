@@ -1,9 +1,11 @@
 """``track_bag``: track a whole recorded bag offline, without DDS.
 
-Reads the stereo pairs of a rosbag2 bag with rosbags and runs them through the same
-stereo, silhouette and tracker core the nodes use (:mod:`bodyfit_ros.fit.pipeline`),
-then writes ``keypoints.csv`` (DESIGN.md §5) and ``track.csv`` (per-frame state,
-iterations, inlier ratio, time) into the output directory, atomically. With ``--truth``
+Reads the stereo pairs of a rosbag2 bag with rosbags and runs them through the per-frame
+driver the nodes run (:class:`bodyfit_ros.driver.StereoFrameDriver`: stereo_node's
+stereo stage, silhouette_node's silhouettes, tracker_node's tracking), then writes
+``keypoints.csv`` (DESIGN.md §5) and ``track.csv`` (per-frame status, iterations, inlier
+ratio, time) into the output directory, atomically. ``--params-file`` takes the settings
+of the three nodes' sections, so a file tuned here means the same live. With ``--truth``
 it also prints the evaluator's report. The input is never modified.
 """
 
@@ -20,11 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from bodyfit_ros.atomic import atomic_directory, write_text_atomic
+from bodyfit_ros.driver import DriverConfig, StereoFrameDriver
 from bodyfit_ros.errors import InputError
 from bodyfit_ros.fit.initialize import load_clicks
-from bodyfit_ros.fit.pipeline import PipelineConfig, StereoTrackingPipeline
 from bodyfit_ros.model.default_body import default_body
-from bodyfit_ros.params_file import frame_config_from, read_node_parameters, tracker_config_from
 from bodyfit_ros.tools.bagio import StereoTopics, open_bag
 from bodyfit_ros.tools.cli import run_tool
 from bodyfit_ros.tools.evaluate import (
@@ -36,6 +37,7 @@ from bodyfit_ros.tools.evaluate import (
     resolve_truth,
     write_keypoints_csv,
 )
+from bodyfit_ros.tools.node_settings import driver_config_from_file
 
 TRACK_COLUMNS = ('frame', 'stamp_ns', 'state', 'iterations', 'inlier_ratio', 'outside_px',
                  'cost', 'time_ms')
@@ -60,77 +62,80 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--stop', type=int, default=None, help='stop before this index')
     p.add_argument('--sync-tolerance-ms', type=float, default=5.0,
                    help='largest left/right stamp difference, ms (0 = exact)')
-    p.add_argument('--background-frames', type=int, default=3,
-                   help='leading frames learned as the empty background')
+    p.add_argument('--background-frames', type=int, default=None,
+                   help='leading frames learned as the empty background (default: the '
+                   'params file\'s silhouette_node background.learn_frames, else 3)')
     p.add_argument('--no-silhouettes', action='store_true',
                    help='track from stereo points only')
     p.add_argument('--point-residual', choices=('metric', 'algebraic'), default=None,
                    help='residual of stereo points (default: the params file\'s, else metric)')
     p.add_argument('--params-file', type=Path, default=None,
-                   help='ROS parameters file (e.g. config/bodyfit.yaml): the tracker_node '
-                   'section\'s tracker.* and frame.* settings apply; --no-silhouettes and '
-                   '--point-residual, when given, override them')
+                   help='ROS parameters file (e.g. config/bodyfit.yaml): the settings of its '
+                   'tracker_node, stereo_node and silhouette_node sections apply; '
+                   '--no-silhouettes, --point-residual and --background-frames, when '
+                   'given, override them')
     p.add_argument('--overwrite', action='store_true', help='replace an existing output')
     p.add_argument('--quiet', '-q', action='store_true', help='no progress lines')
     return p
 
 
-def _config(args) -> PipelineConfig:
-    if args.background_frames < 0:
-        raise InputError('--background-frames must be >= 0')
-    values = (read_node_parameters(args.params_file, 'tracker_node')
-              if args.params_file is not None else {})
-    tracker, frame = tracker_config_from(values), frame_config_from(values)
+def _config(args) -> DriverConfig:
+    config = (driver_config_from_file(args.params_file) if args.params_file is not None
+              else DriverConfig())
+    tracking, silhouettes = config.tracking, config.silhouettes
+    if args.background_frames is not None:
+        if args.background_frames < 0:
+            raise InputError('--background-frames must be >= 0')
+        silhouettes = replace(silhouettes, background=replace(
+            silhouettes.background, learn_frames=args.background_frames))
     if args.point_residual is not None:
-        tracker = replace(tracker, point_kind=args.point_residual)
-    if args.no_silhouettes:
-        tracker = replace(tracker, use_silhouettes=False, use_coverage=False, use_inside=False)
-    masks_used = tracker.use_silhouettes or tracker.use_coverage or tracker.use_inside
-    return PipelineConfig(background_frames=args.background_frames,
-                          use_silhouettes=masks_used, frame=frame, tracker=tracker)
+        tracking = replace(tracking, tracker=replace(tracking.tracker,
+                                                     point_kind=args.point_residual))
+    use_silhouettes = config.use_silhouettes and not args.no_silhouettes
+    return replace(config, tracking=tracking, silhouettes=silhouettes,
+                   use_silhouettes=use_silhouettes)
 
 
 def track(args, progress=sys.stderr) -> tuple[KeypointTable, list]:
-    """Run the pipeline over the bag; returns the keypoints and the per-frame rows."""
+    """Run the driver over the bag; returns the keypoints and the per-frame rows."""
     clicks = load_clicks(args.init_clicks) if args.init_clicks else None
     config = _config(args)
     body = default_body()
     topics = StereoTopics.under(args.namespace)
-    pipeline = None
+    driver = None
     stamps, frames, points, rows = [], [], [], []
     started = time.perf_counter()
     with open_bag(args.bag) as bag:
         pairs = bag.stereo_pairs(topics, int(args.sync_tolerance_ms * 1e6), args.start,
                                  args.stop)
         for pair in pairs:
-            if pipeline is None:
-                pipeline = StereoTrackingPipeline(body, pair.left_info, pair.right_info,
-                                                  config)
+            if driver is None:
+                driver = StereoFrameDriver(body, pair.left_info, pair.right_info, config,
+                                           clicks=clicks)
             t0 = time.perf_counter()
-            if clicks is not None and not pipeline.tracker.initialized \
-                    and pair.stamp_ns >= clicks.stamp_ns:
-                result = pipeline.initialize_from_clicks(clicks, pair.left, pair.right,
-                                                         pair.stamp_ns)
-            elif clicks is not None and not pipeline.tracker.initialized:
-                # Before the clicked pair: only learn the background.
-                pipeline.learn_background(pair.left, pair.right)
-                rows.append((pair.index, pair.stamp_ns, 'waiting_for_clicks', 0, 0.0, 0.0,
-                             float('nan'), 1e3 * (time.perf_counter() - t0)))
-                continue
-            else:
-                result = pipeline.process(pair.left, pair.right, pair.stamp_ns)
+            result = driver.process(pair.left, pair.right, pair.stamp_ns,
+                                    frame_id=pair.left_info.frame_id).frame
             elapsed_ms = 1e3 * (time.perf_counter() - t0)
             est = result.estimate
-            rows.append((pair.index, pair.stamp_ns, est.state.value, est.iterations,
-                         est.inlier_ratio, est.outside_px, est.cost, elapsed_ms))
-            if est.keypoints is not None:
+            if est is None:
+                rows.append((pair.index, pair.stamp_ns, result.state.value, 0, 0.0, 0.0,
+                             float('nan'), elapsed_ms))
+            else:
+                rows.append((pair.index, pair.stamp_ns, result.state.value, est.iterations,
+                             est.inlier_ratio, est.outside_px, est.cost, elapsed_ms))
+            if result.keypoints is not None:
                 stamps.append(pair.stamp_ns)
                 frames.append(pair.index)
-                points.append(est.keypoints)
+                points.append(result.keypoints)
             if not args.quiet:
-                print(f'frame {pair.index:5d}  {est.state.value:<14s} it {est.iterations:3d}  '
-                      f'inliers {est.inlier_ratio:4.0%}  {elapsed_ms:7.0f} ms', file=progress)
-    if pipeline is None:
+                for problem in result.problems:
+                    print(f'frame {pair.index:5d}  {problem.severity.value}: '
+                          f'{problem.message}', file=progress)
+                iterations = est.iterations if est is not None else 0
+                inliers = est.inlier_ratio if est is not None else 0.0
+                print(f'frame {pair.index:5d}  {result.state.value:<14s} it {iterations:3d}  '
+                      f'inliers {inliers:4.0%}  {elapsed_ms:7.0f} ms', file=progress)
+    if driver is None:
         raise InputError(f'{args.bag}: no stereo pairs on {", ".join(topics.as_tuple())}')
     if not args.quiet:
         total = time.perf_counter() - started

@@ -48,7 +48,7 @@ def test_tracks_the_bag_and_reports_against_truth(small_bag, tmp_path):
     assert list(table.frames) == list(truth.frames)
     track = (out / 'track.csv').read_text().splitlines()
     assert track[0].startswith('frame,stamp_ns,state')
-    assert [row.split(',')[2] for row in track[1:3]] == ['waiting_for_clicks'] * 2
+    assert [row.split(',')[2] for row in track[1:3]] == ['waiting'] * 2
     assert track[3].split(',')[2] == 'initialized'
     assert digest(small_bag) == before, 'the input bag was modified'
 

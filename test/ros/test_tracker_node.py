@@ -328,7 +328,7 @@ def test_click_collector_names_clicks_in_order():
 
 def test_organize_cloud_restores_the_stereo_grid(data):
     organized = data['frames'][1]['organized']
-    rebuilt = tracker_node.organize_cloud(data['frames'][1]['points'], data['rig'])
+    rebuilt = organize_cloud(data['frames'][1]['points'], data['rig'])
     assert rebuilt.shape == organized.shape
     np.testing.assert_array_equal(np.isnan(rebuilt[..., 2]), np.isnan(organized[..., 2]))
     valid = np.isfinite(organized[..., 2])

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
+from bodyfit_ros.driver import DriverConfig, cloud_as_published
 from bodyfit_ros.fit.frame import FrameObservations
-from bodyfit_ros.fit.pipeline import PipelineConfig
 from bodyfit_ros.fit.tracker import Tracker, TrackState
 from bodyfit_ros.synth import MotionSegment, SequenceConfig
 from bodyfit_ros.tools.synthetic_eval import track_rendered
@@ -14,7 +14,7 @@ STAND = SequenceConfig(motion=(MotionSegment('stand', 0.5),), fps=15, empty_fram
 
 @pytest.fixture(scope='module')
 def clicked_run():
-    return track_rendered(STAND, PipelineConfig(), init='clicks')
+    return track_rendered(STAND, DriverConfig(), init='clicks')
 
 
 def test_tracking_from_clicks_follows_the_rendered_person(clicked_run):
@@ -28,18 +28,14 @@ def test_tracking_from_clicks_follows_the_rendered_person(clicked_run):
 
 
 def test_automatic_initialisation_finds_the_person():
-    run = track_rendered(STAND, PipelineConfig(), init='auto')
+    run = track_rendered(STAND, DriverConfig(), init='auto')
     assert run.evaluation.coverage_pct == 100.0
     assert run.evaluation.mpjpe_mm < 200.0, run.evaluation.summary()
     assert run.states[0] == 'initialized'
 
 
 def test_silhouettes_keep_the_model_closer_than_points_alone(clicked_run):
-    from dataclasses import replace
-
-    config = PipelineConfig()
-    points_only = replace(config, tracker=replace(config.tracker, use_silhouettes=False,
-                                                  use_coverage=False, use_inside=False))
+    points_only = _with_tracker(use_silhouettes=False, use_coverage=False, use_inside=False)
     run = track_rendered(STAND, points_only, init='clicks')
     assert run.evaluation.pa_mpjpe_mm > clicked_run.evaluation.pa_mpjpe_mm
 
@@ -90,38 +86,45 @@ RAISED = 2 + 3           # the frame of ARMS_JUMP where both arms are up by abou
 ARMS_JUMP = SequenceConfig(motion=(MotionSegment('arms', 1.5),), fps=15, empty_frames=2)
 
 
-def _clicked_before_the_arms_jump(config: PipelineConfig):
-    """A pipeline started from clicks on ARMS_JUMP's first person frame, and the renderer."""
-    from bodyfit_ros.fit.pipeline import StereoTrackingPipeline
+def _with_tracker(**changes) -> DriverConfig:
+    """The default driver settings (2 background frames) with tracker changes."""
+    from dataclasses import replace
+
+    base = DriverConfig()
+    silhouettes = replace(base.silhouettes, background=replace(base.silhouettes.background,
+                                                               learn_frames=2))
+    tracking = replace(base.tracking, tracker=replace(base.tracking.tracker, **changes))
+    return replace(base, silhouettes=silhouettes, tracking=tracking)
+
+
+def _clicked_before_the_arms_jump(config: DriverConfig):
+    """A driver started from clicks on ARMS_JUMP's first person frame, and the renderer."""
+    from bodyfit_ros.driver import StereoFrameDriver
     from bodyfit_ros.model.default_body import default_body
     from bodyfit_ros.synth import StereoRenderer
     from bodyfit_ros.tools.synthetic_eval import simulated_clicks
 
     renderer = StereoRenderer(ARMS_JUMP)
-    pipeline = StereoTrackingPipeline(default_body(), *renderer.calibration, config)
-    for index in (0, 1):
+    driver = StereoFrameDriver(default_body(), *renderer.calibration, config,
+                               clicks=simulated_clicks(renderer, 2, 2.0, 0))
+    for index in (0, 1, 2):
         frame = renderer.render_frame(index)
-        pipeline.process(frame.left_raw, frame.right_raw, frame.stamp_ns)
-    first = renderer.render_frame(2)
-    pipeline.initialize_from_clicks(simulated_clicks(renderer, 2, 2.0, 0), first.left_raw,
-                                    first.right_raw, first.stamp_ns)
-    return pipeline, renderer
+        state = driver.process(frame.left_raw, frame.right_raw, frame.stamp_ns).state
+    assert state == TrackState.INITIALIZED
+    return driver, renderer
 
 
 def test_an_arm_that_left_the_previous_basin_is_found_again():
     """Both arms jump from hanging to half raised in one frame: the re-starts help."""
-    from dataclasses import replace
-
     from bodyfit_ros.keypoints import KEYPOINT_INDEX
 
     wrists = [KEYPOINT_INDEX['l_wrist'], KEYPOINT_INDEX['r_wrist']]
     errors, costs = {}, {}
     for retry_cost in (0.0, 40.0):
-        base = PipelineConfig(background_frames=2)
-        config = replace(base, tracker=replace(base.tracker, arm_retry_cost=retry_cost))
-        pipeline, renderer = _clicked_before_the_arms_jump(config)
+        driver, renderer = _clicked_before_the_arms_jump(_with_tracker(
+            arm_retry_cost=retry_cost))
         frame = renderer.render_frame(RAISED)
-        estimate = pipeline.process(frame.left_raw, frame.right_raw, frame.stamp_ns).estimate
+        estimate = driver.process(frame.left_raw, frame.right_raw, frame.stamp_ns).estimate
         errors[retry_cost] = np.linalg.norm(estimate.keypoints[wrists]
                                             - frame.keypoints[wrists], axis=1)
         costs[retry_cost] = estimate.cost
@@ -141,17 +144,19 @@ def test_coarse_probes_rank_the_arm_starts_like_the_full_data():
     all the data (the arm is found from more than one), so the coarse pick must cost no
     more than 1 % above the best start's, not be the same start.
     """
+    from bodyfit_ros.driver import organize_cloud
     from bodyfit_ros.fit.frame import build_frame_observations
     from bodyfit_ros.fit.tracker import ARM_HYPOTHESES, ARM_JOINTS
 
-    pipeline, renderer = _clicked_before_the_arms_jump(PipelineConfig(background_frames=2))
+    driver, renderer = _clicked_before_the_arms_jump(_with_tracker())
     frame = renderer.render_frame(RAISED)
-    left, right = pipeline.silhouettes(frame.left_raw, frame.right_raw)
-    obs = build_frame_observations(pipeline.stereo_model,
-                                   pipeline.stereo_points(frame.left_raw,
-                                                          frame.right_raw).points,
-                                   left, right, pipeline.config.frame)
-    tracker = pipeline.tracker
+    left = driver.silhouettes['left'].mask(frame.left_raw)
+    right = driver.silhouettes['right'].mask(frame.right_raw)
+    cloud = organize_cloud(cloud_as_published(driver.stereo.process(
+        driver.stereo_model, frame.left_raw, frame.right_raw)), driver.stereo_model)
+    obs = build_frame_observations(driver.stereo_model, cloud, left, right,
+                                   driver.config.tracking.frame)
+    tracker = driver.tracker
     prediction = tracker._predict()
     terms = tracker.terms(obs, prediction, tracker.shape)
     coarse = tracker._coarse(terms)

@@ -1,0 +1,137 @@
+"""Settings of the per-frame driver's stages, one group per node.
+
+Each stage's settings are the ones its node declares as parameters, so a
+``--params-file`` means the same live and offline: :class:`StereoStageConfig` is
+``stereo_node``'s, :class:`SilhouetteStageConfig` ``silhouette_node``'s and
+:class:`TrackingConfig` ``tracker_node``'s; :class:`DriverConfig` holds all three for the
+one-process path (``track_bag``, ``refine_shape``, ``pipeline``).
+"""
+
+from dataclasses import dataclass, field
+
+from bodyfit_ros.fit.frame import FrameConfig
+from bodyfit_ros.fit.tracker import TrackerConfig
+from bodyfit_ros.keypoints import REQUIRED_CLICKS
+from bodyfit_ros.settings import check_settings, setting
+from bodyfit_ros.vision.silhouette import CleanupConfig, ColorBackgroundConfig
+from bodyfit_ros.vision.stereo import StereoConfig
+from bodyfit_ros.vision.subpixel import SubpixelConfig
+
+#: Silhouette methods shared by the node and the offline driver.
+SILHOUETTE_METHODS = ('background', 'median')
+
+
+@dataclass(frozen=True)
+class StereoStageConfig:
+    """The stereo stage: matcher, then sub-pixel refinement of its disparity."""
+
+    matcher: StereoConfig = field(default_factory=StereoConfig)
+    refine_subpixel: bool = setting(
+        True, 'Refine the matcher\'s disparity to sub-pixel by one local registration step '
+        '(removes SGBM\'s pixel locking, ~5 cm of depth at 320x240).')
+    subpixel: SubpixelConfig = field(default_factory=SubpixelConfig)
+
+    def __post_init__(self):
+        check_settings(self)
+
+
+@dataclass(frozen=True)
+class BackgroundConfig:
+    """The learned colour background."""
+
+    learn_frames: int = setting(
+        3, 'Frames with nobody in view learned as the background at start-up.',
+        unit='frames', min=0, max=1000, runtime=False)
+    left_image: str = setting(
+        '', 'Background image file of the left camera (PNG/JPG of the raw image size); '
+        'empty = learn from the first frames.', runtime=False)
+    right_image: str = setting('', 'Background image file of the right camera.',
+                               runtime=False)
+
+    def __post_init__(self):
+        check_settings(self)
+
+
+@dataclass(frozen=True)
+class MedianConfig:
+    """The running temporal median background."""
+
+    window: int = setting(25, 'Frames in the running median background.', unit='frames',
+                          min=3, max=200, runtime=False)
+    every_n: int = setting(5, 'Add every n-th frame to the median window.', unit='frames',
+                           min=1, max=1000, runtime=False)
+
+    def __post_init__(self):
+        check_settings(self)
+
+
+@dataclass(frozen=True)
+class SilhouetteStageConfig:
+    """The silhouette stage of one camera."""
+
+    method: str = setting('background', 'How the person is found.',
+                          choices=SILHOUETTE_METHODS, runtime=False)
+    background: BackgroundConfig = field(default_factory=BackgroundConfig)
+    median: MedianConfig = field(default_factory=MedianConfig)
+    color: ColorBackgroundConfig = field(default_factory=ColorBackgroundConfig)
+    cleanup: CleanupConfig = field(default_factory=CleanupConfig)
+
+    def __post_init__(self):
+        check_settings(self)
+
+
+@dataclass(frozen=True)
+class FloorConfig:
+    """The floor plane found in the first clouds."""
+
+    remove: bool = setting(
+        False, 'Find the floor plane (RANSAC, near-horizontal for an upright camera) in '
+        'the first clouds and drop its points (frame.floor_margin_m); off by default: on '
+        'the rendered sequences it removed the soles and the track degraded.',
+        runtime=False)
+    tries: int = setting(10, 'Clouds searched for the floor before giving up.',
+                         unit='clouds', min=1, max=10000, runtime=False)
+
+    def __post_init__(self):
+        check_settings(self)
+
+
+@dataclass(frozen=True)
+class InitConfig:
+    """Where the track starts."""
+
+    clicks_file: str = setting(
+        '', 'clicks.yaml (DESIGN.md §5): start the track at the clicked pair (first frame '
+        'with stamp >= stamp_ns); empty = /clicked_point or automatic.', runtime=False)
+    clicks_max_delay_s: float = setting(
+        0.5, 'The clicks file is used on the first frame after its stamp_ns only if that '
+        'frame is at most this much later (else automatic initialisation; 0 = any delay).',
+        unit='seconds', min=0.0, max=3600.0, runtime=False)
+    click_order: tuple = setting(
+        REQUIRED_CLICKS, 'Keypoints to click with RViz Publish Point (/clicked_point), in '
+        'this order.', runtime=False)
+
+    def __post_init__(self):
+        check_settings(self)
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    """The tracking stage: observations, floor, initialisation, the tracker."""
+
+    frame: FrameConfig = field(default_factory=FrameConfig)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    floor: FloorConfig = field(default_factory=FloorConfig)
+    init: InitConfig = field(default_factory=InitConfig)
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    """All stages, for the one-process path (raw stereo pairs in)."""
+
+    stereo: StereoStageConfig = field(default_factory=StereoStageConfig)
+    silhouettes: SilhouetteStageConfig = field(default_factory=SilhouetteStageConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    use_silhouettes: bool = setting(
+        True, 'Extract silhouettes and use them (false: stereo points only).',
+        runtime=False)

@@ -1,0 +1,195 @@
+"""The per-camera stages before tracking: stereo points and silhouettes.
+
+``stereo_node`` runs :class:`StereoStage`, ``silhouette_node`` one
+:class:`CameraSilhouette` per camera, and the one-process driver
+(:class:`bodyfit_ros.driver.stereo_driver.StereoFrameDriver`) runs exactly the same
+objects, so a cloud and a mask mean the same live and offline. The cloud crosses from the
+stereo stage to the tracking stage as ``points2`` carries it: float32 points, valid ones
+only (:func:`cloud_as_published`), laid back on the pixel grid by :func:`organize_cloud`.
+"""
+
+from dataclasses import replace
+
+import numpy as np
+
+from bodyfit_ros.driver.config import SilhouetteStageConfig, StereoStageConfig
+from bodyfit_ros.errors import ImageError
+from bodyfit_ros.vision.camera import StereoCameraModel
+from bodyfit_ros.vision.silhouette import ColorBackground, clean_mask, median_background
+from bodyfit_ros.vision.stereo import StereoProcessor, StereoResult, to_gray
+from bodyfit_ros.vision.subpixel import refine_disparity
+
+#: Projections of a point this close to the camera plane are not laid on the grid, metres.
+MIN_GRID_DEPTH_M = 1e-9
+
+
+class StereoStage:
+    """Rectify, match and (optionally) refine to sub-pixel; points in the left rectified frame.
+
+    Parameters
+    ----------
+    config : StereoStageConfig
+    """
+
+    def __init__(self, config: StereoStageConfig = StereoStageConfig()):
+        self.config = config
+        self.processor = StereoProcessor(config.matcher)
+
+    def process(self, stereo: StereoCameraModel, left: np.ndarray, right: np.ndarray,
+                rectified: bool = False, color_order: str = 'rgb') -> StereoResult:
+        """Disparity and points of one pair (see :meth:`StereoProcessor.process`)."""
+        result = self.processor.process(stereo, left, right, rectified=rectified,
+                                        color_order=color_order)
+        if not self.config.refine_subpixel:
+            return result
+        offset = np.float32(stereo.delta_cx)
+        matcher_disparity = result.disparity + offset
+        refined = refine_disparity(to_gray(result.left_rect, color_order),
+                                   to_gray(result.right_rect, color_order),
+                                   matcher_disparity, self.config.subpixel) - offset
+        points = stereo.points_from_disparity(refined)
+        return replace(result, disparity=refined, points=points,
+                       valid=np.isfinite(points[..., 2]))
+
+
+def cloud_as_published(result: StereoResult, organized: bool = False) -> np.ndarray:
+    """The points ``points2`` carries: float32, valid points only (or the NaN grid).
+
+    Parameters
+    ----------
+    result : StereoResult
+    organized : bool
+        The whole (H, W, 3) grid, NaN where invalid, instead of the valid points.
+
+    Returns
+    -------
+    ndarray, shape (N, 3) or (H, W, 3), float32, metres, left rectified optical frame
+    """
+    if organized:
+        grid = result.points.astype(np.float32)
+        grid[~result.valid] = np.nan
+        return grid
+    return result.points[result.valid].astype(np.float32)
+
+
+def organize_cloud(points: np.ndarray, stereo: StereoCameraModel) -> np.ndarray:
+    """A stereo cloud laid out on the left rectified image grid.
+
+    A point of the stereo frame projects through the left ``P`` onto the pixel it was
+    triangulated from, so an unorganized cloud's grid is rebuilt exactly (points off the
+    image are dropped; of two points on one pixel the later wins). An organized cloud of
+    the camera's size is returned as it is (as float64).
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3) or (H, W, 3), metres, left rectified optical frame
+        NaN = invalid.
+    stereo : StereoCameraModel
+
+    Returns
+    -------
+    ndarray, shape (H, W, 3), float64, NaN where no point
+    """
+    width, height = stereo.size
+    points = np.asarray(points)
+    if points.ndim == 3 and points.shape[:2] == (height, width):
+        return points.astype(float)
+    grid = np.full((height, width, 3), np.nan, dtype=float)
+    pts = points.astype(float).reshape(-1, 3)
+    pts = pts[np.isfinite(pts.sum(axis=1))]       # finite sum <=> all three finite
+    if not len(pts):
+        return grid
+    # [u v 1] ~ P [x 1], column by column (faster than a (N, 4) @ (4, 3) product here).
+    P = stereo.left.calibration.P
+    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
+    w = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3]
+    front = w > MIN_GRID_DEPTH_M
+    pts, x, y, z, w = pts[front], x[front], y[front], z[front], w[front]
+    u = np.rint((P[0, 0] * x + P[0, 1] * y + P[0, 2] * z + P[0, 3]) / w)
+    v = np.rint((P[1, 0] * x + P[1, 1] * y + P[1, 2] * z + P[1, 3]) / w)
+    inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    grid[v[inside].astype(np.intp), u[inside].astype(np.intp)] = pts[inside]
+    return grid
+
+
+class CameraSilhouette:
+    """The person's silhouette in one camera's raw images (255 = person when published).
+
+    ``'background'``: a colour model of the empty scene, learned from the first
+    ``background.learn_frames`` images (nobody may be in view then) or from a given
+    background image; ``'median'``: a running temporal median of every ``median.every_n``-th
+    image. The raw mask is cleaned by :func:`bodyfit_ros.vision.silhouette.clean_mask`.
+
+    Parameters
+    ----------
+    config : SilhouetteStageConfig
+    background : ndarray, shape (H, W) or (H, W, 3), optional
+        An image of the empty scene in the images' channel order (replaces learning).
+    """
+
+    def __init__(self, config: SilhouetteStageConfig = SilhouetteStageConfig(),
+                 background: np.ndarray | None = None):
+        self.config = config
+        self._given = None if background is None else np.asarray(background)
+        self._model: ColorBackground | None = None
+        self._window: list[np.ndarray] = []
+        self._seen = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget what was learned (the given background image stays)."""
+        self._model = None
+        if self._given is not None:
+            self._model = ColorBackground(self.config.color)
+            self._model.learn(self._given)
+        self._window = []
+        self._seen = 0
+
+    @property
+    def image_shape(self) -> tuple | None:
+        """Shape of the images learned so far (None: nothing learned yet)."""
+        if self._model is not None and self._model.ready:
+            return self._model.mean.shape[:2]
+        return self._window[0].shape[:2] if self._window else None
+
+    def mask(self, image: np.ndarray) -> np.ndarray | None:
+        """The silhouette of one raw image, or None while the background is learned.
+
+        An image of another size than the learned background restarts the learning
+        (a given background image of another size is an error).
+
+        Parameters
+        ----------
+        image : ndarray, shape (H, W) or (H, W, 3)
+
+        Returns
+        -------
+        ndarray, shape (H, W), bool, or None
+        """
+        image = np.asarray(image)
+        c = self.config
+        if self._model is not None and self._model.ready \
+                and self._model.mean.shape[:2] != image.shape[:2]:
+            if self._given is not None:
+                raise ImageError(f'image is {image.shape[1]}x{image.shape[0]}, the '
+                                 f'background image {self._given.shape[1]}x'
+                                 f'{self._given.shape[0]}')
+            self.reset()
+        if self._window and self._window[0].shape != image.shape:
+            self.reset()
+        self._seen += 1
+        if c.method == 'median':
+            if (self._seen - 1) % c.median.every_n == 0:
+                self._window = (self._window + [image.copy()])[-c.median.window:]
+            if len(self._window) < 3:
+                return None
+            model = ColorBackground.from_image(median_background(self._window), c.color)
+        else:
+            if self._model is None:
+                self._model = ColorBackground(c.color)
+            if self._given is None and self._model.frames_learned < c.background.learn_frames:
+                self._model.learn(image)
+                return None
+            model = self._model
+            model.config = c.color
+        return clean_mask(model.foreground(image), c.cleanup)

@@ -1,0 +1,128 @@
+"""The one-process driver: raw stereo pairs in, one frame result per pair out.
+
+The live path splits a frame over three nodes — ``stereo_node`` (:class:`StereoStage`),
+``silhouette_node`` (one :class:`CameraSilhouette` per camera) and ``tracker_node``
+(:class:`TrackingDriver`) — and :class:`StereoFrameDriver` runs the same three objects in
+that order, handing the cloud over as ``points2`` carries it (float32, valid points
+only), so offline tools (``track_bag``, the benchmarks, ``refine_shape``) get what the
+nodes publish, to rounding. Frames wait as they do live: while the silhouettes' background
+is learned (silhouette_node publishes nothing then) and before a clicked pair.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from bodyfit_ros.driver.config import DriverConfig
+from bodyfit_ros.driver.stages import CameraSilhouette, StereoStage, cloud_as_published
+from bodyfit_ros.driver.tracking import FrameResult, TrackingDriver
+from bodyfit_ros.fit.initialize import Clicks
+from bodyfit_ros.fit.tracker import TrackState
+from bodyfit_ros.vision.calibration import CameraCalibration
+from bodyfit_ros.vision.camera import StereoCameraModel
+from bodyfit_ros.vision.stereo import StereoResult
+
+SIDES = ('left', 'right')
+
+
+@dataclass(frozen=True)
+class PairResult:
+    """What one raw stereo pair gave.
+
+    Attributes
+    ----------
+    frame : FrameResult
+        The tracking stage's answer (status, estimate, observations, problems).
+    stereo : StereoResult or None
+        Disparity and points (None when the frame only waited).
+    left_mask, right_mask : ndarray, shape (H, W), bool, or None
+        Silhouettes of the raw images (None while the background is learned, or
+        without silhouettes).
+    """
+
+    frame: FrameResult
+    stereo: StereoResult | None = None
+    left_mask: np.ndarray | None = None
+    right_mask: np.ndarray | None = None
+
+    @property
+    def state(self) -> TrackState:
+        """The frame's status."""
+        return self.frame.state
+
+    @property
+    def estimate(self):
+        """The tracker's :class:`~bodyfit_ros.fit.tracker.FrameEstimate` (or None)."""
+        return self.frame.estimate
+
+    @property
+    def observations(self):
+        """The frame's :class:`~bodyfit_ros.fit.frame.FrameObservations` (or None)."""
+        return self.frame.observations
+
+
+class StereoFrameDriver:
+    """Track a person in raw stereo pairs, one pair at a time (not thread safe).
+
+    Parameters
+    ----------
+    body : BodyModel
+    left, right : CameraCalibration
+    config : DriverConfig
+    clicks : Clicks, optional
+        Start the track at the clicked pair (earlier pairs wait).
+    backgrounds : (ndarray, ndarray), optional
+        Empty-scene images of the left and right camera (raw); otherwise the
+        silhouettes' background is learned from the first frames.
+    """
+
+    def __init__(self, body, left: CameraCalibration, right: CameraCalibration,
+                 config: DriverConfig = DriverConfig(), clicks: Clicks | None = None,
+                 backgrounds=None):
+        self.config = config
+        self.stereo_model = StereoCameraModel(left, right)
+        self.stereo = StereoStage(config.stereo)
+        images = (None, None) if backgrounds is None else tuple(backgrounds)
+        self.silhouettes = {side: CameraSilhouette(config.silhouettes, image)
+                            for side, image in zip(SIDES, images, strict=True)}
+        self.tracking = TrackingDriver(body, config.tracking, clicks)
+
+    @property
+    def tracker(self):
+        """The :class:`~bodyfit_ros.fit.tracker.Tracker` (its track and shape)."""
+        return self.tracking.tracker
+
+    def process(self, left_raw: np.ndarray, right_raw: np.ndarray, stamp_ns: int,
+                frame_id: str = '', color_order: str = 'rgb') -> PairResult:
+        """Track one raw stereo pair.
+
+        Parameters
+        ----------
+        left_raw, right_raw : ndarray, shape (H, W) or (H, W, 3)
+            Raw images.
+        stamp_ns : int
+            The pair's stamp.
+        frame_id : str
+            The left camera's frame (the cloud's).
+        color_order : {'rgb', 'bgr'}
+
+        Returns
+        -------
+        PairResult
+        """
+        left_mask = right_mask = None
+        if self.config.use_silhouettes:
+            left_mask = self.silhouettes['left'].mask(left_raw)
+            right_mask = self.silhouettes['right'].mask(right_raw)
+            if left_mask is None or right_mask is None:
+                return PairResult(FrameResult(int(stamp_ns), TrackState.WAITING,
+                                              message='learning the background'))
+        if self.tracking.waiting_for_clicks(stamp_ns):
+            return PairResult(self.tracking.track(self.stereo_model, np.zeros((0, 3)),
+                                                  stamp_ns=stamp_ns), None, left_mask,
+                              right_mask)
+        stereo = self.stereo.process(self.stereo_model, left_raw, right_raw,
+                                     color_order=color_order)
+        frame = self.tracking.track(self.stereo_model, cloud_as_published(stereo), left_mask,
+                                    right_mask, stamp_ns, frame_id)
+        return PairResult(frame, stereo, left_mask, right_mask)

@@ -1,0 +1,82 @@
+"""The nodes' settings for the offline tools, from the same parameters file.
+
+``track_bag --params-file F`` (and the other one-process tools) read the sections of
+``stereo_node``, ``silhouette_node`` and ``tracker_node`` from ``F`` and turn them into
+the driver's stage settings with the very functions the nodes use, so a file tuned
+offline means the same live. The tracker_node section is required; a missing stereo or
+silhouette section leaves that stage at its defaults; a key no node declares is refused.
+"""
+
+from pathlib import Path
+
+from bodyfit_ros.driver import DriverConfig
+from bodyfit_ros.errors import InputError
+from bodyfit_ros.params_file import read_node_parameters
+from bodyfit_ros.yaml_file import read_yaml
+
+
+def _section_names(path: Path) -> list[str]:
+    document = read_yaml(path, 'parameters file')
+    if not isinstance(document, dict):
+        raise InputError(f'{path}: a parameters file maps node names to ros__parameters')
+    return [str(key) for key in document]
+
+
+def _has_section(names: list[str], node: str) -> bool:
+    return any(name == node or name.endswith('/' + node) for name in names)
+
+
+def node_values(path, node_module, required: bool = False) -> dict:
+    """A node's parameter values: its declared defaults, overridden by the file's section.
+
+    Parameters
+    ----------
+    path : str or Path
+        ROS 2 parameters file.
+    node_module : module
+        The node's module (its ``NODE_NAME`` and ``PARAMS``).
+    required : bool
+        Refuse a file without a section for the node.
+
+    Raises
+    ------
+    InputError
+        No section (when required), or keys the node does not declare.
+    """
+    path = Path(path)
+    node = node_module.NODE_NAME
+    names = _section_names(path)
+    values = {p.name: p.default for p in node_module.PARAMS}
+    if not _has_section(names, node):
+        if required:
+            raise InputError(f'{path}: no section for {node} (sections: '
+                             f'{", ".join(names) or "none"})')
+        return values
+    given = read_node_parameters(path, node)
+    unknown = sorted(set(given) - set(values))
+    if unknown:
+        raise InputError(f'{path}: {node} has no parameters {", ".join(unknown)}')
+    for spec in node_module.PARAMS:
+        if spec.name in given:
+            value = given[spec.name]
+            if isinstance(spec.default, float) and isinstance(value, int) \
+                    and not isinstance(value, bool):
+                value = float(value)
+            reason = spec.check(value)
+            if reason:
+                raise InputError(f'{path}: {reason}')
+            values[spec.name] = value
+    return values
+
+
+def driver_config_from_file(path) -> DriverConfig:
+    """The one-process driver's settings from the three nodes' sections of a file."""
+    from bodyfit_ros.nodes import silhouette_node, stereo_node, tracker_node
+
+    tracker_values = node_values(path, tracker_node, required=True)
+    return DriverConfig(
+        stereo=stereo_node.stereo_stage_config_from(node_values(path, stereo_node)),
+        silhouettes=silhouette_node.silhouette_config_from(node_values(path,
+                                                                       silhouette_node)),
+        tracking=tracker_node.tracking_config_from(tracker_values),
+        use_silhouettes=bool(tracker_values['silhouettes.enabled']))
