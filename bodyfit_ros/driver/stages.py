@@ -134,6 +134,7 @@ class CameraSilhouette:
         self._model: ColorBackground | None = None
         self._window: list[np.ndarray] = []
         self._seen = 0
+        self._learning_ended = False
         self.reset()
 
     def reset(self) -> None:
@@ -144,6 +145,17 @@ class CameraSilhouette:
             self._model.learn(self._given)
         self._window = []
         self._seen = 0
+        self._learning_ended = False
+
+    def end_learning(self) -> bool:
+        """Stop learning the background with the frames seen so far (at least one).
+
+        For a frame known to show the person before ``background.learn_frames`` were
+        learned (the clicked pair). Returns whether the model can give masks now.
+        """
+        if self._model is not None and self._model.ready:
+            self._learning_ended = True
+        return self._model is not None and self._model.ready
 
     @property
     def image_shape(self) -> tuple | None:
@@ -187,7 +199,8 @@ class CameraSilhouette:
         else:
             if self._model is None:
                 self._model = ColorBackground(c.color)
-            if self._given is None and self._model.frames_learned < c.background.learn_frames:
+            if self._given is None and not self._learning_ended \
+                    and self._model.frames_learned < c.background.learn_frames:
                 self._model.learn(image)
                 return None
             model = self._model

@@ -6,7 +6,10 @@ The live path splits a frame over three nodes — ``stereo_node`` (:class:`Stere
 that order, handing the cloud over as ``points2`` carries it (float32, valid points
 only), so offline tools (``track_bag``, the benchmarks, ``refine_shape``) get what the
 nodes publish, to rounding. Frames wait as they do live: while the silhouettes' background
-is learned (silhouette_node publishes nothing then) and before a clicked pair.
+is learned (silhouette_node publishes nothing then) and before a clicked pair. One
+thing only the one-process driver can do: a clicked pair that comes before all
+background frames were learned ends the learning with the frames seen so far (the
+clicked pair shows the person; silhouette_node does not know the clicks).
 """
 
 from dataclasses import dataclass
@@ -112,6 +115,10 @@ class StereoFrameDriver:
         """
         left_mask = right_mask = None
         if self.config.use_silhouettes:
+            clicks = self.tracking.clicks
+            if clicks is not None and int(stamp_ns) >= clicks.stamp_ns:
+                for extractor in self.silhouettes.values():
+                    extractor.end_learning()
             left_mask = self.silhouettes['left'].mask(left_raw)
             right_mask = self.silhouettes['right'].mask(right_raw)
             if left_mask is None or right_mask is None:

@@ -27,6 +27,7 @@ from nodes_util import REPO, NodeProcess, TestNode, wait_until
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
 from bodyfit_ros import params_file
+from bodyfit_ros.driver import organize_cloud
 from bodyfit_ros.fit.frame import FrameConfig
 from bodyfit_ros.fit.tracker import TrackerConfig
 from bodyfit_ros.keypoints import KEYPOINT_NAMES, REQUIRED_CLICKS
