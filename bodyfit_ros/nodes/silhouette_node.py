@@ -124,7 +124,7 @@ def configs_from(values: dict):
 
 
 def load_background(path: str, encoding: str) -> np.ndarray:
-    """A background image file as an array in the images' channel order."""
+    """A background image file as an array in the images' channel order (RGB for colour)."""
     import cv2
 
     image = cv2.imread(path, cv2.IMREAD_UNCHANGED)
@@ -132,7 +132,7 @@ def load_background(path: str, encoding: str) -> np.ndarray:
         raise ImageError(f'cannot read background image {path!r}')
     if image.ndim == 3 and image.shape[2] == 4:
         image = image[..., :3]
-    if encoding == 'rgb8' and image.ndim == 3:
+    if image.ndim == 3:  # cv2 reads BGR; image_to_numpy gives RGB for every colour encoding
         image = image[..., ::-1].copy()
     return image
 

@@ -217,7 +217,7 @@ def make_node():
                                          ERROR)
                 return
             v = self.values
-            order = 'bgr' if left_msg.encoding == 'bgr8' else 'rgb'
+            order = 'rgb'  # image_to_numpy gives RGB for every colour encoding
             result = self.processor.process(rig, left, right,
                                             rectified=v['use_rectified_input'],
                                             color_order=order)

@@ -130,19 +130,21 @@ def test_pair_gives_disparity_and_points(ros, scene):
     assert np.median(xyz[:, 2]) == pytest.approx(scene['depth'], rel=0.005)
 
 
-@pytest.mark.parametrize('encoding', ['rgb8', 'bgr8', 'mono8'])
+@pytest.mark.parametrize('encoding', ['rgb8', 'bgr8', 'rgba8', 'mono8'])
 def test_cloud_equals_the_core_for_each_encoding(ros, scene, encoding):
-    """points2 holds exactly the core's valid points and their RGB colours."""
+    """points2 holds exactly the core's valid points and their RGB colours.
+
+    Arrays are RGB whatever the colour encoding (bgr8/rgba8 only change the bytes on the
+    wire), so every colour encoding gives the rgb8 result.
+    """
     import cv2
 
     from bodyfit_ros.vision.stereo import StereoProcessor
 
-    if encoding == 'rgb8':
-        left, right = scene['left'], scene['right']
-    elif encoding == 'bgr8':
-        left, right = scene['left'][..., ::-1].copy(), scene['right'][..., ::-1].copy()
-    else:
+    if encoding == 'mono8':
         left, right = (cv2.cvtColor(scene[k], cv2.COLOR_RGB2GRAY) for k in ('left', 'right'))
+    else:
+        left, right = scene['left'], scene['right']
     stamp = ros['stamps'].next()
     pubs = ros['pubs']
     for side in ('left', 'right'):
@@ -156,15 +158,12 @@ def test_cloud_equals_the_core_for_each_encoding(ros, scene, encoding):
     cloud = next(m for m in ros['points2'] if conv.stamp_to_ns(m) == stamp)
     xyz, rgb = conv.pointcloud2_to_numpy(cloud)
     rig = StereoCameraModel(scene['left_cal'], scene['right_cal'])
-    core = StereoProcessor(StereoConfig()).process(
-        rig, left, right, color_order='bgr' if encoding == 'bgr8' else 'rgb')
+    core = StereoProcessor(StereoConfig()).process(rig, left, right)
     np.testing.assert_array_equal(xyz, core.valid_points())
     disparity = next(m for m in ros['disparity'] if conv.stamp_to_ns(m) == stamp)
     np.testing.assert_array_equal(conv.msg_to_disparity(disparity), core.disparity)
     colors = core.left_rect[core.valid]
-    if encoding == 'bgr8':
-        colors = colors[:, ::-1]
-    elif encoding == 'mono8':
+    if encoding == 'mono8':
         colors = np.repeat(colors[:, None], 3, axis=1)
     np.testing.assert_array_equal(rgb, colors)
 

@@ -12,14 +12,13 @@ from bodyfit_ros.errors import CalibrationError, ImageError, InputError
 from bodyfit_ros.ros import conversions as conv
 from bodyfit_ros.vision.scenes import make_rig
 
-SHAPES = {'rgb8': (3,), 'bgr8': (3,), 'mono8': (), 'mono16': (), '32FC1': ()}
-
 
 @pytest.mark.parametrize('encoding', list(conv.IMAGE_ENCODINGS))
 def test_image_round_trip_through_the_wire(encoding):
     rng = np.random.default_rng(0)
-    dtype, _ = conv.IMAGE_ENCODINGS[encoding]
-    shape = (7, 11) + SHAPES[encoding]
+    enc = conv.IMAGE_ENCODINGS[encoding]
+    dtype = enc.dtype
+    shape = (7, 11) + ((enc.array_channels,) if enc.array_channels > 1 else ())
     if dtype.kind == 'f':
         pixels = rng.normal(size=shape).astype(dtype)
     else:
@@ -42,7 +41,7 @@ def test_image_with_row_padding_and_big_endian():
 def test_unsupported_encoding_names_the_supported_ones():
     msg = Image(height=2, width=2, encoding='yuv422', step=4)
     msg.data = bytes(8)
-    with pytest.raises(ImageError, match='yuv422.*supported: rgb8, bgr8, mono8, mono16, 32FC1'):
+    with pytest.raises(ImageError, match="'yuv422'; supported: rgb8, bgr8, rgba8, bgra8, mono8"):
         conv.image_to_numpy(msg)
     with pytest.raises(ImageError, match='unsupported'):
         conv.numpy_to_image(np.zeros((2, 2), np.uint8), 'bayer_rggb8')
