@@ -7,9 +7,13 @@ left image message), with no rosbags type leaking out. Writing: :class:`BagWrite
 Jazzy-compatible bags (metadata version 8, MCAP storage, indexed, zstd-compressed chunks)
 of images, camera infos and joint states.
 
-Every failure is a :class:`~bodyfit_ros.errors.BagFormatError` (or an
-:class:`~bodyfit_ros.errors.ImageError` for an unsupported image encoding) with one line
-naming what is wrong.
+Message contents go through the one conversion layer, :mod:`bodyfit_ros.ros.msgconv`
+(the nodes' too), with rosbags' typestore classes (:func:`message_types`) for writing: the
+same encodings, channel rule (arrays are RGB) and checks as live.
+
+Every failure is a :class:`~bodyfit_ros.errors.BagFormatError` (or the conversion layer's
+:class:`~bodyfit_ros.errors.ImageError` / :class:`~bodyfit_ros.errors.CalibrationError` for
+an unusable image or camera info) with one line naming what is wrong.
 """
 
 import os
@@ -24,17 +28,23 @@ from rosbags.rosbag2 import Reader, Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
 from rosbags.typesys import Stores, get_typestore
 
-from bodyfit_ros.errors import BagFormatError, BodyfitError, ImageError
+from bodyfit_ros.errors import BagFormatError, BodyfitError, InputError
+from bodyfit_ros.ros import msgconv
+from bodyfit_ros.ros.msgconv import (
+    RAW_IMAGE_ENCODINGS,
+    MessageTypes,
+    camera_info_to_calibration,
+    image_to_array,
+    stamp_to_ns,
+)
 from bodyfit_ros.vision.calibration import CameraCalibration
 
 IMAGE = 'sensor_msgs/msg/Image'
 CAMERA_INFO = 'sensor_msgs/msg/CameraInfo'
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 
-#: Image encodings the reader converts (to RGB, or to one channel for mono8).
-SUPPORTED_ENCODINGS = ('rgb8', 'bgr8', 'rgba8', 'bgra8', 'mono8')
-
 _TYPESTORE = None
+_MESSAGE_TYPES = None
 
 
 def typestore():
@@ -43,6 +53,30 @@ def typestore():
     if _TYPESTORE is None:
         _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
     return _TYPESTORE
+
+
+def _uint8_field(data: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(data, dtype=np.uint8).reshape(-1)
+
+
+def _float64_field(values: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
+
+
+def message_types() -> MessageTypes:
+    """The typestore's classes for :mod:`~bodyfit_ros.ros.msgconv`'s message builders."""
+    global _MESSAGE_TYPES
+    if _MESSAGE_TYPES is None:
+        t = typestore().types
+        _MESSAGE_TYPES = MessageTypes(
+            Time=t['builtin_interfaces/msg/Time'], Header=t['std_msgs/msg/Header'],
+            Image=t[IMAGE], CameraInfo=t[CAMERA_INFO],
+            RegionOfInterest=t['sensor_msgs/msg/RegionOfInterest'],
+            PointCloud2=t['sensor_msgs/msg/PointCloud2'],
+            PointField=t['sensor_msgs/msg/PointField'],
+            DisparityImage=t['stereo_msgs/msg/DisparityImage'], JointState=t[JOINT_STATE],
+            bytes_field=_uint8_field, floats_field=_float64_field)
+    return _MESSAGE_TYPES
 
 
 @dataclass(frozen=True)
@@ -86,7 +120,9 @@ class StereoPair:
         ``keypoints.csv``).
     stamp_ns : int
         Header stamp of the left image.
-    left, right : ndarray, shape (H, W, 3) uint8 RGB, or (H, W) uint8 for mono8
+    left, right : ndarray, shape (H, W, 3) uint8 RGB, or (H, W) uint8 / uint16
+        One of :data:`RAW_IMAGE_ENCODINGS` read by :func:`msgconv.image_to_array` (colour
+        as RGB, mono8/8UC1 uint8, mono16/16UC1 uint16).
     left_info, right_info : CameraCalibration
         The latest camera info of each camera at that stamp.
     right_stamp_ns : int
@@ -100,58 +136,6 @@ class StereoPair:
     left_info: CameraCalibration
     right_info: CameraCalibration
     right_stamp_ns: int
-
-
-def stamp_to_ns(stamp) -> int:
-    """``builtin_interfaces/Time`` → integer nanoseconds."""
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-
-
-def ns_to_stamp(stamp_ns: int):
-    """Integer nanoseconds → a rosbags ``builtin_interfaces/msg/Time``."""
-    Time = typestore().types['builtin_interfaces/msg/Time']
-    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
-    return Time(sec=sec, nanosec=nsec)
-
-
-def image_to_array(msg) -> np.ndarray:
-    """A deserialized sensor_msgs/Image → numpy (RGB for colour encodings).
-
-    Returns
-    -------
-    ndarray, shape (H, W, 3) or (H, W), uint8
-
-    Raises
-    ------
-    ImageError
-        Unsupported encoding, or data inconsistent with width/height/step.
-    """
-    enc = str(msg.encoding).lower()
-    if enc not in SUPPORTED_ENCODINGS:
-        raise ImageError(f'unsupported image encoding {msg.encoding!r}; supported: '
-                         f'{", ".join(SUPPORTED_ENCODINGS)}')
-    channels = {'mono8': 1, 'rgb8': 3, 'bgr8': 3, 'rgba8': 4, 'bgra8': 4}[enc]
-    h, w, step = int(msg.height), int(msg.width), int(msg.step)
-    data = np.asarray(msg.data, dtype=np.uint8)
-    if h <= 0 or w <= 0 or step < w * channels or data.size < h * step:
-        raise ImageError(f'image data inconsistent: {w}x{h} {enc}, step {step}, '
-                         f'{data.size} bytes (need {h * max(step, w * channels)})')
-    rows = data[:h * step].reshape(h, step)[:, :w * channels]
-    img = rows.reshape(h, w, channels) if channels > 1 else rows.reshape(h, w)
-    if enc in ('bgr8', 'bgra8'):
-        img = img[:, :, 2::-1]
-    elif enc == 'rgba8':
-        img = img[:, :, :3]
-    return np.ascontiguousarray(img)
-
-
-def camera_info_to_calibration(msg) -> CameraCalibration:
-    """A deserialized sensor_msgs/CameraInfo → :class:`CameraCalibration`."""
-    return CameraCalibration(
-        width=int(msg.width), height=int(msg.height), K=np.asarray(msg.k, dtype=float),
-        D=np.asarray(msg.d, dtype=float), R=np.asarray(msg.r, dtype=float),
-        P=np.asarray(msg.p, dtype=float), distortion_model=str(msg.distortion_model),
-        frame_id=str(msg.header.frame_id))
 
 
 def resolve_bag_path(path: str | os.PathLike) -> Path:
@@ -230,16 +214,6 @@ class BagReader:
         return {name: TopicInfo(name, info.msgtype or '', int(info.msgcount))
                 for name, info in self._reader.topics.items()}
 
-    @property
-    def message_count(self) -> int:
-        """Total number of messages."""
-        return int(self._reader.message_count)
-
-    @property
-    def start_time_ns(self) -> int:
-        """Log time of the first message."""
-        return int(self._reader.start_time)
-
     def require_topics(self, names: Iterable[str], msgtype: str | None = None) -> None:
         """Raise :class:`BagFormatError` naming the topics that are missing (or mistyped)."""
         topics = self.topics
@@ -310,7 +284,11 @@ class BagReader:
         BagFormatError
             A topic is missing or has the wrong type, or no pair has camera info.
         ImageError
-            An image has an unsupported encoding.
+            An image has an encoding outside :data:`RAW_IMAGE_ENCODINGS` or sizes that
+            do not fit its data.
+        CalibrationError
+            A camera info the conversion layer rejects (binning, region of interest,
+            uncalibrated, ...).
         """
         self.require_topics((topics.left_image, topics.right_image), IMAGE)
         self.require_topics((topics.left_info, topics.right_info), CAMERA_INFO)
@@ -366,28 +344,16 @@ class BagReader:
 
     def _pair(self, li, ls, lmsg, right, info, topics):
         rs, rmsg = right
-        return StereoPair(index=li, stamp_ns=ls, left=image_to_array(lmsg),
-                          right=image_to_array(rmsg), left_info=info[topics.left_info],
+        return StereoPair(index=li, stamp_ns=ls,
+                          left=image_to_array(lmsg, RAW_IMAGE_ENCODINGS),
+                          right=image_to_array(rmsg, RAW_IMAGE_ENCODINGS),
+                          left_info=info[topics.left_info],
                           right_info=info[topics.right_info], right_stamp_ns=rs)
 
 
 def open_bag(path: str | os.PathLike) -> BagReader:
     """Open a rosbag2 directory or ``.mcap`` file for reading (see :class:`BagReader`)."""
     return BagReader(path)
-
-
-def list_topics(path: str | os.PathLike) -> dict[str, TopicInfo]:
-    """Topics of the bag at ``path``."""
-    with BagReader(path) as bag:
-        return bag.topics
-
-
-def iter_stereo_pairs(path: str | os.PathLike, topics: StereoTopics = StereoTopics(),
-                      tolerance_ns: int = 0, start: int = 0,
-                      stop: int | None = None) -> Iterator[StereoPair]:
-    """Open ``path`` and yield its stereo pairs (see :meth:`BagReader.stereo_pairs`)."""
-    with BagReader(path) as bag:
-        yield from bag.stereo_pairs(topics, tolerance_ns, start, stop)
 
 
 class BagWriter:
@@ -417,6 +383,7 @@ class BagWriter:
         self._tmp = Path(tempfile.mkdtemp(prefix=f'.{self.path.name}.', suffix='.partial',
                                           dir=self.path.parent))
         self._store = typestore()
+        self._types = message_types()
         self._writer = Writer(self._tmp / self.path.name, version=8,
                               storage_plugin=StoragePlugin.MCAP)
         if compress:
@@ -425,7 +392,7 @@ class BagWriter:
         if compress and compression_level != 3:
             _set_chunk_compression_level(self._writer, compression_level)
         self._connections: dict[str, object] = {}
-        self._types: dict[str, str] = {}
+        self._msgtypes: dict[str, str] = {}
 
     def __enter__(self) -> 'BagWriter':
         return self
@@ -441,9 +408,9 @@ class BagWriter:
         if conn is None:
             conn = self._writer.add_connection(topic, msgtype, typestore=self._store)
             self._connections[topic] = conn
-            self._types[topic] = msgtype
-        elif self._types[topic] != msgtype:
-            raise BagFormatError(f'topic {topic} already holds {self._types[topic]}, not '
+            self._msgtypes[topic] = msgtype
+        elif self._msgtypes[topic] != msgtype:
+            raise BagFormatError(f'topic {topic} already holds {self._msgtypes[topic]}, not '
                                  f'{msgtype}')
         return conn
 
@@ -455,42 +422,25 @@ class BagWriter:
         """Serialize a rosbags message object and store it."""
         self.write_raw(topic, msgtype, log_time_ns, self._store.serialize_cdr(msg, msgtype))
 
-    def _header(self, stamp_ns: int, frame_id: str):
-        Header = self._store.types['std_msgs/msg/Header']
-        return Header(stamp=ns_to_stamp(stamp_ns), frame_id=str(frame_id))
-
     def write_image(self, topic: str, stamp_ns: int, image: np.ndarray, frame_id: str,
                     encoding: str | None = None) -> None:
-        """Write a sensor_msgs/Image (``rgb8`` for (H, W, 3), ``mono8`` for (H, W)).
+        """Write a sensor_msgs/Image (:func:`msgconv.image_msg`).
 
         Parameters
         ----------
-        image : ndarray, shape (H, W, 3) or (H, W), uint8
+        image : ndarray, shape (H, W, 3) uint8 RGB or (H, W)
+            Colour arrays are RGB for every colour encoding (``bgr8`` stores BGR bytes).
+        encoding : str, optional
+            Default ``rgb8`` for (H, W, 3), ``mono8`` for (H, W).
         """
         img = np.asarray(image)
-        if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3
-                                                                and img.shape[2] != 3):
-            raise ImageError(f'expected a uint8 (H, W, 3) or (H, W) image, got '
-                             f'{img.dtype} {img.shape}')
         enc = encoding or ('rgb8' if img.ndim == 3 else 'mono8')
-        Image = self._store.types[IMAGE]
-        h, w = img.shape[:2]
-        channels = 1 if img.ndim == 2 else 3
-        msg = Image(header=self._header(stamp_ns, frame_id), height=h, width=w, encoding=enc,
-                    is_bigendian=0, step=w * channels,
-                    data=np.ascontiguousarray(img).reshape(-1))
+        msg = msgconv.image_msg(self._types, img, enc, int(stamp_ns), frame_id)
         self.write_message(topic, IMAGE, stamp_ns, msg)
 
     def write_camera_info(self, topic: str, stamp_ns: int, cal: CameraCalibration) -> None:
         """Write a sensor_msgs/CameraInfo with the full K, D, R, P of ``cal``."""
-        types = self._store.types
-        roi = types['sensor_msgs/msg/RegionOfInterest'](x_offset=0, y_offset=0, height=0,
-                                                       width=0, do_rectify=False)
-        msg = types[CAMERA_INFO](
-            header=self._header(stamp_ns, cal.frame_id), height=cal.height, width=cal.width,
-            distortion_model=cal.distortion_model, d=np.asarray(cal.D, dtype=np.float64),
-            k=cal.K.reshape(-1).astype(np.float64), r=cal.R.reshape(-1).astype(np.float64),
-            p=cal.P.reshape(-1).astype(np.float64), binning_x=0, binning_y=0, roi=roi)
+        msg = msgconv.camera_info_msg(self._types, cal, int(stamp_ns))
         self.write_message(topic, CAMERA_INFO, stamp_ns, msg)
 
     def write_stereo_pair(self, stamp_ns: int, left: np.ndarray, right: np.ndarray,
@@ -507,14 +457,11 @@ class BagWriter:
                           positions: Sequence[float], velocities: Sequence[float] = (),
                           efforts: Sequence[float] = (), frame_id: str = '') -> None:
         """Write a sensor_msgs/JointState (positions in radians or metres)."""
-        pos = np.asarray(positions, dtype=np.float64).reshape(-1)
-        if len(pos) != len(names):
-            raise BagFormatError(f'JointState needs one position per name: {len(names)} '
-                                 f'names, {len(pos)} positions')
-        msg = self._store.types[JOINT_STATE](
-            header=self._header(stamp_ns, frame_id), name=[str(n) for n in names],
-            position=pos, velocity=np.asarray(velocities, dtype=np.float64).reshape(-1),
-            effort=np.asarray(efforts, dtype=np.float64).reshape(-1))
+        try:
+            msg = msgconv.joint_state_msg(self._types, int(stamp_ns), names, positions,
+                                          velocities, efforts, frame_id)
+        except InputError as err:
+            raise BagFormatError(str(err)) from err
         self.write_message(topic, JOINT_STATE, stamp_ns, msg)
 
     def close(self) -> Path:

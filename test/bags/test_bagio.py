@@ -13,8 +13,6 @@ from bodyfit_ros.synth import MotionSegment, SequenceConfig, StereoRenderer, Ste
 from bodyfit_ros.tools.bagio import (
     BagWriter,
     StereoTopics,
-    iter_stereo_pairs,
-    list_topics,
     open_bag,
     typestore,
     write_joint_states,
@@ -42,6 +40,11 @@ def stereo_bag(tmp_path, small_frames):
     return path
 
 
+def _pairs(path, *args, **kwargs):
+    with open_bag(path) as bag:
+        return list(bag.stereo_pairs(*args, **kwargs))
+
+
 def _mcap_messages(path):
     with open(path, 'rb') as handle:
         reader = make_reader(handle, decoder_factories=[DecoderFactory()])
@@ -57,10 +60,11 @@ def test_stereo_round_trip_with_rosbags(stereo_bag, small_frames):
     info = meta['rosbag2_bagfile_information']
     assert info['version'] == 8 and info['storage_identifier'] == 'mcap'
     assert info['relative_file_paths'] == ['bag.mcap']
-    topics = list_topics(stereo_bag)
+    with open_bag(stereo_bag) as bag:
+        topics = bag.topics
     assert set(topics) == set(StereoTopics().as_tuple())
     assert all(t.count == len(frames) for t in topics.values())
-    pairs = list(iter_stereo_pairs(stereo_bag))
+    pairs = _pairs(stereo_bag)
     assert [p.index for p in pairs] == list(range(len(frames)))
     left_cal, right_cal = renderer.calibration
     for pair, frame in zip(pairs, frames, strict=True):
@@ -75,8 +79,8 @@ def test_stereo_round_trip_with_rosbags(stereo_bag, small_frames):
 
 
 def test_a_single_mcap_file_reads_the_same(stereo_bag):
-    a = list(iter_stereo_pairs(stereo_bag))
-    b = list(iter_stereo_pairs(stereo_bag / 'bag.mcap'))
+    a = _pairs(stereo_bag)
+    b = _pairs(stereo_bag / 'bag.mcap')
     assert [p.stamp_ns for p in a] == [p.stamp_ns for p in b]
     assert all(np.array_equal(x.left, y.left) for x, y in zip(a, b, strict=True))
 
@@ -161,11 +165,11 @@ def test_pairing_with_a_stamp_tolerance_and_a_lost_image(tmp_path, small_frames)
             if i != 2:  # the right image of pair 2 is lost
                 bag.write_image(topics.right_image, frame.stamp_ns + 3_000_000,
                                 frame.right_raw, 'r')
-    assert list(iter_stereo_pairs(path)) == []
-    pairs = list(iter_stereo_pairs(path, tolerance_ns=5_000_000))
+    assert _pairs(path) == []
+    pairs = _pairs(path, tolerance_ns=5_000_000)
     assert [p.index for p in pairs] == [i for i in range(len(frames)) if i != 2]
     assert all(p.right_stamp_ns - p.stamp_ns == 3_000_000 for p in pairs)
-    ranged = list(iter_stereo_pairs(path, tolerance_ns=5_000_000, start=1, stop=4))
+    ranged = _pairs(path, tolerance_ns=5_000_000, start=1, stop=4)
     assert [p.index for p in ranged] == [1, 3]
 
 
@@ -178,9 +182,9 @@ def test_bad_bags_give_one_clear_error(tmp_path, stereo_bag):
     broken = tmp_path / 'broken.mcap'
     broken.write_bytes(b'\x89MCAP0\r\n' + b'\0' * 100)
     with pytest.raises(BagFormatError):
-        list(iter_stereo_pairs(broken))
+        _pairs(broken)
     with pytest.raises(BagFormatError, match='lacks topic.*/cam/left/image_raw'):
-        list(iter_stereo_pairs(stereo_bag, StereoTopics.under('/cam')))
+        _pairs(stereo_bag, StereoTopics.under('/cam'))
     with pytest.raises(BagFormatError, match='exists'):
         BagWriter(stereo_bag)
 
@@ -198,12 +202,12 @@ def test_unsupported_encoding_is_an_image_error(tmp_path, small_frames):
                 header=types['std_msgs/msg/Header'](
                     stamp=types['builtin_interfaces/msg/Time'](sec=0, nanosec=1),
                     frame_id=cal.frame_id),
-                height=2, width=2, encoding='16UC1', is_bigendian=0, step=4,
+                height=2, width=2, encoding='yuv422', is_bigendian=0, step=4,
                 data=np.zeros(8, np.uint8))
             bag.write_message(getattr(topics, f'{name}_image'), 'sensor_msgs/msg/Image', 1,
                               msg)
-    with pytest.raises(ImageError, match="'16UC1'.*rgb8"):
-        list(iter_stereo_pairs(path))
+    with pytest.raises(ImageError, match="'yuv422'; supported: rgb8, bgr8"):
+        _pairs(path)
 
 
 def test_a_failed_write_leaves_nothing(tmp_path, small_frames):
@@ -241,10 +245,14 @@ def test_other_colour_encodings_read_as_rgb(tmp_path, small_frames):
         left_cal, right_cal = renderer.calibration
         bag.write_camera_info(topics.left_info, frame.stamp_ns, left_cal)
         bag.write_camera_info(topics.right_info, frame.stamp_ns, right_cal)
-        bag.write_image(topics.left_image, frame.stamp_ns,
-                        np.ascontiguousarray(frame.left_raw[:, :, ::-1]), 'l', encoding='bgr8')
+        bag.write_image(topics.left_image, frame.stamp_ns, frame.left_raw, 'l',
+                        encoding='bgr8')  # arrays are RGB; the message stores BGR bytes
         bag.write_image(topics.right_image, frame.stamp_ns, frame.right_raw[:, :, 1], 'r')
-    (pair,) = iter_stereo_pairs(path)
+    (pair,) = _pairs(path)
+    with open_bag(path) as bag:
+        stored = next(m for t, _, m in bag.messages([topics.left_image]))
+    assert stored.encoding == 'bgr8'
+    assert bytes(stored.data) == frame.left_raw[:, :, ::-1].tobytes()
     assert np.array_equal(pair.left, frame.left_raw)
     assert pair.right.shape == frame.right_raw.shape[:2]
     assert np.array_equal(pair.right, frame.right_raw[:, :, 1])
@@ -262,7 +270,7 @@ def test_pairs_before_the_first_camera_info_are_skipped(tmp_path, small_frames):
                 bag.write_camera_info(topics.left_info, frame.stamp_ns, renderer.calibration[0])
                 bag.write_camera_info(topics.right_info, frame.stamp_ns,
                                       renderer.calibration[1])
-    assert [p.index for p in iter_stereo_pairs(path)] == list(range(2, len(frames)))
+    assert [p.index for p in _pairs(path)] == list(range(2, len(frames)))
     only_left = tmp_path / 'no_right_info'
     with BagWriter(only_left) as bag:
         frame = frames[0]
@@ -271,7 +279,7 @@ def test_pairs_before_the_first_camera_info_are_skipped(tmp_path, small_frames):
         bag.write_image(topics.right_image, frame.stamp_ns, frame.right_raw, 'r')
         bag.write_camera_info(topics.right_info, frame.stamp_ns + 1, renderer.calibration[1])
     with pytest.raises(BagFormatError, match='missing /stereo/right/camera_info'):
-        list(iter_stereo_pairs(only_left))
+        _pairs(only_left)
 
 
 def test_a_directory_holding_one_bag_opens_that_bag(tmp_path, stereo_bag):

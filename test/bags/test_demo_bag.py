@@ -10,7 +10,7 @@ from mcap_ros2.decoder import DecoderFactory
 
 from bodyfit_ros.keypoints import KEYPOINT_NAMES
 from bodyfit_ros.synth import StereoRenderer
-from bodyfit_ros.tools.bagio import iter_stereo_pairs, list_topics
+from bodyfit_ros.tools.bagio import open_bag
 from bodyfit_ros.tools.evaluate import evaluate_keypoints, read_keypoints_csv, read_shape_yaml
 from bodyfit_ros.tools.make_demo_bag import (
     build_parser,
@@ -36,7 +36,8 @@ def renderer(config):
 
 @pytest.fixture(scope='module')
 def pairs():
-    return list(iter_stereo_pairs(DEMO / 'stereo'))
+    with open_bag(DEMO / 'stereo') as bag:
+        return list(bag.stereo_pairs())
 
 
 def test_layout_and_size():
@@ -47,7 +48,9 @@ def test_layout_and_size():
     info = yaml.safe_load((DEMO / 'stereo' / 'metadata.yaml').read_text())
     info = info['rosbag2_bagfile_information']
     assert info['version'] == 8 and info['storage_identifier'] == 'mcap'
-    assert set(list_topics(DEMO / 'stereo')) == {
+    with open_bag(DEMO / 'stereo') as bag:
+        topics = bag.topics
+    assert set(topics) == {
         '/stereo/left/image_raw', '/stereo/right/image_raw', '/stereo/left/camera_info',
         '/stereo/right/camera_info'}
 

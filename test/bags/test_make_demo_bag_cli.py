@@ -3,7 +3,7 @@
 import pytest
 import yaml
 
-from bodyfit_ros.tools.bagio import iter_stereo_pairs
+from bodyfit_ros.tools.bagio import open_bag
 from bodyfit_ros.tools.evaluate import read_keypoints_csv
 from bodyfit_ros.tools.make_demo_bag import main
 
@@ -22,7 +22,8 @@ def test_a_small_sequence(tmp_path, capsys):
     code, out, _ = _run(['--output', tmp_path / 'seq', *SMALL, '--contact-sheet',
                          tmp_path / 'sheet.png'], capsys)
     assert code == 0 and 'wrote' in out and (tmp_path / 'sheet.png').stat().st_size > 0
-    pairs = list(iter_stereo_pairs(tmp_path / 'seq' / 'stereo'))
+    with open_bag(tmp_path / 'seq' / 'stereo') as bag:
+        pairs = list(bag.stereo_pairs())
     assert len(pairs) == 6 and pairs[0].left.shape == (48, 64, 3)
     truth = read_keypoints_csv(tmp_path / 'seq' / 'truth.csv')
     assert list(truth.frames) == [1, 2, 3, 4, 5]
