@@ -2,8 +2,13 @@
 
 What a node reuses:
 
-- :mod:`~bodyfit_ros.ros.conversions` — ``image_to_numpy`` / ``numpy_to_image`` (rgb8, bgr8,
-  mono8, mono16, 32FC1), ``points_to_pointcloud2`` / ``pointcloud2_to_numpy`` (x, y, z
+- :mod:`~bodyfit_ros.ros.msgconv` — the one message ⇄ numpy layer, shared with the bag
+  tools and importing no ROS package: reading works on rclpy and rosbags messages alike,
+  building takes the caller's :class:`~bodyfit_ros.ros.msgconv.MessageTypes`; colour
+  arrays are RGB for every colour encoding;
+- :mod:`~bodyfit_ros.ros.conversions` — that layer bound to rclpy's classes:
+  ``image_to_numpy`` / ``numpy_to_image`` (rgb8, bgr8, rgba8, bgra8, mono8, 8UC1, 8UC3,
+  mono16, 16UC1, 32FC1), ``points_to_pointcloud2`` / ``pointcloud2_to_numpy`` (x, y, z
   float32 + optional packed rgb, organized or not, NaN invalid), ``disparity_to_msg`` /
   ``msg_to_disparity``, ``camera_info_to_calibration`` / ``calibration_to_camera_info``,
   ``CameraInfoCache``, ``stamp_to_ns`` / ``ns_to_stamp``;

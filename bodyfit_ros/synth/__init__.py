@@ -11,8 +11,6 @@ Stable API
 ----------
 ``render_sequence(config=None) -> SyntheticSequence``
     Render every frame of a :class:`SequenceConfig` (in memory).
-``iter_frames(config) -> Iterator[SyntheticFrame]``
-    The same frames one at a time (constant memory).
 ``StereoRenderer(config)``
     ``.render_frame(index)``, ``.skeleton(index)``, ``.calibration``, ``.stamp_ns(index)``,
     ``.background(side)``, ``.left_camera`` / ``.right_camera`` (``RawCamera`` with
@@ -61,7 +59,6 @@ from bodyfit_ros.synth.render import (
     StereoRenderer,
     SyntheticFrame,
     SyntheticSequence,
-    iter_frames,
     render_sequence,
     segment_lengths,
 )
@@ -70,6 +67,6 @@ from bodyfit_ros.synth.rig import LEFT_FRAME, RIGHT_FRAME, RawCamera, build_rig
 __all__ = [
     'BodyShape', 'DEFAULT_MOTION', 'LEFT_FRAME', 'MOTION_KINDS', 'MotionSegment',
     'RIGHT_FRAME', 'RawCamera', 'SceneConfig', 'SequenceConfig', 'StereoRenderer',
-    'StereoRigConfig', 'SyntheticFrame', 'SyntheticSequence', 'build_rig', 'iter_frames',
+    'StereoRigConfig', 'SyntheticFrame', 'SyntheticSequence', 'build_rig',
     'render_sequence', 'segment_lengths',
 ]

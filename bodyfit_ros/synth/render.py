@@ -1,6 +1,5 @@
 """Rendering synthetic stereo frames with exact truth (ray casting, numpy/OpenCV only)."""
 
-from collections.abc import Iterator
 from dataclasses import dataclass
 
 import cv2
@@ -279,13 +278,6 @@ class StereoRenderer:
 def _encode(linear: np.ndarray) -> np.ndarray:
     """A simple display gamma (1/2.2) from linear shading to image values in [0, 1]."""
     return np.power(linear, 1.0 / 2.2)
-
-
-def iter_frames(config: SequenceConfig) -> Iterator[SyntheticFrame]:
-    """Render the frames of ``config`` one by one (constant memory)."""
-    renderer = StereoRenderer(config)
-    for index in range(config.frame_count):
-        yield renderer.render_frame(index)
 
 
 def render_sequence(config: SequenceConfig | None = None) -> SyntheticSequence:

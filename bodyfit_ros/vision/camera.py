@@ -494,16 +494,6 @@ def camera_model(calibration: CameraCalibration) -> CameraModel:
     return model
 
 
-def same_calibration(a: CameraCalibration | None, b: CameraCalibration | None) -> bool:
-    """True when two calibration records hold the same numbers (and size and model)."""
-    if a is None or b is None:
-        return a is b
-    return (a.size == b.size and a.distortion_model == b.distortion_model
-            and a.frame_id == b.frame_id
-            and np.array_equal(a.K, b.K) and np.array_equal(a.D, b.D)
-            and np.array_equal(a.R, b.R) and np.array_equal(a.P, b.P))
-
-
 class StereoCameraModel:
     """A rectified stereo pair: the two camera models and the pair's geometry.
 

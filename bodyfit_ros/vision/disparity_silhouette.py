@@ -132,24 +132,6 @@ class DisparitySilhouetteConfig:
                 raise InputError(f'{name} must be > 0, got {getattr(self, name)}')
 
 
-def appearance_score(model: ColorBackground, image, box=np.s_[:, :]) -> np.ndarray:
-    """Per-pixel RMS over channels of ``(I - mean) / spread`` against a learned scene.
-
-    Parameters
-    ----------
-    model : ColorBackground
-        The empty scene (at least one frame learned).
-    image : ndarray, shape (H, W) or (H, W, C), the model's size and channels
-    box : tuple of slice, optional
-        Only this region (rows, columns) of the image.
-
-    Returns
-    -------
-    ndarray, shape of the box, float32
-    """
-    return _score(model.mean, model.spread(), image, box)
-
-
 def _score(mean: np.ndarray, spread: np.ndarray, image, box) -> np.ndarray:
     img = np.asarray(image)
     if img.ndim == 2:
