@@ -290,3 +290,32 @@ def test_a_directory_holding_one_bag_opens_that_bag(tmp_path, stereo_bag):
         (tmp_path / 'two' / name / 'metadata.yaml').write_text('x')
     with pytest.raises(BagFormatError, match='several bags: a, b'):
         open_bag(tmp_path / 'two')
+
+
+def test_camera_infos_get_the_nodes_checks(tmp_path, small_frames):
+    """Binning/ROI are refused and an empty R is the identity, as in the nodes."""
+    from bodyfit_ros.errors import CalibrationError
+    from bodyfit_ros.ros import msgconv
+    from bodyfit_ros.tools.bagio import message_types
+
+    renderer, frames = small_frames
+    topics = StereoTopics()
+    frame = frames[0]
+
+    def write(path, **change):
+        with BagWriter(path) as bag:
+            for side, cal in zip(('left', 'right'), renderer.calibration, strict=True):
+                info = msgconv.camera_info_msg(message_types(), cal, frame.stamp_ns)
+                if side == 'left':
+                    for name, value in change.items():
+                        setattr(info, name, value)
+                bag.write_message(getattr(topics, f'{side}_info'), 'sensor_msgs/msg/CameraInfo',
+                                  frame.stamp_ns, info)
+            bag.write_image(topics.left_image, frame.stamp_ns, frame.left_raw, 'l')
+            bag.write_image(topics.right_image, frame.stamp_ns, frame.right_raw, 'r')
+        return path
+
+    (pair,) = _pairs(write(tmp_path / 'no_r', r=np.zeros(9)))
+    assert np.array_equal(pair.left_info.R, np.eye(3))
+    with pytest.raises(CalibrationError, match='binning 2x0 is not supported'):
+        _pairs(write(tmp_path / 'binned', binning_x=2))
