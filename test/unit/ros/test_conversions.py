@@ -169,3 +169,17 @@ def test_pointcloud_valid_selection_equals_boolean_indexing():
     np.testing.assert_array_equal(back_rgb, rgb[valid])
     with pytest.raises(InputError, match='valid must have shape'):
         conv.points_to_pointcloud2(xyz, valid=valid[:, :3])
+
+
+@pytest.mark.parametrize('encoding', ['rgb8', 'bgr8', 'bgra8'])
+def test_a_background_file_loads_as_rgb_like_the_images(tmp_path, encoding):
+    """silhouette_node's background file matches image_to_numpy's RGB for every encoding."""
+    import cv2
+
+    from bodyfit_ros.nodes.silhouette_node import load_background
+
+    rgb = np.random.default_rng(4).integers(0, 256, (6, 8, 3)).astype(np.uint8)
+    cv2.imwrite(str(tmp_path / 'bg.png'), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    msg = conv.numpy_to_image(rgb, encoding)
+    np.testing.assert_array_equal(load_background(str(tmp_path / 'bg.png'), encoding),
+                                  conv.image_to_numpy(msg))
