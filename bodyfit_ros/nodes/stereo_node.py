@@ -240,15 +240,14 @@ def make_node():
                                          ERROR)
                 return
             v = self.values
-            order = 'bgr' if left_msg.encoding == 'bgr8' else 'rgb'
             result = self.stage.process(rig, left, right,
                                             rectified=v['use_rectified_input'],
-                                            color_order=order)
-            self.publisher.submit((result, rig, order, left_msg))
+                                            color_order='rgb')  # image_to_numpy gives RGB
+            self.publisher.submit((result, rig, left_msg))
 
         def _publish(self, item) -> None:
             """Second pipeline stage: messages of frame k while frame k+1 is matched."""
-            result, rig, order, left_msg = item
+            result, rig, left_msg = item
             header_stamp = left_msg.header.stamp
             frame_id = left_msg.header.frame_id
             # lazy: a message nobody subscribes to is not built (as image_pipeline does)
@@ -258,7 +257,7 @@ def make_node():
                     result.max_disparity, result.delta_d, result.valid_window,
                     stamp=header_stamp, frame_id=frame_id))
             if self.pub_points.get_subscription_count():
-                self.pub_points.publish(self._cloud(result, order, header_stamp, frame_id))
+                self.pub_points.publish(self._cloud(result, header_stamp, frame_id))
             self.frames += 1
             self.diagnostics.ok(f'serving: {self.frames} frames, density '
                                 f'{result.density:.2f}')
@@ -295,7 +294,7 @@ def make_node():
                 raise ImageError(f'image size {left.shape[1]}x{left.shape[0]} differs from '
                                  f'camera_info size {width}x{height}')
 
-        def _cloud(self, result, order, stamp, frame_id):
+        def _cloud(self, result, stamp, frame_id):
             v = self.values
             points = result.points
             valid = result.valid
@@ -313,8 +312,6 @@ def make_node():
                     image = np.repeat((image if image.dtype == np.uint8
                                        else (image // 257).astype(np.uint8))[..., None],
                                       3, axis=2)
-                elif order == 'bgr':
-                    image = image[..., ::-1]
                 rgb = image
             if v['points.organized']:
                 return conv.points_to_pointcloud2(points, rgb, stamp=stamp, frame_id=frame_id)
