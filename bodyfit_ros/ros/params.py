@@ -1,6 +1,7 @@
 """Parameter declaration with descriptions, ranges and choices (DESIGN.md §4).
 
-A node lists its parameters as :class:`Param` specs; :func:`declare_parameters` declares
+A node lists its parameters as :class:`~bodyfit_ros.settings.Param` specs (ROS-free, in
+:mod:`bodyfit_ros.settings`, re-exported here); :func:`declare_parameters` declares
 them all with a ``ParameterDescriptor`` (description, integer/float range, read-only,
 allowed values in ``additional_constraints``) and installs an on-set callback that rejects
 values outside a range or not among the choices, with a reason naming the parameter.
@@ -11,7 +12,6 @@ in ``config/bodyfit.yaml`` by the tests.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -23,85 +23,27 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from bodyfit_ros.errors import InputError
+from bodyfit_ros.settings import Param
+
+__all__ = ['Param', 'declare_parameters', 'descriptor', 'parameters_help']
 
 
-@dataclass(frozen=True)
-class Param:
-    """One node parameter.
-
-    Attributes
-    ----------
-    name : str
-        Dotted name (``'qos.subscriber.depth'``).
-    default : bool, int, float or str
-        Default value; its type is the parameter's type.
-    description : str
-        What it does, with units.
-    min, max : float or int, optional
-        Inclusive range (numbers only).
-    choices : tuple, optional
-        Allowed values (strings or ints).
-    read_only : bool
-        Only settable at start-up (``--ros-args -p`` or a params file).
-    """
-
-    name: str
-    default: object
-    description: str
-    min: float | None = None
-    max: float | None = None
-    choices: tuple | None = None
-    read_only: bool = False
-
-    def __post_init__(self):
-        if isinstance(self.default, bool) and (self.min is not None or self.max is not None):
-            raise InputError(f'{self.name}: a bool parameter has no range')
-        message = self.check(self.default)
-        if message:
-            raise InputError(f'default of {message}')
-
-    def check(self, value) -> str | None:
-        """None when ``value`` is allowed, else a one-line reason."""
-        if isinstance(self.default, bool) != isinstance(value, bool):
-            return f'{self.name} must be a {type(self.default).__name__}, got {value!r}'
-        if isinstance(self.default, (int, float)) and not isinstance(self.default, bool):
-            if not isinstance(value, (int, float)):
-                return f'{self.name} must be a number, got {value!r}'
-            if self.min is not None and value < self.min:
-                return f'{self.name} = {value} is below its minimum {self.min}'
-            if self.max is not None and value > self.max:
-                return f'{self.name} = {value} is above its maximum {self.max}'
-        if self.choices is not None and value not in self.choices:
-            return f'{self.name} = {value!r} is not one of {list(self.choices)}'
-        return None
-
-    def descriptor(self) -> ParameterDescriptor:
-        """The ``rcl_interfaces/ParameterDescriptor`` of this parameter."""
-        d = ParameterDescriptor(name=self.name, description=self.description,
-                                read_only=self.read_only)
-        if self.min is not None or self.max is not None:
-            if isinstance(self.default, int):
-                d.integer_range = [IntegerRange(
-                    from_value=int(self.min if self.min is not None else -2**63),
-                    to_value=int(self.max if self.max is not None else 2**63 - 1), step=0)]
-            else:
-                d.floating_point_range = [FloatingPointRange(
-                    from_value=float(self.min if self.min is not None else -1e308),
-                    to_value=float(self.max if self.max is not None else 1e308), step=0.0)]
-        if self.choices is not None:
-            d.additional_constraints = 'one of: ' + ', '.join(str(c) for c in self.choices)
-        return d
-
-    def help_line(self) -> str:
-        """One line for ``--help``."""
-        extra = []
-        if self.min is not None or self.max is not None:
-            extra.append(f'range [{self.min if self.min is not None else "-inf"}, '
-                         f'{self.max if self.max is not None else "inf"}]')
-        if self.choices is not None:
-            extra.append('one of ' + '|'.join(str(c) for c in self.choices))
-        tail = f' ({"; ".join(extra)})' if extra else ''
-        return f'  {self.name} = {self.default!r}: {self.description}{tail}'
+def descriptor(param: Param) -> ParameterDescriptor:
+    """The ``rcl_interfaces/ParameterDescriptor`` of a parameter."""
+    d = ParameterDescriptor(name=param.name, description=param.description,
+                            read_only=param.read_only)
+    if param.min is not None or param.max is not None:
+        if isinstance(param.default, int):
+            d.integer_range = [IntegerRange(
+                from_value=int(param.min if param.min is not None else -2**63),
+                to_value=int(param.max if param.max is not None else 2**63 - 1), step=0)]
+        else:
+            d.floating_point_range = [FloatingPointRange(
+                from_value=float(param.min if param.min is not None else -1e308),
+                to_value=float(param.max if param.max is not None else 1e308), step=0.0)]
+    if param.choices is not None:
+        d.additional_constraints = 'one of: ' + ', '.join(str(c) for c in param.choices)
+    return d
 
 
 def declare_parameters(node: Node, specs: Sequence[Param]) -> dict[str, object]:
@@ -138,7 +80,7 @@ def declare_parameters(node: Node, specs: Sequence[Param]) -> dict[str, object]:
     values: dict[str, object] = {}
     for spec in specs:
         try:
-            param = node.declare_parameter(spec.name, spec.default, spec.descriptor())
+            param = node.declare_parameter(spec.name, spec.default, descriptor(spec))
         except Exception as err:  # rclpy raises its own exception types for bad overrides
             raise InputError(f'parameter {spec.name}: {err}') from err
         value = param.value

@@ -8,7 +8,7 @@ import yaml
 from bodyfit_ros.errors import InputError
 from bodyfit_ros.nodes import silhouette_node, stereo_node
 from bodyfit_ros.ros import fastdds
-from bodyfit_ros.ros.params import Param, parameters_help
+from bodyfit_ros.ros.params import Param, descriptor, parameters_help
 from bodyfit_ros.ros.throttle import ThrottledLog
 from bodyfit_ros.vision.stereo import StereoConfig
 
@@ -45,7 +45,7 @@ def test_param_specs_check_ranges_and_choices():
     assert 'must be a bool' in Param('b', True, 'b').check(1)
     with pytest.raises(InputError, match='default'):
         Param('y', 5, 'y', min=0, max=2)
-    d = p.descriptor()
+    d = descriptor(p)
     assert d.floating_point_range[0].to_value == 2.0 and d.description == 'x'
 
 
