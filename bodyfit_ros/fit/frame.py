@@ -13,6 +13,7 @@ import numpy as np
 from bodyfit_ros.errors import InputError
 from bodyfit_ros.fit.inside import SilhouetteView
 from bodyfit_ros.fit.observations import even_subsample
+from bodyfit_ros.settings import check_settings, setting
 from bodyfit_ros.vision.camera import Rays, StereoCameraModel
 from bodyfit_ros.vision.silhouette import outline_pixels
 
@@ -21,30 +22,31 @@ from bodyfit_ros.vision.silhouette import outline_pixels
 class FrameConfig:
     """How much of a frame's data to use.
 
-    Attributes
-    ----------
-    max_points : int
-        Stereo points kept (an even subsample), the paper's "about 4000".
-    max_rays_per_camera : int
-        Outline pixels kept per silhouette (evenly along the contour).
-
-    mask_points : bool
-        Keep only stereo points whose left pixel lies on the (dilated) silhouette.
-    mask_dilation_px : int
-        Dilation of the silhouette for ``mask_points``, pixels.
-    min_depth_m, max_depth_m : float
-        Stereo points outside this depth band are dropped.
-    floor_margin_m : float
-        With a known floor plane, points less than this above it are dropped.
+    Each field is a :func:`~bodyfit_ros.settings.setting` (description, unit and range
+    declared with it; the ``frame.<field>`` parameters of tracker_node), checked on
+    construction (:class:`~bodyfit_ros.errors.InputError`).
     """
 
-    max_points: int = 4000
-    max_rays_per_camera: int = 300
-    mask_points: bool = True
-    mask_dilation_px: int = 3
-    min_depth_m: float = 0.3
-    max_depth_m: float = 8.0
-    floor_margin_m: float = 0.04
+    max_points: int = setting(
+        4000, 'Stereo points kept per frame (an even subsample; the paper\'s "about '
+        '4000").', min=1, max=10000000)
+    max_rays_per_camera: int = setting(
+        300, 'Outline pixels kept per silhouette (evenly along the contour).', min=0,
+        max=1000000)
+    mask_points: bool = setting(
+        True, 'Keep only stereo points whose left pixel lies on the (dilated) silhouette.')
+    mask_dilation_px: int = setting(3, 'Dilation of the silhouette for mask_points.',
+                                    unit='pixels', min=0, max=1000)
+    min_depth_m: float = setting(0.3, 'Stereo points nearer than this are dropped.',
+                                 unit='metres', min=0.0, max=1000.0)
+    max_depth_m: float = setting(8.0, 'Stereo points farther than this are dropped.',
+                                 unit='metres', min=0.0, max=1000.0)
+    floor_margin_m: float = setting(
+        0.04, 'With a known floor plane, points less than this above it are dropped.',
+        unit='metres', min=0.0, max=10.0)
+
+    def __post_init__(self):
+        check_settings(self)
 
 
 @dataclass(frozen=True)

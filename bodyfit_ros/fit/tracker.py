@@ -20,18 +20,22 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
+from bodyfit_ros.errors import InputError
 from bodyfit_ros.fit.frame import FrameObservations, merge_rays
 from bodyfit_ros.fit.initialize import click_sigmas, guess_placement, heading_hypotheses
 from bodyfit_ros.fit.inside import InsideSilhouette, model_silhouette
 from bodyfit_ros.fit.interpenetration import Interpenetration
 from bodyfit_ros.fit.keypoint_fit import KeypointTargets, fit_to_keypoints
 from bodyfit_ros.fit.lm import LMOptions
+from bodyfit_ros.fit.losses import LOSSES
 from bodyfit_ros.fit.observations import (
+    POINT_RESIDUALS,
     PointObservations,
     SilhouetteObservations,
     even_subsample,
 )
 from bodyfit_ros.fit.problem import FitResult, GaussianPrior, fit_pose_and_shape
+from bodyfit_ros.settings import check_settings, setting
 from bodyfit_ros.vision.camera import StereoCameraModel
 
 #: Hinge joints whose sudden folding is double-checked (:meth:`Tracker._unfold_hinges`).
@@ -62,158 +66,163 @@ class TrackState(enum.Enum):
 class TrackerConfig:
     """Weights (eq. 10), priors and thresholds of the tracker.
 
-    Attributes
-    ----------
-    point_kind : str
-        Residual of stereo points: ``'metric'`` or ``'algebraic'``
-        (:mod:`bodyfit_ros.fit.observations`).
-    point_sigma_m, point_loss, point_loss_scale
-        A priori σ of stereo points (metres; field units for ``'algebraic'``) and their
-        robust loss. For ``'metric'`` points of a known stereo pair, the pair's depth
-        resolution at the person can be added in quadrature (``point_disparity_sigma_px``).
-    point_disparity_sigma_px : float
-        Disparity σ of the stereo points, pixels (0 = off, the default): at depth z it
-        adds ``z**2 / (f B)`` times this in metres (:meth:`Tracker.point_sigma`), so that
-        the points weigh less where stereo sees less (at 2.7 m and 0.25 px, 3.0 cm at
-        640×480 and 6.1 cm at 320×240). Measured with two click-noise draws (commit
-        ``143d629``): off, 640×480 28.5 / 27.8 mm, 320×240 53.7 / 55.1 mm, the demo bag
-        46.7 mm; 0.1 px 27.9 / 27.9, 55.6 / 52.1 and 42.9 mm; 0.25 px 28.4 / 27.9,
-        61.4 / 53.2 and 41.1 mm. It helps the demo, but at 320×240 it runs more arm
-        re-starts (replayed frames: mean fit 381 ms off, 458 ms at 0.25 px) and at 0.05–0.1
-        px the arm re-starts of the tests stop finding a jumped arm, so it is left off.
-    use_silhouettes : bool
-        Outline rays must graze the skin (paper §2.3).
-    silhouette_sigma_m : float
-    use_coverage : bool
-        Rays through the inside of the silhouettes must meet the skin.
-    coverage_sigma_m : float
-    max_coverage_rays : int
-        Per camera, picked among the silhouette pixels the model (at the frame's start)
-        does not cover, so that they pull parts toward what is unexplained.
-    use_inside : bool
-        Model points must project inside the silhouettes.
-    inside_sigma_px : float
-    use_interpenetration : bool
-        Metaball centres of one part must stay out of other parts
-        (:mod:`bodyfit_ros.fit.interpenetration`).
-    interpenetration_sigma_m : float
-    motion_sigma_m, motion_sigma_rad, joint_sigma_rad : float
-        Temporal smoothness: σ of the root translation (m), root rotation (rad) and the
-        joints (rad) around the prediction, per frame.
-    constant_velocity : bool
-        Predict with the last frame-to-frame change (off by default: on the synthetic
-        sequences it overshoots where limbs turn around, and the fit then loses them).
-    max_iterations : int
-        LM iterations per frame.
-    cost_tol : float
-        A fit ends when its rounds lower the cost by less than this fraction
-        (``stall_rounds``, :meth:`FitProblem.solve`).
-    hinge_jump_rad : float
-        An elbow or knee that changed by more than this in one frame is re-fitted from
-        its previous value (the lower cost wins).
-    arm_retry_cost : float
-        When the silhouette terms that see a missed limb (coverage rays and the inside
-        term) cost more than this after a frame's fit, each arm is re-started from the
-        canonical configurations of :data:`ARM_HYPOTHESES` (the lower cost wins): a fast
-        arm can leave the basin of the previous pose. 0 = never.
-    retry_probe_iterations, retry_continued : int
-        Re-tries (hinges, arms) first run this many LM steps from every start; the best
-        ``retry_continued`` go on for the rest of ``max_iterations``, and the lower cost
-        wins.
-    retry_prior_scale : float
-        While probing re-started arms, their joints' temporal σ is this many times
-        ``joint_sigma_rad``.
-    retry_same_basin_rad : float
-        A probe whose re-started joints came back within this of the fit's own values
-        (radians, largest difference) found the fit's minimum again and does not go on
-        (0 = every probe goes on).
-    coarse_points, coarse_rays : int
-        The probes of the re-tries, which only rank the starts, fit an even subsample of
-        this many stereo points and rays per silhouette term, weighted to stand for all
-        (:meth:`PointObservations.subsample`); the continued fits use all the data.
-    iterations_per_round : int
-        LM steps between re-freezing the metric scales (1 = every step; more is faster
-        and less robust).
-    stall_rounds : int
-        A fit ends when this many rounds in a row do not lower the cost the state has
-        with the scales re-frozen at itself (:meth:`FitProblem.solve`).
-    ray_refine_steps : int
-        Newton steps of the search for each silhouette ray's closest point.
-    shape_frames : int
-        For the first frames after (re-)initialisation the shape is fitted too, with a
-        weak pull toward the previous shape (σ ``shape_sigma``); 0 by default, as the
-        initialisation fits the shape and later updates from one frame's data inflated
-        poorly seen parts (hands, feet).
-    shape_sigma : float
-    lost_inlier_ratio : float
-        Below this fraction of explained stereo points ...
-    lost_outside_px : float
-        ... and with the model's points this far outside the silhouettes on average
-        (pixels) — or with no silhouettes, on the inlier ratio alone — the frame is lost.
-    min_points : int
-        Fewer stereo points than this: the frame has no person.
-    click_sigma_px, click_disparity_sigma_px, click_anatomy_sigma_m : float
-        A priori uncertainty of clicked key points (:meth:`Tracker.start_from_keypoints`,
-        :func:`bodyfit_ros.fit.initialize.click_sigmas`): the click in the image (pixels),
-        the disparity its depth comes from (pixels), and how far the joint lies behind
-        the skin (metres). On the rendered sequences at 640×480 these σ (1.1 cm across
-        the ray, 3.6 cm along it) gave 28.7 mm MPJPE against 30.4 mm with the earlier
-        fixed 2 cm and 8 cm, mostly on the short, broad body (44.5 → 31.0 mm).
-    init_width_sigma, init_length_sigma : float
-        Pull of the shape fitted on the clicked frame toward the keypoint fit's (relative
-        σ of the width and of the length coefficients). The clicks fix the skeleton and
-        say nothing about the widths; the surface data would also lengthen parts to make
-        up for the metaball shapes' mismatch with the person's (on the rendered sequences
-        a tight length pull gave 30.0 mm MPJPE against 31.3 mm with σ 0.05).
-    keep_clicks : bool
-        Keep the clicked key points as observations in the first fit to the image data
-        (off: they only give the starting pose and shape, and the surface data alone
-        settle the skeleton, which then follows the metaball model's mismatch with the
-        person's surface).
+    Each field is a :func:`~bodyfit_ros.settings.setting`: its description, unit and
+    range are declared with it (below) and become the ``tracker.<field>`` parameters of
+    tracker_node and ``config/bodyfit.yaml``; every value is checked on construction
+    (:class:`~bodyfit_ros.errors.InputError`).
+
+    Notes
+    -----
+    Why some defaults are what they are (measurements on the rendered sequences):
+
+    - ``point_disparity_sigma_px`` adds ``z**2 / (f B)`` times it in metres at depth z
+      (:meth:`Tracker.point_sigma`; at 2.7 m and 0.25 px, 3.0 cm at 640×480 and 6.1 cm
+      at 320×240). With two click-noise draws (commit ``143d629``): off, 640×480
+      28.5 / 27.8 mm, 320×240 53.7 / 55.1 mm, the demo bag 46.7 mm; 0.1 px 27.9 / 27.9,
+      55.6 / 52.1 and 42.9 mm; 0.25 px 28.4 / 27.9, 61.4 / 53.2 and 41.1 mm. It helps the
+      demo, but at 320×240 it runs more arm re-starts (replayed frames: mean fit 381 ms
+      off, 458 ms at 0.25 px) and at 0.05–0.1 px the arm re-starts of the tests stop
+      finding a jumped arm, so it is off.
+    - ``constant_velocity`` is off: on the synthetic sequences it overshoots where limbs
+      turn around, and the fit then loses them.
+    - ``arm_retry_cost``: a fast arm can leave the basin of the previous pose; each arm
+      is then re-started from the configurations of :data:`ARM_HYPOTHESES`.
+    - ``shape_frames`` is 0: the initialisation fits the shape, and later updates from
+      one frame's data inflated poorly seen parts (hands, feet).
+    - The click σ (1.1 cm across the ray, 3.6 cm along it at 640×480) gave 28.7 mm MPJPE
+      against 30.4 mm with the earlier fixed 2 cm and 8 cm, mostly on the short, broad
+      body (44.5 → 31.0 mm).
+    - ``init_width_sigma`` / ``init_length_sigma``: the clicks fix the skeleton and say
+      nothing about the widths; the surface data would also lengthen parts to make up for
+      the metaball shapes' mismatch with the person's (a tight length pull gave 30.0 mm
+      MPJPE against 31.3 mm with σ 0.05).
     """
 
-    point_kind: str = 'metric'
-    point_sigma_m: float = 0.03
-    point_disparity_sigma_px: float = 0.0
-    point_loss: str = 'cauchy'
-    point_loss_scale: float = 2.0
-    use_silhouettes: bool = True
-    silhouette_sigma_m: float = 0.015
-    use_coverage: bool = True
-    coverage_sigma_m: float = 0.02
-    max_coverage_rays: int = 200
-    use_inside: bool = True
-    inside_sigma_px: float = 3.0
-    use_interpenetration: bool = True
-    interpenetration_sigma_m: float = 0.01
-    motion_sigma_m: float = 0.05
-    motion_sigma_rad: float = 0.15
-    joint_sigma_rad: float = 0.25
-    constant_velocity: bool = False
-    max_iterations: int = 10
-    cost_tol: float = 3e-3
-    hinge_jump_rad: float = 0.35
-    arm_retry_cost: float = 40.0
-    retry_probe_iterations: int = 3
-    retry_continued: int = 1
-    retry_prior_scale: float = 3.0
-    retry_same_basin_rad: float = 0.175
-    coarse_points: int = 1000
-    coarse_rays: int = 300
-    iterations_per_round: int = 1
-    stall_rounds: int = 2
-    ray_refine_steps: int = 3
-    shape_frames: int = 0
-    shape_sigma: float = 0.05
-    lost_inlier_ratio: float = 0.3
-    lost_outside_px: float = 6.0
-    min_points: int = 150
-    click_sigma_px: float = 2.0
-    click_disparity_sigma_px: float = 0.25
-    click_anatomy_sigma_m: float = 0.02
-    init_width_sigma: float = 0.03
-    init_length_sigma: float = 0.01
-    keep_clicks: bool = True
+    point_kind: str = setting(
+        'metric', "Residual of stereo points: metric pseudo-distance (metres) or the "
+        "paper's algebraic field distance (bodyfit_ros.fit.observations).",
+        choices=POINT_RESIDUALS)
+    point_sigma_m: float = setting(
+        0.03, 'A priori standard deviation of a stereo point (eq. 10; field units for '
+        'algebraic points; point_disparity_sigma_px adds the depth resolution in '
+        'quadrature).', unit='metres', min=1e-5, max=10.0)
+    point_disparity_sigma_px: float = setting(
+        0.0, "Disparity standard deviation of the stereo points, added to metric points' "
+        'sigma as their depth error at the median depth (0 = off).', unit='pixels',
+        min=0.0, max=100.0)
+    point_loss: str = setting('cauchy', 'Robust loss of the stereo points.',
+                              choices=tuple(LOSSES))
+    point_loss_scale: float = setting(2.0, 'Scale of the robust loss.',
+                                      unit='standard deviations', min=1e-3, max=1000.0)
+    use_silhouettes: bool = setting(True, 'Outline rays must graze the skin (paper §2.3).')
+    silhouette_sigma_m: float = setting(
+        0.015, 'A priori standard deviation of an outline ray.', unit='metres', min=1e-5,
+        max=10.0)
+    use_coverage: bool = setting(
+        True, 'Rays through the inside of the silhouettes must meet the skin.')
+    coverage_sigma_m: float = setting(
+        0.02, 'A priori standard deviation of a coverage ray.', unit='metres', min=1e-5,
+        max=10.0)
+    max_coverage_rays: int = setting(
+        200, 'Coverage rays per camera, picked among the silhouette pixels the model (at '
+        "the frame's start) does not cover.", min=0, max=1000000)
+    use_inside: bool = setting(True, 'Model points must project inside the silhouettes.')
+    inside_sigma_px: float = setting(
+        3.0, 'A priori standard deviation of the inside term.', unit='pixels', min=1e-3,
+        max=1000.0)
+    use_interpenetration: bool = setting(
+        True, 'Metaball centres of one part must stay out of other parts '
+        '(bodyfit_ros.fit.interpenetration).')
+    interpenetration_sigma_m: float = setting(
+        0.01, 'A priori standard deviation of the interpenetration prior.', unit='metres',
+        min=1e-5, max=10.0)
+    motion_sigma_m: float = setting(
+        0.05, 'Temporal smoothness: root translation sigma per frame, around the '
+        'prediction.', unit='metres', min=1e-5, max=100.0)
+    motion_sigma_rad: float = setting(
+        0.15, 'Temporal smoothness: root rotation sigma per frame.', unit='radians',
+        min=1e-5, max=100.0)
+    joint_sigma_rad: float = setting(
+        0.25, 'Temporal smoothness: joint angle sigma per frame.', unit='radians',
+        min=1e-5, max=100.0)
+    constant_velocity: bool = setting(
+        False, 'Predict each frame with the last frame-to-frame change.')
+    max_iterations: int = setting(10, 'LM iterations per frame.', min=1, max=10000)
+    cost_tol: float = setting(
+        3e-3, 'A fit ends when its rounds lower the cost by less than this fraction '
+        '(stall_rounds).', min=0.0, max=1.0)
+    hinge_jump_rad: float = setting(
+        0.35, 'An elbow or knee that changed by more than this in one frame is re-fitted '
+        'from its previous value (the lower cost wins).', unit='radians', min=0.0,
+        max=10.0)
+    arm_retry_cost: float = setting(
+        40.0, 'Silhouette disagreement (coverage + inside cost) above which each arm is '
+        're-started from canonical configurations (the lower cost wins); 0 = never.',
+        min=0.0, max=1e9)
+    retry_probe_iterations: int = setting(
+        3, 'LM steps from every start of a re-try (hinges, arms) before the best goes on.',
+        min=1, max=10000)
+    retry_continued: int = setting(
+        1, 'Re-try probes (the lowest first) that go on for the rest of max_iterations.',
+        min=1, max=1000)
+    retry_prior_scale: float = setting(
+        3.0, "Widening of the re-started arm joints' temporal sigma (joint_sigma_rad) "
+        'while probing.', min=1.0, max=1000.0)
+    retry_same_basin_rad: float = setting(
+        0.175, "A re-try's probe whose re-started joints came back within this of the "
+        "fit's own values (largest difference) found the same minimum and does not go "
+        'on; 0 = every probe goes on.', unit='radians', min=0.0, max=10.0)
+    coarse_points: int = setting(
+        1000, 'Stereo points (an even subsample, weighted to stand for all) in the probes '
+        'of the re-tries; the continued fits use all the data.', min=1, max=10000000)
+    coarse_rays: int = setting(
+        300, 'Rays per silhouette term (an even subsample) in the probes of the re-tries.',
+        min=1, max=10000000)
+    iterations_per_round: int = setting(
+        1, 'LM steps between re-freezing the metric scales (1 = every step; more is '
+        'faster and less robust).', min=1, max=10000)
+    stall_rounds: int = setting(
+        2, 'Rounds in a row without a lower re-frozen cost that end a fit.', min=1,
+        max=1000)
+    ray_refine_steps: int = setting(
+        3, "Newton steps of the search for each silhouette ray's closest point.", min=0,
+        max=1000)
+    shape_frames: int = setting(
+        0, 'Frames after (re-)initialisation in which the shape is fitted too (pulled '
+        'toward the previous shape by shape_sigma).', min=0, max=100000)
+    shape_sigma: float = setting(
+        0.05, 'Pull toward the previous shape while it is fitted (relative sigma).',
+        min=1e-5, max=100.0)
+    lost_inlier_ratio: float = setting(
+        0.3, 'Track lost below this fraction of explained stereo points ...', min=0.0,
+        max=1.0)
+    lost_outside_px: float = setting(
+        6.0, '... and with the model this far outside the silhouettes on average (with no '
+        'silhouettes, on the inlier ratio alone).', unit='pixels', min=0.0, max=100000.0)
+    min_points: int = setting(
+        150, 'Fewer stereo points than this: no person in the frame.', min=1,
+        max=10000000)
+    click_sigma_px: float = setting(
+        2.0, 'Sigma of a clicked key point in the image.', unit='pixels', min=1e-3,
+        max=1000.0)
+    click_disparity_sigma_px: float = setting(
+        0.25, "Sigma of the stereo disparity a click's depth comes from.", unit='pixels',
+        min=1e-3, max=100.0)
+    click_anatomy_sigma_m: float = setting(
+        0.02, 'Sigma of how far a clicked joint lies behind the skin.', unit='metres',
+        min=1e-5, max=10.0)
+    init_width_sigma: float = setting(
+        0.03, 'Pull of the width coefficients fitted on the clicked frame toward the '
+        'keypoint fit (relative sigma).', min=1e-5, max=100.0)
+    init_length_sigma: float = setting(
+        0.01, 'Pull of the length coefficients fitted on the clicked frame toward the '
+        'keypoint fit (relative sigma).', min=1e-5, max=100.0)
+    keep_clicks: bool = setting(
+        True, 'Keep the clicked key points as observations in the first fit to the image '
+        'data (off: they only give the starting pose and shape).')
+
+    def __post_init__(self):
+        check_settings(self)
 
 
 @dataclass(frozen=True)
@@ -273,11 +282,42 @@ class Tracker:
 
     def __init__(self, body, config: TrackerConfig = TrackerConfig()):
         self.body = body
-        self.config = config
         self._track = _Track()
         self._dof_index = {name: k for k, name in enumerate(body.dof_names)}
-        self._interpenetration = Interpenetration.for_body(
-            body, config.interpenetration_sigma_m) if config.use_interpenetration else None
+        self._config: TrackerConfig | None = None
+        self._interpenetration = None
+        self.reconfigure(config)
+
+    @property
+    def config(self) -> TrackerConfig:
+        """The settings in use; assigning one is :meth:`reconfigure`."""
+        return self._config
+
+    @config.setter
+    def config(self, config: TrackerConfig) -> None:
+        self.reconfigure(config)
+
+    def reconfigure(self, config: TrackerConfig) -> None:
+        """Use other settings from the next frame on; the track (pose, shape) goes on.
+
+        Everything built from the settings is rebuilt: today the interpenetration term
+        (``use_interpenetration``, ``interpenetration_sigma_m``); every other setting is
+        read from :attr:`config` where it is used.
+
+        Raises
+        ------
+        InputError
+            ``config`` is not a TrackerConfig.
+        """
+        if not isinstance(config, TrackerConfig):
+            raise InputError(f'config must be a TrackerConfig, got {type(config).__name__}')
+        old, self._config = self._config, config
+        if not config.use_interpenetration:
+            self._interpenetration = None
+        elif (self._interpenetration is None or old is None
+              or old.interpenetration_sigma_m != config.interpenetration_sigma_m):
+            self._interpenetration = Interpenetration.for_body(
+                self.body, config.interpenetration_sigma_m)
 
     @property
     def initialized(self) -> bool:
