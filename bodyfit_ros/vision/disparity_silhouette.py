@@ -58,7 +58,8 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from bodyfit_ros.errors import ImageError, InputError
+from bodyfit_ros.errors import ImageError
+from bodyfit_ros.settings import check_settings, setting
 from bodyfit_ros.vision.camera import StereoCameraModel
 from bodyfit_ros.vision.floor import Plane, fit_floor
 from bodyfit_ros.vision.silhouette import (
@@ -78,58 +79,42 @@ SIDES = ('left', 'right')
 class DisparitySilhouetteConfig:
     """Settings of :class:`DisparitySilhouette` (see the module doc for the equations).
 
-    Attributes
-    ----------
-    disparity : DisparityForegroundConfig
-        The margin test (``margin_px`` = ``m``) and the depth band.
-    floor : bool
-        Find the floor in the background and test floor pixels by height.
-    floor_min_height_m : float, metres
-        ``h_min``: a point this far above the floor is not floor.
-    floor_margin_px : float, pixels
-        ``m_floor``: the disparity margin over the floor's disparity (small: the height
-        test does the work).
-    floor_tolerance_m : float, metres
-        Background points within this of the plane are floor.
-    refine_edges : bool
-        Locate the outline with the empty scene's appearance (needs the images).
-    search_radius_px : int, pixels
-        How far outside the coarse mask the outline may move.
-    reach_px : int, pixels
-        Changed regions connected to the search band are kept up to this far from the
-        coarse mask (thin parts the matcher lost, such as a hand over a poster); <=
-        ``search_radius_px`` disables this.
-    color_threshold : float
-        ``t``: appearance score above which a pixel near the coarse mask is the person (in
-        units of the per-pixel spread).
-    color_min_spread : float, intensity units (0-255)
-        Floor of the per-pixel spread of the empty-scene appearance.
+    Each field is a :func:`~bodyfit_ros.settings.setting`, except ``disparity``, a nested
+    :class:`DisparityForegroundConfig` (the margin test, ``margin_px`` = ``m``, and the
+    depth band).
     """
 
     disparity: DisparityForegroundConfig = field(default_factory=DisparityForegroundConfig)
-    floor: bool = True
-    floor_min_height_m: float = 0.03
-    floor_margin_px: float = 0.3
-    floor_tolerance_m: float = 0.05
-    refine_edges: bool = True
-    search_radius_px: int = 6
-    reach_px: int = 24
-    color_threshold: float = 3.0
-    color_min_spread: float = 4.0
+    floor: bool = setting(True, 'Find the floor in the empty scene; pixels whose background '
+                          'is floor are the person when they stand above it.')
+    floor_min_height_m: float = setting(
+        0.03, 'h_min: height above the floor from which a point is not floor.',
+        unit='metres', min=0.0, max=1.0)
+    floor_margin_px: float = setting(
+        0.3, "m_floor: the disparity margin over the floor's disparity (small: the height "
+        'test does the work).', unit='pixels', min=0.0, max=1000.0)
+    floor_tolerance_m: float = setting(
+        0.05, 'Background points within this of the plane are floor.', unit='metres',
+        min=0.0, max=10.0)
+    refine_edges: bool = setting(
+        True, 'Locate the outline by the appearance change near the disparity mask, '
+        'against the empty scene (needs the raw images too).', runtime=False)
+    search_radius_px: int = setting(
+        6, 'How far outside the disparity mask the outline may move.', unit='pixels',
+        min=0, max=100)
+    reach_px: int = setting(
+        24, 'Changed regions connected to the search band are followed this far from the '
+        'disparity mask (thin parts the matcher lost, such as a hand over a poster; <= '
+        'search_radius_px disables this).', unit='pixels', min=0, max=500)
+    color_threshold: float = setting(
+        3.0, 't: appearance score above which a pixel near the disparity mask is the person '
+        '(in per-pixel spreads).', min=0.1, max=100.0)
+    color_min_spread: float = setting(
+        4.0, 'Floor of the per-pixel spread of the empty-scene appearance.',
+        unit='intensity units (0-255)', min=0.1, max=255.0)
 
     def __post_init__(self):
-        if not isinstance(self.disparity, DisparityForegroundConfig):
-            raise InputError(f'disparity must be a DisparityForegroundConfig, got '
-                             f'{type(self.disparity).__name__}')
-        for name in ('floor_min_height_m', 'floor_margin_px', 'floor_tolerance_m'):
-            if not getattr(self, name) >= 0:
-                raise InputError(f'{name} must be >= 0, got {getattr(self, name)}')
-        for name in ('search_radius_px', 'reach_px'):
-            if getattr(self, name) < 0:
-                raise InputError(f'{name} must be >= 0, got {getattr(self, name)}')
-        for name in ('color_threshold', 'color_min_spread'):
-            if not getattr(self, name) > 0:
-                raise InputError(f'{name} must be > 0, got {getattr(self, name)}')
+        check_settings(self)
 
 
 def appearance_score(model: ColorBackground, image, box=np.s_[:, :]) -> np.ndarray:

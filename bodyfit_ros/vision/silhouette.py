@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 
 from bodyfit_ros.errors import ImageError, InputError
+from bodyfit_ros.settings import check_settings, setting
 from bodyfit_ros.vision.camera import CameraModel, Rays
 
 
@@ -56,39 +57,25 @@ def _mask(mask, name: str = 'mask') -> np.ndarray:
 # -- clean-up ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class CleanupConfig:
-    """Morphological clean-up of a raw foreground mask.
+    """Morphological clean-up of a raw foreground mask (each field a setting)."""
 
-    Attributes
-    ----------
-    open_radius_px : int
-        Radius of the opening that removes speckles (0 = none).
-    close_radius_px : int
-        Radius of the closing that bridges small gaps (0 = none).
-    max_components : int
-        Keep at most this many connected components, largest first (0 = all).
-    min_area_fraction : float
-        Drop components smaller than this fraction of the image.
-    fill_holes : bool
-        Fill holes (background regions not connected to the image border).
-    max_hole_area_fraction : float
-        Only holes smaller than this fraction of the image are filled (a real gap, such
-        as between a hand on the hip and the body, stays open); 0 = fill all holes.
-    """
-
-    open_radius_px: int = 1
-    close_radius_px: int = 0
-    max_components: int = 1
-    min_area_fraction: float = 0.002
-    fill_holes: bool = True
-    max_hole_area_fraction: float = 0.001
+    open_radius_px: int = setting(1, 'Opening radius (speckle removal; 0 = none).',
+                                  unit='pixels', min=0, max=50)
+    close_radius_px: int = setting(0, 'Closing radius (gap bridging; 0 = none).',
+                                   unit='pixels', min=0, max=50)
+    max_components: int = setting(1, 'Largest connected components kept (0 = all).',
+                                  min=0, max=100)
+    min_area_fraction: float = setting(0.002, 'Smallest component kept, fraction of the '
+                                       'image.', min=0.0, max=0.99)
+    fill_holes: bool = setting(True, 'Fill holes (background regions not connected to the '
+                               'image border) inside the silhouette.')
+    max_hole_area_fraction: float = setting(
+        0.001, 'Largest hole filled, fraction of the image (a real gap, such as between a '
+        'hand on the hip and the body, stays open; 0 = fill all holes).', min=0.0,
+        max=0.99)
 
     def __post_init__(self):
-        for name in ('open_radius_px', 'close_radius_px', 'max_components'):
-            if getattr(self, name) < 0:
-                raise InputError(f'{name} must be >= 0, got {getattr(self, name)}')
-        for name in ('min_area_fraction', 'max_hole_area_fraction'):
-            if not 0.0 <= getattr(self, name) < 1.0:
-                raise InputError(f'{name} must be in [0, 1), got {getattr(self, name)}')
+        check_settings(self)
 
 
 def _disk(radius: int) -> np.ndarray:
@@ -184,35 +171,23 @@ def clean_mask(mask, config: CleanupConfig | None = None) -> np.ndarray:
 # -- (a) colour background --------------------------------------------------------------------
 @dataclass(frozen=True)
 class ColorBackgroundConfig:
-    """Per-pixel colour background test.
+    """Per-pixel colour background test (each field a setting)."""
 
-    Attributes
-    ----------
-    threshold : float
-        A pixel is foreground when its RMS over channels of ``(I - mean) / spread`` exceeds
-        this (in units of the per-pixel spread).
-    min_spread : float, intensity units (0-255)
-        Floor of the per-pixel spread (sensor noise, and the spread used for a single
-        given background image).
-    shadow_min_ratio : float
-        Pixels darker than the background by a brightness ratio in ``[shadow_min_ratio,
-        1)`` with the background's chromaticity are shadows, i.e. background; 1 disables.
-    shadow_max_chroma : float
-        Largest chromaticity difference (of ``rgb / sum``) still counted as a shadow.
-    """
-
-    threshold: float = 3.0
-    min_spread: float = 4.0
-    shadow_min_ratio: float = 1.0
-    shadow_max_chroma: float = 0.03
+    threshold: float = setting(
+        3.0, 'Foreground when the RMS over channels of (I - mean) / spread exceeds this '
+        'many per-pixel spreads.', min=0.1, max=100.0)
+    min_spread: float = setting(
+        4.0, 'Floor of the per-pixel spread (sensor noise, and the spread of a single '
+        'given background image).', unit='intensity units (0-255)', min=0.1, max=255.0)
+    shadow_min_ratio: float = setting(
+        1.0, 'Darker pixels with the background chromaticity down to this brightness ratio '
+        'count as shadow, i.e. background (1 = off).', min=0.05, max=1.0)
+    shadow_max_chroma: float = setting(
+        0.03, 'Largest chromaticity difference (of rgb / sum) still counted as a shadow.',
+        min=0.0, max=1.0)
 
     def __post_init__(self):
-        if not self.threshold > 0:
-            raise InputError(f'threshold must be > 0, got {self.threshold}')
-        if not self.min_spread > 0:
-            raise InputError(f'min_spread must be > 0, got {self.min_spread}')
-        if not 0.0 < self.shadow_min_ratio <= 1.0:
-            raise InputError(f'shadow_min_ratio must be in (0, 1], got {self.shadow_min_ratio}')
+        check_settings(self)
 
 
 class ColorBackground:
@@ -371,26 +346,22 @@ def median_background(frames, max_frames: int = 50) -> np.ndarray:
 # -- (b) disparity foreground ---------------------------------------------------------------
 @dataclass(frozen=True)
 class DisparityForegroundConfig:
-    """What stands in front of the background, from disparity.
+    """What stands in front of the background, from disparity (each field a setting)."""
 
-    Attributes
-    ----------
-    margin_px : float, pixels
-        Foreground when the disparity exceeds the learned background disparity by this.
-    min_depth_m, max_depth_m : float, metres
-        The depth band used where no background disparity is known (or for everything
-        when no background was learned); ``max_depth_m = inf`` accepts everything nearer.
-    """
-
-    margin_px: float = 2.0
-    min_depth_m: float = 0.3
-    max_depth_m: float = float('inf')
+    margin_px: float = setting(
+        2.0, 'Foreground when the disparity exceeds the learned background disparity by '
+        'this.', unit='pixels', min=0.01, max=1000.0)
+    min_depth_m: float = setting(
+        0.3, 'Nearest foreground depth where no background disparity is known (or '
+        'everywhere when none was learned).', unit='metres', min=0.0, max=1000.0)
+    max_depth_m: float = setting(
+        float('inf'), 'Farthest foreground depth there (inf accepts everything nearer).',
+        unit='metres', min=0.0)
 
     def __post_init__(self):
-        if not self.margin_px > 0:
-            raise InputError(f'margin_px must be > 0, got {self.margin_px}')
-        if not 0 <= self.min_depth_m < self.max_depth_m:
-            raise InputError(f'need 0 <= min_depth_m < max_depth_m, got '
+        check_settings(self)
+        if not self.min_depth_m < self.max_depth_m:
+            raise InputError(f'need min_depth_m < max_depth_m, got '
                              f'{self.min_depth_m}, {self.max_depth_m}')
 
 

@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from bodyfit_ros.errors import ImageError, InputError
+from bodyfit_ros.settings import check_settings, setting
 from bodyfit_ros.vision.camera import StereoCameraModel
 
 #: Values of :attr:`StereoConfig.algorithm`.
@@ -41,79 +42,71 @@ DISPARITY_STEP_PX = 1.0 / 16.0
 class StereoConfig:
     """Matcher parameters (the names of ``stereo_image_proc``'s ``disparity_node`` in brackets).
 
-    Attributes
-    ----------
-    algorithm : {'sgbm', 'bm'}
-        Semi-global matching or block matching [``stereo_algorithm``: 1 / 0].
-    min_disparity : int, pixels
-        Smallest disparity searched [``min_disparity``].
-    disparity_range : int, pixels
-        Number of disparities searched, a positive multiple of 16 [``disparity_range``].
-    block_size : int, pixels
-        Odd matching window side; BM needs 5..255 [``correlation_window_size``].
-    uniqueness_ratio : int, percent
-        Margin by which the best cost must beat the second best [``uniqueness_ratio``].
-    texture_threshold : int
-        BM only: minimum texture in the window [``texture_threshold``].
-    speckle_size : int, pixels
-        Largest connected region treated as speckle noise; 0 disables the filter
-        [``speckle_size``].
-    speckle_range : int, pixels
-        Largest disparity variation inside one connected region [``speckle_range``].
-    disp12_max_diff : int, pixels
-        Left-right consistency tolerance; negative disables the check [``disp12_max_diff``].
-    prefilter_cap : int
-        Clip of the pre-filtered image [``prefilter_cap``].
-    prefilter_size : int, pixels
-        BM only: odd pre-filter window side 5..255 [``prefilter_size``].
-    p1, p2 : int
-        SGBM smoothness penalties for disparity changes of 1 and of more than 1 between
-        neighbours; 0 selects ``8 * bs^2`` and ``32 * bs^2`` [``P1``, ``P2``].
-    sgbm_mode : {'sgbm', 'hh', 'sgbm_3way', 'hh4'}
-        SGBM variant; ``'hh'`` is the full 8-direction dynamic programme [``full_dp``].
-        The default ``'sgbm_3way'`` is OpenCV's parallel variant: on Middlebury's
-        motorcycle its bad-2.0 is 5.95 % vs 6.17 % for ``'sgbm'``, the rendered person's
-        depth error is the same, and it runs ~1.5× faster on two cores.
+    Each field is a :func:`~bodyfit_ros.settings.setting` (description, unit, range),
+    checked on construction together with what the matchers need of the combination
+    (:class:`~bodyfit_ros.errors.InputError`). stereo_node exposes them under
+    ``stereo_image_proc``'s names (:func:`bodyfit_ros.nodes.stereo_node.stereo_config_from`).
+
+    Notes
+    -----
+    The default ``sgbm_mode='sgbm_3way'`` is OpenCV's parallel variant: on Middlebury's
+    motorcycle its bad-2.0 is 5.95 % vs 6.17 % for ``'sgbm'``, the rendered person's depth
+    error is the same, and it runs ~1.5× faster on two cores.
     """
 
-    algorithm: str = 'sgbm'
-    min_disparity: int = 0
-    disparity_range: int = 64
-    block_size: int = 5
-    uniqueness_ratio: int = 10
-    texture_threshold: int = 10
-    speckle_size: int = 100
-    speckle_range: int = 4
-    disp12_max_diff: int = 1
-    prefilter_cap: int = 31
-    prefilter_size: int = 9
-    p1: int = 0
-    p2: int = 0
-    sgbm_mode: str = 'sgbm_3way'
+    algorithm: str = setting('sgbm', 'Semi-global matching or block matching '
+                             '[stereo_algorithm: 1 / 0].', choices=ALGORITHMS)
+    min_disparity: int = setting(0, 'Smallest disparity searched [min_disparity].',
+                                 unit='pixels', min=-1024, max=1024)
+    disparity_range: int = setting(
+        64, 'Number of disparities searched, a positive multiple of 16 [disparity_range].',
+        unit='pixels', min=16, max=1024)
+    block_size: int = setting(
+        5, 'Odd matching window side; BM needs 5..255 [correlation_window_size].',
+        unit='pixels', min=1, max=255)
+    uniqueness_ratio: int = setting(
+        10, 'Margin by which the best cost must beat the second best [uniqueness_ratio].',
+        unit='percent', min=0, max=100)
+    texture_threshold: int = setting(
+        10, 'BM only: minimum texture in the window [texture_threshold].', min=0,
+        max=10000)
+    speckle_size: int = setting(
+        100, 'Largest connected region treated as speckle noise; 0 disables the filter '
+        '[speckle_size].', unit='pixels', min=0, max=100000)
+    speckle_range: int = setting(
+        4, 'Largest disparity variation inside one connected region [speckle_range].',
+        unit='pixels', min=0, max=1024)
+    disp12_max_diff: int = setting(
+        1, 'Left-right consistency tolerance; -1 disables the check [disp12_max_diff].',
+        unit='pixels', min=-1, max=1024)
+    prefilter_cap: int = setting(31, 'Clip of the pre-filtered image [prefilter_cap].',
+                                 min=1, max=63)
+    prefilter_size: int = setting(
+        9, 'BM only: odd pre-filter window side [prefilter_size].', unit='pixels', min=5,
+        max=255)
+    p1: int = setting(
+        0, 'SGBM smoothness penalty for a disparity change of 1 between neighbours; '
+        '0 selects 8 * block_size^2 [P1].', min=0, max=100000000)
+    p2: int = setting(
+        0, 'SGBM smoothness penalty for a disparity change of more than 1 between '
+        'neighbours (greater than p1); 0 selects 32 * block_size^2 [P2].', min=0,
+        max=100000000)
+    sgbm_mode: str = setting(
+        'sgbm_3way', "SGBM variant; 'hh' is the full 8-direction dynamic programme "
+        '[sgbm_mode, full_dp].', choices=tuple(SGBM_MODES))
 
     def __post_init__(self):
-        if self.algorithm not in ALGORITHMS:
-            raise InputError(f'algorithm must be one of {ALGORITHMS}, got {self.algorithm!r}')
-        if self.sgbm_mode not in SGBM_MODES:
-            raise InputError(f'sgbm_mode must be one of {tuple(SGBM_MODES)}, '
-                             f'got {self.sgbm_mode!r}')
-        if self.disparity_range <= 0 or self.disparity_range % 16:
+        check_settings(self)
+        if self.disparity_range % 16:
             raise InputError(f'disparity_range must be a positive multiple of 16, '
                              f'got {self.disparity_range}')
         low = 5 if self.algorithm == 'bm' else 1
         if self.block_size % 2 == 0 or not low <= self.block_size <= 255:
             raise InputError(f'block_size must be odd in [{low}, 255] for {self.algorithm}, '
                              f'got {self.block_size}')
-        if self.algorithm == 'bm' and (self.prefilter_size % 2 == 0
-                                       or not 5 <= self.prefilter_size <= 255):
+        if self.algorithm == 'bm' and self.prefilter_size % 2 == 0:
             raise InputError(f'prefilter_size must be odd in [5, 255], '
                              f'got {self.prefilter_size}')
-        if not 1 <= self.prefilter_cap <= 63:
-            raise InputError(f'prefilter_cap must be in [1, 63], got {self.prefilter_cap}')
-        for name in ('uniqueness_ratio', 'texture_threshold', 'speckle_size', 'speckle_range',
-                     'p1', 'p2'):
-            if getattr(self, name) < 0:
-                raise InputError(f'{name} must be >= 0, got {getattr(self, name)}')
         if self.p1 and self.p2 and self.p2 <= self.p1:
             raise InputError(f'p2 must be greater than p1, got p1={self.p1}, p2={self.p2}')
 

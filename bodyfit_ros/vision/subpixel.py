@@ -20,36 +20,28 @@ import cv2
 import numpy as np
 
 from bodyfit_ros.errors import ImageError, InputError
+from bodyfit_ros.settings import check_settings, setting
 
 
 @dataclass(frozen=True)
 class SubpixelConfig:
-    """Settings of :func:`refine_disparity`.
+    """Settings of :func:`refine_disparity` (each a :func:`~bodyfit_ros.settings.setting`)."""
 
-    Attributes
-    ----------
-    iterations : int
-        Gauss–Newton steps (1 is enough after SGBM; more amplifies noise).
-    window_px : int
-        Odd side of the summation window, pixels.
-    max_step_px : float
-        Largest correction per step, pixels.
-    min_texture : float
-        Smallest ``Σ g²`` (grey levels² per pixel², summed) for a correction.
-    """
-
-    iterations: int = 1
-    window_px: int = 9
-    max_step_px: float = 0.5
-    min_texture: float = 1.0
+    iterations: int = setting(
+        1, 'Gauss-Newton steps (1 is enough after SGBM; more amplifies noise).', min=0,
+        max=1000)
+    window_px: int = setting(9, 'Odd side of the summation window.', unit='pixels', min=3,
+                             max=255)
+    max_step_px: float = setting(0.5, 'Largest correction per step.', unit='pixels',
+                                 min=1e-6)
+    min_texture: float = setting(
+        1.0, 'Smallest sum of squared gradients in the window for a correction.',
+        unit='grey levels squared per pixel squared', min=0.0)
 
     def __post_init__(self):
-        if self.iterations < 0:
-            raise InputError(f'iterations must be >= 0, got {self.iterations}')
-        if self.window_px < 3 or self.window_px % 2 == 0:
+        check_settings(self)
+        if self.window_px % 2 == 0:
             raise InputError(f'window_px must be odd and >= 3, got {self.window_px}')
-        if not self.max_step_px > 0:
-            raise InputError(f'max_step_px must be > 0, got {self.max_step_px}')
 
 
 def refine_disparity(left_gray: np.ndarray, right_gray: np.ndarray, disparity: np.ndarray,
