@@ -25,17 +25,29 @@ from __future__ import annotations
 
 import sys
 from collections import deque
+from dataclasses import replace
 
 import numpy as np
 
 from bodyfit_ros.errors import BodyfitError, CalibrationError, ImageError
 from bodyfit_ros.ros.params import Param
 from bodyfit_ros.ros.qos import QOS_PARAMS
+from bodyfit_ros.settings import config_from, params_of
 from bodyfit_ros.vision import silhouette as sil
 from bodyfit_ros.vision.disparity_silhouette import DisparitySilhouette, DisparitySilhouetteConfig
 
 NODE_NAME = 'silhouette_node'
 
+#: The settings of DisparitySilhouetteConfig as parameters ``disparity.<field>`` (its nested
+#: DisparityForegroundConfig as ``disparity.disparity.<field>``); the node exposes the
+#: margin test's settings as ``disparity.<field>`` too (see :func:`configs_from`).
+_DISPARITY = {p.name: p for p in params_of(DisparitySilhouetteConfig, 'disparity')}
+_DISPARITY.update({name: replace(p, name=name.replace('disparity.disparity.', 'disparity.'))
+                   for name, p in _DISPARITY.items()
+                   if name.startswith('disparity.disparity.')})
+
+#: Parameters; those that are fields of the core's configs take their description, unit
+#: and range from the settings declared there.
 PARAMS = (
     Param('method', 'background', 'How the person is found.',
           choices=('background', 'median', 'disparity'), read_only=True),
@@ -50,43 +62,22 @@ PARAMS = (
           min=3, max=200, read_only=True),
     Param('median.every_n', 5, 'Add every n-th frame to the median window.',
           min=1, max=1000, read_only=True),
-    Param('color.threshold', 3.0, 'Foreground when the RMS colour difference exceeds this '
-          'many per-pixel spreads.', min=0.1, max=100.0),
-    Param('color.min_spread', 4.0, 'Floor of the per-pixel spread, intensity units.',
-          min=0.1, max=255.0),
-    Param('color.shadow_min_ratio', 1.0, 'Darker pixels with the background chromaticity '
-          'down to this brightness ratio count as shadow (1 = off).', min=0.05, max=1.0),
-    Param('disparity.margin_px', 2.0, 'Foreground when the disparity exceeds the '
-          'background disparity by this, pixels.', min=0.01, max=1000.0),
-    Param('disparity.min_depth_m', 0.3, 'Nearest foreground depth, metres.',
-          min=0.0, max=1000.0),
+    *params_of(sil.ColorBackgroundConfig, 'color'),
+    _DISPARITY['disparity.disparity.margin_px'],
+    _DISPARITY['disparity.disparity.min_depth_m'],
     Param('disparity.max_depth_m', 0.0, 'Farthest foreground depth, metres (0 = no limit).',
           min=0.0, max=1000.0),
-    Param('disparity.floor', True, 'Find the floor in the empty scene; pixels whose '
-          'background is floor are the person when they stand above it.'),
-    Param('disparity.floor_min_height_m', 0.03, 'Height above the floor from which a point '
-          'is not floor, metres.', min=0.0, max=1.0),
-    Param('disparity.refine_edges', True, 'Subscribe the raw images too and locate the '
-          'outline by the appearance change near the disparity mask.', read_only=True),
-    Param('disparity.search_radius_px', 6, 'How far outside the disparity mask the outline '
-          'may move, pixels.', min=0, max=100),
-    Param('disparity.reach_px', 24, 'Changed regions connected to the search band are '
-          'followed this far from the disparity mask, pixels.', min=0, max=500),
+    _DISPARITY['disparity.floor'],
+    _DISPARITY['disparity.floor_min_height_m'],
+    _DISPARITY['disparity.refine_edges'],
+    _DISPARITY['disparity.search_radius_px'],
+    _DISPARITY['disparity.reach_px'],
     Param('disparity.sync_tolerance_ms', 5.0, 'Largest stamp difference between a disparity '
           'and its images, milliseconds; 0 = exact stamps.', min=0.0, max=1000.0,
           read_only=True),
     Param('disparity.sync_queue_size', 10, 'Images buffered per camera while their '
           'disparity is being matched.', min=1, max=100, read_only=True),
-    Param('cleanup.open_radius_px', 1, 'Opening radius (speckle removal), pixels.',
-          min=0, max=50),
-    Param('cleanup.close_radius_px', 0, 'Closing radius (gap bridging), pixels.',
-          min=0, max=50),
-    Param('cleanup.max_components', 1, 'Largest components kept (0 = all).', min=0, max=100),
-    Param('cleanup.min_area_fraction', 0.002, 'Smallest component kept, fraction of the '
-          'image.', min=0.0, max=0.99),
-    Param('cleanup.fill_holes', True, 'Fill small holes inside the silhouette.'),
-    Param('cleanup.max_hole_area_fraction', 0.001, 'Largest hole filled, fraction of the '
-          'image (0 = all).', min=0.0, max=0.99),
+    *params_of(sil.CleanupConfig, 'cleanup'),
     Param('diagnostics.period_s', 1.0, 'Period of the /diagnostics status, seconds.',
           min=0.0, max=60.0, read_only=True),
     Param('log.throttle_s', 5.0, 'Repeated problems are logged once per this period, s.',
@@ -97,29 +88,27 @@ SIDES = ('left', 'right')
 
 
 def configs_from(values: dict):
-    """Core configs ``(color, disparity, cleanup)`` from the node's parameter values."""
-    color = sil.ColorBackgroundConfig(threshold=values['color.threshold'],
-                                      min_spread=values['color.min_spread'],
-                                      shadow_min_ratio=values['color.shadow_min_ratio'])
+    """Core configs ``(color, disparity, cleanup)`` from the node's parameter values.
+
+    Raises
+    ------
+    InputError
+        A value out of its range, or a combination a config refuses.
+    """
+    color = config_from(sil.ColorBackgroundConfig, values, 'color')
     disparity = DisparitySilhouetteConfig(
         disparity=sil.DisparityForegroundConfig(
-            margin_px=values['disparity.margin_px'],
-            min_depth_m=values['disparity.min_depth_m'],
-            max_depth_m=values['disparity.max_depth_m'] or float('inf')),
+            margin_px=float(values['disparity.margin_px']),
+            min_depth_m=float(values['disparity.min_depth_m']),
+            max_depth_m=float(values['disparity.max_depth_m'] or 'inf')),
         floor=values['disparity.floor'],
-        floor_min_height_m=values['disparity.floor_min_height_m'],
+        floor_min_height_m=float(values['disparity.floor_min_height_m']),
         refine_edges=values['disparity.refine_edges'],
         search_radius_px=values['disparity.search_radius_px'],
         reach_px=values['disparity.reach_px'],
-        color_threshold=values['color.threshold'],
-        color_min_spread=values['color.min_spread'])
-    cleanup = sil.CleanupConfig(
-        open_radius_px=values['cleanup.open_radius_px'],
-        close_radius_px=values['cleanup.close_radius_px'],
-        max_components=values['cleanup.max_components'],
-        min_area_fraction=values['cleanup.min_area_fraction'],
-        fill_holes=values['cleanup.fill_holes'],
-        max_hole_area_fraction=values['cleanup.max_hole_area_fraction'])
+        color_threshold=color.threshold,
+        color_min_spread=color.min_spread)
+    cleanup = config_from(sil.CleanupConfig, values, 'cleanup')
     return color, disparity, cleanup
 
 

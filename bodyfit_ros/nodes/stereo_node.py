@@ -20,17 +20,35 @@ Messages nobody subscribes to are not built. Slow frames are dropped, not queued
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 
 import numpy as np
 
 from bodyfit_ros.errors import BodyfitError, CalibrationError, ImageError
 from bodyfit_ros.ros.params import Param
 from bodyfit_ros.ros.qos import QOS_PARAMS
+from bodyfit_ros.settings import params_of
 from bodyfit_ros.vision.stereo import StereoConfig
 
 NODE_NAME = 'stereo_node'
 
-#: Parameters (stereo ones named as stereo_image_proc's disparity_node).
+#: The matcher's settings, by StereoConfig field.
+_MATCHER = {p.name: p for p in params_of(StereoConfig, '')}
+#: StereoConfig fields whose parameter has another name (stereo_image_proc's).
+_RENAMED = {'block_size': 'correlation_window_size', 'p1': 'P1', 'p2': 'P2'}
+#: StereoConfig fields the node sets through other parameters (stereo_algorithm,
+#: sgbm_mode and full_dp, integers as in stereo_image_proc).
+_ENCODED = ('algorithm', 'sgbm_mode')
+
+
+def _matcher(field: str) -> Param:
+    """The parameter of a StereoConfig field, under stereo_image_proc's name."""
+    p = _MATCHER[field]
+    return replace(p, name=_RENAMED[field]) if field in _RENAMED else p
+
+
+#: Parameters (stereo ones named as stereo_image_proc's disparity_node; descriptions,
+#: units and ranges of those that are StereoConfig fields come from its settings).
 PARAMS = (
     Param('use_rectified_input', False,
           'Subscribe to already rectified left/image_rect and right/image_rect instead of '
@@ -42,24 +60,18 @@ PARAMS = (
           min=1, max=100, read_only=True),
     Param('stereo_algorithm', 1, 'Matcher: 0 = block matching (BM), 1 = semi-global (SGBM).',
           choices=(0, 1)),
-    Param('prefilter_size', 9, 'BM pre-filter window side, pixels (odd).', min=5, max=255),
-    Param('prefilter_cap', 31, 'Pre-filter output clip.', min=1, max=63),
-    Param('correlation_window_size', 5, 'Matching block side, pixels (odd; BM: >= 5).',
-          min=1, max=255),
-    Param('min_disparity', 0, 'Smallest disparity searched, pixels.', min=-1024, max=1024),
-    Param('disparity_range', 64, 'Number of disparities searched, pixels (multiple of 16).',
-          min=16, max=1024),
-    Param('texture_threshold', 10, 'BM minimum texture.', min=0, max=10000),
-    Param('speckle_size', 100, 'Largest speckle region removed, pixels (0 = off).',
-          min=0, max=100000),
-    Param('speckle_range', 4, 'Disparity variation inside a speckle region, pixels.',
-          min=0, max=1024),
-    Param('disp12_max_diff', 1, 'Left-right check tolerance, pixels (-1 = off).',
-          min=-1, max=1024),
-    Param('uniqueness_ratio', 10, 'Best-vs-second-best cost margin, percent.', min=0, max=100),
-    Param('P1', 0, 'SGBM penalty for disparity steps of 1 (0 = 8 * block^2).',
-          min=0, max=100000000),
-    Param('P2', 0, 'SGBM penalty for larger steps (0 = 32 * block^2).', min=0, max=100000000),
+    _matcher('prefilter_size'),
+    _matcher('prefilter_cap'),
+    _matcher('block_size'),
+    _matcher('min_disparity'),
+    _matcher('disparity_range'),
+    _matcher('texture_threshold'),
+    _matcher('speckle_size'),
+    _matcher('speckle_range'),
+    _matcher('disp12_max_diff'),
+    _matcher('uniqueness_ratio'),
+    _matcher('p1'),
+    _matcher('p2'),
     Param('full_dp', False, 'SGBM full 8-direction dynamic programming (mode HH).'),
     Param('sgbm_mode', 2, 'SGBM mode: 0 SGBM, 1 HH, 2 SGBM_3WAY (parallel), 3 HH4 '
           '(full_dp forces 1).', choices=(0, 1, 2, 3)),
@@ -86,20 +98,17 @@ STEREO_PARAM_NAMES = ('stereo_algorithm', 'prefilter_size', 'prefilter_cap',
 
 
 def stereo_config_from(values: dict) -> StereoConfig:
-    """The core's StereoConfig from the node's parameter values."""
+    """The core's StereoConfig from the node's parameter values.
+
+    Raises
+    ------
+    InputError
+        A value or combination the matcher refuses (naming the StereoConfig field).
+    """
     mode = 'hh' if values['full_dp'] else _SGBM_MODES[int(values['sgbm_mode'])]
-    return StereoConfig(
-        algorithm='sgbm' if values['stereo_algorithm'] == 1 else 'bm',
-        min_disparity=int(values['min_disparity']),
-        disparity_range=int(values['disparity_range']),
-        block_size=int(values['correlation_window_size']),
-        uniqueness_ratio=int(values['uniqueness_ratio']),
-        texture_threshold=int(values['texture_threshold']),
-        speckle_size=int(values['speckle_size']), speckle_range=int(values['speckle_range']),
-        disp12_max_diff=int(values['disp12_max_diff']),
-        prefilter_cap=int(values['prefilter_cap']),
-        prefilter_size=int(values['prefilter_size']),
-        p1=int(values['P1']), p2=int(values['P2']), sgbm_mode=mode)
+    fields = {f: values[_RENAMED.get(f, f)] for f in _MATCHER if f not in _ENCODED}
+    return StereoConfig(algorithm='sgbm' if values['stereo_algorithm'] == 1 else 'bm',
+                        sgbm_mode=mode, **fields)
 
 
 def make_node():

@@ -40,12 +40,16 @@ DISPARITY_STEP_PX = 1.0 / 16.0
 
 @dataclass(frozen=True)
 class StereoConfig:
-    """Matcher parameters (the names of ``stereo_image_proc``'s ``disparity_node`` in brackets).
+    """Matcher parameters.
 
     Each field is a :func:`~bodyfit_ros.settings.setting` (description, unit, range),
     checked on construction together with what the matchers need of the combination
-    (:class:`~bodyfit_ros.errors.InputError`). stereo_node exposes them under
-    ``stereo_image_proc``'s names (:func:`bodyfit_ros.nodes.stereo_node.stereo_config_from`).
+    (:class:`~bodyfit_ros.errors.InputError`). stereo_node exposes them under the names
+    of ``stereo_image_proc``'s ``disparity_node``
+    (:func:`bodyfit_ros.nodes.stereo_node.stereo_config_from`): the same names except
+    ``algorithm`` [``stereo_algorithm``: 1 = sgbm, 0 = bm], ``block_size``
+    [``correlation_window_size``], ``p1``, ``p2`` [``P1``, ``P2``] and ``sgbm_mode``
+    [``sgbm_mode`` 0-3 in the order sgbm, hh, sgbm_3way, hh4; ``full_dp`` forces hh].
 
     Notes
     -----
@@ -54,46 +58,46 @@ class StereoConfig:
     error is the same, and it runs ~1.5× faster on two cores.
     """
 
-    algorithm: str = setting('sgbm', 'Semi-global matching or block matching '
-                             '[stereo_algorithm: 1 / 0].', choices=ALGORITHMS)
-    min_disparity: int = setting(0, 'Smallest disparity searched [min_disparity].',
+    algorithm: str = setting('sgbm', 'Semi-global matching or block matching.',
+                             choices=ALGORITHMS)
+    min_disparity: int = setting(0, 'Smallest disparity searched.',
                                  unit='pixels', min=-1024, max=1024)
     disparity_range: int = setting(
-        64, 'Number of disparities searched, a positive multiple of 16 [disparity_range].',
+        64, 'Number of disparities searched, a positive multiple of 16.',
         unit='pixels', min=16, max=1024)
     block_size: int = setting(
-        5, 'Odd matching window side; BM needs 5..255 [correlation_window_size].',
+        5, 'Odd matching window side; BM needs 5..255.',
         unit='pixels', min=1, max=255)
     uniqueness_ratio: int = setting(
-        10, 'Margin by which the best cost must beat the second best [uniqueness_ratio].',
+        10, 'Margin by which the best cost must beat the second best.',
         unit='percent', min=0, max=100)
     texture_threshold: int = setting(
-        10, 'BM only: minimum texture in the window [texture_threshold].', min=0,
+        10, 'BM only: minimum texture in the window.', min=0,
         max=10000)
     speckle_size: int = setting(
-        100, 'Largest connected region treated as speckle noise; 0 disables the filter '
-        '[speckle_size].', unit='pixels', min=0, max=100000)
+        100, 'Largest connected region treated as speckle noise; 0 disables the filter.',
+        unit='pixels', min=0, max=100000)
     speckle_range: int = setting(
-        4, 'Largest disparity variation inside one connected region [speckle_range].',
+        4, 'Largest disparity variation inside one connected region.',
         unit='pixels', min=0, max=1024)
     disp12_max_diff: int = setting(
-        1, 'Left-right consistency tolerance; -1 disables the check [disp12_max_diff].',
+        1, 'Left-right consistency tolerance; -1 disables the check.',
         unit='pixels', min=-1, max=1024)
-    prefilter_cap: int = setting(31, 'Clip of the pre-filtered image [prefilter_cap].',
+    prefilter_cap: int = setting(31, 'Clip of the pre-filtered image.',
                                  min=1, max=63)
     prefilter_size: int = setting(
-        9, 'BM only: odd pre-filter window side [prefilter_size].', unit='pixels', min=5,
+        9, 'BM only: odd pre-filter window side.', unit='pixels', min=5,
         max=255)
     p1: int = setting(
         0, 'SGBM smoothness penalty for a disparity change of 1 between neighbours; '
-        '0 selects 8 * block_size^2 [P1].', min=0, max=100000000)
+        '0 selects 8 * block_size^2.', min=0, max=100000000)
     p2: int = setting(
         0, 'SGBM smoothness penalty for a disparity change of more than 1 between '
-        'neighbours (greater than p1); 0 selects 32 * block_size^2 [P2].', min=0,
+        'neighbours (greater than p1); 0 selects 32 * block_size^2.', min=0,
         max=100000000)
     sgbm_mode: str = setting(
-        'sgbm_3way', "SGBM variant; 'hh' is the full 8-direction dynamic programme "
-        '[sgbm_mode, full_dp].', choices=tuple(SGBM_MODES))
+        'sgbm_3way', "SGBM variant; 'hh' is the full 8-direction dynamic programme.",
+        choices=tuple(SGBM_MODES))
 
     def __post_init__(self):
         check_settings(self)
