@@ -1,9 +1,11 @@
 """The tracker's settings from ROS parameter values or a ROS parameters file, without ROS.
 
-``tracker_node`` declares every :class:`~bodyfit_ros.fit.tracker.TrackerConfig` field as a
-``tracker.<field>`` parameter and every :class:`~bodyfit_ros.fit.frame.FrameConfig` field
-as ``frame.<field>``; ``config/bodyfit.yaml`` lists them. The offline tools read the same
-file (``track_bag --params-file``), so a setting tuned on a bag means the same live.
+``tracker_node`` declares every :class:`~bodyfit_ros.fit.tracker.TrackerConfig` setting as
+a ``tracker.<field>`` parameter and every :class:`~bodyfit_ros.fit.frame.FrameConfig`
+setting as ``frame.<field>`` (:func:`bodyfit_ros.settings.params_of`);
+``config/bodyfit.yaml`` lists them. The offline tools read the same file
+(``track_bag --params-file``) with the same checks, so a setting tuned on a bag means the
+same live.
 """
 
 from pathlib import Path
@@ -11,74 +13,93 @@ from pathlib import Path
 from bodyfit_ros.errors import InputError
 from bodyfit_ros.fit.frame import FrameConfig
 from bodyfit_ros.fit.tracker import TrackerConfig
+from bodyfit_ros.settings import config_from
 from bodyfit_ros.yaml_file import read_yaml
 
-
-def _section(values: dict, prefix: str) -> dict:
-    n = len(prefix) + 1
-    return {k[n:]: v for k, v in values.items() if k.startswith(prefix + '.')}
-
-
-def _typed(config_cls, kwargs: dict) -> dict:
-    """Cast ints given for float fields (a params file may say ``1`` for ``1.0``)."""
-    defaults = config_cls()
-    return {k: (float(v) if isinstance(getattr(defaults, k, None), float)
-                and not isinstance(v, bool) else v) for k, v in kwargs.items()}
-
-
-def _config_from(config_cls, prefix: str, values: dict):
-    try:
-        return config_cls(**_typed(config_cls, _section(values, prefix)))
-    except (TypeError, ValueError) as err:
-        raise InputError(f'{prefix}.* parameters: {err}') from err
+#: Section keys that apply to every node (ROS 2 wildcards).
+WILDCARD_SECTIONS = ('/**',)
 
 
 def tracker_config_from(values: dict) -> TrackerConfig:
-    """The core's TrackerConfig from ``tracker.*`` parameter values (others ignored)."""
-    return _config_from(TrackerConfig, 'tracker', values)
+    """The core's TrackerConfig from ``tracker.*`` parameter values (others ignored).
+
+    Raises
+    ------
+    InputError
+        An unknown ``tracker.*`` key, or a value of the wrong type or out of its range.
+    """
+    return config_from(TrackerConfig, values, 'tracker')
 
 
 def frame_config_from(values: dict) -> FrameConfig:
-    """The core's FrameConfig from ``frame.*`` parameter values (others ignored)."""
-    return _config_from(FrameConfig, 'frame', values)
+    """The core's FrameConfig from ``frame.*`` parameter values (others ignored).
+
+    Raises
+    ------
+    InputError
+        An unknown ``frame.*`` key, or a value of the wrong type or out of its range.
+    """
+    return config_from(FrameConfig, values, 'frame')
 
 
-def read_node_parameters(path, node: str) -> dict:
+def _matches(key: str, node: str) -> bool:
+    return key == node or key.endswith('/' + node)
+
+
+def read_node_parameters(path, node: str, known=None) -> dict:
     """One node's ``ros__parameters`` from a ROS 2 parameters file.
 
-    The node's section is the first whose key is ``node``, ``/**/node`` or ends in
-    ``/node`` (a namespaced node); nested parameter groups are flattened to dotted names,
-    as ``--params-file`` does.
+    The node's sections are those whose key is ``node``, ``/**/node`` or ends in
+    ``/node`` (a namespaced node); a ``/**`` section (every node) applies too, under
+    them. Later sections override earlier ones, as with ``--params-file``; nested
+    parameter groups are flattened to dotted names.
 
     Parameters
     ----------
     path : str or Path
     node : str
         Node name, e.g. ``tracker_node``.
+    known : set of str, optional
+        The node's parameter names: a key of the node's own sections not among them is
+        refused (ROS would ignore it silently). Keys of ``/**`` sections, meant for every
+        node, are not checked.
 
     Returns
     -------
     dict of str to value
-        Empty when the file has no section for the node.
 
     Raises
     ------
     InputError
-        The file is missing, is not YAML, or is not a parameters file.
+        The file is missing, is not YAML or not a parameters file, has no section for
+        the node (the message lists the sections it has), or sets parameters the node
+        does not have (the message names them).
     """
     path = Path(path)
     document = read_yaml(path, 'parameters file')
     if not isinstance(document, dict):
         raise InputError(f'{path}: a parameters file maps node names to ros__parameters')
+    wildcard, own = {}, {}
+    found = False
     for key, section in document.items():
         name = str(key)
-        if name != node and not name.endswith('/' + node):
+        is_wildcard = name in WILDCARD_SECTIONS
+        if not is_wildcard and not _matches(name, node):
             continue
         if not isinstance(section, dict) or not isinstance(section.get('ros__parameters'),
                                                            dict):
             raise InputError(f'{path}: section {name!r} has no ros__parameters mapping')
-        return _flattened(section['ros__parameters'])
-    return {}
+        values = _flattened(section['ros__parameters'])
+        (wildcard if is_wildcard else own).update(values)
+        found = True
+    if not found:
+        sections = ', '.join(str(k) for k in document) or 'none'
+        raise InputError(f'{path}: no section for node {node} (sections: {sections})')
+    if known is not None:
+        unknown = sorted(set(own) - set(known))
+        if unknown:
+            raise InputError(f'{path}: unknown {node} parameters: {", ".join(unknown)}')
+    return {**wildcard, **own}
 
 
 def _flattened(mapping: dict, prefix: str = '') -> dict:

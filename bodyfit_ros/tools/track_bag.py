@@ -75,10 +75,27 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: Parameters every ROS 2 node has (a params file may set them for tracker_node).
+ROS_BUILTIN_PARAMS = frozenset({'use_sim_time'})
+
+
+def tracker_node_names() -> set[str] | None:
+    """The parameter names tracker_node declares, or None where ROS cannot be imported.
+
+    Without them only the ``tracker.*`` and ``frame.*`` keys of a params file are checked
+    (:func:`bodyfit_ros.settings.config_from` refuses unknown ones).
+    """
+    try:
+        from bodyfit_ros.nodes.tracker_node import PARAMS
+    except ImportError:
+        return None
+    return {p.name for p in PARAMS} | ROS_BUILTIN_PARAMS
+
+
 def _config(args) -> PipelineConfig:
     if args.background_frames < 0:
         raise InputError('--background-frames must be >= 0')
-    values = (read_node_parameters(args.params_file, 'tracker_node')
+    values = (read_node_parameters(args.params_file, 'tracker_node', tracker_node_names())
               if args.params_file is not None else {})
     tracker, frame = tracker_config_from(values), frame_config_from(values)
     if args.point_residual is not None:
