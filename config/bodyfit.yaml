@@ -1,7 +1,8 @@
 # Defaults of every bodyfit_ros node, one section per node name; pass with
 #   ros2 run bodyfit_ros <node> --ros-args --params-file config/bodyfit.yaml
 # Keys are "/**/<node>" so the file applies in any namespace (e.g. __ns:=/stereo).
-# Every value equals the default declared in the node (checked by the unit tests).
+# Generated from the declared parameters (python -m bodyfit_ros.settings --write FILE);
+# the unit tests check that every value equals the declared default.
 /**/stereo_node:
   ros__parameters:
     # Subscribe to already rectified left/image_rect and right/image_rect instead of image_raw (no undistortion/rectification here).
@@ -12,29 +13,29 @@
     sync.queue_size: 8
     # Matcher: 0 = block matching (BM), 1 = semi-global (SGBM).
     stereo_algorithm: 1
-    # BM pre-filter window side, pixels (odd).
+    # BM only: odd pre-filter window side, pixels.
     prefilter_size: 9
-    # Pre-filter output clip.
+    # Clip of the pre-filtered image.
     prefilter_cap: 31
-    # Matching block side, pixels (odd; BM: >= 5).
+    # Odd matching window side; BM needs 5..255, pixels.
     correlation_window_size: 5
     # Smallest disparity searched, pixels.
     min_disparity: 0
-    # Number of disparities searched, pixels (multiple of 16).
+    # Number of disparities searched, a positive multiple of 16, pixels.
     disparity_range: 64
-    # BM minimum texture.
+    # BM only: minimum texture in the window.
     texture_threshold: 10
-    # Largest speckle region removed, pixels (0 = off).
+    # Largest connected region treated as speckle noise; 0 disables the filter, pixels.
     speckle_size: 100
-    # Disparity variation inside a speckle region, pixels.
+    # Largest disparity variation inside one connected region, pixels.
     speckle_range: 4
-    # Left-right check tolerance, pixels (-1 = off).
+    # Left-right consistency tolerance; -1 disables the check, pixels.
     disp12_max_diff: 1
-    # Best-vs-second-best cost margin, percent.
+    # Margin by which the best cost must beat the second best, percent.
     uniqueness_ratio: 10
-    # SGBM penalty for disparity steps of 1 (0 = 8 * block^2).
+    # SGBM smoothness penalty for a disparity change of 1 between neighbours; 0 selects 8 * block_size^2.
     P1: 0
-    # SGBM penalty for larger steps (0 = 32 * block^2).
+    # SGBM smoothness penalty for a disparity change of more than 1 between neighbours (above the penalty for 1); 0 selects 32 * block_size^2.
     P2: 0
     # SGBM full 8-direction dynamic programming (mode HH).
     full_dp: false
@@ -78,43 +79,45 @@
     median.window: 25
     # Add every n-th frame to the median window.
     median.every_n: 5
-    # Foreground when the RMS colour difference exceeds this many per-pixel spreads.
+    # Foreground when the RMS over channels of (I - mean) / spread exceeds this many per-pixel spreads.
     color.threshold: 3.0
-    # Floor of the per-pixel spread, intensity units.
+    # Floor of the per-pixel spread (sensor noise, and the spread of a single given background image), intensity units (0-255).
     color.min_spread: 4.0
-    # Darker pixels with the background chromaticity down to this brightness ratio count as shadow (1 = off).
+    # Darker pixels with the background chromaticity down to this brightness ratio count as shadow, i.e. background (1 = off).
     color.shadow_min_ratio: 1.0
-    # Foreground when the disparity exceeds the background disparity by this, pixels.
+    # Largest chromaticity difference (of rgb / sum) still counted as a shadow.
+    color.shadow_max_chroma: 0.03
+    # Foreground when the disparity exceeds the learned background disparity by this, pixels.
     disparity.margin_px: 2.0
-    # Nearest foreground depth, metres.
+    # Nearest foreground depth where no background disparity is known (or everywhere when none was learned), metres.
     disparity.min_depth_m: 0.3
     # Farthest foreground depth, metres (0 = no limit).
     disparity.max_depth_m: 0.0
     # Find the floor in the empty scene; pixels whose background is floor are the person when they stand above it.
     disparity.floor: true
-    # Height above the floor from which a point is not floor, metres.
+    # h_min: height above the floor from which a point is not floor, metres.
     disparity.floor_min_height_m: 0.03
-    # Subscribe the raw images too and locate the outline by the appearance change near the disparity mask.
+    # Locate the outline by the appearance change near the disparity mask, against the empty scene (needs the raw images too).
     disparity.refine_edges: true
     # How far outside the disparity mask the outline may move, pixels.
     disparity.search_radius_px: 6
-    # Changed regions connected to the search band are followed this far from the disparity mask, pixels.
+    # Changed regions connected to the search band are followed this far from the disparity mask (thin parts the matcher lost, such as a hand over a poster; <= search_radius_px disables this), pixels.
     disparity.reach_px: 24
     # Largest stamp difference between a disparity and its images, milliseconds; 0 = exact stamps.
     disparity.sync_tolerance_ms: 5.0
     # Images buffered per camera while their disparity is being matched.
     disparity.sync_queue_size: 10
-    # Opening radius (speckle removal), pixels.
+    # Opening radius (speckle removal; 0 = none), pixels.
     cleanup.open_radius_px: 1
-    # Closing radius (gap bridging), pixels.
+    # Closing radius (gap bridging; 0 = none), pixels.
     cleanup.close_radius_px: 0
-    # Largest components kept (0 = all).
+    # Largest connected components kept (0 = all).
     cleanup.max_components: 1
     # Smallest component kept, fraction of the image.
     cleanup.min_area_fraction: 0.002
-    # Fill small holes inside the silhouette.
+    # Fill holes (background regions not connected to the image border) inside the silhouette.
     cleanup.fill_holes: true
-    # Largest hole filled, fraction of the image (0 = all).
+    # Largest hole filled, fraction of the image (a real gap, such as between a hand on the hip and the body, stays open; 0 = fill all holes).
     cleanup.max_hole_area_fraction: 0.001
     # Period of the /diagnostics status, seconds.
     diagnostics.period_s: 1.0

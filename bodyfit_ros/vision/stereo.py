@@ -93,7 +93,7 @@ class StereoConfig:
         '0 selects 8 * block_size^2.', min=0, max=100000000)
     p2: int = setting(
         0, 'SGBM smoothness penalty for a disparity change of more than 1 between '
-        'neighbours (greater than p1); 0 selects 32 * block_size^2.', min=0,
+        'neighbours (above the penalty for 1); 0 selects 32 * block_size^2.', min=0,
         max=100000000)
     sgbm_mode: str = setting(
         'sgbm_3way', "SGBM variant; 'hh' is the full 8-direction dynamic programme.",
