@@ -7,6 +7,8 @@ import pytest
 
 CORE_MODULES = [
     'bodyfit_ros.errors',
+    'bodyfit_ros.settings',
+    'bodyfit_ros.params_file',
     'bodyfit_ros.model',
     'bodyfit_ros.fit',
     'bodyfit_ros.vision',

@@ -68,8 +68,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help='residual of stereo points (default: the params file\'s, else metric)')
     p.add_argument('--params-file', type=Path, default=None,
                    help='ROS parameters file (e.g. config/bodyfit.yaml): the tracker_node '
-                   'section\'s tracker.* and frame.* settings apply; --no-silhouettes and '
-                   '--point-residual, when given, override them')
+                   'section\'s tracker.* and frame.* settings apply, with the node\'s checks '
+                   '(a file without that section, or with parameters tracker_node lacks, is '
+                   'refused); --no-silhouettes and --point-residual, when given, override '
+                   'them')
     p.add_argument('--overwrite', action='store_true', help='replace an existing output')
     p.add_argument('--quiet', '-q', action='store_true', help='no progress lines')
     return p

@@ -1,11 +1,15 @@
 """The tracker on rendered sequences (a body that is not the metaball model)."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
+from bodyfit_ros.errors import InputError
 from bodyfit_ros.fit.frame import FrameObservations
+from bodyfit_ros.fit.interpenetration import Interpenetration
 from bodyfit_ros.fit.pipeline import PipelineConfig
-from bodyfit_ros.fit.tracker import Tracker, TrackState
+from bodyfit_ros.fit.tracker import Tracker, TrackerConfig, TrackState
 from bodyfit_ros.synth import MotionSegment, SequenceConfig
 from bodyfit_ros.tools.synthetic_eval import track_rendered
 
@@ -200,3 +204,26 @@ def test_a_re_try_whose_probe_returns_to_the_fits_basin_stops_there(body):
     always = Tracker(body, replace(config, retry_same_basin_rad=0.0))
     _, more = always._best_restart(terms, fit, [start], truth, False, checked=[elbow])
     assert more > iterations
+
+
+def test_a_runtime_change_of_the_settings_changes_the_terms_the_tracker_uses(body):
+    tracker = Tracker(body)
+    pose = np.zeros(body.n_dof)
+    pose[list(body.dof_names).index('root_tz')] = 2.8
+    tracker.initialize(pose, body.default_shape())
+    frame = FrameObservations(np.random.default_rng(0).normal([0, 0, 2.8], 0.2, (50, 3)))
+
+    def interpenetration():
+        found = [t for t in tracker.terms(frame) if isinstance(t, Interpenetration)]
+        assert len(found) <= 1
+        return found[0] if found else None
+
+    assert interpenetration() is not None
+    tracker.config = replace(tracker.config, use_interpenetration=False)   # as tracker_node
+    assert interpenetration() is None
+    tracker.reconfigure(TrackerConfig(interpenetration_sigma_m=0.05))
+    assert interpenetration().sigma == 0.05
+    assert tracker.config == TrackerConfig(interpenetration_sigma_m=0.05)
+    assert tracker.initialized                       # the track goes on
+    with pytest.raises(InputError, match='TrackerConfig'):
+        tracker.reconfigure({'use_interpenetration': False})

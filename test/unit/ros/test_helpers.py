@@ -1,15 +1,18 @@
-"""Throttled log, parameter specs vs config/bodyfit.yaml, Fast DDS profile selection."""
+"""Throttled log, node parameter specs (and config/bodyfit.yaml), Fast DDS profiles."""
 
 import xml.etree.ElementTree as ET
+from dataclasses import replace
 
 import pytest
-import yaml
 
 from bodyfit_ros.errors import InputError
 from bodyfit_ros.nodes import silhouette_node, stereo_node
 from bodyfit_ros.ros import fastdds
 from bodyfit_ros.ros.params import Param, descriptor, parameters_help
 from bodyfit_ros.ros.throttle import ThrottledLog
+from bodyfit_ros.settings import check_yaml_file, node_sections, params_of
+from bodyfit_ros.vision.disparity_silhouette import DisparitySilhouetteConfig
+from bodyfit_ros.vision.silhouette import CleanupConfig, ColorBackgroundConfig
 from bodyfit_ros.vision.stereo import StereoConfig
 
 
@@ -49,15 +52,43 @@ def test_param_specs_check_ranges_and_choices():
     assert d.floating_point_range[0].to_value == 2.0 and d.description == 'x'
 
 
+def test_the_bundled_yaml_equals_the_declared_defaults(repo_root):
+    sections = node_sections()
+    assert list(sections) == ['stereo_node', 'silhouette_node', 'tracker_node']
+    differences = check_yaml_file(repo_root / 'config' / 'bodyfit.yaml', sections)
+    assert not differences, '\n'.join(differences + [
+        'regenerate: python -m bodyfit_ros.settings --write config/bodyfit.yaml'])
+
+
 @pytest.mark.parametrize('module', [stereo_node, silhouette_node])
-def test_yaml_defaults_equal_the_declared_defaults(repo_root, module):
-    config = yaml.safe_load((repo_root / 'config' / 'bodyfit.yaml').read_text())
-    section = config[f'/**/{module.NODE_NAME}']['ros__parameters']
-    declared = {p.name: p.default for p in module.PARAMS}
-    assert section == declared
+def test_every_node_parameter_is_described_and_listed_in_help(module):
     for p in module.PARAMS:
-        assert p.description and type(section[p.name]) is type(p.default)
+        assert p.description and p.description[-1] in '.)', p.name
     assert all(p.name in parameters_help(module.PARAMS) for p in module.PARAMS)
+
+
+def test_node_parameters_of_config_fields_come_from_the_settings():
+    stereo = {p.name: p for p in stereo_node.PARAMS}
+    matcher = {p.name: p for p in params_of(StereoConfig, '')}
+    assert stereo['correlation_window_size'] == replace(matcher['block_size'],
+                                                        name='correlation_window_size')
+    assert stereo['speckle_size'] == matcher['speckle_size']
+    silhouette = {p.name: p for p in silhouette_node.PARAMS}
+    for config_cls, prefix in ((ColorBackgroundConfig, 'color'), (CleanupConfig, 'cleanup')):
+        for p in params_of(config_cls, prefix):
+            assert silhouette[p.name] == p
+    assert silhouette['disparity.refine_edges'].read_only          # runtime=False
+    values = {p.name: p.default for p in silhouette_node.PARAMS}
+    color, disparity, cleanup = silhouette_node.configs_from(values)
+    assert (color, cleanup) == (ColorBackgroundConfig(), CleanupConfig())
+    assert disparity == DisparitySilhouetteConfig()
+    values.update({'cleanup.max_components': 3, 'disparity.max_depth_m': 4.0,
+                   'color.shadow_max_chroma': 0.05})
+    color, disparity, cleanup = silhouette_node.configs_from(values)
+    assert cleanup.max_components == 3 and color.shadow_max_chroma == 0.05
+    assert disparity.disparity.max_depth_m == 4.0
+    with pytest.raises(InputError, match='cleanup.min_area_fraction = 1.5 is above'):
+        silhouette_node.configs_from({**values, 'cleanup.min_area_fraction': 1.5})
 
 
 def test_stereo_node_defaults_make_a_valid_matcher():

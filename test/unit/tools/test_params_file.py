@@ -33,7 +33,65 @@ def test_sections_are_found_by_node_name_and_nested_groups_flattened(tmp_path):
     assert tracker.max_iterations == 4
     assert tracker.point_sigma_m == 1.0 and isinstance(tracker.point_sigma_m, float)
     assert frame_config_from(values).max_points == 500
-    assert read_node_parameters(path, 'silhouette_node') == {}
+
+
+def test_a_file_without_the_nodes_section_is_refused_naming_what_it_has(tmp_path):
+    path = tmp_path / 'params.yaml'
+    path.write_text('/**/stereo_node:\n  ros__parameters:\n    min_disparity: 0\n'
+                    'tracker:\n  ros__parameters:\n    x: 1\n')
+    with pytest.raises(InputError, match=r'no section for node tracker_node \(sections: '
+                       r'/\*\*/stereo_node, tracker\)$'):
+        read_node_parameters(path, 'tracker_node')
+    path.write_text('{}\n')
+    with pytest.raises(InputError, match=r'sections: none'):
+        read_node_parameters(path, 'tracker_node')
+
+
+def test_wildcard_sections_apply_under_the_nodes_own(tmp_path):
+    path = tmp_path / 'params.yaml'
+    path.write_text('/**:\n  ros__parameters:\n    use_sim_time: true\n'
+                    '    tracker.max_iterations: 7\n    anything.else: 1\n'
+                    '/**/tracker_node:\n  ros__parameters:\n    tracker.max_iterations: 4\n')
+    values = read_node_parameters(path, 'tracker_node', known={'tracker.max_iterations'})
+    assert values == {'use_sim_time': True, 'tracker.max_iterations': 4, 'anything.else': 1}
+    only_wildcard = tmp_path / 'all.yaml'
+    only_wildcard.write_text('/**:\n  ros__parameters:\n    use_sim_time: true\n')
+    assert read_node_parameters(only_wildcard, 'tracker_node') == {'use_sim_time': True}
+
+
+def test_parameters_the_node_does_not_know_are_refused(tmp_path):
+    path = tmp_path / 'params.yaml'
+    path.write_text('/**/tracker_node:\n  ros__parameters:\n    tracker:\n'
+                    '      max_iteration: 4\n    sync.tolerance_ms: 2.0\n    typo.x: 1\n')
+    known = {'tracker.max_iterations', 'sync.tolerance_ms'}
+    with pytest.raises(InputError, match=r'unknown tracker_node parameters: '
+                       r'tracker\.max_iteration, typo\.x$'):
+        read_node_parameters(path, 'tracker_node', known)
+    assert read_node_parameters(path, 'tracker_node')['typo.x'] == 1   # unchecked
+
+
+def test_track_bag_checks_the_params_file_against_tracker_node(tmp_path, repo_root):
+    from types import SimpleNamespace
+
+    from bodyfit_ros.tools import track_bag
+
+    names = track_bag.tracker_node_names()
+    assert {'tracker.max_iterations', 'frame.max_points', 'sync.tolerance_ms'} <= names
+    args = SimpleNamespace(background_frames=3, point_residual=None, no_silhouettes=False,
+                           params_file=repo_root / 'config' / 'bodyfit.yaml')
+    config = track_bag._config(args)
+    assert config.tracker == TrackerConfig() and config.frame == FrameConfig()
+    path = tmp_path / 'params.yaml'
+    path.write_text('/**/stereo_node:\n  ros__parameters:\n    min_disparity: 0\n')
+    with pytest.raises(InputError, match='no section for node tracker_node'):
+        track_bag._config(SimpleNamespace(**{**vars(args), 'params_file': path}))
+    path.write_text('/**/tracker_node:\n  ros__parameters:\n    tracker.max_iteratons: 3\n')
+    with pytest.raises(InputError, match='unknown tracker_node parameters: '
+                       'tracker.max_iteratons'):
+        track_bag._config(SimpleNamespace(**{**vars(args), 'params_file': path}))
+    path.write_text('/**/tracker_node:\n  ros__parameters:\n    tracker.cost_tol: 2.0\n')
+    with pytest.raises(InputError, match=r'tracker.cost_tol = 2.0 is above its maximum 1.0'):
+        track_bag._config(SimpleNamespace(**{**vars(args), 'params_file': path}))
 
 
 def test_bad_files_and_unknown_settings_are_input_errors(tmp_path):
@@ -53,7 +111,10 @@ def test_bad_files_and_unknown_settings_are_input_errors(tmp_path):
     bad.write_text('tracker_node:\n  parameters: {}\n')
     with pytest.raises(InputError, match='no ros__parameters'):
         read_node_parameters(bad, 'tracker_node')
-    with pytest.raises(InputError, match='tracker.\\* parameters'):
+    with pytest.raises(InputError, match='unknown tracker.\\* parameters: '
+                       'tracker.no_such_setting'):
         tracker_config_from({'tracker.no_such_setting': 1})
     with pytest.raises(InputError, match='frame.\\* parameters'):
         frame_config_from({'frame.no_such_setting': 1})
+    with pytest.raises(InputError, match='frame.min_depth_m must be a number'):
+        frame_config_from({'frame.min_depth_m': 'near'})
