@@ -124,3 +124,17 @@ def test_fastdds_profile_is_well_formed(repo_root):
     assert int(shm.find('f:segment_size', ns).text) >= 16 * 2**20
     participant = root.find('f:participant', ns)
     assert participant.get('is_default_profile') == 'true'
+
+
+def test_tracker_node_declares_the_tracker_and_frame_settings():
+    from bodyfit_ros.fit.frame import FrameConfig
+    from bodyfit_ros.fit.tracker import TrackerConfig
+    from bodyfit_ros.nodes import tracker_node
+
+    declared = {p.name: p for p in tracker_node.PARAMS}
+    for p in params_of(TrackerConfig, 'tracker') + params_of(FrameConfig, 'frame'):
+        q = declared[p.name]
+        assert (q.default, type(q.default), q.min, q.max, q.choices, q.read_only) == (
+            p.default, type(p.default), p.min, p.max, p.choices, p.read_only), p.name
+    assert {n for n in declared if n.startswith(('tracker.', 'frame.'))} == {
+        p.name for p in params_of(TrackerConfig, 'tracker') + params_of(FrameConfig, 'frame')}
