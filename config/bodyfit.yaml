@@ -1,7 +1,8 @@
 # Defaults of every bodyfit_ros node, one section per node name; pass with
 #   ros2 run bodyfit_ros <node> --ros-args --params-file config/bodyfit.yaml
 # Keys are "/**/<node>" so the file applies in any namespace (e.g. __ns:=/stereo).
-# Every value equals the default declared in the node (checked by the unit tests).
+# Generated from the declared parameters (python -m bodyfit_ros.settings --write FILE);
+# the unit tests check that every value equals the declared default.
 /**/stereo_node:
   ros__parameters:
     # Subscribe to already rectified left/image_rect and right/image_rect instead of image_raw (no undistortion/rectification here).
@@ -12,34 +13,44 @@
     sync.queue_size: 8
     # Matcher: 0 = block matching (BM), 1 = semi-global (SGBM).
     stereo_algorithm: 1
-    # BM pre-filter window side, pixels (odd).
+    # BM only: odd pre-filter window side, pixels.
     prefilter_size: 9
-    # Pre-filter output clip.
+    # Clip of the pre-filtered image.
     prefilter_cap: 31
-    # Matching block side, pixels (odd; BM: >= 5).
+    # Odd matching window side; BM needs 5..255, pixels.
     correlation_window_size: 5
     # Smallest disparity searched, pixels.
     min_disparity: 0
-    # Number of disparities searched, pixels (multiple of 16).
+    # Number of disparities searched, a positive multiple of 16, pixels.
     disparity_range: 64
-    # BM minimum texture.
+    # BM only: minimum texture in the window.
     texture_threshold: 10
-    # Largest speckle region removed, pixels (0 = off).
+    # Largest connected region treated as speckle noise; 0 disables the filter, pixels.
     speckle_size: 100
-    # Disparity variation inside a speckle region, pixels.
+    # Largest disparity variation inside one connected region, pixels.
     speckle_range: 4
-    # Left-right check tolerance, pixels (-1 = off).
+    # Left-right consistency tolerance; -1 disables the check, pixels.
     disp12_max_diff: 1
-    # Best-vs-second-best cost margin, percent.
+    # Margin by which the best cost must beat the second best, percent.
     uniqueness_ratio: 10
-    # SGBM penalty for disparity steps of 1 (0 = 8 * block^2).
+    # SGBM smoothness penalty for a disparity change of 1 between neighbours; 0 selects 8 * block_size^2.
     P1: 0
-    # SGBM penalty for larger steps (0 = 32 * block^2).
+    # SGBM smoothness penalty for a disparity change of more than 1 between neighbours (above the penalty for 1); 0 selects 32 * block_size^2.
     P2: 0
     # SGBM full 8-direction dynamic programming (mode HH).
     full_dp: false
     # SGBM mode: 0 SGBM, 1 HH, 2 SGBM_3WAY (parallel), 3 HH4 (full_dp forces 1).
     sgbm_mode: 2
+    # Refine the matcher's disparity to sub-pixel by one local registration step (removes SGBM's pixel locking, ~5 cm of depth at 320x240).
+    subpixel.enabled: true
+    # Gauss-Newton steps (1 is enough after SGBM; more amplifies noise).
+    subpixel.iterations: 1
+    # Odd side of the summation window, pixels.
+    subpixel.window_px: 9
+    # Largest correction per step, pixels.
+    subpixel.max_step_px: 0.5
+    # Smallest sum of squared gradients in the window for a correction, grey levels squared per pixel squared.
+    subpixel.min_texture: 1.0
     # Publish points2 organized (height x width, NaN invalid) instead of valid points only (height 1).
     points.organized: false
     # Add the packed rgb field from the rectified left image.
@@ -68,53 +79,55 @@
   ros__parameters:
     # How the person is found.
     method: 'background'
-    # Frames with nobody in view learned as the background at start-up.
-    background.learn_frames: 4
+    # Frames with nobody in view learned as the background at start-up (a given background image replaces them), frames.
+    background.learn_frames: 3
     # Background image file of the left camera (PNG/JPG of the raw image size); empty = learn from the first frames.
     background.left_image: ''
     # Background image file of the right camera.
     background.right_image: ''
-    # Frames in the running median background.
+    # Frames in the running median background, frames.
     median.window: 25
-    # Add every n-th frame to the median window.
+    # Add every n-th frame to the median window, frames.
     median.every_n: 5
-    # Foreground when the RMS colour difference exceeds this many per-pixel spreads.
+    # Foreground when the RMS over channels of (I - mean) / spread exceeds this many per-pixel spreads.
     color.threshold: 3.0
-    # Floor of the per-pixel spread, intensity units.
+    # Floor of the per-pixel spread (sensor noise, and the spread of a single given background image), intensity units (0-255).
     color.min_spread: 4.0
-    # Darker pixels with the background chromaticity down to this brightness ratio count as shadow (1 = off).
+    # Darker pixels with the background chromaticity down to this brightness ratio count as shadow, i.e. background (1 = off).
     color.shadow_min_ratio: 1.0
-    # Foreground when the disparity exceeds the background disparity by this, pixels.
+    # Largest chromaticity difference (of rgb / sum) still counted as a shadow.
+    color.shadow_max_chroma: 0.03
+    # Foreground when the disparity exceeds the learned background disparity by this, pixels.
     disparity.margin_px: 2.0
-    # Nearest foreground depth, metres.
+    # Nearest foreground depth where no background disparity is known (or everywhere when none was learned), metres.
     disparity.min_depth_m: 0.3
     # Farthest foreground depth, metres (0 = no limit).
     disparity.max_depth_m: 0.0
     # Find the floor in the empty scene; pixels whose background is floor are the person when they stand above it.
     disparity.floor: true
-    # Height above the floor from which a point is not floor, metres.
+    # h_min: height above the floor from which a point is not floor, metres.
     disparity.floor_min_height_m: 0.03
-    # Subscribe the raw images too and locate the outline by the appearance change near the disparity mask.
+    # Locate the outline by the appearance change near the disparity mask, against the empty scene (needs the raw images too).
     disparity.refine_edges: true
     # How far outside the disparity mask the outline may move, pixels.
     disparity.search_radius_px: 6
-    # Changed regions connected to the search band are followed this far from the disparity mask, pixels.
+    # Changed regions connected to the search band are followed this far from the disparity mask (thin parts the matcher lost, such as a hand over a poster; <= search_radius_px disables this), pixels.
     disparity.reach_px: 24
     # Largest stamp difference between a disparity and its images, milliseconds; 0 = exact stamps.
     disparity.sync_tolerance_ms: 5.0
     # Images buffered per camera while their disparity is being matched.
     disparity.sync_queue_size: 10
-    # Opening radius (speckle removal), pixels.
+    # Opening radius (speckle removal; 0 = none), pixels.
     cleanup.open_radius_px: 1
-    # Closing radius (gap bridging), pixels.
+    # Closing radius (gap bridging; 0 = none), pixels.
     cleanup.close_radius_px: 0
-    # Largest components kept (0 = all).
+    # Largest connected components kept (0 = all).
     cleanup.max_components: 1
     # Smallest component kept, fraction of the image.
     cleanup.min_area_fraction: 0.002
-    # Fill small holes inside the silhouette.
+    # Fill holes (background regions not connected to the image border) inside the silhouette.
     cleanup.fill_holes: true
-    # Largest hole filled, fraction of the image (0 = all).
+    # Largest hole filled, fraction of the image (a real gap, such as between a hand on the hip and the body, stays open; 0 = fill all holes).
     cleanup.max_hole_area_fraction: 0.001
     # Period of the /diagnostics status, seconds.
     diagnostics.period_s: 1.0
@@ -146,14 +159,6 @@
     silhouettes.timeout_s: 1.0
     # Before the first silhouette arrives, clouds wait this long (from the first cloud) before being tracked with points only, seconds.
     silhouettes.startup_timeout_s: 10.0
-    # Find the floor plane (RANSAC, near-horizontal for an upright camera) in the first clouds and drop its points (frame.floor_margin_m), as the offline pipeline does.
-    floor.remove: true
-    # clicks.yaml (DESIGN.md §5): start the track at the clicked pair (first frame with stamp >= stamp_ns); empty = /clicked_point or automatic.
-    init.clicks_file: ''
-    # The clicks file is used on the first frame after its stamp_ns only if that frame is at most this much later (else automatic initialisation; 0 = any delay), seconds.
-    init.clicks_max_delay_s: 0.5
-    # Keypoints to click with RViz Publish Point (/clicked_point), in this order.
-    init.click_order: ['pelvis', 'neck', 'head', 'l_wrist', 'r_wrist', 'l_ankle', 'r_ankle']
     # Also publish joint_states/markers for frames whose state is lost.
     publish.lost_frames: true
     # Opacity of the metaball ellipsoids.
@@ -166,15 +171,15 @@
     diagnostics.period_s: 1.0
     # Repeated problems are logged once per this period, s.
     log.throttle_s: 5.0
-    # Residual of stereo points: metric pseudo-distance (metres) or the paper's algebraic field distance.
+    # Residual of stereo points: metric pseudo-distance (metres) or the paper's algebraic field distance (bodyfit_ros.fit.observations).
     tracker.point_kind: 'metric'
-    # A priori standard deviation of a stereo point (eq. 10), metres (field units for algebraic); point_disparity_sigma_px adds the depth resolution in quadrature.
+    # A priori standard deviation of a stereo point (eq. 10; field units for algebraic points; point_disparity_sigma_px adds the depth resolution in quadrature), metres.
     tracker.point_sigma_m: 0.03
-    # Disparity standard deviation of the stereo points, pixels, added to metric points' sigma (0 = off).
+    # Disparity standard deviation of the stereo points, added to metric points' sigma as their depth error at the median depth (0 = off), pixels.
     tracker.point_disparity_sigma_px: 0.0
     # Robust loss of the stereo points.
     tracker.point_loss: 'cauchy'
-    # Scale of the robust loss, in standard deviations.
+    # Scale of the robust loss, standard deviations.
     tracker.point_loss_scale: 2.0
     # Outline rays must graze the skin (paper §2.3).
     tracker.use_silhouettes: true
@@ -184,17 +189,17 @@
     tracker.use_coverage: true
     # A priori standard deviation of a coverage ray, metres.
     tracker.coverage_sigma_m: 0.02
-    # Coverage rays per camera, picked among the silhouette pixels the model does not cover.
+    # Coverage rays per camera, picked among the silhouette pixels the model (at the frame's start) does not cover.
     tracker.max_coverage_rays: 200
     # Model points must project inside the silhouettes.
     tracker.use_inside: true
     # A priori standard deviation of the inside term, pixels.
     tracker.inside_sigma_px: 3.0
-    # Metaball centres of one part must stay out of other parts.
+    # Metaball centres of one part must stay out of other parts (bodyfit_ros.fit.interpenetration).
     tracker.use_interpenetration: true
     # A priori standard deviation of the interpenetration prior, metres.
     tracker.interpenetration_sigma_m: 0.01
-    # Temporal smoothness: root translation sigma per frame, metres.
+    # Temporal smoothness: root translation sigma per frame, around the prediction, metres.
     tracker.motion_sigma_m: 0.05
     # Temporal smoothness: root rotation sigma per frame, radians.
     tracker.motion_sigma_rad: 0.15
@@ -204,21 +209,21 @@
     tracker.constant_velocity: false
     # LM iterations per frame.
     tracker.max_iterations: 10
-    # A fit ends when its rounds lower the cost by less than this fraction.
+    # A fit ends when its rounds lower the cost by less than this fraction (stall_rounds).
     tracker.cost_tol: 0.003
-    # An elbow or knee that changed by more than this in one frame is re-fitted from its previous value, radians.
+    # An elbow or knee that changed by more than this in one frame is re-fitted from its previous value (the lower cost wins), radians.
     tracker.hinge_jump_rad: 0.35
-    # Silhouette disagreement (coverage + inside cost) above which each arm is re-started from canonical configurations; 0 = never.
+    # Silhouette disagreement (coverage + inside cost) above which each arm is re-started from canonical configurations (the lower cost wins); 0 = never.
     tracker.arm_retry_cost: 40.0
     # LM steps from every start of a re-try (hinges, arms) before the best goes on.
     tracker.retry_probe_iterations: 3
-    # Re-try probes (the lowest first) that go on to a full fit.
+    # Re-try probes (the lowest first) that go on for the rest of max_iterations.
     tracker.retry_continued: 1
-    # Widening of the re-started arm joints' temporal sigma while probing.
+    # Widening of the re-started arm joints' temporal sigma (joint_sigma_rad) while probing.
     tracker.retry_prior_scale: 3.0
-    # A re-try's probe whose re-started joints came back within this of the fit's (radians) does not go on; 0 = always.
+    # A re-try's probe whose re-started joints came back within this of the fit's own values (largest difference) found the same minimum and does not go on; 0 = every probe goes on, radians.
     tracker.retry_same_basin_rad: 0.175
-    # Stereo points (an even subsample, weighted to stand for all) in the probes of the re-tries.
+    # Stereo points (an even subsample, weighted to stand for all) in the probes of the re-tries; the continued fits use all the data.
     tracker.coarse_points: 1000
     # Rays per silhouette term (an even subsample) in the probes of the re-tries.
     tracker.coarse_rays: 300
@@ -228,13 +233,13 @@
     tracker.stall_rounds: 2
     # Newton steps of the search for each silhouette ray's closest point.
     tracker.ray_refine_steps: 3
-    # Frames after (re-)initialisation in which the shape is fitted too.
+    # Frames after (re-)initialisation in which the shape is fitted too (pulled toward the previous shape by shape_sigma).
     tracker.shape_frames: 0
-    # Pull toward the previous shape while it is fitted (relative).
+    # Pull toward the previous shape while it is fitted (relative sigma).
     tracker.shape_sigma: 0.05
     # Track lost below this fraction of explained stereo points ...
     tracker.lost_inlier_ratio: 0.3
-    # ... and with the model this far outside the silhouettes, pixels.
+    # ... and with the model this far outside the silhouettes on average (with no silhouettes, on the inlier ratio alone), pixels.
     tracker.lost_outside_px: 6.0
     # Fewer stereo points than this: no person in the frame.
     tracker.min_points: 150
@@ -248,13 +253,13 @@
     tracker.init_width_sigma: 0.03
     # Pull of the length coefficients fitted on the clicked frame toward the keypoint fit (relative sigma).
     tracker.init_length_sigma: 0.01
-    # Keep the clicked key points as observations in the first fit to the image data.
+    # Keep the clicked key points as observations in the first fit to the image data (off: they only give the starting pose and shape).
     tracker.keep_clicks: true
-    # Stereo points kept per frame (even subsample).
+    # Stereo points kept per frame (an even subsample; the paper's "about 4000").
     frame.max_points: 4000
-    # Outline pixels kept per silhouette.
+    # Outline pixels kept per silhouette (evenly along the contour).
     frame.max_rays_per_camera: 300
-    # Keep only stereo points on the (dilated) left silhouette.
+    # Keep only stereo points whose left pixel lies on the (dilated) silhouette.
     frame.mask_points: true
     # Dilation of the silhouette for mask_points, pixels.
     frame.mask_dilation_px: 3
@@ -264,6 +269,16 @@
     frame.max_depth_m: 8.0
     # With a known floor plane, points less than this above it are dropped, metres.
     frame.floor_margin_m: 0.04
+    # Find the floor plane (RANSAC, near-horizontal for an upright camera) in the first clouds and drop its points (frame.floor_margin_m); off by default: on the rendered sequences it removed the soles and the track degraded.
+    floor.remove: false
+    # Clouds searched for the floor before giving up, clouds.
+    floor.tries: 10
+    # clicks.yaml (DESIGN.md §5): start the track at the clicked pair (first frame with stamp >= stamp_ns); empty = /clicked_point or automatic.
+    init.clicks_file: ''
+    # The clicks file is used on the first frame after its stamp_ns only if that frame is at most this much later (else automatic initialisation; 0 = any delay), seconds.
+    init.clicks_max_delay_s: 0.5
+    # Keypoints to click with RViz Publish Point (/clicked_point), in this order.
+    init.click_order: ['pelvis', 'neck', 'head', 'l_wrist', 'r_wrist', 'l_ankle', 'r_ankle']
     # Reliability of the subscriptions (sensor data: best_effort).
     qos.subscriber.reliability: 'best_effort'
     # History depth of the subscriptions, messages.

@@ -40,8 +40,8 @@ class BackgroundConfig:
     """The learned colour background."""
 
     learn_frames: int = setting(
-        3, 'Frames with nobody in view learned as the background at start-up.',
-        unit='frames', min=0, max=1000, runtime=False)
+        3, 'Frames with nobody in view learned as the background at start-up (a given '
+        'background image replaces them).', unit='frames', min=1, max=1000, runtime=False)
     left_image: str = setting(
         '', 'Background image file of the left camera (PNG/JPG of the raw image size); '
         'empty = learn from the first frames.', runtime=False)

@@ -42,9 +42,7 @@ from bodyfit_ros.threads import use_one_blas_thread
 use_one_blas_thread()   # before numpy is imported (see bodyfit_ros.threads)
 
 import dataclasses  # noqa: E402
-import inspect  # noqa: E402
 import math  # noqa: E402
-import re  # noqa: E402
 import sys  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
@@ -56,181 +54,16 @@ from bodyfit_ros.driver.config import FloorConfig, InitConfig, TrackingConfig  #
 from bodyfit_ros.errors import BodyfitError, CalibrationError, ImageError, InputError  # noqa: E402
 from bodyfit_ros.fit.frame import FrameConfig  # noqa: E402
 from bodyfit_ros.fit.initialize import ClickCollector, check_click_order  # noqa: E402
-from bodyfit_ros.fit.losses import LOSSES  # noqa: E402
-from bodyfit_ros.fit.observations import POINT_RESIDUALS  # noqa: E402
 from bodyfit_ros.fit.tracker import TrackerConfig  # noqa: E402
-from bodyfit_ros.keypoints import KEYPOINT_NAMES, REQUIRED_CLICKS  # noqa: E402,F401
+from bodyfit_ros.keypoints import KEYPOINT_NAMES  # noqa: E402
 from bodyfit_ros.params_file import frame_config_from, tracker_config_from  # noqa: E402
 from bodyfit_ros.ros.params import Param  # noqa: E402
 from bodyfit_ros.ros.qos import QOS_PARAMS  # noqa: E402
+from bodyfit_ros.settings import config_from, params_of  # noqa: E402
 
 NODE_NAME = 'tracker_node'
 
 # -- parameters -----------------------------------------------------------------------------
-#: Description and range of every TrackerConfig field, by field name:
-#: (description, min, max, choices). A field added to TrackerConfig later still becomes a
-#: parameter (generic description, no range) — see :func:`config_params`.
-_TRACKER_FIELDS = {
-    'point_kind': ('Residual of stereo points: metric pseudo-distance (metres) or the '
-                   "paper's algebraic field distance.", None, None, POINT_RESIDUALS),
-    'point_sigma_m': ('A priori standard deviation of a stereo point (eq. 10), metres '
-                      '(field units for algebraic); point_disparity_sigma_px adds the '
-                      'depth resolution in quadrature.', 1e-5, 10.0, None),
-    'point_disparity_sigma_px': ('Disparity standard deviation of the stereo points, '
-                                 'pixels, added to metric points\' sigma (0 = off).',
-                                 0.0, 100.0, None),
-    'point_loss': ('Robust loss of the stereo points.', None, None, tuple(LOSSES)),
-    'point_loss_scale': ('Scale of the robust loss, in standard deviations.', 1e-3, 1000.0,
-                         None),
-    'use_silhouettes': ('Outline rays must graze the skin (paper §2.3).', None, None, None),
-    'silhouette_sigma_m': ('A priori standard deviation of an outline ray, metres.',
-                           1e-5, 10.0, None),
-    'use_coverage': ('Rays through the inside of the silhouettes must meet the skin.',
-                     None, None, None),
-    'coverage_sigma_m': ('A priori standard deviation of a coverage ray, metres.',
-                         1e-5, 10.0, None),
-    'max_coverage_rays': ('Coverage rays per camera, picked among the silhouette pixels '
-                          'the model does not cover.', 0, 1000000, None),
-    'use_inside': ("Model points must project inside the silhouettes.", None, None, None),
-    'inside_sigma_px': ('A priori standard deviation of the inside term, pixels.',
-                        1e-3, 1000.0, None),
-    'use_interpenetration': ('Metaball centres of one part must stay out of other parts.',
-                             None, None, None),
-    'interpenetration_sigma_m': ('A priori standard deviation of the interpenetration '
-                                 'prior, metres.', 1e-5, 10.0, None),
-    'motion_sigma_m': ('Temporal smoothness: root translation sigma per frame, metres.',
-                       1e-5, 100.0, None),
-    'motion_sigma_rad': ('Temporal smoothness: root rotation sigma per frame, radians.',
-                         1e-5, 100.0, None),
-    'joint_sigma_rad': ('Temporal smoothness: joint angle sigma per frame, radians.',
-                        1e-5, 100.0, None),
-    'constant_velocity': ('Predict each frame with the last frame-to-frame change.',
-                          None, None, None),
-    'max_iterations': ('LM iterations per frame.', 1, 10000, None),
-    'cost_tol': ('A fit ends when its rounds lower the cost by less than this fraction.',
-                 0.0, 1.0, None),
-    'stall_rounds': ('Rounds in a row without a lower re-frozen cost that end a fit.',
-                     1, 1000, None),
-    'hinge_jump_rad': ('An elbow or knee that changed by more than this in one frame is '
-                       're-fitted from its previous value, radians.', 0.0, 10.0, None),
-    'iterations_per_round': ('LM steps between re-freezing the metric scales (1 = every '
-                             'step; more is faster and less robust).', 1, 10000, None),
-    'ray_refine_steps': ("Newton steps of the search for each silhouette ray's closest "
-                         'point.', 0, 1000, None),
-    'arm_retry_cost': ('Silhouette disagreement (coverage + inside cost) above which each '
-                       'arm is re-started from canonical configurations; 0 = never.',
-                       0.0, 1e9, None),
-    'retry_probe_iterations': ('LM steps from every start of a re-try (hinges, arms) '
-                               'before the best goes on.', 1, 10000, None),
-    'retry_continued': ('Re-try probes (the lowest first) that go on to a full fit.',
-                        1, 1000, None),
-    'retry_prior_scale': ("Widening of the re-started arm joints' temporal sigma while "
-                          'probing.', 1.0, 1000.0, None),
-    'retry_same_basin_rad': ("A re-try's probe whose re-started joints came back within this "
-                             "of the fit's (radians) does not go on; 0 = always.", 0.0, 10.0,
-                             None),
-    'coarse_points': ('Stereo points (an even subsample, weighted to stand for all) in the '
-                      'probes of the re-tries.', 1, 10000000, None),
-    'coarse_rays': ('Rays per silhouette term (an even subsample) in the probes of the '
-                    're-tries.', 1, 10000000, None),
-    'shape_frames': ('Frames after (re-)initialisation in which the shape is fitted too.',
-                     0, 100000, None),
-    'shape_sigma': ('Pull toward the previous shape while it is fitted (relative).',
-                    1e-5, 100.0, None),
-    'lost_inlier_ratio': ('Track lost below this fraction of explained stereo points ...',
-                          0.0, 1.0, None),
-    'lost_outside_px': ('... and with the model this far outside the silhouettes, pixels.',
-                        0.0, 100000.0, None),
-    'min_points': ('Fewer stereo points than this: no person in the frame.', 1, 10000000,
-                   None),
-    'click_sigma_px': ('Sigma of a clicked key point in the image, pixels.', 1e-3, 1000.0,
-                       None),
-    'click_disparity_sigma_px': ('Sigma of the stereo disparity a click\'s depth comes '
-                                 'from, pixels.', 1e-3, 100.0, None),
-    'click_anatomy_sigma_m': ('Sigma of how far a clicked joint lies behind the skin, '
-                              'metres.', 1e-5, 10.0, None),
-    'init_width_sigma': ('Pull of the width coefficients fitted on the clicked frame '
-                         'toward the keypoint fit (relative sigma).', 1e-5, 100.0, None),
-    'init_length_sigma': ('Pull of the length coefficients fitted on the clicked frame '
-                          'toward the keypoint fit (relative sigma).', 1e-5, 100.0, None),
-    'keep_clicks': ('Keep the clicked key points as observations in the first fit to the '
-                    'image data.', None, None, None),
-}
-_FRAME_FIELDS = {
-    'max_points': ('Stereo points kept per frame (even subsample).', 1, 10000000, None),
-    'max_rays_per_camera': ('Outline pixels kept per silhouette.', 0, 1000000, None),
-    'mask_points': ('Keep only stereo points on the (dilated) left silhouette.',
-                    None, None, None),
-    'mask_dilation_px': ('Dilation of the silhouette for mask_points, pixels.', 0, 1000,
-                         None),
-    'min_depth_m': ('Stereo points nearer than this are dropped, metres.', 0.0, 1000.0,
-                    None),
-    'max_depth_m': ('Stereo points farther than this are dropped, metres.', 0.0, 1000.0,
-                    None),
-    'floor_margin_m': ('With a known floor plane, points less than this above it are '
-                       'dropped, metres.', 0.0, 10.0, None),
-}
-
-
-def docstring_attributes(cls) -> dict[str, str]:
-    """Field descriptions from a numpydoc ``Attributes`` section (one line each).
-
-    ``a, b : float`` followed by an indented text gives both names that text.
-    """
-    lines = inspect.getdoc(cls).splitlines() if inspect.getdoc(cls) else []
-    out: dict[str, str] = {}
-    try:
-        start = next(i for i, line in enumerate(lines) if line.strip() == 'Attributes') + 2
-    except StopIteration:
-        return out
-    names: list[str] = []
-    text: list[str] = []
-
-    def flush():
-        if names and text:
-            out.update(dict.fromkeys(names, ' '.join(text)))
-
-    for line in lines[start:]:
-        if not line.strip():
-            continue
-        if not line.startswith(' '):
-            if set(line.strip()) == {'-'}:
-                break                       # the next section's underline
-            flush()
-            names = [n.strip() for n in line.split(':')[0].split(',')]
-            text = []
-        else:
-            text.append(line.strip())
-    flush()
-    return out
-
-
-def config_params(config_cls, prefix: str, table: dict) -> tuple[Param, ...]:
-    """One parameter ``<prefix>.<field>`` per scalar field of a frozen config dataclass.
-
-    Defaults are the dataclass's own, so the node always starts with the core's current
-    defaults; ``table`` adds descriptions and ranges. A field missing from ``table`` (added
-    to the core later) still becomes a parameter, described by the class's docstring.
-    """
-    documented = docstring_attributes(config_cls)
-    out = []
-    for f in dataclasses.fields(config_cls):
-        default = getattr(config_cls(), f.name)
-        if not isinstance(default, (bool, int, float, str)):
-            continue  # not expressible as a scalar ROS parameter
-        description, lo, hi, choices = table.get(
-            f.name, (documented.get(f.name) or f'{config_cls.__name__}.{f.name} (see '
-                     f'{config_cls.__module__}).', None, None, None))
-        if isinstance(default, bool):
-            lo = hi = None
-        out.append(Param(f'{prefix}.{f.name}', default, description, min=lo, max=hi,
-                         choices=choices))
-    return tuple(out)
-
-
-TRACKER_PARAMS = config_params(TrackerConfig, 'tracker', _TRACKER_FIELDS)
-FRAME_PARAMS = config_params(FrameConfig, 'frame', _FRAME_FIELDS)
-
 PARAMS = (
     Param('sync.tolerance_ms', 5.0,
           'Largest stamp difference between points2 and the silhouettes, milliseconds; '
@@ -252,22 +85,6 @@ PARAMS = (
     Param('silhouettes.startup_timeout_s', 10.0,
           'Before the first silhouette arrives, clouds wait this long (from the first '
           'cloud) before being tracked with points only, seconds.', min=0.0, max=3600.0),
-    Param('floor.remove', False,
-          'Find the floor plane (RANSAC, near-horizontal for an upright camera) in the '
-          'first clouds and drop its points (frame.floor_margin_m); off by default: on the '
-          'rendered sequences it removed the soles and the track degraded.', read_only=True),
-    Param('floor.tries', 10, 'Clouds searched for the floor before giving up.',
-          min=1, max=10000, read_only=True),
-    Param('init.clicks_file', '',
-          'clicks.yaml (DESIGN.md §5): start the track at the clicked pair (first frame '
-          'with stamp >= stamp_ns); empty = /clicked_point or automatic.', read_only=True),
-    Param('init.clicks_max_delay_s', 0.5,
-          'The clicks file is used on the first frame after its stamp_ns only if that '
-          'frame is at most this much later (else automatic initialisation; 0 = any '
-          'delay), seconds.', min=0.0, max=3600.0, read_only=True),
-    Param('init.click_order', list(REQUIRED_CLICKS),
-          'Keypoints to click with RViz Publish Point (/clicked_point), in this order.',
-          read_only=True),
     Param('publish.lost_frames', True,
           'Also publish joint_states/markers for frames whose state is lost.'),
     Param('markers.alpha', 0.6, 'Opacity of the metaball ellipsoids.', min=0.0, max=1.0),
@@ -280,62 +97,20 @@ PARAMS = (
           min=0.0, max=60.0, read_only=True),
     Param('log.throttle_s', 5.0, 'Repeated problems are logged once per this period, s.',
           min=0.0, max=3600.0, read_only=True),
-) + TRACKER_PARAMS + FRAME_PARAMS + QOS_PARAMS
+) + (params_of(TrackerConfig, 'tracker') + params_of(FrameConfig, 'frame')
+     + params_of(FloorConfig, 'floor') + params_of(InitConfig, 'init') + QOS_PARAMS)
 SPECS = {p.name: p for p in PARAMS}
 
 
 def tracking_config_from(values: dict) -> TrackingConfig:
     """The tracking stage's settings from the node's parameter values."""
+    init = config_from(InitConfig, values, 'init')
     return TrackingConfig(
         frame=frame_config_from(values), tracker=tracker_config_from(values),
-        floor=FloorConfig(remove=values['floor.remove'], tries=values['floor.tries']),
-        init=InitConfig(clicks_file=values['init.clicks_file'],
-                        clicks_max_delay_s=values['init.clicks_max_delay_s'],
-                        click_order=check_click_order(values['init.click_order'])))
+        floor=config_from(FloorConfig, values, 'floor'),
+        init=dataclasses.replace(init, click_order=check_click_order(init.click_order)))
 
 
-def yaml_section(params=None) -> str:
-    """The ``/**/tracker_node`` section of ``config/bodyfit.yaml`` for the declared defaults."""
-    def value(v):
-        if isinstance(v, bool):
-            return 'true' if v else 'false'
-        if isinstance(v, list):
-            return '[' + ', '.join(value(x) for x in v) + ']'
-        if isinstance(v, float):
-            # YAML 1.1 (PyYAML, the ROS 2 parameter loader) reads 1e-06 as a string: the
-            # mantissa needs a dot.
-            text = repr(v)
-            return text.replace('e', '.0e', 1) if 'e' in text and '.' not in text else text
-        return repr(v)
-
-    lines = [f'/**/{NODE_NAME}:', '  ros__parameters:']
-    for p in PARAMS if params is None else params:
-        lines += [f'    # {p.description}', f'    {p.name}: {value(p.default)}']
-    return '\n'.join(lines) + '\n'
-
-
-def write_yaml_section(path) -> None:
-    """Replace (or append) this node's section in a params file such as config/bodyfit.yaml.
-
-    ``python -c "from bodyfit_ros.nodes.tracker_node import write_yaml_section as w;
-    w('config/bodyfit.yaml')"`` after a TrackerConfig/FrameConfig change.
-    """
-    from pathlib import Path
-
-    from bodyfit_ros.atomic import write_text_atomic
-
-    text = Path(path).read_text()
-    head = f'/**/{NODE_NAME}:'
-    start = text.find(head)
-    if start < 0:
-        write_text_atomic(path, text.rstrip('\n') + '\n' + yaml_section())
-        return
-    following = re.compile(r'^\S', re.M).search(text, start + len(head))
-    end = following.start() if following else len(text)
-    write_text_atomic(path, text[:start] + yaml_section() + text[end:])
-
-
-# -- the node -------------------------------------------------------------------------------
 def make_node():
     """Create the node (imports rclpy lazily so ``--help`` never needs it)."""
     from geometry_msgs.msg import PointStamped

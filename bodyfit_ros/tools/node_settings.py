@@ -14,6 +14,9 @@ from bodyfit_ros.errors import InputError
 from bodyfit_ros.params_file import read_node_parameters
 from bodyfit_ros.yaml_file import read_yaml
 
+#: Parameters every ROS 2 node has (a params file may set them).
+ROS_BUILTIN_PARAMS = frozenset({'use_sim_time'})
+
 
 def _section_names(path: Path) -> list[str]:
     document = read_yaml(path, 'parameters file')
@@ -52,12 +55,9 @@ def node_values(path, node_module, required: bool = False) -> dict:
             raise InputError(f'{path}: no section for {node} (sections: '
                              f'{", ".join(names) or "none"})')
         return values
-    given = read_node_parameters(path, node)
-    unknown = sorted(set(given) - set(values))
-    if unknown:
-        raise InputError(f'{path}: {node} has no parameters {", ".join(unknown)}')
+    given = read_node_parameters(path, node, known=set(values) | ROS_BUILTIN_PARAMS)
     for spec in node_module.PARAMS:
-        if spec.name in given:
+        if spec.name in given:  # (the nodes' own checks: rclpy applies them live)
             value = given[spec.name]
             if isinstance(spec.default, float) and isinstance(value, int) \
                     and not isinstance(value, bool):

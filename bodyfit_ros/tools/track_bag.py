@@ -84,8 +84,6 @@ def _config(args) -> DriverConfig:
               else DriverConfig())
     tracking, silhouettes = config.tracking, config.silhouettes
     if args.background_frames is not None:
-        if args.background_frames < 0:
-            raise InputError('--background-frames must be >= 0')
         silhouettes = replace(silhouettes, background=replace(
             silhouettes.background, learn_frames=args.background_frames))
     if args.point_residual is not None:
