@@ -125,8 +125,7 @@ class StereoFrameDriver:
                 return PairResult(FrameResult(int(stamp_ns), TrackState.WAITING,
                                               message='learning the background'))
         if self.tracking.waiting_for_clicks(stamp_ns):
-            return PairResult(self.tracking.track(self.stereo_model, np.zeros((0, 3)),
-                                                  stamp_ns=stamp_ns), None, left_mask,
+            return PairResult(self.tracking.waiting_result(stamp_ns), None, left_mask,
                               right_mask)
         stereo = self.stereo.process(self.stereo_model, left_raw, right_raw,
                                      color_order=color_order)

@@ -143,6 +143,11 @@ class TrackingDriver:
         """Whether a frame with this stamp comes before the clicked pair (it only waits)."""
         return self.clicks is not None and int(stamp_ns) < self.clicks.stamp_ns
 
+    def waiting_result(self, stamp_ns: int) -> FrameResult:
+        """The answer for a frame before the clicked pair."""
+        return FrameResult(int(stamp_ns), TrackState.WAITING, message=(
+            f'waiting for the clicked pair at {self.clicks.stamp_ns / 1e9:.6f} s'))
+
     # -- the frame -----------------------------------------------------------------------
     def track(self, stereo: StereoCameraModel, cloud: np.ndarray, left_mask=None,
               right_mask=None, stamp_ns: int = 0, frame_id: str = '') -> FrameResult:
@@ -167,9 +172,6 @@ class TrackingDriver:
         """
         stamp_ns = int(stamp_ns)
         problems: list[Problem] = []
-        if self.waiting_for_clicks(stamp_ns) and self._clicked is None:
-            return FrameResult(stamp_ns, TrackState.WAITING, message=(
-                f'waiting for the clicked pair at {self.clicks.stamp_ns / 1e9:.6f} s'))
         points = np.asarray(cloud)
         if points.ndim not in (2, 3) or points.shape[-1] != 3:
             return _skipped(stamp_ns, Problem('cloud', f'cloud has shape {points.shape}, '
@@ -180,6 +182,8 @@ class TrackingDriver:
             what = 'is empty' if n_total == 0 else f'has no valid point ({n_total} NaN)'
             return _skipped(stamp_ns, Problem('cloud', f'cloud {what}; frame skipped, track '
                                               'kept', Severity.WARN))
+        if self.waiting_for_clicks(stamp_ns) and self._clicked is None:
+            return self.waiting_result(stamp_ns)
         masks = [self._checked_mask(side, mask, camera, problems)
                  for side, mask, camera in (('left', left_mask, stereo.left),
                                             ('right', right_mask, stereo.right))]
@@ -234,7 +238,7 @@ class TrackingDriver:
             problems.append(Problem('silhouette', f'{side} silhouette ignored: size '
                                     f'{mask.shape[1] if mask.ndim > 1 else "?"}x'
                                     f'{mask.shape[0] if mask.ndim else "?"} differs from '
-                                    f'the camera\'s {camera.width}x{camera.height}'))
+                                    f'camera_info size {camera.width}x{camera.height}'))
             return None
         return mask > 0
 

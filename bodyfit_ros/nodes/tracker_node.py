@@ -481,9 +481,9 @@ def make_node():
             if result.state == TrackState.WAITING:
                 self.diagnostics.ok(f'{result.message} (frame at {stamp_s:.6f} s skipped)')
                 return
-            if result.started_from is not None:
-                self.get_logger().info(f'track initialised ({result.started_from}) at '
-                                       f'{stamp_s:.6f} s: {result.message}')
+            if result.started_from not in (None, 'automatic'):
+                self.get_logger().info(f'track started from the {result.started_from} at '
+                                       f'{stamp_s:.6f} s ({result.estimate.message})')
             self._publish(result, cloud_msg)
             latency_ms = (time.monotonic() - arrival) * 1e3
             self.latencies_ms.append(latency_ms)

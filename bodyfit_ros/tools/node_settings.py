@@ -50,10 +50,7 @@ def node_values(path, node_module, required: bool = False) -> dict:
     node = node_module.NODE_NAME
     names = _section_names(path)
     values = {p.name: p.default for p in node_module.PARAMS}
-    if not _has_section(names, node):
-        if required:
-            raise InputError(f'{path}: no section for {node} (sections: '
-                             f'{", ".join(names) or "none"})')
+    if not required and not _has_section(names, node):
         return values
     given = read_node_parameters(path, node, known=set(values) | ROS_BUILTIN_PARAMS)
     for spec in node_module.PARAMS:

@@ -58,7 +58,7 @@ def test_the_params_file_sets_the_tracker(small_bag, tmp_path):
     # the track coasts on its prediction instead of fitting.
     params = tmp_path / 'params.yaml'
     params.write_text('/**/tracker_node:\n  ros__parameters:\n'
-                      '    tracker.min_points: 100000000\n')
+                      '    tracker.min_points: 10000000\n')
     out = tmp_path / 'out'
     result = run(small_bag / 'stereo', '--init-clicks', small_bag / 'clicks.yaml', '--output',
                  out, '--params-file', params, '-q')

@@ -139,7 +139,7 @@ def test_cloud_equals_the_core_for_each_encoding(ros, scene, encoding):
     """
     import cv2
 
-    from bodyfit_ros.vision.stereo import StereoProcessor
+    from bodyfit_ros.driver import StereoStage
 
     if encoding == 'mono8':
         left, right = (cv2.cvtColor(scene[k], cv2.COLOR_RGB2GRAY) for k in ('left', 'right'))
@@ -158,7 +158,7 @@ def test_cloud_equals_the_core_for_each_encoding(ros, scene, encoding):
     cloud = next(m for m in ros['points2'] if conv.stamp_to_ns(m) == stamp)
     xyz, rgb = conv.pointcloud2_to_numpy(cloud)
     rig = StereoCameraModel(scene['left_cal'], scene['right_cal'])
-    core = StereoProcessor(StereoConfig()).process(rig, left, right)
+    core = StereoStage().process(rig, left, right)          # what the node runs
     np.testing.assert_array_equal(xyz, core.valid_points())
     disparity = next(m for m in ros['disparity'] if conv.stamp_to_ns(m) == stamp)
     np.testing.assert_array_equal(conv.msg_to_disparity(disparity), core.disparity)

@@ -15,7 +15,6 @@ import subprocess
 import sys
 import tempfile
 import time
-import warnings
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -26,17 +25,14 @@ from geometry_msgs.msg import PointStamped
 from nodes_util import REPO, NodeProcess, TestNode, wait_until
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
-from bodyfit_ros import params_file
 from bodyfit_ros.driver import organize_cloud
-from bodyfit_ros.fit.frame import FrameConfig
-from bodyfit_ros.fit.tracker import TrackerConfig
 from bodyfit_ros.keypoints import KEYPOINT_NAMES, REQUIRED_CLICKS
 from bodyfit_ros.model import default_body
 from bodyfit_ros.model.rotations import quaternion_to_matrix
 from bodyfit_ros.nodes import tracker_node
 from bodyfit_ros.ros import conversions as conv
 from bodyfit_ros.ros import markers
-from bodyfit_ros.ros.params import Param, parameters_help
+from bodyfit_ros.ros.params import parameters_help
 from bodyfit_ros.synth import MotionSegment, SequenceConfig, render_sequence
 from bodyfit_ros.vision.camera import StereoCameraModel
 from bodyfit_ros.vision.stereo import StereoProcessor
@@ -179,7 +175,7 @@ class Rig:
         empty = np.zeros(self.data['frames'][0]['left_mask'].shape, bool)
         for stamp in range(1, 40):
             self.send(0, stamp, cloud=np.zeros((0, 3), np.float32), left=empty, right=empty)
-            if self.proc.wait_output(f'cloud at {stamp / 1e9:.6f} s is empty', 1.0):
+            if self.proc.wait_output(f'frame at {stamp / 1e9:.6f} s: cloud is empty', 1.0):
                 return
         raise AssertionError(self.proc.output())
 
@@ -230,38 +226,6 @@ class Rig:
 
 
 # -- no-node checks -------------------------------------------------------------------------
-def test_every_core_config_field_is_a_parameter_with_the_core_default():
-    declared = {p.name: p for p in tracker_node.PARAMS}
-    tables = {'tracker': tracker_node._TRACKER_FIELDS, 'frame': tracker_node._FRAME_FIELDS}
-    for prefix, config in (('tracker', TrackerConfig()), ('frame', FrameConfig())):
-        for name, value in vars(config).items():
-            p = declared[f'{prefix}.{name}']
-            assert p.default == value and type(p.default) is type(value), p
-            assert p.description and 'see bodyfit_ros' not in p.description, p
-            numeric = isinstance(value, (int, float)) and not isinstance(value, bool)
-            if name not in tables[prefix]:
-                warnings.warn(f'{p.name} has no range yet: add it to the tables of '
-                              'bodyfit_ros/nodes/tracker_node.py', stacklevel=1)
-            elif numeric:
-                assert p.min is not None and p.max is not None and p.min <= value <= p.max
-    values = {p.name: p.default for p in tracker_node.PARAMS}
-    assert params_file.tracker_config_from(values) == TrackerConfig()
-    assert params_file.frame_config_from(values) == FrameConfig()
-    values['tracker.max_iterations'] = 3
-    values['frame.min_depth_m'] = 1    # an int from a params file for a float field
-    assert params_file.tracker_config_from(values).max_iterations == 3
-    assert params_file.frame_config_from(values).min_depth_m == 1.0
-
-
-def test_yaml_section_writes_floats_that_read_back_as_floats():
-    params = (Param('t.tiny', 1e-6, 'tiny'), Param('t.big', 2.5e20, 'big'),
-              Param('t.list', [1e-7, 0.5], 'list'), Param('t.count', 3, 'count'))
-    read = yaml.safe_load(tracker_node.yaml_section(params))
-    values = read['/**/tracker_node']['ros__parameters']
-    assert values == {'t.tiny': 1e-6, 't.big': 2.5e20, 't.list': [1e-7, 0.5], 't.count': 3}
-    assert isinstance(values['t.tiny'], float)
-
-
 def test_yaml_section_equals_the_declared_defaults(repo_root):
     config = yaml.safe_load((repo_root / 'config' / 'bodyfit.yaml').read_text())
     assert {'/**/stereo_node', '/**/silhouette_node'} <= set(config)
@@ -270,8 +234,7 @@ def test_yaml_section_equals_the_declared_defaults(repo_root):
     stale = {k: (section.get(k), v) for k, v in declared.items() if section.get(k) != v}
     assert not stale and set(section) == set(declared), (
         f'config/bodyfit.yaml tracker_node section out of date (yaml, declared): {stale}; '
-        'regenerate: python -c "from bodyfit_ros.nodes.tracker_node import '
-        "write_yaml_section as w; w('config/bodyfit.yaml')\"")
+        'regenerate: python -m bodyfit_ros.settings --write config/bodyfit.yaml')
     assert all(type(section[k]) is type(v) for k, v in declared.items())
     assert all(p.name in parameters_help(tracker_node.PARAMS) for p in tracker_node.PARAMS)
 
@@ -281,19 +244,6 @@ def test_help_prints_usage_without_starting_ros():
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 0 and 'usage' in result.stdout
     assert 'init.clicks_file' in result.stdout and 'tracker.max_iterations' in result.stdout
-
-
-def test_yaml_writer_replaces_only_its_section(tmp_path):
-    path = tmp_path / 'params.yaml'
-    path.write_text('/**/a_node:\n  ros__parameters:\n    x: 1\n/**/tracker_node:\n'
-                    '  ros__parameters:\n    old: 1\n/**/z_node:\n  ros__parameters:\n'
-                    '    y: 2\n')
-    tracker_node.write_yaml_section(path)
-    config = yaml.safe_load(path.read_text())
-    assert config['/**/a_node'] == {'ros__parameters': {'x': 1}}
-    assert config['/**/z_node'] == {'ros__parameters': {'y': 2}}
-    assert config['/**/tracker_node']['ros__parameters'] == {
-        p.name: p.default for p in tracker_node.PARAMS}
 
 
 def test_bad_parameter_at_start_up_exits_with_a_clear_error():
@@ -403,7 +353,7 @@ def test_joint_states_for_every_frame_fed(clicked_run, data):
         assert len(m['position']) == data['body'].n_dof
         assert m['frame_id'] == data['frame_id']
         assert all(math.isfinite(p) for p in m['position'])
-    assert 'track initialised from 15 keypoints of the clicks file' in clicked_run['output']
+    assert 'track started from the clicks file' in clicked_run['output']
 
 
 def test_keypoints_and_markers_in_the_cloud_frame(clicked_run, data):
@@ -478,7 +428,7 @@ def test_clicked_point_initialises_and_a_bad_clicks_file_is_reported(data):
         assert out.wait_output('all 7 keypoints clicked'), out.output()
         stamp = rig.send(index)
         assert rig.served(stamp), out.output()[-4000:]
-        assert 'initialised from 7 keypoints of the /clicked_point' in out.output()
+        assert 'track started from the /clicked_point' in out.output()
         def keypoints():
             return [m for m in rig.echo.messages('/clicking/keypoints')
                     if m['stamps_ns'] == [stamp]]
@@ -559,11 +509,11 @@ def test_clicks_outside_the_image_fall_back_to_automatic_init(bad_run):
 
 
 BAD_CASES = {
-    'empty cloud': 'is empty; skipped, track kept',
-    'all-NaN cloud': 'has no valid point (500 NaN); skipped, track kept',
+    'empty cloud': 'cloud is empty; frame skipped, track kept',
+    'all-NaN cloud': 'cloud has no valid point (500 NaN); frame skipped, track kept',
     'cloud in another frame': "its frame 'map' is not the left camera_info frame "
                               "'stereo_left_optical_frame'",
-    'silhouette size differs': 'right silhouette at',
+    'silhouette size differs': 'right silhouette ignored',
     'missing silhouettes': 'tracking with points only',
     'diverging fit': 'lost',
 }

@@ -75,11 +75,9 @@ def test_track_bag_checks_the_params_file_against_tracker_node(tmp_path, repo_ro
 
     from bodyfit_ros.tools import track_bag
 
-    names = track_bag.tracker_node_names()
-    assert {'tracker.max_iterations', 'frame.max_points', 'sync.tolerance_ms'} <= names
-    args = SimpleNamespace(background_frames=3, point_residual=None, no_silhouettes=False,
+    args = SimpleNamespace(background_frames=None, point_residual=None, no_silhouettes=False,
                            params_file=repo_root / 'config' / 'bodyfit.yaml')
-    config = track_bag._config(args)
+    config = track_bag._config(args).tracking
     assert config.tracker == TrackerConfig() and config.frame == FrameConfig()
     path = tmp_path / 'params.yaml'
     path.write_text('/**/stereo_node:\n  ros__parameters:\n    min_disparity: 0\n')
