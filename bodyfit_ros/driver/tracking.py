@@ -19,8 +19,9 @@ import numpy as np
 from bodyfit_ros.driver.config import TrackingConfig
 from bodyfit_ros.driver.stages import organize_cloud
 from bodyfit_ros.errors import BodyfitError, InputError
-from bodyfit_ros.fit.frame import FrameObservations, build_frame_observations
+from bodyfit_ros.fit.frame import BodyRegion, FrameObservations, build_frame_observations
 from bodyfit_ros.fit.initialize import Clicks, click_targets
+from bodyfit_ros.fit.keypoint_fit import fit_to_keypoints
 from bodyfit_ros.fit.tracker import FrameEstimate, Tracker, TrackState
 from bodyfit_ros.vision.camera import StereoCameraModel
 from bodyfit_ros.vision.floor import Plane, fit_floor
@@ -191,14 +192,24 @@ class TrackingDriver:
         fit_points = points
         if masks[0] is not None and self.config.frame.mask_points:
             fit_points = organize_cloud(points, stereo)
+        region = self._predicted_region() if masks[0] is None else None
         try:
             observations = build_frame_observations(stereo, fit_points, masks[0], masks[1],
-                                                    self.config.frame, floor=self.floor)
+                                                    self.config.frame, floor=self.floor,
+                                                    region=region)
         except InputError as err:
             return _skipped(stamp_ns, Problem('cloud', f'frame skipped: {err}'), problems)
         started = time.perf_counter()
-        source, targets = self._start_targets(stereo, observations, stamp_ns, frame_id,
+        # A click's depth comes from the person's points: the silhouette-gated ones, or
+        # without a silhouette the whole cloud (a subsample misses the click's pixels).
+        click_points = observations.points if masks[0] is not None else fit_points
+        source, targets = self._start_targets(stereo, click_points, stamp_ns, frame_id,
                                               problems)
+        if targets is not None and masks[0] is None:
+            # Without a silhouette the clicked key points say where the person is.
+            observations = build_frame_observations(
+                stereo, fit_points, None, None, self.config.frame, floor=self.floor,
+                region=self._clicked_region(targets))
         estimate = None
         if targets is not None:
             try:
@@ -242,6 +253,20 @@ class TrackingDriver:
             return None
         return mask > 0
 
+    def _predicted_region(self) -> BodyRegion | None:
+        """The predicted body's metaballs, dilated by ``frame.body_gate_m`` (or None)."""
+        predicted = self.tracker.prediction()
+        if predicted is None:
+            return None
+        balls = self.body.metaball_ellipsoids(*predicted)
+        return BodyRegion(balls.centres, balls.radii.max(axis=1) + self.config.frame.body_gate_m)
+
+    def _clicked_region(self, targets: dict) -> BodyRegion:
+        """The body fitted to the clicked key points, its metaballs dilated."""
+        pose, shape, _ = fit_to_keypoints(self.body, targets)
+        balls = self.body.metaball_ellipsoids(pose, shape)
+        return BodyRegion(balls.centres, balls.radii.max(axis=1) + self.config.frame.body_gate_m)
+
     def _learn_floor(self, points: np.ndarray) -> None:
         """Fit the floor plane once (tries the first clouds until one shows it)."""
         floor = self.config.floor
@@ -250,7 +275,7 @@ class TrackingDriver:
         self._floor_tries += 1
         self.floor = fit_floor(points)
 
-    def _start_targets(self, stereo, observations: FrameObservations, stamp_ns: int,
+    def _start_targets(self, stereo, points: np.ndarray, stamp_ns: int,
                        frame_id: str, problems: list):
         """The clicked key points to start the track on this frame, when they apply.
 
@@ -277,7 +302,7 @@ class TrackingDriver:
                     f'the clicked pair at {clicks.stamp_ns / 1e9:.6f} s was not received; '
                     f'the first frame after it is {late_s:.2f} s later '
                     f'(init.clicks_max_delay_s = {max_late_s:g} s), the person has moved')
-            return 'clicks file', click_targets(clicks, stereo, observations.points)
+            return 'clicks file', click_targets(clicks, stereo, points)
         except BodyfitError as err:
             problems.append(Problem('clicks', f'clicks file: {err}; initialising '
                                     'automatically instead'))

@@ -44,6 +44,10 @@ class FrameConfig:
     floor_margin_m: float = setting(
         0.04, 'With a known floor plane, points less than this above it are dropped.',
         unit='metres', min=0.0, max=10.0)
+    body_gate_m: float = setting(
+        0.15, 'Without a silhouette, stereo points farther than this outside the predicted '
+        "body's metaballs (or the clicked key points' reach) are dropped.", unit='metres',
+        min=0.0, max=10.0)
 
     def __post_init__(self):
         check_settings(self)
@@ -61,8 +65,6 @@ class FrameObservations:
         Outline rays per camera with a silhouette.
     views : tuple of SilhouetteView
         Rectified silhouettes per camera (for the inside term).
-    masks_rectified : tuple of ndarray
-        The rectified masks (bool), for diagnostics and re-initialisation.
     stereo : StereoCameraModel, optional
         The pair the points come from (their depth resolution), when known.
     """
@@ -70,18 +72,38 @@ class FrameObservations:
     points: np.ndarray
     rays: tuple = ()
     views: tuple = ()
-    masks_rectified: tuple = ()
     stereo: StereoCameraModel | None = None
 
-    @property
-    def has_silhouettes(self) -> bool:
-        """Whether any silhouette came with the frame."""
-        return bool(self.views)
+
+@dataclass(frozen=True)
+class BodyRegion:
+    """Where the person can be: a union of balls (the predicted metaballs, dilated).
+
+    Attributes
+    ----------
+    centres : ndarray, shape (K, 3)
+        Ball centres, metres.
+    radii : ndarray, shape (K,)
+        Ball radii, metres.
+    """
+
+    centres: np.ndarray
+    radii: np.ndarray
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """Which of ``points`` (N, 3) lie in at least one ball; bool, shape (N,)."""
+        inside = np.zeros(len(points), bool)
+        for centre, radius in zip(self.centres, self.radii, strict=True):
+            out = ~inside
+            d = points[out] - centre
+            inside[out] = np.einsum('ij,ij->i', d, d) <= radius * radius
+        return inside
 
 
 def build_frame_observations(stereo: StereoCameraModel, points, left_mask=None,
                              right_mask=None, config: FrameConfig = FrameConfig(),
-                             masks_rectified: bool = False, floor=None) -> FrameObservations:
+                             masks_rectified: bool = False, floor=None,
+                             region: BodyRegion | None = None) -> FrameObservations:
     """Turn a point cloud and silhouettes into observations for the fitter.
 
     Parameters
@@ -98,6 +120,9 @@ def build_frame_observations(stereo: StereoCameraModel, points, left_mask=None,
     masks_rectified : bool
     floor : Plane, optional
         The floor (:func:`bodyfit_ros.vision.floor.fit_floor`); its points are dropped.
+    region : BodyRegion, optional
+        Where the person can be; points outside it are dropped (the 3-D gate of frames
+        without a silhouette).
 
     Returns
     -------
@@ -146,9 +171,11 @@ def build_frame_observations(stereo: StereoCameraModel, points, left_mask=None,
     cloud = cloud[good]
     if floor is not None:
         cloud = cloud[floor.height(cloud) > config.floor_margin_m]
+    if region is not None:
+        cloud = cloud[region.contains(cloud)]
     cloud = cloud[even_subsample(len(cloud), config.max_points)]
 
-    rays, views, rectified = [], [], []
+    rays, views = [], []
     for mask, camera in zip(masks, (stereo.left, stereo.right), strict=True):
         if mask is None or not mask.any():
             continue
@@ -156,8 +183,7 @@ def build_frame_observations(stereo: StereoCameraModel, points, left_mask=None,
         uv = uv[even_subsample(len(uv), config.max_rays_per_camera)]
         rays.append(camera.rays(uv, rectified=True))
         views.append(SilhouetteView.from_mask(camera.calibration.P, mask))
-        rectified.append(mask)
-    return FrameObservations(cloud, tuple(rays), tuple(views), tuple(rectified), stereo)
+    return FrameObservations(cloud, tuple(rays), tuple(views), stereo)
 
 
 def merge_rays(rays: tuple) -> Rays:

@@ -335,6 +335,12 @@ class Tracker:
         """The current shape estimate."""
         return self._track.shape
 
+    def prediction(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The pose the next frame starts from and the current shape (None: no track)."""
+        if not self.initialized:
+            return None
+        return self._predict(), self._track.shape.copy()
+
     def reset(self) -> None:
         """Forget the track (the next frame initialises automatically)."""
         self._track = _Track()

@@ -142,6 +142,7 @@ def make_node():
     from bodyfit_ros.driver.stages import CameraSilhouette
     from bodyfit_ros.ros import conversions as conv
     from bodyfit_ros.ros.diagnostics import ERROR, WARN, Diagnostics
+    from bodyfit_ros.ros.pace import Pace
     from bodyfit_ros.ros.params import declare_parameters
     from bodyfit_ros.ros.qos import create_publisher, create_subscription, qos_from_parameters
     from bodyfit_ros.ros.sync import LatestWorker, Synchronizer
@@ -164,6 +165,9 @@ def make_node():
             self.pubs = {s: create_publisher(self, Image, f'{s}/silhouette', pub_qos)
                          for s in SIDES}
             self.published = dict.fromkeys(SIDES, 0)
+            self.pace = Pace(self.diagnostics.log, 'images')
+            self.workers, self.worker, self.sync = {}, None, None
+            self.extractors = dict.fromkeys(SIDES)
             self.subs = []
             if self.method == 'disparity':
                 self.infos = {s: conv.CameraInfoCache() for s in SIDES}
@@ -195,7 +199,6 @@ def make_node():
                         self, CameraInfo, f'{s}/camera_info',
                         guard(lambda m, s=s: self._on_info(s, m)), sub_qos))
             else:
-                self.extractors = dict.fromkeys(SIDES)
                 self.workers = {s: LatestWorker(lambda m, s=s: self._process_image(s, m),
                                                 on_error=self._on_worker_error,
                                                 name=f'silhouette-{s}') for s in SIDES}
@@ -218,7 +221,7 @@ def make_node():
             self.values = merged
             self.color_cfg, self.disp_cfg, self.cleanup_cfg = configs
             self.stage_config = silhouette_config_from(merged)
-            for extractor in getattr(self, 'extractors', {}).values():
+            for extractor in self.extractors.values():
                 if extractor is not None:
                     extractor.config = self.stage_config
             return SetParametersResult(successful=True)
@@ -231,10 +234,16 @@ def make_node():
             self.pubs[side].publish(conv.numpy_to_image(sil.to_mono8(mask), 'mono8',
                                                         stamp=stamp, frame_id=frame_id))
             self.published[side] += 1
+            self.pace.frame_done()
+            workers = [*self.workers.values(), *([self.worker] if self.worker else [])]
+            dropped = sum(w.dropped for w in workers) + (
+                sum(self.sync.dropped.values()) if self.sync is not None else 0)
+            self.pace.check_dropped(dropped)
             self.diagnostics.ok(f'serving: {self.published["left"]} left, '
                                 f'{self.published["right"]} right silhouettes')
             self.diagnostics.set_values(published_left=self.published['left'],
-                                        published_right=self.published['right'])
+                                        published_right=self.published['right'],
+                                        **self.pace.values(dropped))
 
         # -- colour methods ------------------------------------------------------------
         def _process_image(self, side: str, msg) -> None:

@@ -135,6 +135,7 @@ def make_node():
     from bodyfit_ros.driver.stages import StereoStage
     from bodyfit_ros.ros import conversions as conv
     from bodyfit_ros.ros.diagnostics import ERROR, WARN, Diagnostics
+    from bodyfit_ros.ros.pace import Pace
     from bodyfit_ros.ros.params import declare_parameters
     from bodyfit_ros.ros.qos import create_publisher, create_subscription, qos_from_parameters
     from bodyfit_ros.ros.sync import LatestWorker, Synchronizer
@@ -153,6 +154,7 @@ def make_node():
             self._rigs = StereoModelCache()
             self.infos = {'left': conv.CameraInfoCache(), 'right': conv.CameraInfoCache()}
             self.frames = 0
+            self.pace = Pace(self.diagnostics.log, 'stereo pairs')
             sub_qos = qos_from_parameters(v, 'subscriber')
             pub_qos = qos_from_parameters(v, 'publisher')
             kind = 'image_rect' if v['use_rectified_input'] else 'image_raw'
@@ -259,13 +261,17 @@ def make_node():
             if self.pub_points.get_subscription_count():
                 self.pub_points.publish(self._cloud(result, header_stamp, frame_id))
             self.frames += 1
+            self.pace.frame_done()
+            dropped = (sum(self.sync.dropped.values()) + self.worker.dropped
+                       + self.publisher.dropped)
+            self.pace.check_dropped(dropped)
             self.diagnostics.ok(f'serving: {self.frames} frames, density '
                                 f'{result.density:.2f}')
             self.diagnostics.set_values(
                 frames=self.frames, sync_matched=self.sync.matched,
                 sync_dropped=sum(self.sync.dropped.values()),
                 worker_dropped=self.worker.dropped + self.publisher.dropped,
-                density=f'{result.density:.3f}')
+                density=f'{result.density:.3f}', **self.pace.values(dropped))
 
         def _check_calibration(self):
             for side in ('left', 'right'):

@@ -127,6 +127,7 @@ def make_node():
     from bodyfit_ros.ros import conversions as conv
     from bodyfit_ros.ros import markers
     from bodyfit_ros.ros.diagnostics import ERROR, WARN, Diagnostics
+    from bodyfit_ros.ros.pace import Pace
     from bodyfit_ros.ros.params import declare_parameters
     from bodyfit_ros.ros.qos import (
         create_publisher,
@@ -168,6 +169,7 @@ def make_node():
             self.stale = 0
             self.points_only = 0
             self.latencies_ms = deque(maxlen=100)
+            self.pace = Pace(self.diagnostics.log, 'clouds')
             self.clicks = self._load_clicks(v['init.clicks_file'])
             self.driver = TrackingDriver(self.body, tracking_config_from(v), self.clicks)
 
@@ -523,11 +525,15 @@ def make_node():
             state = result.state
             message = f'{state.value}: {result.message}'
             p50 = float(np.median(self.latencies_ms))
+            self.pace.frame_done()
+            sync_dropped = sum(self.sync.dropped.values()) if self.sync else 0
+            dropped = self.worker.dropped + self.stale + sync_dropped
+            self.pace.check_dropped(dropped, f'last fit {result.fit_s * 1e3:.0f} ms')
             values = dict(state=state.value, fit_ms=f'{result.fit_s * 1e3:.1f}',
                           latency_ms=f'{latency_ms:.1f}', latency_p50_ms=f'{p50:.1f}',
                           frames_published=self.frames, frames_points_only=self.points_only,
                           dropped_worker=self.worker.dropped, dropped_stale=self.stale,
-                          dropped_sync=sum(self.sync.dropped.values()) if self.sync else 0)
+                          dropped_sync=sync_dropped, **self.pace.values(dropped))
             if estimate is not None:
                 values.update(
                     cost=f'{estimate.cost:.6g}', iterations=estimate.iterations,
