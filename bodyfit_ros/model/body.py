@@ -33,12 +33,43 @@ import numpy as np
 from bodyfit_ros.errors import InputError, ModelError
 from bodyfit_ros.keypoints import KEYPOINT_NAMES, SEGMENTS
 from bodyfit_ros.model import field_kernel
+from bodyfit_ros.model.layout import BodyLayout, build_layout
 from bodyfit_ros.model.skeleton import Skeleton
 
 AXIS_NAMES = ('x', 'y', 'z')
 #: States whose forward kinematics (:meth:`BodyModel._fk`), field plan and metaball
-#: ellipsoids :class:`BodyModel` keeps.
+#: ellipsoids :class:`BodyModel` keeps (a count of states).
 FK_CACHE_SIZE = 4
+#: Default skin level ``T`` of eq. 3 (dimensionless field value): a lone metaball's skin
+#: is then (almost exactly) its ellipsoid, where ``d = 1``.
+DEFAULT_THRESHOLD = float(np.exp(-2.0))
+#: Default cut-off of the algebraic distance ``d`` of eq. 5 (dimensionless, in squared
+#: radii): beyond it a metaball contributes exactly 0 (eq. 6').
+DEFAULT_CUTOFF_D = 8.0
+
+
+class _StateCache:
+    """Per-state quantities of one body: ``name -> ((key, value), ...)``, newest first.
+
+    Each entry is a tuple replaced as a whole, so that concurrent readers never see one
+    half updated; at most :data:`FK_CACHE_SIZE` states are kept per name.
+    """
+
+    __slots__ = ('_entries',)
+
+    def __init__(self):
+        self._entries = {}
+
+    def find(self, name: str, key: bytes):
+        """The value stored for ``key`` under ``name``, or None."""
+        for entry_key, value in self._entries.get(name, ()):
+            if entry_key == key:
+                return value
+        return None
+
+    def store(self, name: str, key: bytes, value) -> None:
+        """Keep ``value`` for ``key`` under ``name``, dropping the oldest beyond the size."""
+        self._entries[name] = ((key, value),) + self._entries.get(name, ())[:FK_CACHE_SIZE - 1]
 
 
 @dataclass(frozen=True)
@@ -224,14 +255,18 @@ class BodyModel:
     cutoff_d : float
         Metaballs with ``d_i >= cutoff_d`` contribute exactly 0 and are skipped; eq. 6 is
         shifted by ``exp(-2 cutoff_d)`` so that F stays continuous there.
+    layout : BodyLayout
+        The body's structure as index arrays (derived, read-only).
     """
 
     skeleton: Skeleton
     parts: tuple
     keypoint_defs: tuple
-    threshold: float = float(np.exp(-2.0))
-    cutoff_d: float = 8.0
-    _d: dict = field(init=False, repr=False, compare=False)
+    threshold: float = DEFAULT_THRESHOLD
+    cutoff_d: float = DEFAULT_CUTOFF_D
+    layout: BodyLayout = field(init=False, repr=False, compare=False)
+    _tree: field_kernel.TreeLayout = field(init=False, repr=False, compare=False)
+    _states: '_StateCache' = field(init=False, repr=False, compare=False)
 
     # ------------------------------------------------------------------ set-up
     def __post_init__(self):
@@ -255,101 +290,11 @@ class BodyModel:
         names = [p.name for p in parts]
         if len(set(names)) != len(names):
             raise ModelError(f'part names must be unique, got {names}')
-        n, B = sk.n, len(parts)
-        part_frame = np.array([sk.index(p.joint) for p in parts])
-        if len(set(part_frame.tolist())) != B:
-            raise ModelError('two parts share one joint frame')
-        part_of_joint = -np.ones(n, dtype=int)
-        part_of_joint[part_frame] = np.arange(B)
-        # Nearest part frame above each part (part tree) and the part of every offset.
-        parent_part = -np.ones(B, dtype=int)
-        for b in range(B):
-            for j in reversed(sk.chains[part_frame[b]][:-1]):
-                if part_of_joint[j] >= 0:
-                    parent_part[b] = part_of_joint[j]
-                    break
-        if np.count_nonzero(parent_part < 0) != 1:
-            raise ModelError('exactly one part (the root part) must have no part above it')
-        offset_part = np.array([part_of_joint[p] if p >= 0 else -1 for p in sk.parents])
-        order = np.argsort(part_frame)            # parts, parents before children
-        subtree = [set() for _ in range(B)]
-        for b in order[::-1]:
-            subtree[b].add(b)
-            if parent_part[b] >= 0:
-                subtree[parent_part[b]] |= subtree[b]
-        # For every DoF: the part whose subtree is exactly the set of parts it moves.
-        head = -np.ones(n, dtype=int)
-        for j in range(n):
-            moved = {b for b in range(B) if j in sk.chains[part_frame[b]]}
-            if not moved:
-                continue
-            top = min(moved, key=lambda b: len(sk.chains[part_frame[b]]))
-            if subtree[top] != moved:
-                raise ModelError(f'joint {sk.names[j]!r} moves parts that do not hang '
-                                 f'below one part; add a part frame')
-            head[j] = top
-        groups = []
-        for h in np.unique(head[head >= 0]):
-            idx = np.flatnonzero(head == h)
-            sel = (slice(int(idx[0]), int(idx[-1]) + 1)
-                   if np.all(np.diff(idx) == 1) else idx)
-            groups.append((int(h), sel))
-        if np.any(head < 0):
-            raise ModelError(f'every DoF must move at least one part: '
-                             f'{[sk.names[j] for j in np.flatnonzero(head < 0)]} move none')
-        # Scaled joint offsets (shape derivative of the skeleton).
-        offset_joints = [(j, int(offset_part[j]), int(head[j])) for j in range(n)
-                         if offset_part[j] >= 0 and np.any(sk.offsets[j] != 0) and head[j] >= 0]
-        # Metaballs, grouped by part.
-        ball_part = np.concatenate([np.full(len(p.centres), b) for b, p in enumerate(parts)])
-        axis = np.array([p.segment_axis for p in parts])
-        along = np.zeros((B, 3))
-        along[np.arange(B), axis] = 1.0
-        # Keypoints.
-        kp_names = tuple(k.name for k in self.keypoint_defs)
-        if kp_names != KEYPOINT_NAMES:
-            raise ModelError(f'keypoints must be {list(KEYPOINT_NAMES)} in that order, '
-                             f'got {list(kp_names)}')
-        kp_src = []
-        for k, kd in enumerate(self.keypoint_defs):
-            if not kd.sources:
-                raise ModelError(f'keypoint {kd.name!r} has no sources')
-            for joint, point in kd.sources:
-                pt = np.asarray(point, dtype=float)
-                if pt.shape != (3,) or not np.all(np.isfinite(pt)):
-                    raise ModelError(f'keypoint {kd.name!r}: point must be 3 finite numbers')
-                j = sk.index(joint)
-                kp_src.append((k, j, pt, int(part_of_joint[j]), 1.0 / len(kd.sources)))
-        n_src = len(kp_src)
-        kp = dict(joint=np.array([j for _, j, _, _, _ in kp_src]),
-                  point=np.array([pt for _, _, pt, _, _ in kp_src]).reshape(n_src, 3),
-                  part=np.array([pa for _, _, _, pa, _ in kp_src]),
-                  weights=np.zeros((len(self.keypoint_defs), n_src)),
-                  chain=np.zeros((n_src, n)))
-        for i, (k, j, _, _, weight) in enumerate(kp_src):
-            kp['weights'][k, i] = weight
-            kp['chain'][i, list(sk.chains[j])] = 1.0
-        self_d = dict(
-            B=B, kp=kp, part_frame=part_frame, parent_part=parent_part, offset_part=offset_part,
-            order=order, groups=groups, offset_joints=offset_joints, ball_part=ball_part,
-            along=along, across=1.0 - along, axis=axis,
-            sqrt_cut=np.sqrt(float(self.cutoff_d)),
-            root_part=int(np.flatnonzero(parent_part < 0)[0]),
-            ball_centres=np.concatenate([p.centres for p in parts]),
-            ball_radii=np.concatenate([p.radii for p in parts]),
-            ball_c_over_l=np.concatenate([(p.centres / p.radii).reshape(-1) for p in parts]),
-            ball_start=np.cumsum([0] + [len(p.centres) for p in parts[:-1]]),
-            fk_cache=(), plan_cache=(), ellipsoid_cache=())
-        chain_mask = np.zeros((n, n), bool)
-        for j, chain in enumerate(sk.chains):
-            chain_mask[j, list(chain)] = True
-        chain_mask.setflags(write=False)
-        self_d['chain_mask'] = chain_mask
-        self_d['tree'] = field_kernel.TreeLayout.of(parts, order, parent_part, groups)
-        # Offset joints by the part that heads them (shape Jacobian, see evaluate).
-        self_d['offsets_of_head'] = [[k for k, (_, _, h) in enumerate(offset_joints) if h == b]
-                                     for b in range(B)]
-        object.__setattr__(self, '_d', self_d)
+        layout = build_layout(sk, parts, self.keypoint_defs)
+        object.__setattr__(self, 'layout', layout)
+        object.__setattr__(self, '_tree', field_kernel.TreeLayout.of(
+            parts, layout.parts_top_down, layout.parent_part, layout.head_part))
+        object.__setattr__(self, '_states', _StateCache())
 
     # ------------------------------------------------------------------ names and sizes
     @property
@@ -396,12 +341,12 @@ class BodyModel:
     @property
     def root_part(self) -> int:
         """Index of the root part (the pelvis: the part no other part is above)."""
-        return int(self._d['root_part'])
+        return self.layout.root_part
 
     @property
     def n_metaballs(self) -> int:
         """Total number of metaballs M."""
-        return int(self._d['ball_part'].size)
+        return self.layout.n_metaballs
 
     def default_shape(self) -> np.ndarray:
         """All coefficients 1.0, shape (n_shape,)."""
@@ -419,7 +364,7 @@ class BodyModel:
         ndarray of bool, shape (n_dof, n_dof)
             Read-only; row j is the set of DoF that move joint j's frame.
         """
-        return self._d['chain_mask']
+        return self.layout.chain_mask
 
     # ------------------------------------------------------------------ validation
     def check_pose(self, pose, name: str = 'pose') -> np.ndarray:
@@ -443,11 +388,12 @@ class BodyModel:
     def part_scales(self, shape) -> np.ndarray:
         """Per-axis scale ``s_b`` of every part, shape (B, 3)."""
         shape = self.check_shape(shape)
-        B = self._d['B']
-        return (shape[:B, None] * self._d['across'] + shape[B:, None] * self._d['along'])
+        layout = self.layout
+        B = layout.n_parts
+        return shape[:B, None] * layout.across + shape[B:, None] * layout.along
 
     def _offset_scale(self, scales: np.ndarray) -> np.ndarray:
-        op = self._d['offset_part']
+        op = self.layout.offset_part
         out = np.ones((self.n_dof, 3))
         has = op >= 0
         out[has] = scales[op[has]]
@@ -482,14 +428,12 @@ class BodyModel:
         concurrent readers never see it half updated.
         """
         key = pose.tobytes() + scales.tobytes()
-        cache = self._d.get(cache_name, ())
-        for entry in cache:
-            if entry[0] == key:
-                return entry[1]
-        value = make()
-        for arr in value:
-            arr.setflags(write=False)
-        self._d[cache_name] = ((key, value),) + cache[:FK_CACHE_SIZE - 1]
+        value = self._states.find(cache_name, key)
+        if value is None:
+            value = make()
+            for arr in value:
+                arr.setflags(write=False)
+            self._states.store(cache_name, key, value)
         return value
 
     def _field_plan(self, pose: np.ndarray, scales: np.ndarray, R: np.ndarray,
@@ -515,25 +459,25 @@ class BodyModel:
                                lambda: self._make_field_plan(scales, R, t))
 
     def _make_field_plan(self, scales: np.ndarray, R: np.ndarray, t: np.ndarray):
-        D = self._d
-        B = D['B']
-        pf = D['part_frame']
+        D = self.layout
+        B = D.n_parts
+        pf = D.part_joint
         Rp, tp = R[pf], t[pf]
-        bp, start = D['ball_part'], D['ball_start']
-        cs = D['ball_centres'] * scales[bp]
-        ls = D['ball_radii'] * scales[bp] * D['sqrt_cut']
+        bp, start = D.ball_part, D.ball_start[:-1]
+        cs = D.ball_centres * scales[bp]
+        ls = D.ball_radii * scales[bp] * np.sqrt(self.cutoff_d)
         lo = np.minimum.reduceat(cs - ls, start)
         hi = np.maximum.reduceat(cs + ls, start)
         Ab = np.concatenate([Rp.transpose(0, 2, 1),
                              (-np.einsum('bka,bk->ba', Rp, tp) - 0.5 * (lo + hi))[:, :, None]],
                             axis=2).reshape(3 * B, 4)
         Ab /= 0.5 * (hi - lo).reshape(-1, 1)
-        inv = 1.0 / (D['ball_radii'] * scales[bp])                          # (M, 3)
+        inv = 1.0 / (D.ball_radii * scales[bp])                          # (M, 3)
         A_all = np.empty((3 * len(bp), 4))
         A3 = (inv[:, :, None] * Rp.transpose(0, 2, 1)[bp]).reshape(-1, 3)
         A_all[:, :3] = A3
         A_all[:, 3] = (-np.einsum('ra,ra->r', A3, np.repeat(tp[bp], 3, axis=0))
-                       - D['ball_c_over_l'])
+                       - D.ball_centre_over_radius.reshape(-1))
         w = np.einsum('jab,jb->ja', R, self.skeleton.axes)     # world axes
         rev = self.skeleton.revolute
         Psi = np.zeros((self.n_dof, 6))                        # dF/dq_j = Psi_j . Phi
@@ -565,7 +509,7 @@ class BodyModel:
         """World transforms of every joint and part frame for one pose."""
         R, t = self._fk(self.check_pose(pose), self.part_scales(shape))
         R, t = R.copy(), t.copy()
-        pf = self._d['part_frame']
+        pf = self.layout.part_joint
         return Frames(self.dof_names, R, t, R[pf].copy(), t[pf].copy())
 
     def metaball_ellipsoids(self, pose, shape) -> Ellipsoids:
@@ -579,11 +523,11 @@ class BodyModel:
         R, t = self._fk(q, scales)
 
         def make():
-            D = self._d
-            bp = D['ball_part']
-            Rb, tb = R[D['part_frame'][bp]], t[D['part_frame'][bp]]
-            centres = np.einsum('mab,mb->ma', Rb, D['ball_centres'] * scales[bp]) + tb
-            radii = D['ball_radii'] * scales[bp] * np.sqrt(-0.5 * np.log(self.threshold))
+            D = self.layout
+            bp = D.ball_part
+            Rb, tb = R[D.part_joint[bp]], t[D.part_joint[bp]]
+            centres = np.einsum('mab,mb->ma', Rb, D.ball_centres * scales[bp]) + tb
+            radii = D.ball_radii * scales[bp] * np.sqrt(-0.5 * np.log(self.threshold))
             return bp.copy(), centres, Rb, radii
 
         return Ellipsoids(*self._per_state('ellipsoid_cache', q, scales, make))
@@ -613,16 +557,16 @@ class BodyModel:
         x = _finite('points', points, (-1, 3))
         q = self.check_pose(pose)
         scales = self.part_scales(shape)
-        D = self._d
+        D = self.layout
         N = x.shape[0]
         R, t = self._fk(q, scales)
         Ab, A_all, A_grad, Psi = self._field_plan(q, scales, R, t)
         want_grad = want_grad_x or want_jac_pose or want_jac_shape
-        tree = D['tree']
+        tree = self._tree
         pairs = field_kernel.cull(Ab, x)          # (point, part): the point in the part's box
         F_pair, G, shape_own = field_kernel.part_sums(
             tree, pairs, A_all, A_grad, self.cutoff_d, want_grad, want_jac_pose,
-            (scales, D['across'], D['axis']) if want_jac_shape else None)
+            (scales, D.across, D.segment_axis) if want_jac_shape else None)
         # A point's parts added in order, as the rows of the former (B, N) array were.
         F = np.bincount(pairs.point, F_pair, minlength=N) if pairs.point.size else np.zeros(N)
         if not want_grad:
@@ -662,13 +606,13 @@ class BodyModel:
             ``k -> (dF/d width_P, dF/d length_P)`` through the offset of
             ``offset_joints[k] = (j, P, h)``, two arrays of shape (N,), to subtract.
         """
-        D = self._d
+        D = self.layout
         out = {}
-        for k in D['offsets_of_head'][h]:
-            j, P, _ = D['offset_joints'][k]
+        for k in np.flatnonzero(D.scaled_offset_head == h).tolist():
+            j, P = D.scaled_offset_joint[k], D.scaled_offset_part[k]
             Rpar, off = R[self.skeleton.parents[j]], self.skeleton.offsets[j]
-            out[k] = ((Rpar @ (off * D['across'][P])) @ g_h,
-                      (Rpar @ (off * D['along'][P])) @ g_h)
+            out[k] = ((Rpar @ (off * D.across[P])) @ g_h,
+                      (Rpar @ (off * D.along[P])) @ g_h)
         return out
 
     def _shape_jacobian(self, pairs, shape_own: np.ndarray, offset_terms: dict,
@@ -689,15 +633,15 @@ class BodyModel:
         -------
         ndarray, shape (N, n_shape)
         """
-        D = self._d
-        B = D['B']
+        D = self.layout
+        B = D.n_parts
         dsh = np.zeros((2 * B, N))
         point, bounds = pairs.point, pairs.bounds
         for b in range(B):                         # a part's points are distinct
             idx = point[bounds[b]:bounds[b + 1]]
             dsh[b, idx] = shape_own[0, bounds[b]:bounds[b + 1]]
             dsh[B + b, idx] = shape_own[1, bounds[b]:bounds[b + 1]]
-        for k, (_, P, _) in enumerate(D['offset_joints']):     # in the former order
+        for k, P in enumerate(D.scaled_offset_part.tolist()):
             t_width, t_length = offset_terms[k]
             dsh[P] -= t_width
             dsh[B + P] -= t_length
@@ -725,14 +669,14 @@ class BodyModel:
         q = self.check_pose(pose)
         scales = self.part_scales(shape)
         R, t = self._fk(q, scales)
-        D = self._d
-        B = D['B']
-        S = D['kp']                                     # the keypoints' source points
-        has = S['part'] >= 0
-        local = S['point'].copy()
-        local[has] *= scales[S['part'][has]]
-        p = t[S['joint']] + np.einsum('sab,sb->sa', R[S['joint']], local)   # (n_src, 3)
-        pos = S['weights'] @ p                                              # (K, 3)
+        D = self.layout
+        B = D.n_parts
+        S = D.keypoints                                     # the keypoints' source points
+        has = S.part >= 0
+        local = S.point.copy()
+        local[has] *= scales[S.part[has]]
+        p = t[S.joint] + np.einsum('sab,sb->sa', R[S.joint], local)   # (n_src, 3)
+        pos = S.weights @ p                                              # (K, 3)
         if not jac:
             return KeypointResult(pos)
         sk = self.skeleton
@@ -740,26 +684,26 @@ class BodyModel:
         # eq. 13 for every (source, DoF above it): w_a x (p - o_a), or w_a if prismatic
         mv = np.where(sk.revolute[None, :, None],
                       np.cross(w[None], p[:, None] - t[None]), w[None])     # (n_src, n, 3)
-        mv *= S['chain'][:, :, None]
-        d_pose = np.einsum('ks,sna->kan', S['weights'], mv)
+        mv *= S.chain[:, :, None]
+        d_pose = np.einsum('ks,sna->kan', S.weights, mv)
         # Shape: every scaled offset above the source, and the source's own local point.
-        op = D['offset_part']
+        op = D.offset_part
         par = np.maximum(sk.parents, 0)
-        off_w = np.einsum('jab,jb->ja', R[par], sk.offsets * D['across'][op])  # (n, 3)
-        off_l = np.einsum('jab,jb->ja', R[par], sk.offsets * D['along'][op])
+        off_w = np.einsum('jab,jb->ja', R[par], sk.offsets * D.across[op])  # (n, 3)
+        off_l = np.einsum('jab,jb->ja', R[par], sk.offsets * D.along[op])
         onehot = np.zeros((self.n_dof, B))
         onehot[op >= 0, op[op >= 0]] = 1.0
-        chain = S['chain']
+        chain = S.chain
         d_src = np.zeros((len(p), 3, 2 * B))
         d_src[:, :, :B] = np.einsum('sj,ja,jb->sab', chain, off_w, onehot)
         d_src[:, :, B:] = np.einsum('sj,ja,jb->sab', chain, off_l, onehot)
-        Rs = R[S['joint'][has]]
-        pt = S['point'][has]
-        sp = S['part'][has]
+        Rs = R[S.joint[has]]
+        pt = S.point[has]
+        sp = S.part[has]
         rows = np.flatnonzero(has)
-        d_src[rows, :, sp] += np.einsum('sab,sb->sa', Rs, pt * D['across'][sp])
-        d_src[rows, :, B + sp] += np.einsum('sab,sb->sa', Rs, pt * D['along'][sp])
-        d_shape = np.einsum('ks,sab->kab', S['weights'], d_src)
+        d_src[rows, :, sp] += np.einsum('sab,sb->sa', Rs, pt * D.across[sp])
+        d_src[rows, :, B + sp] += np.einsum('sab,sb->sa', Rs, pt * D.along[sp])
+        d_shape = np.einsum('ks,sab->kab', S.weights, d_src)
         return KeypointResult(pos, d_pose, d_shape)
 
     def keypoints_batch(self, poses, shape) -> np.ndarray:
@@ -767,12 +711,12 @@ class BodyModel:
         q = self.check_poses(poses)
         scales = self.part_scales(shape)
         R, t = self.skeleton.forward(q, self._offset_scale(scales))
-        S = self._d['kp']
-        has = S['part'] >= 0
-        local = S['point'].copy()
-        local[has] *= scales[S['part'][has]]
-        p = t[:, S['joint']] + np.einsum('fsab,sb->fsa', R[:, S['joint']], local)
-        return np.einsum('ks,fsa->fka', S['weights'], p)
+        S = self.layout.keypoints
+        has = S.part >= 0
+        local = S.point.copy()
+        local[has] *= scales[S.part[has]]
+        p = t[:, S.joint] + np.einsum('fsab,sb->fsa', R[:, S.joint], local)
+        return np.einsum('ks,fsa->fka', S.weights, p)
 
     def segment_lengths(self, shape) -> dict:
         """Lengths of :data:`bodyfit_ros.keypoints.SEGMENTS` in metres, at the rest pose.

@@ -52,8 +52,7 @@ def bvh_layout(body, shape):
     """
     shape = body.check_shape(shape)
     frames = body.joint_frames(body.rest_pose(), shape)
-    D = body._d
-    parents = D['parent_part'].copy()
+    parents = body.layout.parent_part.copy()
     offsets = np.zeros((body.n_parts, 3))
     for b in range(body.n_parts):
         p = parents[b]
@@ -124,7 +123,7 @@ def to_bvh(body, shape, poses, frame_time_s: float) -> str:
     emit(root, 0)
     # Motion: part rotations relative to their parent part, in BVH axes.
     R, t = body.forward_kinematics(poses, shape)
-    pf = body._d['part_frame']
+    pf = body.layout.part_joint
     Rp, tp = R[:, pf], t[:, pf]                                   # (F, B, 3, 3), (F, B, 3)
     R_up = body.skeleton.rest_rotations[body.skeleton.index('root_yaw')]
     to_bvh_world = M @ R_up.T

@@ -68,7 +68,7 @@ class TreeLayout:
     group: tuple
 
     @classmethod
-    def of(cls, parts, order, parent_part, groups) -> 'TreeLayout':
+    def of(cls, parts, order, parent_part, head_part) -> 'TreeLayout':
         """The layout of ``parts`` (:class:`Part`), whose tree :class:`BodyModel` found.
 
         Parameters
@@ -78,10 +78,14 @@ class TreeLayout:
             Parts, parents before children.
         parent_part : ndarray of int
             Per part, the part above it (-1 for the root part).
-        groups : list of (int, slice or ndarray)
-            ``(part, DoF)`` for every part: the DoF it heads.
+        head_part : ndarray of int, shape (n_dof,)
+            Per DoF, the part whose subtree it moves.
         """
-        group_of = dict(groups)
+        group_of = {}
+        for h in np.unique(head_part):
+            idx = np.flatnonzero(head_part == h)
+            group_of[int(h)] = (slice(int(idx[0]), int(idx[-1]) + 1)
+                                if np.all(np.diff(idx) == 1) else idx)
         n_balls = tuple(len(p.centres) for p in parts)
         first = np.cumsum((0,) + n_balls)
         ones = tuple(np.ones(m) for m in n_balls)

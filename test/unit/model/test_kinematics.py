@@ -193,3 +193,21 @@ def test_cached_kinematics_follow_every_pose_and_shape_change(body):
     frames = body.joint_frames(pose, shape)
     frames.t[:] = 0.0
     assert np.array_equal(body.joint_frames(pose, shape).t, expected[0][1])
+
+
+def test_layout_is_typed_read_only_and_consistent(body):
+    layout = body.layout
+    assert layout.n_parts == body.n_parts and layout.n_metaballs == body.n_metaballs
+    assert layout.parent_part[layout.root_part] == -1
+    assert layout.ball_start[-1] == layout.n_metaballs
+    for b in range(body.n_parts):
+        np.testing.assert_array_equal(
+            layout.ball_centres[layout.ball_start[b]:layout.ball_start[b + 1]],
+            body.parts[b].centres)
+    position = {int(b): k for k, b in enumerate(layout.parts_top_down)}
+    assert all(position[p] < position[b] for b, p in enumerate(layout.parent_part) if p >= 0)
+    for name, value in vars(layout).items():
+        if isinstance(value, np.ndarray):
+            assert not value.flags.writeable, name
+    with pytest.raises(ValueError):
+        layout.chain_mask[0, 0] = False
