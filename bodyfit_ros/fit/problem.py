@@ -25,10 +25,7 @@ from bodyfit_ros.fit.lm import (
 )
 from bodyfit_ros.fit.losses import evaluate_loss
 from bodyfit_ros.fit.observations import evaluate_fields
-
-#: Bounds of the shape coefficients (1.0 = the default body).
-SHAPE_LOWER = 0.6
-SHAPE_UPPER = 1.6
+from bodyfit_ros.model.state import SHAPE_LOWER, SHAPE_UPPER, StateLayout  # noqa: F401
 
 
 @dataclass(frozen=True)
@@ -200,25 +197,18 @@ class FitProblem:
         if shape_prior is not None and shape_prior.mean.shape != (n_shape,):
             raise InputError(f'shape prior must have {n_shape} entries, '
                              f'got {shape_prior.mean.size}')
-        self.n = n_dof + (n_shape if free_shape else 0)
-        lower, upper = [np.asarray(body.lower, float)], [np.asarray(body.upper, float)]
-        if free_shape:
-            lower.append(np.full(n_shape, SHAPE_LOWER))
-            upper.append(np.full(n_shape, SHAPE_UPPER))
-        self.lower = np.concatenate(lower)
-        self.upper = np.concatenate(upper)
+        self.layout = StateLayout.of(body, 1, self.free_shape)
+        self.n = self.layout.size
+        self.lower, self.upper = self.layout.lower, self.layout.upper
 
     def split(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(pose, shape)`` of a vector of unknowns."""
-        n_dof = self.body.n_dof
-        return x[:n_dof], (x[n_dof:] if self.free_shape else self.shape)
+        return self.layout.pose(x), self.layout.shape(x, self.shape)
 
     def pack(self, pose: np.ndarray, shape: np.ndarray | None = None) -> np.ndarray:
         """The vector of unknowns for a pose (and shape, when free)."""
         pose = self.body.check_pose(pose)
-        if not self.free_shape:
-            return pose.copy()
-        return np.concatenate([pose, self.shape if shape is None else shape])
+        return self.layout.pack(pose, self.shape if shape is None else shape)
 
     def linearize(self, x: np.ndarray) -> Linearization:
         """Cost ½Σρ, gradient and Gauss–Newton normal matrix at ``x`` (eq. 11).

@@ -2,7 +2,7 @@
 
 Public API (everything the fitter, the nodes and the tools use)::
 
-    from bodyfit_ros.model import default_body, pack_state, unpack_state, ...
+    from bodyfit_ros.model import default_body, StateLayout, ...
 
     body = default_body()                     # BodyModel, immutable
     body.dof_names      (n_dof,)  root_tx, root_ty, root_tz, root_yaw, root_pitch,
@@ -30,10 +30,13 @@ Public API (everything the fitter, the nodes and the tools use)::
     body.segment_lengths(shape) -> {segment name of keypoints.SEGMENTS: metres}
     body.part_scales(shape) -> (B,3) per-axis scale of each part
 
-    State(shape, poses), pack_state(body, shape, pose|poses) -> vector,
-    unpack_state(body, vector, n_frames=None) -> State, state_size, pose_slice,
-    shape_slice, state_bounds(body, n_frames, 0.5, 2.0) -> (lower, upper)
-                                                      (eq. 1 layout, see state.py)
+    body.layout         BodyLayout: the part tree, metaballs, scaled offsets, keypoint
+    sources and chains as read-only index arrays (see layout.py)
+
+    StateLayout.of(body, n_frames=1, free_shape=False): the fitter's vector of unknowns
+    [pose_0 .. pose_{F-1} | shape if free] (eq. 1): .size, .lower, .upper, .pack(poses,
+    shape), .pose(x, f), .poses(x), .shape(x, held), .pose_slice(f), .shape_slice;
+    SHAPE_LOWER, SHAPE_UPPER bounds of every shape coefficient (see state.py)
 
     save_body(path, body, shape=None), load_body(path) -> (body, shape|None)   (YAML)
     to_urdf(body, shape=None, robot_name=..., root_link=...) -> str, write_urdf(...)
@@ -86,22 +89,15 @@ from bodyfit_ros.model.io import (
     to_urdf,
     write_urdf,
 )
+from bodyfit_ros.model.layout import BodyLayout, KeypointSources
 from bodyfit_ros.model.mesh import mesh_report, read_ply, skin_mesh, write_ply
 from bodyfit_ros.model.skeleton import Skeleton
-from bodyfit_ros.model.state import (
-    State,
-    pack_state,
-    pose_slice,
-    shape_slice,
-    state_bounds,
-    state_size,
-    unpack_state,
-)
+from bodyfit_ros.model.state import SHAPE_LOWER, SHAPE_UPPER, StateLayout
 
 __all__ = [
-    'BodyModel', 'Ellipsoids', 'FieldResult', 'Frames', 'KeypointDef', 'KeypointResult',
-    'Part', 'Skeleton', 'State', 'body_from_dict', 'body_to_dict', 'default_body',
-    'load_body', 'mesh_report', 'pack_state', 'pose_slice', 'read_ply', 'save_body',
-    'shape_slice', 'skin_mesh', 'state_bounds', 'state_size', 'to_bvh', 'to_urdf',
-    'unpack_state', 'write_bvh', 'write_ply', 'write_urdf',
+    'SHAPE_LOWER', 'SHAPE_UPPER', 'BodyLayout', 'BodyModel', 'Ellipsoids', 'FieldResult',
+    'Frames', 'KeypointDef', 'KeypointResult', 'KeypointSources', 'Part', 'Skeleton',
+    'StateLayout', 'body_from_dict', 'body_to_dict', 'default_body', 'load_body',
+    'mesh_report', 'read_ply', 'save_body', 'skin_mesh', 'to_bvh', 'to_urdf', 'write_bvh',
+    'write_ply', 'write_urdf',
 ]

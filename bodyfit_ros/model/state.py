@@ -1,11 +1,16 @@
-"""The state vector of eq. 1: shape (widths, lengths) and the motion of N frames.
+"""The fitter's vector of unknowns (eq. 1): the poses of F frames, then the shared shape.
 
-Layout of the flat vector (this order is a contract of the fitter)::
+Layout of the flat vector (the contract of :mod:`bodyfit_ros.fit.problem` and of a batch
+refinement over F frames)::
 
-    [ theta_w (B) | theta_l (B) | pose of frame 0 (n_dof) | ... | pose of frame N-1 ]
+    [ pose of frame 0 (n_dof) | ... | pose of frame F-1 (n_dof) | theta_w (B) | theta_l (B) ]
 
 Each frame's pose holds the six global DoF ``theta_g`` first (``root_tx .. root_roll``) and
-then the joint angles ``theta_r``, in :attr:`BodyModel.dof_names` order.
+then the joint angles ``theta_r``, in :attr:`BodyModel.dof_names` order; the shape block
+(widths, then lengths, in :attr:`BodyModel.part_names` order) is present only when the
+shape is an unknown. One frame with the shape held is the tracker's per-frame fit; the
+per-frame blocks first and one shared block last give the batch problem its arrow-shaped
+normal matrix, whose pose blocks can be eliminated frame by frame.
 """
 
 from dataclasses import dataclass
@@ -14,110 +19,107 @@ import numpy as np
 
 from bodyfit_ros.errors import InputError
 
+#: Lower bound of every width and length coefficient (dimensionless; 1.0 = the default
+#: body's part).
+SHAPE_LOWER = 0.6
+#: Upper bound of every width and length coefficient (dimensionless).
+SHAPE_UPPER = 1.6
+
 
 @dataclass(frozen=True)
-class State:
-    """Shape and per-frame poses of one sequence.
+class StateLayout:
+    """Where the poses and the shape lie in the vector of unknowns, and its box bounds.
 
     Attributes
     ----------
-    shape : ndarray, shape (n_shape,)
-        Width then length coefficient of every part.
-    poses : ndarray, shape (N, n_dof)
-        Root then joint values of every frame.
+    n_dof : int
+        Pose DoF per frame.
+    n_shape : int
+        Shape coefficients (``2 B``).
+    n_frames : int
+        Frames F (>= 1).
+    free_shape : bool
+        Whether the shape is an unknown (the last ``n_shape`` entries).
+    lower, upper : ndarray, shape (size,)
+        Box bounds: every frame's DoF limits (rad; m for ``root_t*``), then
+        :data:`SHAPE_LOWER` / :data:`SHAPE_UPPER` for a free shape.
     """
 
-    shape: np.ndarray
-    poses: np.ndarray
+    n_dof: int
+    n_shape: int
+    n_frames: int
+    free_shape: bool
+    lower: np.ndarray
+    upper: np.ndarray
+
+    @classmethod
+    def of(cls, body, n_frames: int = 1, free_shape: bool = False) -> 'StateLayout':
+        """The layout of ``n_frames`` poses of ``body`` (and its shape when ``free_shape``)."""
+        if int(n_frames) < 1:
+            raise InputError(f'n_frames must be >= 1, got {n_frames}')
+        n = int(n_frames)
+        lower = [np.tile(np.asarray(body.lower, float), n)]
+        upper = [np.tile(np.asarray(body.upper, float), n)]
+        if free_shape:
+            lower.append(np.full(body.n_shape, SHAPE_LOWER))
+            upper.append(np.full(body.n_shape, SHAPE_UPPER))
+        lower, upper = np.concatenate(lower), np.concatenate(upper)
+        lower.setflags(write=False)
+        upper.setflags(write=False)
+        return cls(body.n_dof, body.n_shape, n, bool(free_shape), lower, upper)
 
     @property
-    def n_frames(self) -> int:
-        """Number of frames N."""
-        return int(self.poses.shape[0])
+    def size(self) -> int:
+        """Length of the vector of unknowns."""
+        return self.n_frames * self.n_dof + (self.n_shape if self.free_shape else 0)
 
-    def vector(self) -> np.ndarray:
-        """The flat state vector, shape (n_shape + N * n_dof,)."""
-        return np.concatenate([self.shape, self.poses.reshape(-1)])
+    def pose_slice(self, frame: int = 0) -> slice:
+        """Where frame ``frame``'s pose lies in the vector."""
+        if not 0 <= int(frame) < self.n_frames:
+            raise InputError(f'frame {frame} is not in [0, {self.n_frames})')
+        start = int(frame) * self.n_dof
+        return slice(start, start + self.n_dof)
 
+    @property
+    def shape_slice(self) -> slice | None:
+        """Where the shape lies in the vector (None when it is held)."""
+        start = self.n_frames * self.n_dof
+        return slice(start, start + self.n_shape) if self.free_shape else None
 
-def state_size(body, n_frames: int = 1) -> int:
-    """Length of the state vector for ``n_frames`` frames."""
-    return body.n_shape + int(n_frames) * body.n_dof
+    def pose(self, x: np.ndarray, frame: int = 0) -> np.ndarray:
+        """Frame ``frame``'s pose in ``x``, shape (n_dof,) (a view)."""
+        return x[self.pose_slice(frame)]
 
+    def poses(self, x: np.ndarray) -> np.ndarray:
+        """Every frame's pose in ``x``, shape (F, n_dof) (a view)."""
+        return x[:self.n_frames * self.n_dof].reshape(self.n_frames, self.n_dof)
 
-def pose_slice(body, frame: int) -> slice:
-    """Where frame ``frame``'s pose lies in the state vector."""
-    start = body.n_shape + int(frame) * body.n_dof
-    return slice(start, start + body.n_dof)
+    def shape(self, x: np.ndarray, held_shape: np.ndarray) -> np.ndarray:
+        """The shape in ``x`` (a view), or ``held_shape`` when the shape is not free."""
+        return x[self.shape_slice] if self.free_shape else held_shape
 
+    def pack(self, poses, shape=None) -> np.ndarray:
+        """The vector from one pose (n_dof,) or F poses (F, n_dof) and, if free, the shape.
 
-def shape_slice(body) -> slice:
-    """Where the shape coefficients lie in the state vector."""
-    return slice(0, body.n_shape)
+        Returns
+        -------
+        ndarray, shape (size,)
+            A new array.
+        """
+        poses = np.asarray(poses, dtype=float)
+        if poses.size != self.n_frames * self.n_dof:
+            raise InputError(f'poses must hold {self.n_frames} x {self.n_dof} values, '
+                             f'got shape {poses.shape}')
+        if not self.free_shape:
+            return poses.reshape(-1).copy()
+        shape = np.asarray(shape, dtype=float)
+        if shape.shape != (self.n_shape,):
+            raise InputError(f'shape must have shape ({self.n_shape},), got {shape.shape}')
+        return np.concatenate([poses.reshape(-1), shape])
 
-
-def pack_state(body, shape, poses) -> np.ndarray:
-    """Flat state vector from a shape and one pose (n_dof,) or N poses (N, n_dof).
-
-    Returns
-    -------
-    ndarray, shape (n_shape + N * n_dof,)
-    """
-    shape = body.check_shape(shape)
-    arr = np.asarray(poses, dtype=float)
-    poses = body.check_pose(arr)[None] if arr.ndim == 1 else body.check_poses(arr)
-    return State(shape, poses).vector()
-
-
-def unpack_state(body, vector, n_frames: int | None = None) -> State:
-    """Split a flat state vector (see the module layout) into a :class:`State`.
-
-    Parameters
-    ----------
-    body : BodyModel
-    vector : ndarray, shape (n_shape + N * n_dof,)
-    n_frames : int, optional
-        Expected N; inferred from the length when omitted.
-    """
-    v = np.asarray(vector, dtype=float)
-    if v.ndim != 1:
-        raise InputError(f'state vector must be 1-D, got shape {v.shape}')
-    rest = v.size - body.n_shape
-    if rest <= 0 or rest % body.n_dof:
-        raise InputError(f'state vector length {v.size} is not n_shape ({body.n_shape}) + '
-                         f'N * n_dof ({body.n_dof})')
-    n = rest // body.n_dof
-    if n_frames is not None and n != int(n_frames):
-        raise InputError(f'state vector holds {n} frames, expected {n_frames}')
-    shape = body.check_shape(v[:body.n_shape].copy(), 'state shape block')
-    poses = body.check_poses(v[body.n_shape:].reshape(n, body.n_dof).copy(),
-                             'state pose block')
-    return State(shape, poses)
-
-
-def state_bounds(body, n_frames: int = 1, shape_lower: float = 0.5,
-                 shape_upper: float = 2.0):
-    """Box bounds of the state vector: shape coefficients and every frame's DoF limits.
-
-    Parameters
-    ----------
-    body : BodyModel
-    n_frames : int
-    shape_lower, shape_upper : float
-        Bounds of every width and length coefficient (0 < lower < 1 < upper).
-
-    Returns
-    -------
-    lower, upper : ndarray, shape (n_shape + n_frames * n_dof,)
-    """
-    if not 0.0 < shape_lower < 1.0 < shape_upper:
-        raise InputError(f'shape bounds must satisfy 0 < lower < 1 < upper, got '
-                         f'[{shape_lower}, {shape_upper}]')
-    if int(n_frames) < 1:
-        raise InputError(f'n_frames must be >= 1, got {n_frames}')
-    n = int(n_frames)
-    lower = np.concatenate([np.full(body.n_shape, float(shape_lower)),
-                            np.tile(body.lower, n)])
-    upper = np.concatenate([np.full(body.n_shape, float(shape_upper)),
-                            np.tile(body.upper, n)])
-    return lower, upper
+    def check(self, x) -> np.ndarray:
+        """``x`` as a 1-D float array of this layout's size, or InputError."""
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.size,):
+            raise InputError(f'state vector must have shape ({self.size},), got {x.shape}')
+        return x

@@ -4,49 +4,74 @@ import numpy as np
 import pytest
 
 from bodyfit_ros.errors import InputError, ModelError
+from bodyfit_ros.fit.problem import FitProblem
 from bodyfit_ros.model import (
+    SHAPE_LOWER,
+    SHAPE_UPPER,
     BodyModel,
     Part,
     Skeleton,
-    State,
-    pack_state,
-    pose_slice,
-    shape_slice,
-    state_size,
-    unpack_state,
+    StateLayout,
 )
 
 
-def test_pack_unpack_round_trip(body):
+def test_batch_layout_poses_first_then_the_shared_shape(body):
     rng = np.random.default_rng(0)
     shape = rng.uniform(0.8, 1.2, body.n_shape)
     poses = rng.normal(size=(4, body.n_dof))
-    v = pack_state(body, shape, poses)
-    assert v.shape == (state_size(body, 4),) == (body.n_shape + 4 * body.n_dof,)
-    np.testing.assert_array_equal(v[shape_slice(body)], shape)
-    np.testing.assert_array_equal(v[pose_slice(body, 2)], poses[2])
-    st = unpack_state(body, v, n_frames=4)
-    np.testing.assert_array_equal(st.shape, shape)
-    np.testing.assert_array_equal(st.poses, poses)
-    assert st.n_frames == 4
-    np.testing.assert_array_equal(State(shape, poses).vector(), v)
-    one = pack_state(body, shape, poses[0])              # a single frame
-    assert unpack_state(body, one).n_frames == 1
-    np.testing.assert_array_equal(unpack_state(body, one).poses[0], poses[0])
+    layout = StateLayout.of(body, 4, free_shape=True)
+    x = layout.pack(poses, shape)
+    assert x.shape == (layout.size,) == (4 * body.n_dof + body.n_shape,)
+    np.testing.assert_array_equal(x[layout.pose_slice(2)], poses[2])
+    np.testing.assert_array_equal(layout.pose(x, 3), poses[3])
+    np.testing.assert_array_equal(layout.poses(x), poses)
+    np.testing.assert_array_equal(layout.shape(x, None), shape)
+    np.testing.assert_array_equal(x[layout.shape_slice], shape)
+    np.testing.assert_array_equal(layout.lower[layout.pose_slice(1)], body.lower)
+    np.testing.assert_array_equal(layout.upper[layout.shape_slice], SHAPE_UPPER)
+    assert np.all(layout.lower[layout.shape_slice] == SHAPE_LOWER)
+    assert np.all((layout.lower <= x) | (layout.upper >= x))
+    assert not layout.lower.flags.writeable
 
 
-def test_unpack_rejects_bad_vectors(body):
-    good = pack_state(body, body.default_shape(), body.rest_pose())
-    with pytest.raises(InputError, match='length'):
-        unpack_state(body, good[:-1])
-    with pytest.raises(InputError, match='expected 3'):
-        unpack_state(body, good, n_frames=3)
-    with pytest.raises(InputError, match='1-D'):
-        unpack_state(body, good[None])
-    bad = good.copy()
-    bad[0] = 0.0
-    with pytest.raises(InputError, match=r'width\.pelvis'):
-        unpack_state(body, bad)
+def test_held_shape_layout_is_the_poses_alone(body):
+    layout = StateLayout.of(body, 2)
+    poses = np.zeros((2, body.n_dof))
+    x = layout.pack(poses, body.default_shape())
+    assert x.shape == (2 * body.n_dof,) and layout.shape_slice is None
+    held = body.default_shape()
+    assert layout.shape(x, held) is held
+    np.testing.assert_array_equal(layout.lower, np.tile(body.lower, 2))
+
+
+def test_the_fitter_uses_the_state_layout(body):
+    for free in (False, True):
+        problem = FitProblem(body, (), body.default_shape(), free_shape=free)
+        layout = StateLayout.of(body, 1, free)
+        assert problem.n == layout.size
+        np.testing.assert_array_equal(problem.lower, layout.lower)
+        np.testing.assert_array_equal(problem.upper, layout.upper)
+        pose = np.linspace(-0.1, 0.1, body.n_dof)
+        shape = np.full(body.n_shape, 1.1)
+        x = problem.pack(pose, shape)
+        np.testing.assert_array_equal(x, layout.pack(pose, shape))
+        got_pose, got_shape = problem.split(x)
+        np.testing.assert_array_equal(got_pose, pose)
+        np.testing.assert_array_equal(got_shape, shape if free else body.default_shape())
+
+
+def test_state_layout_rejects_bad_sizes(body):
+    layout = StateLayout.of(body, 3, free_shape=True)
+    with pytest.raises(InputError, match='poses must hold 3'):
+        layout.pack(np.zeros((2, body.n_dof)), body.default_shape())
+    with pytest.raises(InputError, match='shape must have shape'):
+        layout.pack(np.zeros((3, body.n_dof)), np.ones(3))
+    with pytest.raises(InputError, match='state vector must have shape'):
+        layout.check(np.zeros(layout.size - 1))
+    with pytest.raises(InputError, match='frame 3'):
+        layout.pose_slice(3)
+    with pytest.raises(InputError, match='n_frames'):
+        StateLayout.of(body, 0)
 
 
 @pytest.mark.parametrize('points, message', [
@@ -130,15 +155,3 @@ def test_invalid_bodies(body):
                   body.keypoint_defs)
     with pytest.raises(ModelError, match='threshold'):
         BodyModel(body.skeleton, body.parts, body.keypoint_defs, threshold=0.0)
-
-
-def test_state_bounds(body):
-    from bodyfit_ros.model import state_bounds
-    lo, hi = state_bounds(body, 3)
-    assert lo.shape == hi.shape == (state_size(body, 3),)
-    np.testing.assert_array_equal(lo[pose_slice(body, 2)], body.lower)
-    np.testing.assert_array_equal(hi[shape_slice(body)], 2.0)
-    v = pack_state(body, body.default_shape(), np.zeros((3, body.n_dof)))
-    assert np.all((lo <= v) & (v <= hi))
-    with pytest.raises(InputError, match='shape bounds'):
-        state_bounds(body, 1, 1.5, 2.0)
