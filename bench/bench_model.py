@@ -4,7 +4,9 @@ Single thread (BLAS/OpenMP pinned to one thread before numpy is imported). Point
 sampled on the skin mesh of the default body in a camera-facing pose, 3 m in front of the
 camera, with 1 cm of noise, as stereo points would be. Prints the median, 10th and 90th
 percentile of the wall-clock time over the repeats of each variant of
-:meth:`BodyModel.evaluate`, and the median CPU time (robust to other processes).
+:meth:`BodyModel.evaluate`, and the median CPU time (robust to other processes). The last
+line evaluates a new state on every call (as the solver does), so it includes the
+state's forward kinematics and field plan, which the other lines take from the cache.
 
 Run: ``.venv/bin/python bench/bench_model.py [--repeats 200] [--points 4000]``
 """
@@ -16,12 +18,14 @@ for _var in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS'):
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
+import itertools  # noqa: E402
 import platform  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
 from bodyfit_ros.model import default_body, skin_mesh  # noqa: E402
+from bodyfit_ros.model.body import FK_CACHE_SIZE  # noqa: E402
 
 
 def _points(body, pose, shape, n, rng):
@@ -78,9 +82,15 @@ def main():
           f'{body.n_dof} DoF, {body.n_shape} shape coefficients, cutoff_d '
           f'{body.cutoff_d:g}; numpy {np.__version__}, python {platform.python_version()}, '
           f'1 thread, {args.repeats} repeats, load average {os.getloadavg()[0]:.2f}')
-    for label, flags in variants:
-        ms, cpu = _time(lambda flags=flags: body.evaluate(pts, pose, shape, **flags),
-                        args.repeats)
+    # More states than the body's per-state cache keeps: each call misses it.
+    states = [pose + rng.normal(scale=1e-3, size=pose.shape) for _ in range(2 * FK_CACHE_SIZE)]
+    calls = [(label, lambda flags=flags: body.evaluate(pts, pose, shape, **flags))
+             for label, flags in variants]
+    cycle = itertools.cycle(states)
+    calls.append(('dF/dx + pose, a new state', lambda: body.evaluate(
+        pts, next(cycle), shape, want_jac_shape=False)))
+    for label, call in calls:
+        ms, cpu = _time(call, args.repeats)
         p10, p50, p90 = np.percentile(ms, [10, 50, 90])
         print(f'  {label:30s} median {p50:5.2f} ms  (p10 {p10:.2f}, p90 {p90:.2f}; '
               f'CPU median {np.median(cpu):.2f} ms)')

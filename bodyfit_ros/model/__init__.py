@@ -1,4 +1,4 @@
-"""The articulated metaball body model (paper §1, §3): pure numpy, no ROS.
+"""The articulated metaball body model (paper §1, §3): numpy and numba, no ROS.
 
 Public API (everything the fitter, the nodes and the tools use)::
 
@@ -19,7 +19,7 @@ Public API (everything the fitter, the nodes and the tools use)::
     body.evaluate(points (N,3), pose (n_dof,), shape (n_shape,),
                   want_grad_x=True, want_jac_pose=True, want_jac_shape=True)
         -> FieldResult(F (N,), dF_dx (N,3), dF_dpose (N,n_dof), dF_dshape (N,n_shape))
-           (dF_dpose / dF_dshape may be Fortran-ordered views)
+           (C-contiguous; the field kernel is compiled at import, see field_kernel.py)
     body.field(points, pose, shape) -> F (N,)
     body.keypoints(pose, shape, jac=False)
         -> KeypointResult(positions (15,3), d_dpose (15,3,n_dof), d_dshape (15,3,n_shape))

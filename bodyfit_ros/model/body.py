@@ -24,6 +24,11 @@ axis w_j through o_j, moving the model by dq is moving the point by -dq about th
 axis, so ``dF/dq_j = -sum_{i below j} grad_x f_i . (w_j x (x - o_j))``; for a prismatic
 joint ``-sum grad_x f_i . w_j``. Shape derivatives add the metaballs' own scaling (eq. 14)
 and the translation of every part below a scaled joint offset.
+
+:meth:`BodyModel.evaluate` computes a state's kinematics and :class:`FieldPlan` once (the
+latest few states are cached) and hands the points to the compiled kernel
+:func:`bodyfit_ros.model.field_kernel.evaluate_points`; the body's structure is its
+:class:`~bodyfit_ros.model.layout.BodyLayout` (:attr:`BodyModel.layout`).
 """
 
 from dataclasses import dataclass, field
@@ -221,6 +226,38 @@ class Ellipsoids:
     radii: np.ndarray
 
 
+@dataclass(frozen=True)
+class FieldPlan:
+    """What :meth:`BodyModel.evaluate` needs of one state before the points (read-only).
+
+    Attributes
+    ----------
+    part_boxes : ndarray, shape (12, B)
+        Column b, as three rows of 4 acting on a homogeneous world point: part b's frame
+        coordinates ``u_b = R_bᵀ (x − t_b)``, shifted to the centre of a box around the
+        part's metaballs and divided by the box's half size (metres to units of the box).
+        Outside the box every d_i of the part exceeds the cut-off, so the part is skipped
+        exactly.
+    ball_rows : ndarray, shape (3 M, 4)
+        ``z_i = diag(1/(s l_i)) R_bᵀ (x − t_b) − c_i/l_i`` (eq. 5), three rows per
+        metaball, acting on homogeneous points (dimensionless).
+    dof_screws : ndarray, shape (n_dof, 6)
+        ``dF/dq_j = dof_screws_j · [x × G; G]`` (eq. 13): ``[-w_j; w_j × o_j]`` for a
+        revolute joint with world axis ``w_j`` through ``o_j``, ``[0; -w_j]`` for a
+        prismatic one.
+    offset_width_dir, offset_length_dir : ndarray, shape (K, 3)
+        For every scaled joint offset (:attr:`BodyLayout.scaled_offset_joint`),
+        ``R_parent(j) (offset_j ∘ across_P)`` and ``R_parent(j) (offset_j ∘ along_P)``:
+        how the parts below move per unit width and length of part P (eq. 14), metres.
+    """
+
+    part_boxes: np.ndarray
+    ball_rows: np.ndarray
+    dof_screws: np.ndarray
+    offset_width_dir: np.ndarray
+    offset_length_dir: np.ndarray
+
+
 def _finite(name: str, value, shape: tuple) -> np.ndarray:
     """``value`` as a float array of ``shape`` (``-1`` = any), or InputError."""
     try:
@@ -265,7 +302,6 @@ class BodyModel:
     threshold: float = DEFAULT_THRESHOLD
     cutoff_d: float = DEFAULT_CUTOFF_D
     layout: BodyLayout = field(init=False, repr=False, compare=False)
-    _tree: field_kernel.TreeLayout = field(init=False, repr=False, compare=False)
     _states: '_StateCache' = field(init=False, repr=False, compare=False)
 
     # ------------------------------------------------------------------ set-up
@@ -292,8 +328,6 @@ class BodyModel:
             raise ModelError(f'part names must be unique, got {names}')
         layout = build_layout(sk, parts, self.keypoint_defs)
         object.__setattr__(self, 'layout', layout)
-        object.__setattr__(self, '_tree', field_kernel.TreeLayout.of(
-            parts, layout.parts_top_down, layout.parent_part, layout.head_part))
         object.__setattr__(self, '_states', _StateCache())
 
     # ------------------------------------------------------------------ names and sizes
@@ -437,28 +471,13 @@ class BodyModel:
         return value
 
     def _field_plan(self, pose: np.ndarray, scales: np.ndarray, R: np.ndarray,
-                    t: np.ndarray):
-        """What :meth:`evaluate` needs of a state before the points; the latest few cached.
+                    t: np.ndarray) -> FieldPlan:
+        """What :meth:`evaluate` needs of a state before the points; the latest few cached."""
+        return FieldPlan(*self._per_state('plan_cache', pose, scales,
+                                          lambda: self._make_field_plan(scales, R, t)))
 
-        Returns
-        -------
-        Ab : ndarray, shape (3 B, 4)
-            Acting on homogeneous world points: every part frame's ``u_b = R_bᵀ (x − t_b)``,
-            shifted to the centre of a box around the part's metaballs and divided by the
-            box's half size (metres to units of the box). Outside the box every d_i of the
-            part exceeds the cut-off, so those (point, part) pairs are skipped exactly.
-        A_all : ndarray, shape (3 M, 4)
-            ``z_i = diag(1/(s l_i)) R_bᵀ (x − t_b) − c_i/l_i`` (eq. 5), three rows per
-            metaball, acting on homogeneous points (dimensionless).
-        A_grad : ndarray, shape (3 M, 4)
-            ``-4 A_all``: ``grad_x f_i = A_grad_i[:, :3]ᵀ (e_i z_i)`` (eq. 6).
-        Psi : ndarray, shape (n_dof, 6)
-            ``dF/dq_j = Psi_j · [x × g; g]`` of eq. 13 (world axes ``w_j``).
-        """
-        return self._per_state('plan_cache', pose, scales,
-                               lambda: self._make_field_plan(scales, R, t))
-
-    def _make_field_plan(self, scales: np.ndarray, R: np.ndarray, t: np.ndarray):
+    def _make_field_plan(self, scales: np.ndarray, R: np.ndarray, t: np.ndarray) -> tuple:
+        """The arrays of :class:`FieldPlan` for the part scales and joint frames of a state."""
         D = self.layout
         B = D.n_parts
         pf = D.part_joint
@@ -468,23 +487,29 @@ class BodyModel:
         ls = D.ball_radii * scales[bp] * np.sqrt(self.cutoff_d)
         lo = np.minimum.reduceat(cs - ls, start)
         hi = np.maximum.reduceat(cs + ls, start)
-        Ab = np.concatenate([Rp.transpose(0, 2, 1),
-                             (-np.einsum('bka,bk->ba', Rp, tp) - 0.5 * (lo + hi))[:, :, None]],
-                            axis=2).reshape(3 * B, 4)
-        Ab /= 0.5 * (hi - lo).reshape(-1, 1)
+        boxes = np.concatenate([Rp.transpose(0, 2, 1),
+                                (-np.einsum('bka,bk->ba', Rp, tp) - 0.5 * (lo + hi))[:, :, None]],
+                               axis=2).reshape(3 * B, 4)
+        boxes /= 0.5 * (hi - lo).reshape(-1, 1)
+        boxes = np.ascontiguousarray(boxes.reshape(B, 12).T)          # a column per part
         inv = 1.0 / (D.ball_radii * scales[bp])                          # (M, 3)
-        A_all = np.empty((3 * len(bp), 4))
+        rows = np.empty((3 * len(bp), 4))
         A3 = (inv[:, :, None] * Rp.transpose(0, 2, 1)[bp]).reshape(-1, 3)
-        A_all[:, :3] = A3
-        A_all[:, 3] = (-np.einsum('ra,ra->r', A3, np.repeat(tp[bp], 3, axis=0))
-                       - D.ball_centre_over_radius.reshape(-1))
-        w = np.einsum('jab,jb->ja', R, self.skeleton.axes)     # world axes
-        rev = self.skeleton.revolute
-        Psi = np.zeros((self.n_dof, 6))                        # dF/dq_j = Psi_j . Phi
-        Psi[rev, :3] = -w[rev]
-        Psi[rev, 3:] = np.cross(w[rev], t[rev])
-        Psi[~rev, 3:] = -w[~rev]
-        return Ab, A_all, -4.0 * A_all, Psi
+        rows[:, :3] = A3
+        rows[:, 3] = (-np.einsum('ra,ra->r', A3, np.repeat(tp[bp], 3, axis=0))
+                      - D.ball_centre_over_radius.reshape(-1))
+        sk = self.skeleton
+        w = np.einsum('jab,jb->ja', R, sk.axes)                # world axes
+        rev = sk.revolute
+        screws = np.zeros((self.n_dof, 6))                     # dF/dq_j = screw_j . [x × G; G]
+        screws[rev, :3] = -w[rev]
+        screws[rev, 3:] = np.cross(w[rev], t[rev])
+        screws[~rev, 3:] = -w[~rev]
+        j, P = D.scaled_offset_joint, D.scaled_offset_part
+        R_parent = R[sk.parents[j]]
+        width_dir = np.einsum('kab,kb->ka', R_parent, sk.offsets[j] * D.across[P])
+        length_dir = np.einsum('kab,kb->ka', R_parent, sk.offsets[j] * D.along[P])
+        return boxes, rows, screws, width_dir, length_dir
 
     def forward_kinematics(self, poses, shape):
         """World frames of every joint for one pose or F poses.
@@ -554,98 +579,26 @@ class BodyModel:
             ``F`` (N,), ``dF_dx`` (N, 3), ``dF_dpose`` (N, n_dof), ``dF_dshape``
             (N, n_shape).
         """
-        x = _finite('points', points, (-1, 3))
+        x = np.ascontiguousarray(_finite('points', points, (-1, 3)))
         q = self.check_pose(pose)
         scales = self.part_scales(shape)
         D = self.layout
         N = x.shape[0]
         R, t = self._fk(q, scales)
-        Ab, A_all, A_grad, Psi = self._field_plan(q, scales, R, t)
-        want_grad = want_grad_x or want_jac_pose or want_jac_shape
-        tree = self._tree
-        pairs = field_kernel.cull(Ab, x)          # (point, part): the point in the part's box
-        F_pair, G, shape_own = field_kernel.part_sums(
-            tree, pairs, A_all, A_grad, self.cutoff_d, want_grad, want_jac_pose,
-            (scales, D.across, D.segment_axis) if want_jac_shape else None)
-        # A point's parts added in order, as the rows of the former (B, N) array were.
-        F = np.bincount(pairs.point, F_pair, minlength=N) if pairs.point.size else np.zeros(N)
-        if not want_grad:
-            return FieldResult(F)
-        offset_terms = {}                          # offset joint -> its two eq. 14 terms
-
-        def on_head(h, g_h):                       # g_h is valid during the call only
-            offset_terms.update(self._offset_terms(h, R, g_h))
-
-        jac_T, g_root = field_kernel.subtree_sums(tree, pairs, G, N,
-                                                  Psi if want_jac_pose else None,
-                                                  on_head if want_jac_shape else None)
-        return FieldResult(F, g_root.T.copy() if want_grad_x else None,
-                           None if jac_T is None else jac_T.T,
-                           self._shape_jacobian(pairs, shape_own, offset_terms, N)
-                           if want_jac_shape else None)
-
-    def _offset_terms(self, h: int, R: np.ndarray, g_h: np.ndarray) -> dict:
-        """The skeleton's part of eq. 14 for the scaled offsets that move the parts below h.
-
-        Scaling part P's coefficients scales its offsets to the child joints; the offset
-        of joint j moves everything below j (the subtree of part h) by
-        ``R_parent(j) (offset_j * mask)``, mask the width or the length axes of P.
-
-        Parameters
-        ----------
-        h : int
-            A part.
-        R : ndarray, shape (n_dof, 3, 3)
-            World rotations of the joint frames.
-        g_h : ndarray, shape (3, N)
-            ``dF/dx`` of the parts below h (transposed), 1/m.
-
-        Returns
-        -------
-        dict
-            ``k -> (dF/d width_P, dF/d length_P)`` through the offset of
-            ``offset_joints[k] = (j, P, h)``, two arrays of shape (N,), to subtract.
-        """
-        D = self.layout
-        out = {}
-        for k in np.flatnonzero(D.scaled_offset_head == h).tolist():
-            j, P = D.scaled_offset_joint[k], D.scaled_offset_part[k]
-            Rpar, off = R[self.skeleton.parents[j]], self.skeleton.offsets[j]
-            out[k] = ((Rpar @ (off * D.across[P])) @ g_h,
-                      (Rpar @ (off * D.along[P])) @ g_h)
-        return out
-
-    def _shape_jacobian(self, pairs, shape_own: np.ndarray, offset_terms: dict,
-                        N: int) -> np.ndarray:
-        """dF/dshape (eq. 14) from the parts' own terms and the scaled offsets' terms.
-
-        Parameters
-        ----------
-        pairs : field_kernel.Pairs
-        shape_own : ndarray, shape (2, K)
-            Per pair, ``dF_b/d width_b`` and ``dF_b/d length_b`` through the metaballs.
-        offset_terms : dict
-            :meth:`_offset_terms` of every part.
-        N : int
-            Number of points.
-
-        Returns
-        -------
-        ndarray, shape (N, n_shape)
-        """
-        D = self.layout
-        B = D.n_parts
-        dsh = np.zeros((2 * B, N))
-        point, bounds = pairs.point, pairs.bounds
-        for b in range(B):                         # a part's points are distinct
-            idx = point[bounds[b]:bounds[b + 1]]
-            dsh[b, idx] = shape_own[0, bounds[b]:bounds[b + 1]]
-            dsh[B + b, idx] = shape_own[1, bounds[b]:bounds[b + 1]]
-        for k, P in enumerate(D.scaled_offset_part.tolist()):
-            t_width, t_length = offset_terms[k]
-            dsh[P] -= t_width
-            dsh[B + P] -= t_length
-        return dsh.T
+        plan = self._field_plan(q, scales, R, t)
+        F = np.empty(N)
+        grad = np.empty((N if want_grad_x else 0, 3))
+        jac_pose = np.empty((N if want_jac_pose else 0, self.n_dof))
+        jac_shape = np.empty((N if want_jac_shape else 0, self.n_shape))
+        field_kernel.evaluate_points(
+            x, plan.part_boxes, plan.ball_rows, plan.dof_screws, D.ball_start, D.parent_part,
+            D.parts_bottom_up, D.head_part, scales, D.across, D.segment_axis,
+            D.ball_centre_over_radius, D.scaled_offset_part, D.scaled_offset_head,
+            plan.offset_width_dir, plan.offset_length_dir, self.cutoff_d,
+            F, grad, jac_pose, jac_shape)
+        return FieldResult(F, grad if want_grad_x else None,
+                           jac_pose if want_jac_pose else None,
+                           jac_shape if want_jac_shape else None)
 
     def field(self, points, pose, shape) -> np.ndarray:
         """Field value only, shape (N,) (see :meth:`evaluate`)."""

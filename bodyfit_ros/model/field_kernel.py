@@ -1,350 +1,211 @@
-"""Kernel of :meth:`BodyModel.evaluate`: the field and its derivatives on (point, part) pairs.
+"""Compiled kernel of :meth:`BodyModel.evaluate`: the field and its derivatives at N points.
 
 :meth:`BodyModel.evaluate` validates its inputs and looks up the state's forward kinematics
-and field plan (:meth:`BodyModel._field_plan`); this module does the per-point work:
+and field plan (:meth:`BodyModel._field_plan`: per-state matrices); :func:`evaluate_points`
+does the per-point work in one pass over the points, and for each point over the parts:
 
-1. :func:`cull`: the (point, part) pairs whose point lies in the part's box. Outside it
-   every metaball of the part is beyond the cut-off and contributes exactly 0. A point
-   near the skin lies in 2-3 of the 15 boxes, so there are a few times N pairs, not 15 N.
-2. :func:`part_sums`: for every pair, the part's field ``F_b = sum_i f_i`` (eq. 2, 6'), its
-   gradient ``g_b = sum_i grad_x f_i`` and torque ``x × g_b`` (eq. 13), and the part's own
-   shape derivatives (eq. 14). One matrix product per part gives ``z_i`` (eq. 5) and one
-   gives ``g_b``; ``exp`` and the rest of eq. 6' run once over the pairs of all parts.
-3. :func:`subtree_sums`: ``Phi_h = sum_{b below h} [x × g_b; g_b]`` for every part h, and
-   from it the pose Jacobian ``dF/dq_j = Psi_j · Phi_head(j)`` (eq. 12-13).
+1. the part's box test: outside the box around its metaballs every ``d_i`` of the part is
+   beyond the cut-off, so the part contributes exactly 0 and is skipped (a point near
+   the skin lies in 2-3 of the 15 boxes);
+2. for every metaball of a part in reach: ``z_i`` (eq. 5, one 3×4 matrix per metaball
+   acting on the homogeneous point), ``d_i = |z_i|²``, and where ``d_i < cutoff_d``
+   ``e_i = exp(-2 d_i)``, the field ``f_i = e_i - exp(-2 cutoff_d)`` (eq. 6'), its world
+   gradient ``grad_x f_i = -4 e_i A_iᵀ z_i`` and the part's own shape derivatives
+   ``df_i/ds_a = -4 e_i z_a (z_a + c_a/l_a) / (-s_a)`` (eq. 14), summed per part;
+3. the subtree sums ``G_h = sum_{b below h} g_b`` up the part tree (children before
+   parents), from which ``dF/dx = G_root``, the pose Jacobian
+   ``dF/dq_j = Psi_j · [x × G_h; G_h]`` with ``h`` the part heading DoF j (eq. 12-13),
+   and the skeleton's share of the shape Jacobian, ``-(R_parent(j) (offset_j ∘ mask)) · G_h``
+   for every scaled joint offset (eq. 14).
 
-Exactness. Every output is bit for bit what the former implementation gave (it kept dense
-per-part arrays of all N points and summed them up the part tree): each number goes
-through the same floating-point operations. Merely equal up to rounding would not do: a
-pose-Jacobian entry is a difference of terms of about |x| |grad F| (3 m × 50/m), so an
-ulp in any term moves entries near zero by ~1e-14, as much as the tolerance allows.
-Hence, and each point below was checked against the former code:
-
-* the same BLAS products with the same operands: the same layouts (OpenBLAS rounds
-  differently for another layout or leading dimension), and for ``z_i`` the same columns,
-  i.e. exactly the pairs of the former box test (its ``(3m, 4) @ (4, n)`` product rounds a
-  column differently when other columns are added or removed; a product with one row or
-  one column goes through gemv, whose rounding depends on where the column lies);
-* the subtree sums added in the same order (``a + b == b + a`` holds exactly, but
-  ``(a + b) + c == a + (b + c)`` does not);
-* an addition of an exact zero is skipped, which changes nothing: that is where the pairs
-  save work over the dense arrays.
+A pose Jacobian entry is zero where no part below its DoF is in reach; the kernel writes
+those zeros without summing. Compiled with explicit signatures at import
+(:func:`bodyfit_ros.compiled.kernel`): inputs are C-contiguous float64 / int64 arrays
+(read-only accepted), outputs are written in place.
 """
-
-from dataclasses import dataclass
 
 import numpy as np
 
+from bodyfit_ros.compiled import kernel, numba
 
-@dataclass(frozen=True)
-class TreeLayout:
-    """What the kernel needs of a body's structure (built once per :class:`BodyModel`).
-
-    Attributes
-    ----------
-    ball_rows : tuple of slice
-        Per part, its rows of the field plan's ``A_all`` (three per metaball).
-    n_balls : tuple of int
-        Per part, its number of metaballs m.
-    ones : tuple of ndarray
-        Per part, ``np.ones(m)``: the sum over its metaballs as the former code took it.
-    c_over_l : tuple of ndarray
-        Per part, ``c_i / l_i`` of its metaballs, shape (m, 3, 1).
-    reverse_order : tuple of int
-        Parts, children before parents: the order of the subtree sums.
-    parent : tuple of int
-        Per part, the part above it (-1 for the root part).
-    group : tuple
-        Per part, the DoF it heads, a slice (or an index array where not contiguous): the
-        joints whose motion moves exactly this part and the parts below it.
-    """
-
-    ball_rows: tuple
-    n_balls: tuple
-    ones: tuple
-    c_over_l: tuple
-    reverse_order: tuple
-    parent: tuple
-    group: tuple
-
-    @classmethod
-    def of(cls, parts, order, parent_part, head_part) -> 'TreeLayout':
-        """The layout of ``parts`` (:class:`Part`), whose tree :class:`BodyModel` found.
-
-        Parameters
-        ----------
-        parts : sequence of Part
-        order : ndarray of int
-            Parts, parents before children.
-        parent_part : ndarray of int
-            Per part, the part above it (-1 for the root part).
-        head_part : ndarray of int, shape (n_dof,)
-            Per DoF, the part whose subtree it moves.
-        """
-        group_of = {}
-        for h in np.unique(head_part):
-            idx = np.flatnonzero(head_part == h)
-            group_of[int(h)] = (slice(int(idx[0]), int(idx[-1]) + 1)
-                                if np.all(np.diff(idx) == 1) else idx)
-        n_balls = tuple(len(p.centres) for p in parts)
-        first = np.cumsum((0,) + n_balls)
-        ones = tuple(np.ones(m) for m in n_balls)
-        c_over_l = tuple((p.centres / p.radii)[:, :, None] for p in parts)
-        for arr in ones + c_over_l:
-            arr.setflags(write=False)
-        return cls(ball_rows=tuple(slice(3 * int(a), 3 * int(b))
-                                   for a, b in zip(first[:-1], first[1:], strict=True)),
-                   n_balls=n_balls, ones=ones, c_over_l=c_over_l,
-                   reverse_order=tuple(int(b) for b in order[::-1]),
-                   parent=tuple(int(p) for p in parent_part),
-                   group=tuple(group_of[b] for b in range(len(parts))))
+_types = numba.types
 
 
-@dataclass(frozen=True)
-class Pairs:
-    """The (point, part) pairs of :func:`cull`.
-
-    Attributes
-    ----------
-    point : ndarray of int, shape (K,)
-        Point of every pair. The pairs of part b are ``bounds[b]:bounds[b + 1]``, their
-        points ascending.
-    bounds : list of int, length B + 1
-    xh : ndarray, shape (4, K)
-        Homogeneous world points of the pairs, metres: the transpose of a row-major
-        (K, 4) array, the layout that the per-part products were always given.
-    """
-
-    point: np.ndarray
-    bounds: list
-    xh: np.ndarray
+def _array(dtype, ndim: int, readonly: bool):
+    return _types.Array(dtype, ndim, 'C', readonly=readonly)
 
 
-def cull(Ab: np.ndarray, x: np.ndarray) -> Pairs:
-    """The (point, part) pairs whose point lies in the part's box.
+_IN_F8_2 = _array(_types.float64, 2, True)
+_IN_I8_1 = _array(_types.int64, 1, True)
+_OUT_F8_1 = _array(_types.float64, 1, False)
+_OUT_F8_2 = _array(_types.float64, 2, False)
+
+#: The one signature of :func:`evaluate_points` (compiled at import).
+EVALUATE_POINTS_SIGNATURE = _types.void(
+    _IN_F8_2,                                   # points (N, 3)
+    _IN_F8_2, _IN_F8_2, _IN_F8_2,               # part_boxes, ball_rows, dof_screws
+    _IN_I8_1, _IN_I8_1, _IN_I8_1, _IN_I8_1,     # ball_start, parent, bottom_up, head_part
+    _IN_F8_2, _IN_F8_2, _IN_I8_1, _IN_F8_2,     # scales, across, segment_axis, c_over_l
+    _IN_I8_1, _IN_I8_1, _IN_F8_2, _IN_F8_2,     # offset part, head, width / length dirs
+    _types.float64,                             # cutoff_d
+    _OUT_F8_1, _OUT_F8_2, _OUT_F8_2, _OUT_F8_2)  # value, grad_x, jac_pose, jac_shape
+
+
+@kernel(EVALUATE_POINTS_SIGNATURE)
+def evaluate_points(points, part_boxes, ball_rows, dof_screws, ball_start, parent_part,
+                    parts_bottom_up, head_part, part_scales, across, segment_axis,
+                    centre_over_radius, offset_part, offset_head, offset_width_dir,
+                    offset_length_dir, cutoff_d, value, grad_x, jac_pose,
+                    jac_shape):  # pragma: no cover  (compiled; tested through evaluate)
+    """Field (eq. 2, 5, 6'), gradient, pose (eq. 13) and shape (eq. 14) Jacobians.
 
     Parameters
     ----------
-    Ab : ndarray, shape (3 B, 4)
-        Every part's box coordinates of a homogeneous world point (field plan): the
-        point is inside the box where all three are in [-1, 1].
-    x : ndarray, shape (N, 3)
-        World points, metres.
-
-    Returns
-    -------
-    Pairs
-    """
-    N = x.shape[0]
-    B = Ab.shape[0] // 3
-    xh = np.empty((4, N))                    # component-major: the product runs along N
-    xh[:3] = x.T
-    xh[3] = 1.0
-    U = Ab @ xh
-    np.abs(U, out=U)
-    inside = (U <= 1.0).reshape(B, 3, N)
-    inside = inside[:, 0] & inside[:, 1] & inside[:, 2]
-    flat = np.flatnonzero(inside)            # b N + n: by part, then point
-    bounds = np.searchsorted(flat, N * np.arange(B + 1))
-    point = flat - np.repeat(N * np.arange(B), np.diff(bounds))
-    # Gathered from a row-major copy: a row of xh.T would span four cache lines.
-    xr = np.empty((N, 4))
-    xr[:, :3] = x
-    xr[:, 3] = 1.0
-    return Pairs(point, bounds.tolist(), np.take(xr, point, axis=0).T)
-
-
-def part_sums(layout: TreeLayout, pairs: Pairs, A_all: np.ndarray, A_grad: np.ndarray,
-              cutoff_d: float, want_grad: bool, want_torque: bool, shape=None):
-    """Per pair: the part's field, its gradient and torque, and its own shape derivatives.
-
-    Parameters
-    ----------
-    layout : TreeLayout
-    pairs : Pairs
-    A_all : ndarray, shape (3 M, 4)
-        ``z_i`` of every metaball from a homogeneous world point (eq. 5, field plan).
-    A_grad : ndarray, shape (3 M, 4)
-        ``-4 A_all``: ``grad_x f_i = A_grad_i[:, :3]ᵀ (e_i z_i)`` with ``e_i = exp(-2 d_i)``
-        (eq. 6). Scaling by -4 is exact in binary floating point, so the product rounds
-        as ``A_i[:, :3]ᵀ (-4 e_i z_i)`` does.
+    points : ndarray, shape (N, 3)
+        Fixed world points, metres.
+    part_boxes : ndarray, shape (12, B)
+        Part b's box coordinates of a homogeneous world point ``[x; 1]`` are
+        ``part_boxes[4 r:4 r + 4, b] · [x; 1]``, r = 0, 1, 2; inside the box all three
+        are in [-1, 1] (field plan, one column per part so the test runs over the parts
+        in SIMD).
+    ball_rows : ndarray, shape (3 M, 4)
+        ``z_i = ball_rows[3i:3i+3] @ [x; 1]`` (eq. 5, dimensionless; field plan).
+    dof_screws : ndarray, shape (n_dof, 6)
+        ``dF/dq_j = dof_screws[j] · [x × G; G]`` (eq. 13, world axes; field plan).
+    ball_start : ndarray of int, shape (B + 1,)
+        Part b's metaballs are ``ball_start[b]:ball_start[b + 1]``.
+    parent_part, parts_bottom_up : ndarray of int, shape (B,)
+        The part tree (-1 above the root) and its parts, children before parents.
+    head_part : ndarray of int, shape (n_dof,)
+        The part whose subtree each DoF moves.
+    part_scales, across : ndarray, shape (B, 3)
+        Per-axis scale of every part, and 1.0 on its width axes.
+    segment_axis : ndarray of int, shape (B,)
+        The length axis of every part.
+    centre_over_radius : ndarray, shape (M, 3)
+        ``c_i / l_i`` at unit shape.
+    offset_part, offset_head : ndarray of int, shape (K,)
+        For every scaled joint offset the part whose scale it takes and the part heading
+        the subtree it moves.
+    offset_width_dir, offset_length_dir : ndarray, shape (K, 3)
+        ``R_parent(j) (offset_j ∘ across_P)`` and ``R_parent(j) (offset_j ∘ along_P)``,
+        metres (field plan).
     cutoff_d : float
-        Metaballs with ``d_i >= cutoff_d`` contribute exactly 0 (eq. 6').
-    want_grad : bool
-        Also ``g_b`` (1/m).
-    want_torque : bool
-        Also the torque ``x × g_b`` (eq. 13; needs ``want_grad``).
-    shape : tuple (scales (B, 3), across (B, 3), axis (B,)), optional
-        Given: also the part's own shape derivatives (eq. 14), from the part scales, the
-        masks of the width axes and the index of the length axis of every part.
-
-    Returns
-    -------
-    F_pair : ndarray, shape (K,)
-        ``F_b`` of every pair.
-    G : ndarray, shape (6, K) with the torque, (3, K) without, or None
-        ``[x × g_b; g_b]`` (or ``g_b``) of every pair, world axes.
-    shape_own : ndarray, shape (2, K) or None
-        ``dF_b/d width_b`` and ``dF_b/d length_b`` through the part's own metaballs (the
-        scaled joint offsets are :meth:`BodyModel.evaluate`'s).
+        Metaballs with ``d_i >= cutoff_d`` contribute exactly 0.
+    value : ndarray, shape (N,)
+        Out: F.
+    grad_x : ndarray, shape (N, 3) or (0, 3)
+        Out: ``dF/dx`` (1/m); not computed when it has no rows (likewise below).
+    jac_pose : ndarray, shape (N, n_dof) or (0, n_dof)
+        Out: ``dF/dq`` (1/rad or 1/m).
+    jac_shape : ndarray, shape (N, 2 B) or (0, 2 B)
+        Out: ``dF/dshape``, widths then lengths.
     """
-    bounds, X = pairs.bounds, pairs.xh
-    K = X.shape[1]
-    m_of = layout.n_balls
-    parts = [b for b in range(len(m_of)) if bounds[b + 1] > bounds[b]]
-    # d_i of every (pair, metaball): part b's is an (m, n) block from off[b].
-    off = {}
-    n_pb = 0
-    for b in parts:
-        off[b] = (n_pb, n_pb + m_of[b] * (bounds[b + 1] - bounds[b]))
-        n_pb = off[b][1]
-    d = np.empty(n_pb)
-    Z = {}
-    for b in parts:
-        m, (o0, o1) = m_of[b], off[b]
-        Zb = (A_all[layout.ball_rows[b]] @ X[:, bounds[b]:bounds[b + 1]]).reshape(m, 3, -1)
-        np.einsum('man,man->mn', Zb, Zb, out=d[o0:o1].reshape(m, -1))          # eq. 5
-        Z[b] = Zb
-    # eq. 6' on every pair-ball at once; e is then exp(-2 d_i), 0 beyond the cut-off.
-    near = d < cutoff_d if want_grad else None
-    np.minimum(d, cutoff_d, out=d)            # no slow underflow path in exp
-    np.multiply(d, -2.0, out=d)
-    e = np.exp(d, out=d)
-    if want_grad:
-        e *= near
-    # Beyond the cut-off the clamped e is exp(-2 cut) exactly, so f is 0 with or without
-    # the mask: the value alone skips it.
-    f = np.subtract(e, np.exp(-2.0 * cutoff_d), out=None if want_grad else e)
-    np.maximum(f, 0.0, out=f)
-    F_pair = np.empty(K)
-    G = np.empty((6 if want_torque else 3, K)) if want_grad else None
-    shape_own = np.empty((2, K)) if shape is not None else None
-    for b in parts:
-        m, (o0, o1), s0, s1 = m_of[b], off[b], bounds[b], bounds[b + 1]
-        np.matmul(layout.ones[b], f[o0:o1].reshape(m, -1), out=F_pair[s0:s1])
+    n_points = points.shape[0]
+    n_parts = parent_part.shape[0]
+    n_dof = head_part.shape[0]
+    n_offsets = offset_part.shape[0]
+    want_grad_x = grad_x.shape[0] > 0
+    want_pose = jac_pose.shape[0] > 0
+    want_shape = jac_shape.shape[0] > 0
+    want_grad = want_grad_x or want_pose or want_shape
+    field_floor = np.exp(-2.0 * cutoff_d)
+    subtree_grad = np.zeros((n_parts, 3))              # g_b, then G_h after the sums
+    reach = np.empty(n_parts)                          # box coordinate of largest size
+    torque = np.zeros((n_parts, 3))                    # x × G_h
+    own_shape = np.zeros((n_parts, 3))                 # dF_b / ds_b,a of the part's balls
+    for n in range(n_points):
+        x0, x1, x2 = points[n, 0], points[n, 1], points[n, 2]
+        total = 0.0
+        for b in range(n_parts):                      # no branch: SIMD over the parts
+            u0 = (part_boxes[0, b] * x0 + part_boxes[1, b] * x1 + part_boxes[2, b] * x2
+                  + part_boxes[3, b])
+            u1 = (part_boxes[4, b] * x0 + part_boxes[5, b] * x1 + part_boxes[6, b] * x2
+                  + part_boxes[7, b])
+            u2 = (part_boxes[8, b] * x0 + part_boxes[9, b] * x1 + part_boxes[10, b] * x2
+                  + part_boxes[11, b])
+            reach[b] = max(abs(u0), max(abs(u1), abs(u2)))
+        for b in range(n_parts):
+            if reach[b] > 1.0:                        # out of reach: exactly 0
+                if want_grad:
+                    subtree_grad[b, 0] = subtree_grad[b, 1] = subtree_grad[b, 2] = 0.0
+                if want_shape:
+                    own_shape[b, 0] = own_shape[b, 1] = own_shape[b, 2] = 0.0
+                continue
+            part_value = 0.0
+            g0 = g1 = g2 = 0.0
+            h0 = h1 = h2 = 0.0
+            for i in range(ball_start[b], ball_start[b + 1]):
+                k = 3 * i
+                z0 = (ball_rows[k, 0] * x0 + ball_rows[k, 1] * x1 + ball_rows[k, 2] * x2
+                      + ball_rows[k, 3])
+                z1 = (ball_rows[k + 1, 0] * x0 + ball_rows[k + 1, 1] * x1
+                      + ball_rows[k + 1, 2] * x2 + ball_rows[k + 1, 3])
+                z2 = (ball_rows[k + 2, 0] * x0 + ball_rows[k + 2, 1] * x1
+                      + ball_rows[k + 2, 2] * x2 + ball_rows[k + 2, 3])
+                d = z0 * z0 + z1 * z1 + z2 * z2                      # eq. 5
+                if not d < cutoff_d:
+                    continue
+                e = np.exp(-2.0 * d)
+                part_value += max(e - field_floor, 0.0)              # eq. 6'
+                if not want_grad:
+                    continue
+                c0, c1, c2 = -4.0 * e * z0, -4.0 * e * z1, -4.0 * e * z2
+                g0 += ball_rows[k, 0] * c0 + ball_rows[k + 1, 0] * c1 + ball_rows[k + 2, 0] * c2
+                g1 += ball_rows[k, 1] * c0 + ball_rows[k + 1, 1] * c1 + ball_rows[k + 2, 1] * c2
+                g2 += ball_rows[k, 2] * c0 + ball_rows[k + 1, 2] * c1 + ball_rows[k + 2, 2] * c2
+                if want_shape:                                       # eq. 14, own scale
+                    h0 += c0 * (z0 + centre_over_radius[i, 0])
+                    h1 += c1 * (z1 + centre_over_radius[i, 1])
+                    h2 += c2 * (z2 + centre_over_radius[i, 2])
+            total += part_value
+            if want_grad:
+                subtree_grad[b, 0], subtree_grad[b, 1], subtree_grad[b, 2] = g0, g1, g2
+            if want_shape:
+                own_shape[b, 0] = h0 / -part_scales[b, 0]
+                own_shape[b, 1] = h1 / -part_scales[b, 1]
+                own_shape[b, 2] = h2 / -part_scales[b, 2]
+        value[n] = total
         if not want_grad:
             continue
-        Zb = Z[b]
-        eb = e[o0:o1].reshape(m, 1, -1)
-        # e_i z_i, in place unless z_i is still needed for the shape derivatives
-        ez = np.multiply(Zb, eb, out=None if shape is not None else Zb)
-        np.matmul(A_grad[layout.ball_rows[b]][:, :3].T, ez.reshape(3 * m, -1),
-                  out=G[-3:, s0:s1])
-        if shape is not None:
-            # eq. 14: dz_a/ds_a = -(z_a + c_a/l_a) / s_a for the part's own scale s
-            scales, across, axis = shape
-            Zb += layout.c_over_l[b]
-            h = np.einsum('man,man->an', ez, Zb)
-            h *= -4.0                        # exact: as if ez had been -4 e z
-            h /= -scales[b][:, None]
-            np.matmul(across[b], h, out=shape_own[0, s0:s1])
-            shape_own[1, s0:s1] = h[axis[b]]
-    if want_torque:                           # x × g_b, each row as x_i g_j - x_j g_i
-        g = G[3:]
-        tmp = np.empty(K)
-        for r, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
-            np.multiply(X[i], g[j], out=G[r])
-            np.multiply(X[j], g[i], out=tmp)
-            G[r] -= tmp
-    return F_pair, G, shape_own
-
-
-def _dense(own: np.ndarray, idx: np.ndarray, N: int) -> np.ndarray:
-    """``own`` (r, n) in the columns ``idx`` of an (r, N) array of zeros."""
-    out = np.zeros((own.shape[0], N))
-    for row, values in zip(out, own, strict=True):
-        row[idx] = values
-    return out
-
-
-def _add_at(dense: np.ndarray, idx: np.ndarray, own: np.ndarray):
-    """``dense[:, idx] += own`` for unique ``idx``, row by row (faster than 2-D indexing)."""
-    for row, values in zip(dense, own, strict=True):
-        np.add.at(row, idx, values)
-
-
-def subtree_sums(layout: TreeLayout, pairs: Pairs, G: np.ndarray, N: int,
-                 Psi: np.ndarray | None = None, on_head=None):
-    """Sums of ``G`` over every part's subtree, and the pose Jacobian from them (eq. 13).
-
-    ``Phi_h = sum_{b below h} G_b``, where ``G_b`` is part b's ``G`` at its pairs and zero
-    at the other points, is summed as the former dense arrays were:
-    ``Phi_p = ((G_p + Phi_c1) + Phi_c2) + ...`` over the children in
-    ``layout.reverse_order``. But a part's Phi becomes a dense (rows, N) array only once
-    something is added to it: a leaf part's stays on its pairs, and the first dense child
-    array takes its parent's ``G_p`` in place (``G_p + Phi_c1 == Phi_c1 + G_p``).
-
-    Parameters
-    ----------
-    layout : TreeLayout
-    pairs : Pairs
-    G : ndarray, shape (rows, K)
-        Per pair ``[x × g_b; g_b]`` or ``g_b``: the last three rows are ``g_b``.
-    N : int
-        Number of points.
-    Psi : ndarray, shape (n_dof, 6), optional
-        ``dF/dq_j = Psi_j · Phi_head(j)`` (field plan). Given, ``G`` has six rows and the
-        pose Jacobian is returned.
-    on_head : callable, optional
-        Called as ``on_head(h, g_h)`` with every part h and its subtree sum of ``g_b``, a
-        dense (3, N) array that is valid during the call only.
-
-    Returns
-    -------
-    jac_T : ndarray, shape (n_dof, N) or None
-        ``dF/dq``, transposed (None without ``Psi``).
-    g_root : ndarray, shape (3, N)
-        ``dF/dx``, transposed: the root part's subtree sum of ``g_b``.
-    """
-    point, bounds = pairs.point, pairs.bounds
-    rows = G.shape[0]
-    jac_T = np.empty((Psi.shape[0], N)) if Psi is not None else None
-    acc = [None] * len(layout.parent)         # dense Phi of the parts added into
-    g_root = None
-    for b in layout.reverse_order:
-        s0, s1 = bounds[b], bounds[b + 1]
-        idx, own = point[s0:s1], G[:, s0:s1]
-        phi = acc[b]                          # None: Phi_b is own, at its pairs
-        acc[b] = None
-        if jac_T is not None:
-            sel = layout.group[b]
-            P = Psi[sel]
-            if phi is None and P.shape[0] >= 2 and s1 - s0 >= 2:
-                # A (k >= 2, 6) @ (6, n >= 2) product rounds a column as the dense one.
-                block = jac_T[sel] if isinstance(sel, slice) else np.empty((len(sel), N))
-                block.fill(0.0)
-                for row, values in zip(block, P @ own, strict=True):
-                    row[idx] = values
-                if not isinstance(sel, slice):
-                    jac_T[sel] = block
-            else:
-                if phi is None:
-                    phi = _dense(own, idx, N)
-                if isinstance(sel, slice):
-                    np.matmul(P, phi, out=jac_T[sel])
-                else:
-                    jac_T[sel] = P @ phi
-        parent = layout.parent[b]
-        if on_head is not None or parent < 0:
-            if phi is None:
-                phi = _dense(own, idx, N)
-            if on_head is not None:
-                on_head(b, phi[rows - 3:])
-            if parent < 0:
-                g_root = phi[rows - 3:]
-                continue
-        if phi is None and s0 == s1:
-            continue                          # Phi_b is 0: adding it changes nothing
-        p0, p1 = bounds[parent], bounds[parent + 1]
-        if acc[parent] is None:
-            if phi is None:
-                phi = _dense(G[:, p0:p1], point[p0:p1], N)
-                _add_at(phi, idx, own)
-            else:
-                _add_at(phi, point[p0:p1], G[:, p0:p1])
-            acc[parent] = phi
-        elif phi is None:
-            _add_at(acc[parent], idx, own)
-        else:
-            acc[parent] += phi
-    return jac_T, g_root
+        # Subtree sums, children before parents (eq. 12); parts out of reach add zeros.
+        for k in range(n_parts - 1):
+            b = parts_bottom_up[k]
+            p = parent_part[b]
+            subtree_grad[p, 0] += subtree_grad[b, 0]
+            subtree_grad[p, 1] += subtree_grad[b, 1]
+            subtree_grad[p, 2] += subtree_grad[b, 2]
+        if want_grad_x:
+            root = parts_bottom_up[n_parts - 1]
+            grad_x[n, 0] = subtree_grad[root, 0]
+            grad_x[n, 1] = subtree_grad[root, 1]
+            grad_x[n, 2] = subtree_grad[root, 2]
+        if want_pose:                                                # eq. 13
+            for b in range(n_parts):
+                G0, G1, G2 = subtree_grad[b, 0], subtree_grad[b, 1], subtree_grad[b, 2]
+                torque[b, 0] = x1 * G2 - x2 * G1
+                torque[b, 1] = x2 * G0 - x0 * G2
+                torque[b, 2] = x0 * G1 - x1 * G0
+            for j in range(n_dof):
+                h = head_part[j]
+                jac_pose[n, j] = (dof_screws[j, 0] * torque[h, 0]
+                                  + dof_screws[j, 1] * torque[h, 1]
+                                  + dof_screws[j, 2] * torque[h, 2]
+                                  + dof_screws[j, 3] * subtree_grad[h, 0]
+                                  + dof_screws[j, 4] * subtree_grad[h, 1]
+                                  + dof_screws[j, 5] * subtree_grad[h, 2])
+        if want_shape:                                               # eq. 14
+            for b in range(n_parts):
+                jac_shape[n, b] = (across[b, 0] * own_shape[b, 0]
+                                   + across[b, 1] * own_shape[b, 1]
+                                   + across[b, 2] * own_shape[b, 2])
+                jac_shape[n, n_parts + b] = own_shape[b, segment_axis[b]]
+            for k in range(n_offsets):
+                h = offset_head[k]
+                P = offset_part[k]
+                jac_shape[n, P] -= (offset_width_dir[k, 0] * subtree_grad[h, 0]
+                                    + offset_width_dir[k, 1] * subtree_grad[h, 1]
+                                    + offset_width_dir[k, 2] * subtree_grad[h, 2])
+                jac_shape[n, n_parts + P] -= (offset_length_dir[k, 0] * subtree_grad[h, 0]
+                                              + offset_length_dir[k, 1] * subtree_grad[h, 1]
+                                              + offset_length_dir[k, 2] * subtree_grad[h, 2])

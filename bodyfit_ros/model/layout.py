@@ -67,7 +67,9 @@ class BodyLayout:
     root_part : int
         The part no other part is above (the pelvis).
     parts_top_down : ndarray of int, shape (B,)
-        Parts ordered parents before children (by their joint's index).
+        Parts ordered parents before children (by their joint's index); the root first.
+    parts_bottom_up : ndarray of int, shape (B,)
+        ``parts_top_down`` reversed: the order of the subtree sums.
     part_of_joint : ndarray of int, shape (n,)
         The part each joint frame carries (-1: none).
     offset_part : ndarray of int, shape (n,)
@@ -102,6 +104,7 @@ class BodyLayout:
     parent_part: np.ndarray
     root_part: int
     parts_top_down: np.ndarray
+    parts_bottom_up: np.ndarray
     part_of_joint: np.ndarray
     offset_part: np.ndarray
     head_part: np.ndarray
@@ -123,11 +126,6 @@ class BodyLayout:
     def n_metaballs(self) -> int:
         """Total number of metaballs M."""
         return int(self.ball_part.size)
-
-    @property
-    def parts_bottom_up(self) -> np.ndarray:
-        """Parts ordered children before parents, shape (B,): the order of subtree sums."""
-        return self.parts_top_down[::-1]
 
 
 def _part_tree(skeleton, part_joint: np.ndarray):
@@ -234,6 +232,7 @@ def build_layout(skeleton, parts: tuple, keypoint_defs: tuple) -> BodyLayout:
     layout = BodyLayout(
         n_parts=B, part_joint=part_joint, parent_part=parent_part,
         root_part=int(np.flatnonzero(parent_part < 0)[0]), parts_top_down=order,
+        parts_bottom_up=order[::-1].copy(),
         part_of_joint=part_of_joint, offset_part=offset_part, head_part=head,
         scaled_offset_joint=np.array([j for j, _, _ in scaled], dtype=int),
         scaled_offset_part=np.array([p for _, p, _ in scaled], dtype=int),

@@ -1,9 +1,9 @@
-"""Known answers of the pair-based field kernel (bodyfit_ros.model.field_kernel)."""
+"""Known answers of the field (bodyfit_ros.model.field_kernel) and its box culling."""
 
 import numpy as np
+import numpy_reference
 from model_helpers import near_skin_points, random_pose, random_shape
 
-from bodyfit_ros.model import field_kernel
 from bodyfit_ros.model.body import BodyModel
 
 
@@ -15,15 +15,19 @@ def _state(body, seed, n=400):
 
 
 def _boxes(body, pose, shape):
+    """Every part's box, (3 B, 4) (the kernel's plan holds the same as (12, B))."""
+    boxes = numpy_reference.field_plan(body, pose, shape)[3]
     q, scales = body.check_pose(pose), body.part_scales(shape)
     R, t = body._fk(q, scales)
-    return body._field_plan(q, scales, R, t)[0]
+    plan = body._field_plan(q, scales, R, t)
+    np.testing.assert_array_equal(plan.part_boxes, boxes.reshape(body.n_parts, 12).T)
+    return boxes
 
 
 def test_pairs_are_the_points_in_each_part_box(body):
     pose, shape, points = _state(body, 0)
     Ab = _boxes(body, pose, shape)
-    pairs = field_kernel.cull(Ab, points)
+    pairs = numpy_reference.cull(Ab, points)
     xh = np.hstack([points, np.ones((len(points), 1))])
     for b in range(body.n_parts):
         u = xh @ Ab[3 * b:3 * b + 3].T                       # box coordinates, (N, 3)
@@ -46,9 +50,8 @@ def test_points_outside_every_box_are_exact_zeros_and_change_nothing(body):
     for name in ('F', 'dF_dx', 'dF_dpose', 'dF_dshape'):
         value = getattr(res, name)
         assert np.all(value[is_far] == 0), name
-        # The same numbers up to where a column lies in BLAS's blocks.
-        np.testing.assert_allclose(value[~is_far], getattr(alone, name), rtol=1e-13,
-                                   atol=1e-12, err_msg=name)
+        # The same numbers: the kernel works point by point.
+        np.testing.assert_array_equal(value[~is_far], getattr(alone, name), err_msg=name)
 
 
 def _one_part_by_hand(body, pose, shape, b, x):
@@ -78,7 +81,7 @@ def _one_part_by_hand(body, pose, shape, b, x):
 def test_points_in_one_box_are_that_parts_metaballs(body):
     """Where a point lies in one part's box only, evaluate is that part summed by hand."""
     pose, shape, points = _state(body, 2, n=1500)
-    pairs = field_kernel.cull(_boxes(body, pose, shape), points)
+    pairs = numpy_reference.cull(_boxes(body, pose, shape), points)
     count = np.bincount(pairs.point, minlength=len(points))
     res = body.evaluate(points, pose, shape)
     checked = 0
