@@ -478,38 +478,16 @@ class BodyModel:
 
     def _make_field_plan(self, scales: np.ndarray, R: np.ndarray, t: np.ndarray) -> tuple:
         """The arrays of :class:`FieldPlan` for the part scales and joint frames of a state."""
-        D = self.layout
-        B = D.n_parts
-        pf = D.part_joint
-        Rp, tp = R[pf], t[pf]
-        bp, start = D.ball_part, D.ball_start[:-1]
-        cs = D.ball_centres * scales[bp]
-        ls = D.ball_radii * scales[bp] * np.sqrt(self.cutoff_d)
-        lo = np.minimum.reduceat(cs - ls, start)
-        hi = np.maximum.reduceat(cs + ls, start)
-        boxes = np.concatenate([Rp.transpose(0, 2, 1),
-                                (-np.einsum('bka,bk->ba', Rp, tp) - 0.5 * (lo + hi))[:, :, None]],
-                               axis=2).reshape(3 * B, 4)
-        boxes /= 0.5 * (hi - lo).reshape(-1, 1)
-        boxes = np.ascontiguousarray(boxes.reshape(B, 12).T)          # a column per part
-        inv = 1.0 / (D.ball_radii * scales[bp])                          # (M, 3)
-        rows = np.empty((3 * len(bp), 4))
-        A3 = (inv[:, :, None] * Rp.transpose(0, 2, 1)[bp]).reshape(-1, 3)
-        rows[:, :3] = A3
-        rows[:, 3] = (-np.einsum('ra,ra->r', A3, np.repeat(tp[bp], 3, axis=0))
-                      - D.ball_centre_over_radius.reshape(-1))
-        sk = self.skeleton
-        w = np.einsum('jab,jb->ja', R, sk.axes)                # world axes
-        rev = sk.revolute
-        screws = np.zeros((self.n_dof, 6))                     # dF/dq_j = screw_j . [x × G; G]
-        screws[rev, :3] = -w[rev]
-        screws[rev, 3:] = np.cross(w[rev], t[rev])
-        screws[~rev, 3:] = -w[~rev]
-        j, P = D.scaled_offset_joint, D.scaled_offset_part
-        R_parent = R[sk.parents[j]]
-        width_dir = np.einsum('kab,kb->ka', R_parent, sk.offsets[j] * D.across[P])
-        length_dir = np.einsum('kab,kb->ka', R_parent, sk.offsets[j] * D.along[P])
-        return boxes, rows, screws, width_dir, length_dir
+        D, sk = self.layout, self.skeleton
+        K = D.scaled_offset_joint.size
+        plan = (np.empty((12, D.n_parts)), np.empty((3 * D.n_metaballs, 4)),
+                np.empty((self.n_dof, 6)), np.empty((K, 3)), np.empty((K, 3)))
+        field_kernel.field_plan(R, t, scales, self.cutoff_d, D.part_joint, D.ball_start,
+                                D.ball_centres, D.ball_radii, D.ball_centre_over_radius,
+                                sk.axes, sk.revolute, sk.parents, sk.offsets,
+                                D.scaled_offset_joint, D.scaled_offset_part, D.across,
+                                D.along, *plan)
+        return plan
 
     def forward_kinematics(self, poses, shape):
         """World frames of every joint for one pose or F poses.

@@ -209,3 +209,104 @@ def evaluate_points(points, part_boxes, ball_rows, dof_screws, ball_start, paren
                 jac_shape[n, n_parts + P] -= (offset_length_dir[k, 0] * subtree_grad[h, 0]
                                               + offset_length_dir[k, 1] * subtree_grad[h, 1]
                                               + offset_length_dir[k, 2] * subtree_grad[h, 2])
+
+
+_IN_F8_3 = _array(_types.float64, 3, True)
+
+#: The one signature of :func:`field_plan` (compiled at import).
+FIELD_PLAN_SIGNATURE = _types.void(
+    _IN_F8_3, _IN_F8_2,                         # joint frames R (n, 3, 3), t (n, 3)
+    _IN_F8_2, _types.float64,                   # part scales (B, 3), cutoff_d
+    _IN_I8_1, _IN_I8_1,                         # part_joint (B,), ball_start (B + 1,)
+    _IN_F8_2, _IN_F8_2, _IN_F8_2,               # ball centres, radii, c / l (M, 3)
+    _IN_F8_2, _array(_types.boolean, 1, True),  # joint axes (n, 3), revolute (n,)
+    _IN_I8_1, _IN_F8_2,                         # parents (n,), offsets (n, 3)
+    _IN_I8_1, _IN_I8_1, _IN_F8_2, _IN_F8_2,     # scaled offset joint, part; across, along
+    _OUT_F8_2, _OUT_F8_2, _OUT_F8_2,            # out part_boxes, ball_rows, dof_screws
+    _OUT_F8_2, _OUT_F8_2)                       # out offset width / length directions
+
+
+@kernel(FIELD_PLAN_SIGNATURE)
+def field_plan(R, t, part_scales, cutoff_d, part_joint, ball_start, ball_centres, ball_radii,
+               centre_over_radius, axes, revolute, parents, offsets, scaled_offset_joint,
+               scaled_offset_part, across, along, part_boxes, ball_rows, dof_screws,
+               offset_width_dir, offset_length_dir):  # pragma: no cover  (compiled)
+    """What :func:`evaluate_points` needs of one state (:class:`BodyModel`'s field plan).
+
+    Parameters
+    ----------
+    R, t : ndarray, shape (n, 3, 3) and (n, 3)
+        World rotation and origin of every joint frame.
+    part_scales : ndarray, shape (B, 3)
+    cutoff_d : float
+    part_joint, ball_start : ndarray of int
+        The joint of every part; part b's metaballs are ``ball_start[b]:ball_start[b+1]``.
+    ball_centres, ball_radii, centre_over_radius : ndarray, shape (M, 3)
+        ``c_i``, ``l_i`` (metres, unit shape) and ``c_i / l_i``.
+    axes, revolute, parents, offsets : skeleton arrays, shapes (n, 3), (n,), (n,), (n, 3)
+        Offsets at unit shape, metres.
+    scaled_offset_joint, scaled_offset_part : ndarray of int, shape (K,)
+    across, along : ndarray, shape (B, 3)
+    part_boxes : ndarray, shape (12, B)
+        Out: rows ``4 r .. 4 r + 3`` of column b map ``[x; 1]`` to part b's box coordinate
+        r: ``(R_bᵀ (x - t_b) - box centre) / box half size``; the box holds every point
+        of the part where some ``d_i < cutoff_d`` (``±sqrt(cutoff_d) s l_i`` about
+        ``s c_i``).
+    ball_rows : ndarray, shape (3 M, 4)
+        Out: ``z_i = diag(1/(s l_i)) R_bᵀ (x - t_b) - c_i / l_i`` (eq. 5).
+    dof_screws : ndarray, shape (n, 6)
+        Out: ``[-w_j; w_j × o_j]`` (revolute) or ``[0; -w_j]`` (prismatic), ``w_j`` the
+        world axis (eq. 13).
+    offset_width_dir, offset_length_dir : ndarray, shape (K, 3)
+        Out: ``R_parent(j) (offset_j ∘ across_P)`` and ``... ∘ along_P``, metres (eq. 14).
+    """
+    n_parts = part_joint.shape[0]
+    reach = np.sqrt(cutoff_d)
+    for b in range(n_parts):
+        jb = part_joint[b]
+        for a in range(3):
+            s = part_scales[b, a]
+            lo = np.inf
+            hi = -np.inf
+            for i in range(ball_start[b], ball_start[b + 1]):
+                centre = ball_centres[i, a] * s
+                extent = ball_radii[i, a] * s * reach
+                lo = min(lo, centre - extent)
+                hi = max(hi, centre + extent)
+            half = 0.5 * (hi - lo)
+            origin = -(R[jb, 0, a] * t[jb, 0] + R[jb, 1, a] * t[jb, 1] + R[jb, 2, a] * t[jb, 2])
+            part_boxes[4 * a, b] = R[jb, 0, a] / half
+            part_boxes[4 * a + 1, b] = R[jb, 1, a] / half
+            part_boxes[4 * a + 2, b] = R[jb, 2, a] / half
+            part_boxes[4 * a + 3, b] = (origin - 0.5 * (lo + hi)) / half
+            for i in range(ball_start[b], ball_start[b + 1]):
+                inv = 1.0 / (ball_radii[i, a] * s)
+                k = 3 * i + a
+                ball_rows[k, 0] = inv * R[jb, 0, a]
+                ball_rows[k, 1] = inv * R[jb, 1, a]
+                ball_rows[k, 2] = inv * R[jb, 2, a]
+                ball_rows[k, 3] = -(ball_rows[k, 0] * t[jb, 0] + ball_rows[k, 1] * t[jb, 1]
+                                    + ball_rows[k, 2] * t[jb, 2]) - centre_over_radius[i, a]
+    for j in range(axes.shape[0]):
+        w0 = R[j, 0, 0] * axes[j, 0] + R[j, 0, 1] * axes[j, 1] + R[j, 0, 2] * axes[j, 2]
+        w1 = R[j, 1, 0] * axes[j, 0] + R[j, 1, 1] * axes[j, 1] + R[j, 1, 2] * axes[j, 2]
+        w2 = R[j, 2, 0] * axes[j, 0] + R[j, 2, 1] * axes[j, 1] + R[j, 2, 2] * axes[j, 2]
+        if revolute[j]:
+            dof_screws[j, 0], dof_screws[j, 1], dof_screws[j, 2] = -w0, -w1, -w2
+            dof_screws[j, 3] = w1 * t[j, 2] - w2 * t[j, 1]
+            dof_screws[j, 4] = w2 * t[j, 0] - w0 * t[j, 2]
+            dof_screws[j, 5] = w0 * t[j, 1] - w1 * t[j, 0]
+        else:
+            dof_screws[j, 0] = dof_screws[j, 1] = dof_screws[j, 2] = 0.0
+            dof_screws[j, 3], dof_screws[j, 4], dof_screws[j, 5] = -w0, -w1, -w2
+    for k in range(scaled_offset_joint.shape[0]):
+        j = scaled_offset_joint[k]
+        P = scaled_offset_part[k]
+        p = parents[j]
+        for r in range(3):
+            offset_width_dir[k, r] = (R[p, r, 0] * offsets[j, 0] * across[P, 0]
+                                      + R[p, r, 1] * offsets[j, 1] * across[P, 1]
+                                      + R[p, r, 2] * offsets[j, 2] * across[P, 2])
+            offset_length_dir[k, r] = (R[p, r, 0] * offsets[j, 0] * along[P, 0]
+                                       + R[p, r, 1] * offsets[j, 1] * along[P, 1]
+                                       + R[p, r, 2] * offsets[j, 2] * along[P, 2])

@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bodyfit_ros.errors import ModelError
-from bodyfit_ros.model.rotations import rpy_to_matrix, skew
+from bodyfit_ros.model.kinematics_kernel import forward_kinematics
+from bodyfit_ros.model.rotations import rpy_to_matrix
 
 
 @dataclass(frozen=True)
@@ -109,8 +110,8 @@ class Skeleton:
         set_(self, 'parents', parents)
         set_(self, 'revolute', revolute)
         for key, arr in arrays.items():
-            set_(self, key, arr)
-        rest = rpy_to_matrix(arrays['rest_rpy'])
+            set_(self, key, np.ascontiguousarray(arr))
+        rest = np.ascontiguousarray(rpy_to_matrix(arrays['rest_rpy']))   # kernel input
         rest.setflags(write=False)
         set_(self, 'rest_rotations', rest)
         chains = []
@@ -150,36 +151,10 @@ class Skeleton:
         t : ndarray, shape (F, n, 3)
             World origin of every joint frame, metres.
         """
-        q = np.asarray(q, dtype=float)
-        F = q.shape[0]
+        q = np.ascontiguousarray(q, dtype=float)
         offsets = self.offsets if offset_scale is None else self.offsets * offset_scale
-        K = skew(self.axes)
-        qr = np.where(self.revolute, q, 0.0)
-        # Local motion of every joint at once: Rrest_j @ Rot(axis_j, q_j) and the offset.
-        Rloc = self.rest_rotations @ (np.eye(3) + np.sin(qr)[..., None, None] * K
-                                      + (1.0 - np.cos(qr))[..., None, None] * (K @ K))
-        tloc = np.broadcast_to(offsets, (F, self.n, 3)).copy()
-        pris = np.flatnonzero(~self.revolute)
-        tloc[:, pris] += (np.einsum('jab,jb->ja', self.rest_rotations[pris], self.axes[pris])
-                          * q[:, pris, None])
-        R = np.empty((F, self.n, 3, 3))
-        t = np.empty((F, self.n, 3))
-        if F == 1:                                  # one pose: plain 3x3 products
-            R1, t1, Rl, tl = R[0], t[0], Rloc[0], tloc[0]
-            for j, p in enumerate(self.parents.tolist()):
-                if p < 0:
-                    R1[j] = Rl[j]
-                    t1[j] = tl[j]
-                else:
-                    np.matmul(R1[p], Rl[j], out=R1[j])
-                    np.add(t1[p], R1[p] @ tl[j], out=t1[j])
-            return R, t
-        for j, p in enumerate(self.parents.tolist()):
-            if p < 0:
-                R[:, j] = Rloc[:, j]
-                t[:, j] = tloc[:, j]
-            else:
-                Rpj = R[:, p]
-                R[:, j] = Rpj @ Rloc[:, j]
-                t[:, j] = t[:, p] + (Rpj @ tloc[:, j, :, None])[..., 0]
+        R = np.empty((q.shape[0], self.n, 3, 3))
+        t = np.empty((q.shape[0], self.n, 3))
+        forward_kinematics(q, self.rest_rotations, self.axes, np.ascontiguousarray(offsets),
+                           self.revolute, self.parents, R, t)
         return R, t

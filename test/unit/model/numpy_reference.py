@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bodyfit_ros.model.body import FieldResult
+from bodyfit_ros.model.rotations import skew
 
 
 @dataclass(frozen=True)
@@ -441,3 +442,41 @@ def reference_evaluate(body, points, pose, shape, want_grad_x: bool = True,
                        None if jac_T is None else jac_T.T,
                        _shape_jacobian(body, pairs, shape_own, offset_terms, N)
                        if want_jac_shape else None)
+
+
+def reference_forward(skeleton, q, offset_scale=None):
+    """The former numpy :meth:`Skeleton.forward`: ``R`` (F, n, 3, 3), ``t`` (F, n, 3)."""
+    self = skeleton  # the former method's body, unchanged
+    q = np.asarray(q, dtype=float)
+    F = q.shape[0]
+    offsets = self.offsets if offset_scale is None else self.offsets * offset_scale
+    K = skew(self.axes)
+    qr = np.where(self.revolute, q, 0.0)
+    # Local motion of every joint at once: Rrest_j @ Rot(axis_j, q_j) and the offset.
+    Rloc = self.rest_rotations @ (np.eye(3) + np.sin(qr)[..., None, None] * K
+                                  + (1.0 - np.cos(qr))[..., None, None] * (K @ K))
+    tloc = np.broadcast_to(offsets, (F, self.n, 3)).copy()
+    pris = np.flatnonzero(~self.revolute)
+    tloc[:, pris] += (np.einsum('jab,jb->ja', self.rest_rotations[pris], self.axes[pris])
+                      * q[:, pris, None])
+    R = np.empty((F, self.n, 3, 3))
+    t = np.empty((F, self.n, 3))
+    if F == 1:                                  # one pose: plain 3x3 products
+        R1, t1, Rl, tl = R[0], t[0], Rloc[0], tloc[0]
+        for j, p in enumerate(self.parents.tolist()):
+            if p < 0:
+                R1[j] = Rl[j]
+                t1[j] = tl[j]
+            else:
+                np.matmul(R1[p], Rl[j], out=R1[j])
+                np.add(t1[p], R1[p] @ tl[j], out=t1[j])
+        return R, t
+    for j, p in enumerate(self.parents.tolist()):
+        if p < 0:
+            R[:, j] = Rloc[:, j]
+            t[:, j] = tloc[:, j]
+        else:
+            Rpj = R[:, p]
+            R[:, j] = Rpj @ Rloc[:, j]
+            t[:, j] = t[:, p] + (Rpj @ tloc[:, j, :, None])[..., 0]
+    return R, t

@@ -16,12 +16,19 @@ def _state(body, seed, n=400):
 
 def _boxes(body, pose, shape):
     """Every part's box, (3 B, 4) (the kernel's plan holds the same as (12, B))."""
-    boxes = numpy_reference.field_plan(body, pose, shape)[3]
+    return numpy_reference.field_plan(body, pose, shape)[3]
+
+
+def test_compiled_field_plan_agrees_with_numpy(body):
+    pose, shape, _ = _state(body, 4)
+    _, _, _, boxes, rows, _, screws = numpy_reference.field_plan(body, pose, shape)
     q, scales = body.check_pose(pose), body.part_scales(shape)
     R, t = body._fk(q, scales)
     plan = body._field_plan(q, scales, R, t)
-    np.testing.assert_array_equal(plan.part_boxes, boxes.reshape(body.n_parts, 12).T)
-    return boxes
+    np.testing.assert_allclose(plan.part_boxes, boxes.reshape(body.n_parts, 12).T, rtol=1e-12,
+                               atol=1e-12)
+    np.testing.assert_allclose(plan.ball_rows, rows, rtol=1e-12, atol=1e-11)
+    np.testing.assert_allclose(plan.dof_screws, screws, rtol=1e-12, atol=1e-14)
 
 
 def test_pairs_are_the_points_in_each_part_box(body):

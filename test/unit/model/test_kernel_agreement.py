@@ -10,11 +10,11 @@ magnitude of its array (a pose-Jacobian entry is a difference of terms of about
 import numpy as np
 import pytest
 from model_helpers import near_skin_points, random_pose, random_shape
-from numpy_reference import reference_evaluate
+from numpy_reference import reference_evaluate, reference_forward
 
 from bodyfit_ros.fit.keypoint_fit import fit_to_keypoints
 from bodyfit_ros.keypoints import KEYPOINT_NAMES
-from bodyfit_ros.model import field_kernel
+from bodyfit_ros.model import field_kernel, kinematics_kernel
 from bodyfit_ros.synth.config import SequenceConfig
 from bodyfit_ros.synth.render import StereoRenderer
 
@@ -77,7 +77,20 @@ def test_no_points_and_non_contiguous_points(body):
                  reference_evaluate(body, points[::2], pose, shape))
 
 
+def test_compiled_kinematics_agree_with_numpy(body):
+    rng = np.random.default_rng(11)
+    poses = np.stack([random_pose(body, rng, scale=1.0) for _ in range(6)])
+    scale = body._offset_scale(body.part_scales(random_shape(body, rng)))
+    for q, offset_scale in ((poses, scale), (poses[:1], None)):
+        R, t = body.skeleton.forward(q, offset_scale)
+        R_ref, t_ref = reference_forward(body.skeleton, q, offset_scale)
+        np.testing.assert_allclose(R, R_ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(t, t_ref, rtol=0, atol=1e-11)
+    assert body.skeleton.forward(np.zeros((0, body.n_dof)))[0].shape == (0, body.n_dof, 3, 3)
+
+
 def test_kernel_is_compiled_for_its_one_signature_only():
     assert len(field_kernel.evaluate_points.signatures) == 1
     with pytest.raises(TypeError):
         field_kernel.evaluate_points(np.zeros((2, 3), dtype=np.float32))
+    assert len(kinematics_kernel.forward_kinematics.signatures) == 1
