@@ -4,9 +4,10 @@
 and field plan (:meth:`BodyModel._field_plan`: per-state matrices); :func:`evaluate_points`
 does the per-point work in one pass over the points, and for each point over the parts:
 
-1. the part's box test: outside the box around its metaballs every ``d_i`` of the part is
-   beyond the cut-off, so the part contributes exactly 0 and is skipped (a point near
-   the skin lies in 2-3 of the 15 boxes);
+1. the parts' box tests (without branches, so that they run in SIMD over the parts):
+   outside the box around its metaballs every ``d_i`` of the part is beyond the cut-off,
+   so the part contributes exactly 0 and is skipped (a point near the skin lies in 2-3 of
+   the 15 boxes);
 2. for every metaball of a part in reach: ``z_i`` (eq. 5, one 3×4 matrix per metaball
    acting on the homogeneous point), ``d_i = |z_i|²``, and where ``d_i < cutoff_d``
    ``e_i = exp(-2 d_i)``, the field ``f_i = e_i - exp(-2 cutoff_d)`` (eq. 6'), its world
@@ -18,8 +19,9 @@ does the per-point work in one pass over the points, and for each point over the
    and the skeleton's share of the shape Jacobian, ``-(R_parent(j) (offset_j ∘ mask)) · G_h``
    for every scaled joint offset (eq. 14).
 
-A pose Jacobian entry is zero where no part below its DoF is in reach; the kernel writes
-those zeros without summing. Compiled with explicit signatures at import
+A part out of reach has ``g_b = 0``, so its sums and Jacobian terms are exact zeros; they
+are summed all the same (no branch per DoF). :func:`field_plan` computes the per-state
+matrices the kernel reads. Both are compiled with explicit signatures at import
 (:func:`bodyfit_ros.compiled.kernel`): inputs are C-contiguous float64 / int64 arrays
 (read-only accepted), outputs are written in place.
 """

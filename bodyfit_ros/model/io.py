@@ -35,11 +35,18 @@ from bodyfit_ros.atomic import write_text_atomic
 from bodyfit_ros.errors import InputError, ModelError
 from bodyfit_ros.keypoints import KEYPOINT_NAMES
 from bodyfit_ros.model.body import AXIS_NAMES, BodyModel, KeypointDef, Part
-from bodyfit_ros.model.skeleton import Skeleton
+from bodyfit_ros.model.skeleton import AXIS_UNIT_TOLERANCE, Skeleton
 from bodyfit_ros.yaml_file import read_yaml
 
 FORMAT = 'bodyfit_body_model'
 VERSION = 1
+
+#: URDF ``<limit>`` effort (N·m) and velocity (rad/s) of every joint: placeholders that URDF
+#: requires; the body model has no dynamics.
+URDF_JOINT_EFFORT_NM = 1000
+URDF_JOINT_VELOCITY_RAD_S = 100
+#: RGBA of the URDF's skin material (linear 0..1).
+URDF_SKIN_RGBA = (0.9, 0.75, 0.65, 1.0)
 
 
 def _floats(v) -> list:
@@ -142,7 +149,7 @@ def body_from_dict(data: dict):
         if kind not in ('revolute', 'prismatic'):
             raise ModelError(f'{w}.type: expected revolute or prismatic, got {kind!r}')
         axis = _vec(_get(row, 'axis', w), f'{w}.axis')
-        if abs(np.linalg.norm(axis) - 1.0) > 1e-6:
+        if abs(np.linalg.norm(axis) - 1.0) > AXIS_UNIT_TOLERANCE:
             raise ModelError(f'{w}.axis: must be a unit vector, got {axis.tolist()}')
         names.append(name)
         revolute.append(kind == 'revolute')
@@ -319,9 +326,10 @@ def to_urdf(body: BodyModel, shape=None, robot_name: str = 'bodyfit_person',
                       rpy=_fmt(sk.rest_rpy[j]))
         ET.SubElement(joint, 'axis', xyz=_fmt(sk.axes[j]))
         ET.SubElement(joint, 'limit', lower=f'{sk.lower[j]:.9g}', upper=f'{sk.upper[j]:.9g}',
-                      effort='1000', velocity='100')
+                      effort=str(URDF_JOINT_EFFORT_NM),
+                      velocity=str(URDF_JOINT_VELOCITY_RAD_S))
     material = ET.SubElement(robot, 'material', name='skin')
-    ET.SubElement(material, 'color', rgba='0.9 0.75 0.65 1')
+    ET.SubElement(material, 'color', rgba=' '.join(f'{c:g}' for c in URDF_SKIN_RGBA))
     ET.indent(robot)
     return '<?xml version="1.0"?>\n' + ET.tostring(robot, encoding='unicode') + '\n'
 

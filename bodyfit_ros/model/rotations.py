@@ -12,6 +12,16 @@ import numpy as np
 
 from bodyfit_ros.errors import InputError
 
+#: Shortest rotation axis accepted before normalising (metres or any unit; the axis is a
+#: direction).
+MIN_AXIS_NORM = 1e-12
+#: ``cos(pitch)`` below which the roll-pitch-yaw decomposition is at gimbal lock
+#: (dimensionless); roll is then set to 0 and yaw takes the whole rotation about z.
+GIMBAL_LOCK_COS_PITCH = 1e-9
+#: Floor of a squared quaternion component before its square root (dimensionless; only
+#: guards against ``sqrt(0)`` of an invalid matrix).
+MIN_QUATERNION_SQUARE = 1e-300
+
 
 def skew(v: np.ndarray) -> np.ndarray:
     """Cross-product matrix ``[v]x`` with ``skew(v) @ u == cross(v, u)``.
@@ -55,7 +65,7 @@ def axis_angle_matrix(axis: np.ndarray, angle) -> np.ndarray:
     """
     axis = np.asarray(axis, dtype=float)
     norm = np.linalg.norm(axis)
-    if axis.shape != (3,) or not np.isfinite(norm) or norm < 1e-12:
+    if axis.shape != (3,) or not np.isfinite(norm) or norm < MIN_AXIS_NORM:
         raise InputError(f'rotation axis must be a finite non-zero 3-vector, got {axis!r}')
     K = skew(axis / norm)
     a = np.asarray(angle, dtype=float)
@@ -108,7 +118,7 @@ def matrix_to_rpy(R: np.ndarray) -> np.ndarray:
     R = np.asarray(R, dtype=float)
     pitch = np.arcsin(np.clip(-R[..., 2, 0], -1.0, 1.0))
     cp = np.hypot(R[..., 0, 0], R[..., 1, 0])
-    locked = cp < 1e-9
+    locked = cp < GIMBAL_LOCK_COS_PITCH
     roll = np.where(locked, 0.0, np.arctan2(R[..., 2, 1], R[..., 2, 2]))
     yaw = np.where(locked, np.arctan2(-R[..., 0, 1], R[..., 1, 1]),
                    np.arctan2(R[..., 1, 0], R[..., 0, 0]))
@@ -134,7 +144,7 @@ def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
                   1 - m[:, 0, 0] - m[:, 1, 1] + m[:, 2, 2],
                   1 + m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]], axis=1)
     k = np.argmax(t, axis=1)
-    s = 0.5 / np.sqrt(np.maximum(t[np.arange(len(m)), k], 1e-300))
+    s = 0.5 / np.sqrt(np.maximum(t[np.arange(len(m)), k], MIN_QUATERNION_SQUARE))
     a01, a10 = m[:, 0, 1], m[:, 1, 0]
     a02, a20 = m[:, 0, 2], m[:, 2, 0]
     a12, a21 = m[:, 1, 2], m[:, 2, 1]

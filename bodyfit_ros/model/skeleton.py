@@ -25,6 +25,9 @@ from bodyfit_ros.errors import ModelError
 from bodyfit_ros.model.kinematics_kernel import forward_kinematics
 from bodyfit_ros.model.rotations import rpy_to_matrix
 
+#: Largest accepted deviation of a joint axis's length from 1 (dimensionless).
+AXIS_UNIT_TOLERANCE = 1e-6
+
 
 @dataclass(frozen=True)
 class Skeleton:
@@ -93,7 +96,7 @@ class Skeleton:
                 raise ModelError(f'joint {names[j]!r}: parent index {parents[j]} must come '
                                  f'before it (parents before children)')
         norms = np.linalg.norm(arrays['axes'], axis=1)
-        if np.any(np.abs(norms - 1.0) > 1e-6):
+        if np.any(np.abs(norms - 1.0) > AXIS_UNIT_TOLERANCE):
             bad = names[int(np.argmax(np.abs(norms - 1.0)))]
             raise ModelError(f'joint {bad!r}: axis must be a unit vector')
         bad = np.flatnonzero(~(arrays['lower'] <= arrays['upper']))
