@@ -4,8 +4,8 @@
 part tree, the metaballs as flat arrays, the joints whose offsets the shape scales, the
 keypoints' source points and the kinematic chains. It is built once per body, is
 immutable (its arrays are read-only) and is what the field kernel
-(:mod:`bodyfit_ros.model.field_kernel`), the exporters and the observations read of a
-body's structure.
+(:mod:`bodyfit_ros.model.field_kernel`), the keypoints, the exporters (BVH) and
+:meth:`BodyModel.chain_mask` read of a body's structure.
 
 Index conventions: ``B`` parts in :attr:`BodyModel.parts` order, ``M`` metaballs grouped
 by part, ``n`` DoF in :attr:`BodyModel.dof_names` order, ``K`` scaled joint offsets.
