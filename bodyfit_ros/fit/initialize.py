@@ -42,8 +42,7 @@ _STANDING_HEIGHT_M = 1.75
 #: the body there): the depth stereo gives at a click is the skin's. The trunk's and the
 #: head's (pelvis 10 cm, neck base 8 cm, head 10 cm, hips 8.5 cm) are the skin depths in
 #: front of the joints of the rendered person facing the camera, and about an adult's
-#: (a head is about 20 cm deep); the earlier 6–8 cm put the clicked trunk 2–4 cm too
-#: near (640×480 mean MPJPE 28.7 → 28.3 mm, 28.1 → 27.6 mm with other click noise).
+#: (a head is about 20 cm deep; BENCHMARKS.md has what the earlier 6–8 cm cost).
 JOINT_DEPTH_BEHIND_SURFACE_M = {
     'pelvis': 0.10, 'neck': 0.08, 'head': 0.10, 'l_shoulder': 0.06, 'r_shoulder': 0.06,
     'l_hip': 0.085, 'r_hip': 0.085, 'l_knee': 0.055, 'r_knee': 0.055, 'l_elbow': 0.04,

@@ -79,29 +79,21 @@ class TrackerConfig:
 
     Notes
     -----
-    Why some defaults are what they are (measurements on the rendered sequences):
+    Why some defaults are what they are (the measurements are in BENCHMARKS.md, "Why
+    the tracker's defaults are what they are"):
 
-    - ``point_disparity_sigma_px`` adds ``z**2 / (f B)`` times it in metres at depth z
-      (:meth:`Tracker.point_sigma`; at 2.7 m and 0.25 px, 3.0 cm at 640×480 and 6.1 cm
-      at 320×240). With two click-noise draws (commit ``143d629``): off, 640×480
-      28.5 / 27.8 mm, 320×240 53.7 / 55.1 mm, the demo bag 46.7 mm; 0.1 px 27.9 / 27.9,
-      55.6 / 52.1 and 42.9 mm; 0.25 px 28.4 / 27.9, 61.4 / 53.2 and 41.1 mm. It helps the
-      demo, but at 320×240 it runs more arm re-starts (replayed frames: mean fit 381 ms
-      off, 458 ms at 0.25 px) and at 0.05–0.1 px the arm re-starts of the tests stop
-      finding a jumped arm, so it is off.
-    - ``constant_velocity`` is off: on the synthetic sequences it overshoots where limbs
-      turn around, and the fit then loses them.
+    - ``point_disparity_sigma_px`` (adds ``z**2 / (f B)`` times it, metres at depth z;
+      :meth:`Tracker.point_sigma`) is off: it helps the demo but runs more arm re-starts
+      at 320×240 and, at 0.05–0.1 px, keeps them from finding a jumped arm.
+    - ``constant_velocity`` is off: it overshoots where limbs turn around.
     - ``arm_retry_cost``: a fast arm can leave the basin of the previous pose; each arm
       is then re-started from the configurations of :data:`ARM_HYPOTHESES`.
-    - ``shape_frames`` is 0: the initialisation fits the shape, and later updates from
-      one frame's data inflated poorly seen parts (hands, feet).
-    - The click σ (1.1 cm across the ray, 3.6 cm along it at 640×480) gave 28.7 mm MPJPE
-      against 30.4 mm with the earlier fixed 2 cm and 8 cm, mostly on the short, broad
-      body (44.5 → 31.0 mm).
+    - ``shape_frames`` is 0: the initialisation fits the shape; later updates from one
+      frame's data inflated poorly seen parts (hands, feet).
+    - The click σ follows what a click is: good in the image, poor in depth.
     - ``init_width_sigma`` / ``init_length_sigma``: the clicks fix the skeleton and say
-      nothing about the widths; the surface data would also lengthen parts to make up for
-      the metaball shapes' mismatch with the person's (a tight length pull gave 30.0 mm
-      MPJPE against 31.3 mm with σ 0.05).
+      nothing about the widths; the surface data alone would lengthen parts to make up
+      for the metaball shapes' mismatch with the person's.
     """
 
     point_kind: str = setting(
