@@ -10,6 +10,7 @@ only (:func:`cloud_as_published`), laid back on the pixel grid by :func:`organiz
 
 from dataclasses import replace
 
+import cv2
 import numpy as np
 
 from bodyfit_ros.driver.config import SilhouetteStageConfig, StereoStageConfig
@@ -110,6 +111,24 @@ def organize_cloud(points: np.ndarray, stereo: StereoCameraModel) -> np.ndarray:
     inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
     grid[v[inside].astype(np.intp), u[inside].astype(np.intp)] = pts[inside]
     return grid
+
+
+def read_background_image(path: str) -> np.ndarray:
+    """An empty-scene image file as the images' arrays are: RGB (or grey), uint8/uint16.
+
+    Raises
+    ------
+    ImageError
+        The file cannot be read as an image.
+    """
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ImageError(f'cannot read background image {str(path)!r}')
+    if image.ndim == 3 and image.shape[2] == 4:
+        image = image[..., :3]
+    if image.ndim == 3:  # cv2 reads BGR; image_to_numpy gives RGB for every colour encoding
+        image = np.ascontiguousarray(image[..., ::-1])
+    return image
 
 
 class CameraSilhouette:

@@ -17,7 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from bodyfit_ros.driver.config import DriverConfig
-from bodyfit_ros.driver.stages import CameraSilhouette, StereoStage, cloud_as_published
+from bodyfit_ros.driver.stages import (
+    CameraSilhouette,
+    StereoStage,
+    cloud_as_published,
+    read_background_image,
+)
 from bodyfit_ros.driver.tracking import FrameResult, TrackingDriver
 from bodyfit_ros.fit.initialize import Clicks
 from bodyfit_ros.fit.tracker import TrackState
@@ -75,8 +80,9 @@ class StereoFrameDriver:
     clicks : Clicks, optional
         Start the track at the clicked pair (earlier pairs wait).
     backgrounds : (ndarray, ndarray), optional
-        Empty-scene images of the left and right camera (raw); otherwise the
-        silhouettes' background is learned from the first frames.
+        Empty-scene images of the left and right camera (raw, RGB); otherwise those of
+        ``config.silhouettes.background``'s image files, or the background is learned
+        from the first frames.
     """
 
     def __init__(self, body, left: CameraCalibration, right: CameraCalibration,
@@ -85,7 +91,11 @@ class StereoFrameDriver:
         self.config = config
         self.stereo_model = StereoCameraModel(left, right)
         self.stereo = StereoStage(config.stereo)
-        images = (None, None) if backgrounds is None else tuple(backgrounds)
+        if backgrounds is None:
+            given = config.silhouettes.background
+            backgrounds = [read_background_image(path) if path else None
+                           for path in (given.left_image, given.right_image)]
+        images = tuple(backgrounds)
         self.silhouettes = {side: CameraSilhouette(config.silhouettes, image)
                             for side, image in zip(SIDES, images, strict=True)}
         self.tracking = TrackingDriver(body, config.tracking, clicks)

@@ -52,6 +52,24 @@ ARM_HYPOTHESES = ((0.0, 0.0, 0.0, 0.2), (0.0, 1.2, 0.0, 0.2), (0.0, 2.3, 0.0, 0.
                   (1.4, -0.4, 1.0, 1.7), (1.4, -0.4, -1.0, 1.7))
 
 
+#: The first fit on a clicked frame: its prior around the keypoint fit's pose (root: metres
+#: and radians alike; joints: radians), and its LM iterations.
+CLICKED_ROOT_SIGMA = 0.2
+CLICKED_JOINT_SIGMA_RAD = 0.5
+CLICKED_FIT_ITERATIONS = 30
+#: Pull toward the standing body's shape while an automatic start settles (relative).
+AUTO_INIT_SHAPE_SIGMA = 0.15
+#: Coverage rays start in the silhouette eroded by this (half-width, pixels), away from
+#: the model's projection dilated by this.
+COVERAGE_INNER_ERODE_PX = 1
+COVERAGE_COVERED_DILATE_PX = 2
+
+
+def _square(half_width_px: int) -> np.ndarray:
+    """A square structuring element of side ``2 * half_width_px + 1``."""
+    return np.ones((2 * half_width_px + 1,) * 2, np.uint8)
+
+
 class TrackState(enum.Enum):
     """The status of a frame: the same meaning live and offline, with or without silhouettes.
 
@@ -376,12 +394,13 @@ class Tracker:
             terms.append(KeypointTargets.from_targets(targets, across, along))
         result = fit_pose_and_shape(
             self.body, terms, pose, shape, free_shape=True,
-            pose_prior=GaussianPrior(pose, np.r_[np.full(6, 0.2), np.full(pose.size - 6, 0.5)]),
+            pose_prior=GaussianPrior(pose, np.r_[np.full(6, CLICKED_ROOT_SIGMA),
+                                                 np.full(pose.size - 6, CLICKED_JOINT_SIGMA_RAD)]),
             shape_prior=GaussianPrior(shape, np.r_[np.full(self.body.n_parts, c.init_width_sigma),
                                                    np.full(self.body.n_parts,
                                                            c.init_length_sigma)],
                                       name='shape'),
-            options=LMOptions(max_iterations=30))
+            options=LMOptions(max_iterations=CLICKED_FIT_ITERATIONS))
         return self._accept(stamp_ns, result, result.lm.iterations, TrackState.INITIALIZED,
                             f'initialised from {len(targets)} key points')
 
@@ -432,10 +451,11 @@ class Tracker:
 
     def _coverage_rays(self, view, pose, shape):
         """Rays through silhouette pixels the model at ``pose`` leaves uncovered."""
-        inner = cv2.erode(view.mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        inner = cv2.erode(view.mask.astype(np.uint8), _square(COVERAGE_INNER_ERODE_PX)) > 0
         if pose is not None:
             covered = model_silhouette(self.body, pose, shape, view.P, view.mask.shape)
-            covered = cv2.dilate(covered.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+            covered = cv2.dilate(covered.astype(np.uint8),
+                                 _square(COVERAGE_COVERED_DILATE_PX)) > 0
             inner &= ~covered
         rows, cols = np.nonzero(inner)
         pick = even_subsample(len(rows), self.config.max_coverage_rays)
@@ -554,7 +574,7 @@ class Tracker:
         refined = fit_pose_and_shape(
             self.body, terms, best.pose, best.shape, free_shape=True,
             pose_prior=self._motion_prior(best.pose),
-            shape_prior=GaussianPrior(best.shape, 0.15, name='shape'),
+            shape_prior=GaussianPrior(best.shape, AUTO_INIT_SHAPE_SIGMA, name='shape'),
             options=LMOptions(max_iterations=2 * self.config.max_iterations))
         return refined, iterations + refined.lm.iterations
 

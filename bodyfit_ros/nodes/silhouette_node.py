@@ -118,20 +118,6 @@ def configs_from(values: dict):
     return color, disparity, cleanup
 
 
-def load_background(path: str, encoding: str) -> np.ndarray:
-    """A background image file as an array in the images' channel order (RGB for colour)."""
-    import cv2
-
-    image = cv2.imread(path, cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise ImageError(f'cannot read background image {path!r}')
-    if image.ndim == 3 and image.shape[2] == 4:
-        image = image[..., :3]
-    if image.ndim == 3:  # cv2 reads BGR; image_to_numpy gives RGB for every colour encoding
-        image = image[..., ::-1].copy()
-    return image
-
-
 def make_node():
     """Create the node (imports rclpy lazily so ``--help`` never needs it)."""
     from rcl_interfaces.msg import SetParametersResult
@@ -139,7 +125,7 @@ def make_node():
     from sensor_msgs.msg import CameraInfo, Image
     from stereo_msgs.msg import DisparityImage
 
-    from bodyfit_ros.driver.stages import CameraSilhouette
+    from bodyfit_ros.driver.stages import CameraSilhouette, read_background_image
     from bodyfit_ros.ros import conversions as conv
     from bodyfit_ros.ros.diagnostics import ERROR, WARN, Diagnostics
     from bodyfit_ros.ros.pace import Pace
@@ -267,7 +253,7 @@ def make_node():
             if extractor is None:
                 path = self.values[f'background.{side}_image']
                 extractor = self.extractors[side] = CameraSilhouette(
-                    self.stage_config, load_background(path, encoding) if path else None)
+                    self.stage_config, read_background_image(path) if path else None)
             learned = extractor.image_shape
             if learned is not None and learned != image.shape[:2]:
                 self.diagnostics.problem(

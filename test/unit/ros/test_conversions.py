@@ -176,10 +176,10 @@ def test_a_background_file_loads_as_rgb_like_the_images(tmp_path, encoding):
     """silhouette_node's background file matches image_to_numpy's RGB for every encoding."""
     import cv2
 
-    from bodyfit_ros.nodes.silhouette_node import load_background
+    from bodyfit_ros.driver.stages import read_background_image
 
     rgb = np.random.default_rng(4).integers(0, 256, (6, 8, 3)).astype(np.uint8)
     cv2.imwrite(str(tmp_path / 'bg.png'), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
     msg = conv.numpy_to_image(rgb, encoding)
-    np.testing.assert_array_equal(load_background(str(tmp_path / 'bg.png'), encoding),
+    np.testing.assert_array_equal(read_background_image(str(tmp_path / 'bg.png')),
                                   conv.image_to_numpy(msg))
