@@ -15,6 +15,7 @@ Every frame returns a :class:`FrameEstimate` with a :class:`TrackState` and a me
 """
 
 import enum
+import time
 from dataclasses import dataclass, field, replace
 
 import cv2
@@ -188,6 +189,10 @@ class TrackerConfig:
         0.175, "A re-try's probe whose re-started joints came back within this of the "
         "fit's own values (largest difference) found the same minimum and does not go "
         'on; 0 = every probe goes on.', unit='radians', min=0.0, max=10.0)
+    retry_budget_s: float = setting(
+        0.0, 'Re-tries (folded hinges, arms) start only while the frame has taken less '
+        'than this; 0 = no limit (the default: a budget makes the result depend on the '
+        "machine's speed).", unit='seconds', min=0.0, max=3600.0)
     coarse_points: int = setting(
         1000, 'Stereo points (an even subsample, weighted to stand for all) in the probes '
         'of the re-tries; the continued fits use all the data.', min=1, max=10000000)
@@ -301,6 +306,7 @@ class Tracker:
         self._track = _Track()
         self._dof_index = {name: k for k, name in enumerate(body.dof_names)}
         self._config: TrackerConfig | None = None
+        self._frame_started = time.perf_counter()
         self._interpenetration = None
         self.reconfigure(config)
 
@@ -501,6 +507,8 @@ class Tracker:
         probes = []
         coarse = self._coarse(terms)
         for start in starts:
+            if self._over_budget():
+                break
             start = np.clip(start, self.body.lower, self.body.upper)
             probe = self._fit(coarse, start, result.shape, prediction, free_shape,
                               max_iterations=c.retry_probe_iterations, loose=loose)
@@ -518,6 +526,11 @@ class Tracker:
             if final.lm.cost < result.lm.cost:
                 result = final
         return result, iterations
+
+    def _over_budget(self) -> bool:
+        """Whether this frame has used up ``retry_budget_s`` (re-tries then stop)."""
+        budget = self.config.retry_budget_s
+        return budget > 0 and time.perf_counter() - self._frame_started > budget
 
     def _coarse(self, terms) -> list:
         """``terms`` with the stereo points and rays evenly subsampled (``coarse_*``)."""
@@ -594,6 +607,7 @@ class Tracker:
         """
         c = self.config
         track = self._track
+        self._frame_started = time.perf_counter()
         if len(frame.points) < c.min_points:
             if not self.initialized:
                 return FrameEstimate(stamp_ns, TrackState.NO_PERSON,

@@ -232,3 +232,26 @@ def test_a_runtime_change_of_the_settings_changes_the_terms_the_tracker_uses(bod
     assert tracker.initialized                       # the track goes on
     with pytest.raises(InputError, match='TrackerConfig'):
         tracker.reconfigure({'use_interpenetration': False})
+
+
+def test_re_tries_stop_when_the_frames_time_budget_is_spent(body):
+    from fit_helpers import facing_pose, skin_samples
+
+    rng = np.random.default_rng(5)
+    truth, shape = facing_pose(body, rng=rng, spread=0.1), body.default_shape()
+    points = skin_samples(body, truth, shape, 800, rng, visible_from=np.zeros(3))
+    frame = FrameObservations(points + rng.normal(0, 0.005, points.shape))
+    config = TrackerConfig(use_silhouettes=False, use_coverage=False, use_inside=False,
+                           retry_same_basin_rad=0.0)
+    elbow = list(body.dof_names).index('l_elbow')
+    results = {}
+    for budget in (0.0, 1e-9):
+        tracker = Tracker(body, replace(config, retry_budget_s=budget))
+        terms = tracker.terms(frame)
+        fit = tracker._fit(terms, truth, shape, truth, False)
+        start = fit.pose.copy()
+        start[elbow] += 0.5
+        results[budget] = tracker._best_restart(terms, fit, [start], truth, False,
+                                                checked=[elbow])[1]
+    assert results[0.0] > 0           # without a budget the start is probed and continued
+    assert results[1e-9] == 0         # the budget is spent: no re-try
