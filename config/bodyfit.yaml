@@ -223,6 +223,8 @@
     tracker.retry_prior_scale: 3.0
     # A re-try's probe whose re-started joints came back within this of the fit's own values (largest difference) found the same minimum and does not go on; 0 = every probe goes on, radians.
     tracker.retry_same_basin_rad: 0.175
+    # Re-tries (folded hinges, arms) start only while the frame has taken less than this; 0 = no limit (the default: a budget makes the result depend on the machine's speed), seconds.
+    tracker.retry_budget_s: 0.0
     # Stereo points (an even subsample, weighted to stand for all) in the probes of the re-tries; the continued fits use all the data.
     tracker.coarse_points: 1000
     # Rays per silhouette term (an even subsample) in the probes of the re-tries.
@@ -269,6 +271,8 @@
     frame.max_depth_m: 8.0
     # With a known floor plane, points less than this above it are dropped, metres.
     frame.floor_margin_m: 0.04
+    # Without a silhouette, stereo points farther than this outside the predicted body's metaballs (or the clicked key points' reach) are dropped, metres.
+    frame.body_gate_m: 0.15
     # Find the floor plane (RANSAC, near-horizontal for an upright camera) in the first clouds and drop its points (frame.floor_margin_m); off by default: on the rendered sequences it removed the soles and the track degraded.
     floor.remove: false
     # Clouds searched for the floor before giving up, clouds.
