@@ -1,45 +1,19 @@
-"""The tracker's settings from ROS parameter values or a ROS parameters file, without ROS.
+"""A node's section of a ROS 2 parameters file, read without ROS.
 
-``tracker_node`` declares every :class:`~bodyfit_ros.fit.tracker.TrackerConfig` setting as
-a ``tracker.<field>`` parameter and every :class:`~bodyfit_ros.fit.frame.FrameConfig`
-setting as ``frame.<field>`` (:func:`bodyfit_ros.settings.params_of`);
-``config/bodyfit.yaml`` lists them. The offline tools read the same file
-(``track_bag --params-file``) with the same checks, so a setting tuned on a bag means the
-same live.
+The nodes declare their parameters from the core's settings
+(:func:`bodyfit_ros.settings.params_of`); ``config/bodyfit.yaml`` lists them. The offline
+tools read the same file (``track_bag --params-file``,
+:mod:`bodyfit_ros.tools.node_settings`) with the same checks, so a setting tuned on a bag
+means the same live; :func:`bodyfit_ros.settings.config_from` turns values into configs.
 """
 
 from pathlib import Path
 
 from bodyfit_ros.errors import InputError
-from bodyfit_ros.fit.frame import FrameConfig
-from bodyfit_ros.fit.tracker import TrackerConfig
-from bodyfit_ros.settings import config_from
 from bodyfit_ros.yaml_file import read_yaml
 
 #: Section keys that apply to every node (ROS 2 wildcards).
 WILDCARD_SECTIONS = ('/**',)
-
-
-def tracker_config_from(values: dict) -> TrackerConfig:
-    """The core's TrackerConfig from ``tracker.*`` parameter values (others ignored).
-
-    Raises
-    ------
-    InputError
-        An unknown ``tracker.*`` key, or a value of the wrong type or out of its range.
-    """
-    return config_from(TrackerConfig, values, 'tracker')
-
-
-def frame_config_from(values: dict) -> FrameConfig:
-    """The core's FrameConfig from ``frame.*`` parameter values (others ignored).
-
-    Raises
-    ------
-    InputError
-        An unknown ``frame.*`` key, or a value of the wrong type or out of its range.
-    """
-    return config_from(FrameConfig, values, 'frame')
 
 
 def _matches(key: str, node: str) -> bool:

@@ -56,7 +56,6 @@ from bodyfit_ros.fit.frame import FrameConfig  # noqa: E402
 from bodyfit_ros.fit.initialize import ClickCollector, check_click_order  # noqa: E402
 from bodyfit_ros.fit.tracker import TrackerConfig  # noqa: E402
 from bodyfit_ros.keypoints import KEYPOINT_NAMES  # noqa: E402
-from bodyfit_ros.params_file import frame_config_from, tracker_config_from  # noqa: E402
 from bodyfit_ros.ros.params import Param  # noqa: E402
 from bodyfit_ros.ros.qos import QOS_PARAMS  # noqa: E402
 from bodyfit_ros.settings import config_from, params_of  # noqa: E402
@@ -106,7 +105,8 @@ def tracking_config_from(values: dict) -> TrackingConfig:
     """The tracking stage's settings from the node's parameter values."""
     init = config_from(InitConfig, values, 'init')
     return TrackingConfig(
-        frame=frame_config_from(values), tracker=tracker_config_from(values),
+        frame=config_from(FrameConfig, values, 'frame'),
+        tracker=config_from(TrackerConfig, values, 'tracker'),
         floor=config_from(FloorConfig, values, 'floor'),
         init=dataclasses.replace(init, click_order=check_click_order(init.click_order)))
 

@@ -187,6 +187,31 @@ def _payload(data) -> np.ndarray:
     return np.frombuffer(data, dtype=np.uint8)
 
 
+def _payload_rows(data, height: int, step: int, row_bytes: int, what: str, error,
+                  step_name: str = 'step', row_name: str = 'width*channels*bytes'
+                  ) -> np.ndarray:
+    """The first ``row_bytes`` of each of ``height`` rows of ``step`` bytes of ``data``.
+
+    Every size is checked against the payload before anything is allocated.
+
+    Raises
+    ------
+    error
+        ``step`` below ``row_bytes``, a payload above :data:`MAX_PAYLOAD_BYTES`, or
+        ``data`` shorter than ``height * step``.
+    """
+    if step < row_bytes:
+        raise error(f'{what} {step_name} {step} is smaller than {row_name} = {row_bytes}')
+    if step * height > MAX_PAYLOAD_BYTES:
+        raise error(f'{what} needs {step * height} bytes, more than the '
+                    f'{MAX_PAYLOAD_BYTES} accepted')
+    size = _payload_size(data)
+    if size < step * height:
+        raise error(f'{what} data has {size} bytes, expected {step_name}*height = '
+                    f'{step * height}')
+    return _payload(data)[:step * height].reshape(height, step)[:, :row_bytes]
+
+
 def image_to_array(msg, encodings: Collection[str] | None = None) -> np.ndarray:
     """The pixels of a ``sensor_msgs/Image`` (rclpy or rosbags), colour as RGB.
 
@@ -219,18 +244,8 @@ def image_to_array(msg, encodings: Collection[str] | None = None) -> np.ndarray:
         raise ImageError(f'image has no pixels ({what})')
     if height > MAX_IMAGE_SIDE or width > MAX_IMAGE_SIDE:
         raise ImageError(f'image {what} is larger than {MAX_IMAGE_SIDE} pixels per side')
-    row_bytes = width * enc.channels * enc.dtype.itemsize
-    if step < row_bytes:
-        raise ImageError(f'image step {step} is smaller than width*channels*bytes = '
-                         f'{row_bytes} for {what}')
-    if step * height > MAX_PAYLOAD_BYTES:
-        raise ImageError(f'image {what} with step {step} needs {step * height} bytes, more '
-                         f'than the {MAX_PAYLOAD_BYTES} accepted')
-    size = _payload_size(msg.data)
-    if size < step * height:
-        raise ImageError(f'image data has {size} bytes, expected step*height = '
-                         f'{step * height} for {what}')
-    rows = _payload(msg.data)[:step * height].reshape(height, step)[:, :row_bytes]
+    rows = _payload_rows(msg.data, height, step, width * enc.channels * enc.dtype.itemsize,
+                         f'image {what}', ImageError)
     big = bool(msg.is_bigendian) and enc.dtype.itemsize > 1
     pixels = rows.view(enc.dtype.newbyteorder('>') if big else enc.dtype)
     pixels = pixels.reshape((height, width, enc.channels) if enc.channels > 1
@@ -509,18 +524,9 @@ def pointcloud2_to_arrays(msg, organized: bool = False, remove_invalid: bool = F
     if point_step <= 0 or end > point_step:
         raise InputError(f'point_step {point_step} does not hold the fields (need {end})')
     row_step = int(msg.row_step) or point_step * width
-    if row_step < point_step * width:
-        raise InputError(f'point cloud row_step {row_step} is smaller than point_step*width '
-                         f'= {point_step * width}')
-    if row_step * height > MAX_PAYLOAD_BYTES:
-        raise InputError(f'point cloud {width}x{height} needs {row_step * height} bytes, more '
-                         f'than the {MAX_PAYLOAD_BYTES} accepted')
-    size = _payload_size(msg.data)
-    if size < row_step * height:
-        raise InputError(f'point cloud data has {size} bytes, expected row_step*height ='
-                         f' {row_step * height} (row_step {row_step}, width {width})')
-    rows = _payload(msg.data)[:row_step * height].reshape(height, row_step)
-    rows = rows[:, :point_step * width]
+    rows = _payload_rows(msg.data, height, row_step, point_step * width,
+                         f'point cloud {width}x{height}', InputError, 'row_step',
+                         'point_step*width')
     dtype = np.dtype({'names': names, 'formats': formats, 'offsets': offsets,
                       'itemsize': point_step})
     records = np.ascontiguousarray(rows).view(dtype).reshape(height * width)

@@ -5,18 +5,15 @@ import pytest
 from bodyfit_ros.errors import InputError
 from bodyfit_ros.fit.frame import FrameConfig
 from bodyfit_ros.fit.tracker import TrackerConfig
-from bodyfit_ros.params_file import (
-    frame_config_from,
-    read_node_parameters,
-    tracker_config_from,
-)
+from bodyfit_ros.params_file import read_node_parameters
+from bodyfit_ros.settings import config_from
 
 
 def test_the_bundled_file_gives_the_defaults(repo_root):
     values = read_node_parameters(repo_root / 'config' / 'bodyfit.yaml', 'tracker_node')
     assert 'tracker.max_iterations' in values and 'frame.max_points' in values
-    assert tracker_config_from(values) == TrackerConfig()
-    assert frame_config_from(values) == FrameConfig()
+    assert config_from(TrackerConfig, values, 'tracker') == TrackerConfig()
+    assert config_from(FrameConfig, values, 'frame') == FrameConfig()
 
 
 def test_sections_are_found_by_node_name_and_nested_groups_flattened(tmp_path):
@@ -29,10 +26,10 @@ def test_sections_are_found_by_node_name_and_nested_groups_flattened(tmp_path):
     values = read_node_parameters(path, 'tracker_node')
     assert values == {'tracker.max_iterations': 4, 'tracker.point_sigma_m': 1,
                       'frame.max_points': 500, 'init.clicks_file': ''}
-    tracker = tracker_config_from(values)
+    tracker = config_from(TrackerConfig, values, 'tracker')
     assert tracker.max_iterations == 4
     assert tracker.point_sigma_m == 1.0 and isinstance(tracker.point_sigma_m, float)
-    assert frame_config_from(values).max_points == 500
+    assert config_from(FrameConfig, values, 'frame').max_points == 500
 
 
 def test_a_file_without_the_nodes_section_is_refused_naming_what_it_has(tmp_path):
@@ -111,8 +108,8 @@ def test_bad_files_and_unknown_settings_are_input_errors(tmp_path):
         read_node_parameters(bad, 'tracker_node')
     with pytest.raises(InputError, match='unknown tracker.\\* parameters: '
                        'tracker.no_such_setting'):
-        tracker_config_from({'tracker.no_such_setting': 1})
+        config_from(TrackerConfig, {'tracker.no_such_setting': 1}, 'tracker')
     with pytest.raises(InputError, match='frame.\\* parameters'):
-        frame_config_from({'frame.no_such_setting': 1})
+        config_from(FrameConfig, {'frame.no_such_setting': 1}, 'frame')
     with pytest.raises(InputError, match='frame.min_depth_m must be a number'):
-        frame_config_from({'frame.min_depth_m': 'near'})
+        config_from(FrameConfig, {'frame.min_depth_m': 'near'}, 'frame')
