@@ -28,8 +28,8 @@ from arms_track import start_arms_track  # noqa: E402
 
 from bodyfit_ros.fit.inside import InsideSilhouette  # noqa: E402
 from bodyfit_ros.fit.interpenetration import Interpenetration  # noqa: E402
-from bodyfit_ros.fit.observations import (  # noqa: E402
-    SilhouetteObservations,
+from bodyfit_ros.fit.observations import SilhouetteObservations  # noqa: E402
+from bodyfit_ros.fit.rays import (  # noqa: E402
     field_along_rays,
     newton_along_rays,
     ray_quadratics,

@@ -8,17 +8,16 @@ from bodyfit_ros.errors import InputError
 from bodyfit_ros.fit.inside import InsideSilhouette, SilhouetteView
 from bodyfit_ros.fit.interpenetration import Interpenetration
 from bodyfit_ros.fit.lm import LMOptions, LMStatus
-from bodyfit_ros.fit.observations import (
-    PointObservations,
+from bodyfit_ros.fit.observations import PointObservations, SilhouetteObservations
+from bodyfit_ros.fit.problem import FitProblem, GaussianPrior, fit_pose_and_shape
+from bodyfit_ros.fit.rays import (
     RayQuadratics,
-    SilhouetteObservations,
     field_along_rays,
     newton_along_rays,
     ray_features,
     ray_quadratics,
     search_along_rays,
 )
-from bodyfit_ros.fit.problem import FitProblem, GaussianPrior, fit_pose_and_shape
 from bodyfit_ros.vision.camera import Rays
 
 
