@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from bodyfit_ros.errors import InputError
-from bodyfit_ros.fit.observations import TermResiduals
+from bodyfit_ros.fit.observations import TermDefaults, TermResiduals
 from bodyfit_ros.vision.camera import Rays
 
 #: Fraction of a metaball's radius where its four "across" points sit.
@@ -254,7 +254,7 @@ def _view_distance(view: SilhouetteView, points: np.ndarray):
 
 
 @dataclass(frozen=True)
-class InsideSilhouette:
+class InsideSilhouette(TermDefaults):
     """Model points must project inside every silhouette (see the module doc).
 
     Attributes

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bodyfit_ros.fit.inside import cross, part_joints, point_jacobian
-from bodyfit_ros.fit.observations import TermResiduals
+from bodyfit_ros.fit.observations import TermDefaults, TermResiduals
 
 #: Reach κ of the penalty, in units of the ellipsoid's radii.
 REACH = 1.5
@@ -36,7 +36,7 @@ _CULL_MARGIN = 1.01
 
 
 @dataclass(frozen=True)
-class Interpenetration:
+class Interpenetration(TermDefaults):
     """The no-interpenetration prior over metaball pairs of different parts.
 
     Attributes

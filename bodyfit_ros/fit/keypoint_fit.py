@@ -21,7 +21,7 @@ import numpy as np
 
 from bodyfit_ros.errors import FitError
 from bodyfit_ros.fit.lm import Linearization, LMOptions, LMResult, levenberg_marquardt
-from bodyfit_ros.fit.observations import TermResiduals
+from bodyfit_ros.fit.observations import TermDefaults, TermResiduals
 from bodyfit_ros.fit.problem import SHAPE_LOWER, SHAPE_UPPER
 from bodyfit_ros.keypoints import KEYPOINT_INDEX
 
@@ -76,7 +76,7 @@ def _pelvis(targets: dict) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class KeypointTargets:
+class KeypointTargets(TermDefaults):
     """Named 3-D targets the model's keypoints must reach (an observation type).
 
     The residual of keypoint k is ``W_k (kp_k(θ) − target_k)`` (3 values), whitened by

@@ -9,9 +9,9 @@ Each iteration solves the damped normal equations (Marquardt's scaling)::
 projects ``θ + δ`` onto the box of joint limits and shape bounds, and accepts the step when
 the cost drops (gain ratio ρ > 0), adapting λ as Nielsen (1999) proposes.
 
-The normal matrix may be a dense array or any object with ``diagonal()`` and
-``solve(added_diagonal, rhs)`` — which lets the batch refinement eliminate its per-frame
-blocks without this solver knowing the structure.
+The normal matrix may be a dense array or any :class:`NormalMatrix` (``diagonal()``,
+``solve(added_diagonal, rhs)``, ``quadratic(step)``) — which lets the batch refinement
+eliminate its per-frame blocks without this solver knowing the structure.
 """
 
 import enum
@@ -33,6 +33,9 @@ class NormalMatrix(Protocol):
 
     def solve(self, added_diagonal: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         """Solve ``(H + diag(added_diagonal)) x = rhs``."""  # pragma: no cover
+
+    def quadratic(self, step: np.ndarray) -> float:
+        """Return ``δᵀ H δ`` (the model's predicted decrease needs it)."""  # pragma: no cover
 
 
 class DenseNormalMatrix:
@@ -59,6 +62,10 @@ class DenseNormalMatrix:
                                           rhs, check_finite=False)
         except np.linalg.LinAlgError:
             return np.linalg.lstsq(a, rhs, rcond=None)[0]
+
+    def quadratic(self, step: np.ndarray) -> float:
+        """Return ``δᵀ H δ``."""
+        return float(step @ self.matrix @ step)
 
 
 class Linearization(NamedTuple):
@@ -231,7 +238,7 @@ def levenberg_marquardt(linearize: Callable[[np.ndarray], Linearization], x0: np
                 break
             trial = linearize(candidate)
             evaluations += 1
-            predicted = -(gradient @ step) - 0.5 * _quadratic(normal, current.normal, step)
+            predicted = -(gradient @ step) - 0.5 * normal.quadratic(step)
             actual = current.cost - trial.cost
             if np.isfinite(trial.cost) and actual > 0:
                 gain = actual / predicted if predicted > 0 else 1.0
@@ -256,15 +263,6 @@ def levenberg_marquardt(linearize: Callable[[np.ndarray], Linearization], x0: np
 
 def _as_normal_matrix(normal) -> NormalMatrix:
     return DenseNormalMatrix(normal) if isinstance(normal, np.ndarray) else normal
-
-
-def _quadratic(normal: NormalMatrix, raw, step: np.ndarray) -> float:
-    """``δᵀ H δ`` for a dense or structured normal matrix."""
-    if isinstance(raw, np.ndarray):
-        return float(step @ raw @ step)
-    if hasattr(raw, 'quadratic'):
-        return float(raw.quadratic(step))
-    return 0.0
 
 
 def _projected_gradient(x, gradient, lower, upper) -> np.ndarray:

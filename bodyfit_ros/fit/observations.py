@@ -29,11 +29,11 @@ Jacobian and count as outliers.
 """
 
 from dataclasses import dataclass, field, replace
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from bodyfit_ros.errors import InputError
+from bodyfit_ros.errors import FitError, InputError
 from bodyfit_ros.fit.rays import (
     RayQuadratics,
     field_along_rays,
@@ -101,6 +101,112 @@ class FieldSample(NamedTuple):
             return False
         return self.points is points or (self.points.shape == points.shape
                                           and np.array_equal(self.points, points))
+
+
+class ObservationTerm(Protocol):
+    """What :class:`bodyfit_ros.fit.problem.FitProblem` asks of every observation type.
+
+    A term turns data into residuals at a state (:meth:`evaluate`); its a priori σ and
+    robust loss weight them (eq. 10–11). The other methods are capabilities that some
+    types have; :class:`TermDefaults` gives every one of them its no-op, so a type
+    implements only what it has. Terms are immutable: the methods that change a term
+    return a copy, or the term itself when nothing changes.
+
+    Attributes
+    ----------
+    name : str
+        The type's name in the fit's statistics.
+    sigma : float
+        A priori standard deviation of a residual, in the residuals' unit (eq. 10).
+    loss : str
+        Robust loss (:data:`bodyfit_ros.fit.losses.LOSSES`).
+    loss_scale : float
+        Where the loss departs from quadratic, in units of ``sigma``.
+    """
+
+    name: str
+    sigma: float
+    loss: str
+    loss_scale: float
+
+    def evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
+        """Residuals and Jacobians at a state (shape Jacobian only with ``want_shape``)."""
+
+    def prepare(self, body, pose, shape) -> 'ObservationTerm':
+        """The copy with this state's per-fit constants frozen; itself when it has none."""
+
+    def stage(self, body, pose, shape) -> 'ObservationTerm':
+        """What :meth:`prepare` does before it needs the field at its points.
+
+        :meth:`freeze` finishes it from the field at :meth:`field_points`; the term
+        itself when there is nothing to do.
+        """
+
+    def field_points(self, body, pose, shape) -> np.ndarray | None:
+        """World points (N, 3) whose field the residuals come from; None: not such a term.
+
+        A problem evaluates the model once at all its terms' field points and hands each
+        its share (:meth:`residuals_from_field`, :meth:`freeze`).
+        """
+
+    def freeze(self, body, sample: 'FieldSample') -> 'ObservationTerm':
+        """The staged copy finished from the field at its :meth:`field_points`."""
+
+    def residuals_from_field(self, body, sample: 'FieldSample',
+                             jacobians: bool = True) -> TermResiduals:
+        """:meth:`evaluate` from the field at :meth:`field_points`.
+
+        Without ``jacobians`` the Jacobians are None (for the cost alone).
+        """
+
+    def cost_residuals(self, body, pose, shape) -> TermResiduals | None:
+        """Residuals without Jacobians by a cheaper way than :meth:`evaluate`.
+
+        None when the term has no such way.
+        """
+
+    def subsample(self, keep: int) -> 'ObservationTerm':
+        """An even subsample of ``keep`` observations that stands for all of them.
+
+        The term itself when its type is not subsampled.
+        """
+
+
+class TermDefaults:
+    """The no-op of every optional capability of :class:`ObservationTerm`.
+
+    A type derives from it and implements :meth:`ObservationTerm.evaluate` and the
+    capabilities it has.
+    """
+
+    def prepare(self, body, pose, shape):
+        """No per-fit constants: the term itself."""
+        return self
+
+    def stage(self, body, pose, shape):
+        """All of :meth:`prepare` (which needs no field here)."""
+        return self.prepare(body, pose, shape)
+
+    def field_points(self, body, pose, shape) -> np.ndarray | None:
+        """None: the residuals do not come from the field at points of the term."""
+        return None
+
+    def freeze(self, body, sample: 'FieldSample'):
+        """Nothing to finish: the term itself."""
+        return self
+
+    def residuals_from_field(self, body, sample: 'FieldSample',
+                             jacobians: bool = True) -> TermResiduals:
+        """Never asked of a term without :meth:`field_points`."""
+        raise FitError(f'{type(self).__name__} has no field points to take residuals from')
+
+    def cost_residuals(self, body, pose, shape) -> TermResiduals | None:
+        """None: the cost comes from :meth:`ObservationTerm.evaluate`."""
+        return None
+
+    def subsample(self, keep: int):
+        """Not subsampled: the term itself."""
+        return self
 
 
 def evaluate_fields(body, pose, shape, point_sets, want_shape: bool) -> list:
@@ -240,7 +346,7 @@ def even_subsample(count: int, keep: int) -> np.ndarray:
     return np.round(np.linspace(0, count - 1, keep)).astype(int)
 
 
-class _FieldScaled:
+class _FieldScaled(TermDefaults):
     """The metric scale of a term whose residuals come from the field at its points."""
 
     def subsample(self, keep: int):

@@ -11,6 +11,7 @@ the previous shape (a weak pull), and box bounds keep the joint angles in their
 anatomical intervals (§1.1).
 """
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -24,7 +25,7 @@ from bodyfit_ros.fit.lm import (
     levenberg_marquardt,
 )
 from bodyfit_ros.fit.losses import evaluate_loss
-from bodyfit_ros.fit.observations import evaluate_fields
+from bodyfit_ros.fit.observations import ObservationTerm, evaluate_fields
 
 #: Bounds of the shape coefficients (1.0 = the default body).
 SHAPE_LOWER = 0.6
@@ -169,13 +170,11 @@ class FitProblem:
     Parameters
     ----------
     body : BodyModel
-    terms : sequence
-        Observation types with ``evaluate(body, pose, shape, want_shape)`` returning
-        :class:`bodyfit_ros.fit.observations.TermResiduals` and attributes ``sigma``,
-        ``loss``, ``loss_scale``, ``name``; optionally ``prepare(body, pose, shape)``
-        (per-fit constants), or the staged form of both (``stage``, ``field_points``,
-        ``freeze``, ``residuals_from_field``), with which one evaluation of the model
-        serves all such terms of a state.
+    terms : sequence of ObservationTerm
+        Observation types (:class:`bodyfit_ros.fit.observations.ObservationTerm`). Those
+        with per-fit constants freeze them in ``prepare``; those whose residuals come from
+        the model's field at points (``field_points``) share one evaluation of the model
+        per state (the staged form: ``stage``, ``freeze``, ``residuals_from_field``).
     shape : ndarray, shape (n_shape,)
         The shape when it is held, or the start when it is free.
     free_shape : bool
@@ -184,7 +183,7 @@ class FitProblem:
         Priors on the whole pose and the whole shape.
     """
 
-    def __init__(self, body, terms, shape, free_shape: bool = False,
+    def __init__(self, body, terms: 'Sequence[ObservationTerm]', shape, free_shape: bool = False,
                  pose_prior: GaussianPrior | None = None,
                  shape_prior: GaussianPrior | None = None):
         self.body = body
@@ -232,8 +231,7 @@ class FitProblem:
         pose, shape = self.split(x)
         parts, staged = {}, list(self.terms)
         for k, term in enumerate(self.terms):
-            res = (term.cost_residuals(self.body, pose, shape)
-                   if hasattr(term, 'cost_residuals') else None)
+            res = term.cost_residuals(self.body, pose, shape)
             if res is not None:
                 parts[k] = self._part(term, res)
                 staged[k] = None
@@ -253,9 +251,9 @@ class FitProblem:
         """
         samples, wanted = {}, {}
         for k, term in enumerate(terms):
-            if term is None or not hasattr(term, 'field_points'):
+            points = None if term is None else term.field_points(self.body, pose, shape)
+            if points is None:
                 continue
-            points = term.field_points(self.body, pose, shape)
             old = None if previous is None or previous[k] is None else previous[k].field
             if old is not None and old.covers(points, self.free_shape):
                 samples[k] = old
@@ -290,8 +288,7 @@ class FitProblem:
             return
         pose, shape = self.split(x)
         missing = [part for part in todo if part.res.jac_pose is None]
-        staged = [part.term if (hasattr(part.term, 'field_points')
-                                and part.res.field is None) else None for part in missing]
+        staged = [part.term if part.res.field is None else None for part in missing]
         samples = self._samples(staged, pose, shape)
         for k, part in enumerate(missing):
             sample = part.res.field if part.res.field is not None else samples.get(k)
@@ -366,8 +363,7 @@ class FitProblem:
         """Freeze every term's per-fit constants (metric scales) at the state ``x``."""
         pose, shape = self.split(np.clip(x, self.lower, self.upper))
         self._recent.clear()                # the terms change: earlier states are stale
-        self.terms = tuple(term.prepare(self.body, pose, shape) if hasattr(term, 'prepare')
-                           else term for term in self.terms)
+        self.terms = tuple(term.prepare(self.body, pose, shape) for term in self.terms)
 
     def prepare_linearize(self, x: np.ndarray) -> Linearization:
         """:meth:`prepare` at ``x`` and :meth:`linearize` there, sharing the work.
@@ -386,15 +382,15 @@ class FitProblem:
         previous = [None] * len(self.terms) if cached is None else [p.res for p in cached[0]]
         keep, staged = {}, []
         for k, term in enumerate(self.terms):
-            if hasattr(term, 'stage'):
-                staged.append(term.stage(self.body, pose, shape))
-            elif hasattr(term, 'prepare'):
-                staged.append(term.prepare(self.body, pose, shape))
-            elif cached is not None:
+            ready = term.stage(self.body, pose, shape)
+            # A term without per-fit constants nor field points is the same function
+            # after the re-freeze: its evaluation at x stands.
+            if (ready is term and cached is not None
+                    and term.field_points(self.body, pose, shape) is None):
                 keep[k] = cached[0][k]
                 staged.append(None)
             else:
-                staged.append(term)
+                staged.append(ready)
         samples = self._samples(staged, pose, shape, previous)
         terms, parts = [], []
         for k, term in enumerate(self.terms):
@@ -403,7 +399,7 @@ class FitProblem:
                 parts.append(keep[k])
                 continue
             term = staged[k]
-            if k in samples and hasattr(term, 'freeze'):
+            if k in samples:
                 term = term.freeze(self.body, samples[k])
             terms.append(term)
             parts.append(self._part(term, self._residuals(term, samples.get(k), pose, shape)))
@@ -429,12 +425,6 @@ class FitProblem:
         less than ``cost_tol`` below the best start so far, and returns that best state,
         with its terms (for :meth:`statistics`) and its cost. So the costs of two fits of
         the same data compare like for like (the tracker's re-tries keep the lower).
-
-        On the rendered sequences at 640×480 (commit of this change, two click-noise
-        draws) ``stall_rounds=2`` gave 28.4 / 27.5 mm MPJPE against 28.5 / 27.8 mm of
-        the earlier rounds (which ended when a round's own step lowered the cost by less
-        than ``cost_tol`` and returned the last state); ``stall_rounds=1`` ends sooner
-        (18 % fewer LM steps without re-tries) but gave 28.2 / 30.2 mm.
 
         Returns
         -------

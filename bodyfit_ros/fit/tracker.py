@@ -459,8 +459,7 @@ class Tracker:
         """``terms`` with the stereo points and rays evenly subsampled (``coarse_*``)."""
         c = self.config
         return [term.subsample(c.coarse_points if isinstance(term, PointObservations)
-                               else c.coarse_rays) if hasattr(term, 'subsample') else term
-                for term in terms]
+                               else c.coarse_rays) for term in terms]
 
     def _with_frame_cost(self, fit: FitResult, prediction, loose) -> FitResult:
         """``fit`` with its cost under the frame's own temporal prior.

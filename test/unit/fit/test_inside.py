@@ -134,9 +134,10 @@ def test_inside_jacobian_where_only_part_of_the_model_is_outside(body):
 
 
 def test_skipped_rows_do_not_change_the_linearisation(body):
+    from bodyfit_ros.fit.observations import TermDefaults
     from bodyfit_ros.fit.problem import FitProblem
 
-    class AllRows:
+    class AllRows(TermDefaults):
         """The same term, reporting every row as active."""
 
         def __init__(self, term):

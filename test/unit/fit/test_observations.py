@@ -8,7 +8,11 @@ from bodyfit_ros.errors import InputError
 from bodyfit_ros.fit.inside import InsideSilhouette, SilhouetteView
 from bodyfit_ros.fit.interpenetration import Interpenetration
 from bodyfit_ros.fit.lm import LMOptions, LMStatus
-from bodyfit_ros.fit.observations import PointObservations, SilhouetteObservations
+from bodyfit_ros.fit.observations import (
+    PointObservations,
+    SilhouetteObservations,
+    TermDefaults,
+)
 from bodyfit_ros.fit.problem import FitProblem, GaussianPrior, fit_pose_and_shape
 from bodyfit_ros.fit.rays import (
     RayQuadratics,
@@ -243,7 +247,7 @@ def test_prepare_linearize_equals_prepare_then_linearize(body):
     assert want.cost != expected.linearize(x0).cost
 
 
-class CountingTerm:
+class CountingTerm(TermDefaults):
     """A term without per-fit constants that counts its evaluations."""
 
     def __init__(self, term):
