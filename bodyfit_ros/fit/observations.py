@@ -38,7 +38,6 @@ from bodyfit_ros.fit.rays import (
     RayQuadratics,
     field_along_rays,
     newton_along_rays,
-    ray_features,
     ray_quadratics,
     search_along_rays,
 )
@@ -603,11 +602,7 @@ class SilhouetteObservations(_FieldScaled):
         cached = self._memo.get('quadratics')
         if cached is not None and cached[0] == key and cached[1] is self.rays:
             return cached[2]
-        features = self._memo.get('features')
-        if features is None or features[0] is not self.rays:
-            features = (self.rays, ray_features(self.rays))
-            self._memo['features'] = features
-        quadratics = ray_quadratics(body, self.rays, pose, shape, features[1])
+        quadratics = ray_quadratics(body, self.rays, pose, shape)
         self._memo['quadratics'] = (key, self.rays, quadratics)
         return quadratics
 

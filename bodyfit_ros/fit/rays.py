@@ -1,26 +1,51 @@
 """Ray numerics of the silhouette terms: the field along camera rays (paper §2.3).
 
-A camera ray ``o + t u`` meets every metaball's ellipsoidal distance (eq. 5) as a quadratic
-in t, so the field along a ray (eq. 2, 6') and its derivatives follow from three
-coefficients per (ray, metaball) pair without evaluating the body model point by point.
-:class:`bodyfit_ros.fit.observations.SilhouetteObservations` uses them to find every ray's
-closest approach to the model (the maximum of F along it) and the field there.
+A camera ray ``o + t u`` (``|u| = 1``) meets every metaball's ellipsoidal distance (eq. 5)
+as a quadratic in t, so the field along a ray (eq. 2, 6') and its derivatives follow from
+three coefficients per (ray, metaball) pair without evaluating the body model point by
+point. :class:`bodyfit_ros.fit.observations.SilhouetteObservations` uses them to find every
+ray's closest approach to the model (the maximum of F along it) and the field there.
+
+The loops are compiled kernels (:mod:`bodyfit_ros.compiled`, explicit signatures: they
+take C-contiguous float64 / int64 arrays, which the Python functions here make).
 """
 
 from typing import NamedTuple
 
 import numpy as np
 
+from bodyfit_ros.compiled import kernel
+from bodyfit_ros.fit.kernel_types import (
+    B1,
+    F8,
+    I8,
+    IN_F1,
+    IN_F2,
+    IN_I1,
+    IN_I2,
+    OUT_B1,
+    OUT_F1,
+    OUT_F2,
+    OUT_I1,
+    OUT_I2,
+    VOID,
+)
 from bodyfit_ros.vision.camera import Rays
+
+#: Newton step along a ray where ``G = −½ ln F`` is not convex, metres.
+NONCONVEX_STEP_M = 0.01
+#: Largest Newton step along a ray, in units of the non-convex step.
+MAX_STEP_FACTOR = 3.0
 
 
 class RayQuadratics(NamedTuple):
     """Every metaball's algebraic distance along every ray, a quadratic in t.
 
     For the ray ``o + t u`` (``|u| = 1``) and metaball i with ``A_i = diag(1 / (s l)_i)
-    R_iᵀ`` and world centre ``c_i`` (eq. 5)::
+    R_iᵀ`` and world centre ``c_i`` (eq. 5), ``Q_i = A_iᵀ A_i`` and ``w = o − c_i``::
 
-        d_i(t) = |A_i (o − c_i + t u)|² = aa + 2 ab t + bb t²,   smallest at t_i = −ab / bb
+        d_i(t) = |A_i (w + t u)|² = aa + 2 ab t + bb t²,   smallest at t_i = −ab / bb
+        aa = wᵀ Q_i w,   ab = wᵀ Q_i u,   bb = uᵀ Q_i u
 
     so the field ``F(t) = Σ_i f_i(d_i(t))`` (eq. 2, 6') and its derivatives along the ray
     follow without evaluating the body model point by point. A metaball whose smallest
@@ -33,16 +58,15 @@ class RayQuadratics(NamedTuple):
         Where each metaball's d_i is smallest along each ray, metres.
     d_min : ndarray, shape (R, M)
         That smallest d_i, dimensionless.
-    ray : ndarray of int, shape (P,)
+    ray : ndarray of int64, shape (P,)
         Ray of every (ray, metaball) pair with ``d_min`` below the cut-off, ascending
         (pairs in ray-major order, metaballs ascending within a ray).
     aa, ab, bb : ndarray, shape (P,)
         The pairs' coefficients (``bb > 0``): dimensionless, per metre, per m².
     cutoff_d : float
         The body's cut-off of d (:attr:`BodyModel.cutoff_d`).
-    four_bb : ndarray, shape (P,)
-        ``4 bb`` (1/m²), the constant part of ``∂²f_i/∂t²`` (:func:`field_along_rays`),
-        computed once per state for the Newton steps that all use it.
+    first : ndarray of int64, shape (R + 1,)
+        The pairs of ray r are ``first[r]:first[r + 1]``.
     """
 
     t_min: np.ndarray
@@ -52,7 +76,7 @@ class RayQuadratics(NamedTuple):
     ab: np.ndarray
     bb: np.ndarray
     cutoff_d: float
-    four_bb: np.ndarray
+    first: np.ndarray
 
     @property
     def count(self) -> int:
@@ -60,87 +84,116 @@ class RayQuadratics(NamedTuple):
         return self.t_min.shape[0]
 
 
-def ray_quadratics(body, rays: Rays, pose, shape,
-                   features: np.ndarray | None = None) -> RayQuadratics:
+def ray_quadratics(body, rays: Rays, pose, shape) -> RayQuadratics:
     """:class:`RayQuadratics` of ``rays`` against ``body`` at a state.
 
-    With ``Q_i = A_iᵀ A_i`` (3 × 3, symmetric) the coefficients are quadratic forms in
-    the ray's origin and direction::
-
-        bb = uᵀ Q u,   ab = (o − c)ᵀ Q u,   aa = (o − c)ᵀ Q (o − c)
-
-    computed for all pairs as one product of per-ray features
-    ``[u⊗u, o⊗u, u, o⊗o, o, 1]`` (R, 34) (:func:`ray_features`; pass them as
-    ``features`` when the same rays are used again) by per-metaball coefficients
-    (34, 3 M), which the latest states keep (all ray terms of a state share them).
+    The per-metaball ``Q_i`` and centres of a state are kept by the body
+    (:meth:`~bodyfit_ros.model.body.BodyModel.per_state`): all ray terms of a state share
+    them.
     """
-    if features is None:
-        features = ray_features(rays)
-    coefficients = _ray_coefficients(body, pose, shape)
-    count = coefficients.shape[1] // 3
-    # The one product is kept as it is (not split per coefficient): BLAS's rounding of an
-    # element depends on the shapes, and the pairs below depend on these exact values.
-    values = features @ coefficients                                    # (R, 3 M)
-    per_ball = values.reshape(-1, 3, count)
-    aa, ab, bb = per_ball[:, 0], per_ball[:, 1], per_ball[:, 2]
-    # t_min = −ab / bb and d_min = aa + t_min ab, in place: the same roundings with two
-    # (R, M) arrays made instead of four.
-    t_min = np.divide(ab, bb)
-    np.negative(t_min, out=t_min)
-    d_min = np.multiply(t_min, ab)
-    d_min += aa
-    pairs = np.flatnonzero(d_min < body.cutoff_d)           # ray * M + ball, ray-major
-    ray = pairs // count
-    # Where each pair's aa sits in the flat product (row ray, column ball; ab and bb
-    # follow M and 2 M further): gathers along one axis instead of fancy (ray, ball).
-    at = pairs + (2 * count) * ray
-    flat = values.reshape(-1)
-    pair_bb = flat[at + 2 * count]
-    return RayQuadratics(t_min, d_min, ray, flat[at], flat[at + count], pair_bb,
-                         body.cutoff_d, 4.0 * pair_bb)
+    Q, centres = ray_coefficients(body, pose, shape)
+    origins = np.ascontiguousarray(rays.origins, dtype=np.float64)
+    directions = np.ascontiguousarray(rays.directions, dtype=np.float64)
+    count, balls = len(directions), len(centres)
+    t_min = np.empty((count, balls))
+    d_min = np.empty((count, balls))
+    ray = np.empty(count * balls, dtype=np.int64)
+    aa, ab, bb = (np.empty(count * balls) for _ in range(3))
+    first = np.empty(count + 1, dtype=np.int64)
+    pairs = _quadratics_kernel(origins, directions, Q, centres, float(body.cutoff_d),
+                               t_min, d_min, ray, aa, ab, bb, first)
+    return RayQuadratics(t_min, d_min, ray[:pairs], aa[:pairs], ab[:pairs], bb[:pairs],
+                         float(body.cutoff_d), first)
 
 
-def ray_features(rays: Rays) -> np.ndarray:
-    """Per-ray features ``[u⊗u, o⊗u, u, o⊗o, o, 1]`` of :func:`ray_quadratics`, (R, 34)."""
-    o, u = rays.origins, rays.directions
-    features = np.empty((len(u), 34))
-    features[:, 0:9] = (u[:, :, None] * u[:, None, :]).reshape(-1, 9)
-    features[:, 9:18] = (o[:, :, None] * u[:, None, :]).reshape(-1, 9)
-    features[:, 18:21] = u
-    features[:, 21:30] = (o[:, :, None] * o[:, None, :]).reshape(-1, 9)
-    features[:, 30:33] = o
-    features[:, 33] = 1.0
-    return features
+def ray_coefficients(body, pose, shape) -> tuple[np.ndarray, np.ndarray]:
+    """``(Q, centres)`` of every metaball at a state, read-only, kept per state.
 
-
-def _ray_coefficients(body, pose, shape) -> np.ndarray:
-    """Per-metaball coefficients of :func:`ray_quadratics`, (34, 3 M), read-only.
-
-    Columns: aa, ab, bb, each a block of M metaballs. The latest states' are kept by the
-    body (:meth:`~bodyfit_ros.model.body.BodyModel.per_state`): all ray terms of a state
-    share them.
+    Returns
+    -------
+    Q : ndarray, shape (M, 9)
+        ``Q_i = A_iᵀ A_i`` row-major, 1/m² (:class:`RayQuadratics`).
+    centres : ndarray, shape (M, 3)
+        World centres, metres.
     """
-    return body.per_state('ray_coefficients', pose, shape,
-                          lambda: (_make_ray_coefficients(body, pose, shape),))[0]
+    return body.per_state('ray_quadratic_forms', pose, shape,
+                          lambda: _make_ray_coefficients(body, pose, shape))
 
 
-def _make_ray_coefficients(body, pose, shape) -> np.ndarray:
+def _make_ray_coefficients(body, pose, shape) -> tuple[np.ndarray, np.ndarray]:
     ell = body.metaball_ellipsoids(pose, shape)
     # ``ell.radii`` are s l sqrt(G_T): A = diag(1 / (s l)) Rᵀ.
     inv_radii = np.sqrt(-0.5 * np.log(body.threshold)) / ell.radii             # (M, 3)
     scaled = ell.rotations * inv_radii[:, None, :]                              # R diag(1/sl)
     Q = np.einsum('mij,mkj->mik', scaled, scaled)                               # (M, 3, 3)
-    Qc = np.einsum('mij,mj->mi', Q, ell.centres)                                # (M, 3)
-    count = len(Q)
-    Q9 = Q.reshape(count, 9).T
-    coefficients = np.zeros((34, 3, count))        # per metaball: columns aa, ab, bb
-    coefficients[0:9, 2] = Q9                                   # u⊗u → bb
-    coefficients[9:18, 1] = Q9                                  # o⊗u → ab
-    coefficients[18:21, 1] = -Qc.T                              # u   → ab
-    coefficients[21:30, 0] = Q9                                 # o⊗o → aa
-    coefficients[30:33, 0] = -2.0 * Qc.T                        # o   → aa
-    coefficients[33, 0] = np.einsum('mi,mi->m', ell.centres, Qc)    # 1 → aa
-    return coefficients.reshape(34, -1)
+    return (np.ascontiguousarray(Q.reshape(len(Q), 9)),
+            np.ascontiguousarray(ell.centres, dtype=np.float64))
+
+
+@kernel(I8(IN_F2, IN_F2, IN_F2, IN_F2, F8, OUT_F2, OUT_F2, OUT_I1, OUT_F1, OUT_F1, OUT_F1,
+           OUT_I1))
+def _quadratics_kernel(origins, directions, Q, centres, cutoff_d, t_min, d_min,
+                       ray, aa, ab, bb, first):
+    """Fill :class:`RayQuadratics`' arrays (pairs up to the returned count)."""
+    count, balls = directions.shape[0], centres.shape[0]
+    pairs = 0
+    for r in range(count):
+        first[r] = pairs
+        ux, uy, uz = directions[r, 0], directions[r, 1], directions[r, 2]
+        for m in range(balls):
+            wx = origins[r, 0] - centres[m, 0]
+            wy = origins[r, 1] - centres[m, 1]
+            wz = origins[r, 2] - centres[m, 2]
+            q0, q1, q2 = Q[m, 0], Q[m, 1], Q[m, 2]
+            q3, q4, q5 = Q[m, 3], Q[m, 4], Q[m, 5]
+            q6, q7, q8 = Q[m, 6], Q[m, 7], Q[m, 8]
+            qux = q0 * ux + q1 * uy + q2 * uz                         # Q u
+            quy = q3 * ux + q4 * uy + q5 * uz
+            quz = q6 * ux + q7 * uy + q8 * uz
+            qwx = q0 * wx + q1 * wy + q2 * wz                         # Q w
+            qwy = q3 * wx + q4 * wy + q5 * wz
+            qwz = q6 * wx + q7 * wy + q8 * wz
+            b = ux * qux + uy * quy + uz * quz
+            h = wx * qux + wy * quy + wz * quz
+            a = wx * qwx + wy * qwy + wz * qwz
+            t = -h / b
+            d = a + t * h
+            t_min[r, m] = t
+            d_min[r, m] = d
+            if d < cutoff_d:
+                ray[pairs] = r
+                aa[pairs] = a
+                ab[pairs] = h
+                bb[pairs] = b
+                pairs += 1
+    first[count] = pairs
+    return pairs
+
+
+@kernel(VOID(IN_F1, IN_I1, IN_F1, IN_F1, IN_F1, F8, OUT_F1, OUT_F1, OUT_F1, B1))
+def _field_kernel(t, first, aa, ab, bb, cutoff_d, F, dF, d2F, derivatives):
+    """The field (and its t-derivatives) of every ray at its t (:func:`field_along_rays`).
+
+    Sums over a ray's pairs in pair order, so the sums round as ``np.bincount``'s did.
+    """
+    floor = np.exp(-2.0 * cutoff_d)
+    for r in range(t.shape[0]):
+        tr = t[r]
+        total = 0.0
+        slope = 0.0
+        curvature = 0.0
+        for p in range(first[r], first[r + 1]):
+            half_slope = bb[p] * tr + ab[p]                     # ½ ∂d_i/∂t = ab + bb t
+            d = (ab[p] + half_slope) * tr + aa[p]               # aa + t (2 ab + bb t)
+            e = np.exp(-2.0 * min(d, cutoff_d))
+            total += e - floor
+            if derivatives and d < cutoff_d:
+                slope += half_slope * e
+                curvature += (half_slope * 16.0 * half_slope - 4.0 * bb[p]) * e
+        F[r] = total
+        if derivatives:
+            dF[r] = -4.0 * slope
+            d2F[r] = curvature
 
 
 def field_along_rays(quadratics: RayQuadratics, t: np.ndarray, derivatives: bool = True):
@@ -149,70 +202,98 @@ def field_along_rays(quadratics: RayQuadratics, t: np.ndarray, derivatives: bool
     Parameters
     ----------
     quadratics : RayQuadratics
-    t : ndarray, shape (R,) or (R, k)
-        Distances along the rays, metres (k per ray for the second form).
+    t : ndarray, shape (R,)
+        Distances along the rays, metres.
     derivatives : bool
 
     Returns
     -------
-    F : ndarray, shape of ``t``
-        Field value, the same as :meth:`BodyModel.field` at ``o + t u``.
-    dF, d2F : ndarray, shape of ``t``
+    F : ndarray, shape (R,)
+        Field value (eq. 2, 6'), the same as :meth:`BodyModel.field` at ``o + t u``.
+    dF, d2F : ndarray, shape (R,)
         ``∂F/∂t`` (1/m) and ``∂²F/∂t²`` (1/m²), only with ``derivatives``::
 
             f_i = exp(−2 d_i) − exp(−2 d_cut)    (0 beyond the cut-off)
             ∂f_i/∂t = −2 d_i′ exp(−2 d_i),       d_i′ = 2 (ab + bb t)
             ∂²f_i/∂t² = (4 d_i′² − 4 bb) exp(−2 d_i)
-
-    Notes
-    -----
-    Every pair's terms are computed in one pass each, mostly in place (making fresh
-    arrays of the pairs' size costs about as much as the arithmetic), then summed per ray
-    by ``np.bincount`` in pair order. ``f_i`` needs no mask: beyond the cut-off
-    ``min(d_i, d_cut) = d_cut`` makes it exactly 0; the derivatives do. The (R, k) form
-    runs over (k, P) rows (long contiguous passes) and sums them in one ``np.bincount``.
     """
     q = quadratics
-    ray, cut = q.ray, q.cutoff_d
-    count = t.shape[0]
-    if t.ndim == 2:
-        k = t.shape[1]
-        tp = np.take(np.ascontiguousarray(t.T), ray, axis=1)                # (k, P)
-        index = (ray + count * np.arange(k)[:, None]).reshape(-1)          # row-major bins
-    else:
-        k, tp, index = 1, t[ray], ray                                       # (P,)
+    t = np.ascontiguousarray(t, dtype=np.float64)
+    F = np.empty(len(t))
+    dF = np.empty(len(t) if derivatives else 0)
+    d2F = np.empty(len(t) if derivatives else 0)
+    _field_kernel(t, q.first, q.aa, q.ab, q.bb, q.cutoff_d, F, dF, d2F, derivatives)
+    return (F, dF, d2F) if derivatives else F
 
-    def total(values):
-        sums = np.bincount(index, values.reshape(-1), minlength=count * k)
-        return sums.reshape(k, count).T if t.ndim == 2 else sums
 
-    if derivatives:
-        half_slope = q.bb * tp                                  # ½ ∂d_i/∂t = ab + bb t
-        half_slope += q.ab
-        d = q.ab + half_slope
-    else:
-        d = q.bb * tp
-        d += q.ab
-        d += q.ab
-    d *= tp
-    d += q.aa                                                   # d_i = aa + t (2 ab + bb t)
-    if derivatives:
-        near = d < cut
-    np.minimum(d, cut, out=d)
-    d *= -2.0
-    e = np.exp(d, out=d)                                        # exp(−2 min(d_i, d_cut))
-    if not derivatives:
-        e -= np.exp(-2.0 * cut)                                 # f_i, in place
-        return total(e)
-    f = e - np.exp(-2.0 * cut)
-    F = total(f)
-    e *= near
-    dF = -4.0 * total(np.multiply(half_slope, e, out=f))
-    curvature_term = np.multiply(half_slope, 16.0, out=tp)
-    curvature_term *= half_slope
-    curvature_term -= q.four_bb
-    curvature_term *= e
-    return F, dF, total(curvature_term)
+@kernel(VOID(IN_F2, OUT_I2, OUT_B1))
+def _nearest_kernel(d_min, nearest, ambiguous):
+    """Each ray's k metaballs of smallest ``d_min``, ascending (ties to the lower index).
+
+    One pass per ray keeps the k best so far in order (insertion). Flags the rays where
+    "the k smallest" is not well defined: another metaball with the k-th value, or NaN.
+    """
+    balls, k = d_min.shape[1], nearest.shape[1]
+    values = np.empty(k)
+    for r in range(d_min.shape[0]):
+        row = d_min[r]
+        kept = 0
+        for m in range(balls):
+            v = row[m]
+            if v != v:                                          # NaN
+                ambiguous[r] = True
+                continue
+            if kept == k and not v < values[k - 1]:
+                continue
+            at = kept if kept < k else k - 1
+            while at > 0 and v < values[at - 1]:                # equal values stay first
+                values[at] = values[at - 1]
+                nearest[r, at] = nearest[r, at - 1]
+                at -= 1
+            values[at] = v
+            nearest[r, at] = m
+            if kept < k:
+                kept += 1
+        if kept < k:                                            # fewer than k numbers
+            ambiguous[r] = True
+            for c in range(kept, k):
+                nearest[r, c] = 0
+            continue
+        last, last_ball = values[k - 1], nearest[r, k - 1]
+        for m in range(balls):
+            if row[m] == last and m != last_ball:
+                # Another metaball with the k-th value that was not kept (those kept
+                # with it come before it in index order).
+                listed = False
+                for c in range(k):
+                    if nearest[r, c] == m:
+                        listed = True
+                if not listed:
+                    ambiguous[r] = True
+
+
+@kernel(VOID(IN_F2, IN_I2, IN_I1, IN_F1, IN_F1, IN_F1, F8, OUT_F1, OUT_B1))
+def _search_kernel(t_min, nearest, first, aa, ab, bb, cutoff_d, start, ambiguous):
+    """The best of each ray's candidates (:func:`search_along_rays`); ties flagged."""
+    floor = np.exp(-2.0 * cutoff_d)
+    k = nearest.shape[1]
+    for r in range(t_min.shape[0]):
+        best_F = -np.inf
+        best_t = 0.0
+        tie = False
+        for c in range(k):
+            tc = max(t_min[r, nearest[r, c]], 0.0)
+            total = 0.0
+            for p in range(first[r], first[r + 1]):
+                d = (ab[p] + (bb[p] * tc + ab[p])) * tc + aa[p]
+                total += np.exp(-2.0 * min(d, cutoff_d)) - floor
+            if total > best_F:
+                best_F, best_t, tie = total, tc, False
+            elif total == best_F:
+                tie = True
+        start[r] = best_t
+        if tie:
+            ambiguous[r] = True
 
 
 def search_along_rays(quadratics: RayQuadratics, candidates: int) -> np.ndarray:
@@ -220,61 +301,81 @@ def search_along_rays(quadratics: RayQuadratics, candidates: int) -> np.ndarray:
 
     Each metaball's d_i is smallest at ``t_i``; blending can put the field's maximum near
     another metaball than the closest, so the ``candidates`` metaballs with the smallest
-    minimum are tried and the one where the field is largest wins. A tie (typically a ray
-    the field reaches at none of its candidates, F = 0 at all) goes to the first of the
-    candidates in the order ``np.argpartition`` lists them, as it always did.
+    minimum are tried (at ``max(t_i, 0)``) and the one where the field is largest wins.
+
+    Where that is not one metaball — a tie in the largest F (typically a ray the field
+    reaches at none of its candidates, F = 0 at all) or in the k-th smallest ``d_min`` —
+    the candidates are those ``np.argpartition`` puts first and the winner the first of
+    the tied ones in its order, the rule this search has always had (so that tracked
+    sequences do not change with its implementation).
     """
-    d_min = quadratics.d_min
-    rays, balls = d_min.shape
+    q = quadratics
+    rays, balls = q.d_min.shape
     k = max(1, min(int(candidates), balls))
-    # The k smallest of a row are those at or below its k-th smallest value whenever
-    # exactly k are (no tie at that value): sorting the short rows is about 3 times
-    # faster than np.argpartition, which only the rows with such ties need.
-    kth = np.sort(d_min, axis=1)[:, k - 1]
-    chosen = d_min <= kth[:, None]
-    # Every row has at least k chosen (its k smallest) unless its k-th value is NaN.
-    if np.count_nonzero(chosen) == rays * k and not np.isnan(kth).any():
-        exact = np.ones(rays, dtype=bool)
-        nearest = np.flatnonzero(chosen).reshape(rays, k)       # flat (ray, ball) index
-    else:
-        exact = np.count_nonzero(chosen, axis=1) == k
-        chosen &= exact[:, None]
-        nearest = np.empty((rays, k), dtype=np.intp)
-        nearest[exact] = np.flatnonzero(chosen).reshape(-1, k)
-        nearest[~exact] = _partition_nearest(d_min, np.flatnonzero(~exact), k)
-    t_min = quadratics.t_min.reshape(-1)
-    # The field at each rank of candidate in turn (faster than the (R, k) form for few).
-    F = np.column_stack([field_along_rays(quadratics, np.maximum(t_min[column], 0.0),
-                                          derivatives=False) for column in nearest.T])
-    best = np.argmax(F, axis=1)
-    every = np.arange(rays)
-    # Rows from the sort list their candidates by metaball, not in np.argpartition's
-    # order: where the largest F is not unique, take the first of the tied candidates in
-    # that order.
-    tied = np.flatnonzero(exact & (np.count_nonzero(F == F[every, best][:, None], axis=1)
-                                   > 1))
-    winner = nearest[every, best]
-    if tied.size:
-        listed = _partition_nearest(d_min, tied, k)                                # (T, k)
-        is_max = F[tied] == F[tied, best[tied]][:, None]                           # (T, k)
-        # Of the listed candidates, those among the maxima (by flat index).
-        listed_max = np.any((listed[:, :, None] == nearest[tied][:, None, :])
-                            & is_max[:, None, :], axis=2)
-        winner[tied] = listed[np.arange(tied.size), np.argmax(listed_max, axis=1)]
-    return np.maximum(t_min[winner], 0.0)
+    nearest = np.empty((rays, k), dtype=np.int64)
+    start = np.empty(rays)
+    ambiguous = np.zeros(rays, dtype=np.bool_)
+    _nearest_kernel(q.d_min, nearest, ambiguous)
+    _search_kernel(q.t_min, nearest, q.first, q.aa, q.ab, q.bb, q.cutoff_d, start,
+                   ambiguous)
+    rows = np.flatnonzero(ambiguous)
+    if rows.size:
+        listed = np.argpartition(q.d_min[rows], k - 1, axis=1)[:, :k]           # (T, k)
+        t = np.maximum(np.take_along_axis(q.t_min[rows], listed, axis=1), 0.0)
+        F = np.empty_like(t)
+        _rows_field_kernel(rows.astype(np.int64), np.ascontiguousarray(t), q.first, q.aa,
+                           q.ab, q.bb, q.cutoff_d, F)
+        start[rows] = t[np.arange(rows.size), np.argmax(F, axis=1)]
+    return start
 
 
-def _partition_nearest(d_min: np.ndarray, rows: np.ndarray, k: int) -> np.ndarray:
-    """Flat indices (ray · M + ball) of ``rows``' k smallest ``d_min``, (len(rows), k).
+@kernel(VOID(IN_I1, IN_F2, IN_I1, IN_F1, IN_F1, IN_F1, F8, OUT_F2))
+def _rows_field_kernel(rows, t, first, aa, ab, bb, cutoff_d, F):
+    """The field of rays ``rows`` at each of their distances ``t`` (T, k)."""
+    floor = np.exp(-2.0 * cutoff_d)
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        for c in range(t.shape[1]):
+            tc = t[i, c]
+            total = 0.0
+            for p in range(first[r], first[r + 1]):
+                d = (ab[p] + (bb[p] * tc + ab[p])) * tc + aa[p]
+                total += np.exp(-2.0 * min(d, cutoff_d)) - floor
+            F[i, c] = total
 
-    In the order ``np.argpartition`` lists them (row by row, independent of the others).
-    """
-    nearest = np.argpartition(d_min[rows], k - 1, axis=1)[:, :k]
-    return nearest + (rows * d_min.shape[1])[:, None]
+
+@kernel(VOID(OUT_F1, I8, F8, IN_I1, IN_F1, IN_F1, IN_F1, F8))
+def _newton_kernel(t, steps, step_m, first, aa, ab, bb, cutoff_d):
+    """``steps`` Newton steps of every ray, in place (:func:`newton_along_rays`)."""
+    floor = np.exp(-2.0 * cutoff_d)
+    limit = MAX_STEP_FACTOR * step_m
+    for r in range(t.shape[0]):
+        tr = t[r]
+        for _ in range(steps):
+            F = 0.0
+            slope = 0.0
+            second = 0.0
+            for p in range(first[r], first[r + 1]):
+                half_slope = bb[p] * tr + ab[p]
+                d = (ab[p] + half_slope) * tr + aa[p]
+                e = np.exp(-2.0 * min(d, cutoff_d))
+                F += e - floor
+                if d < cutoff_d:
+                    slope += half_slope * e
+                    second += (half_slope * 16.0 * half_slope - 4.0 * bb[p]) * e
+            dF = -4.0 * slope
+            curvature = dF * dF - F * second
+            if F > 0.0 and curvature > 0.0:
+                step = F * dF / curvature
+            else:
+                step = np.sign(dF) * step_m
+            step = min(max(step, -limit), limit)
+            tr = max(tr + step, 0.0)
+        t[r] = tr
 
 
 def newton_along_rays(quadratics: RayQuadratics, t: np.ndarray, steps: int,
-                      step_m: float = 0.01) -> np.ndarray:
+                      step_m: float = NONCONVEX_STEP_M) -> np.ndarray:
     """Newton steps toward the field's maximum along every ray, t (R,), metres.
 
     Minimises ``G = −½ ln F`` along the ray, which for one metaball is the quadratic d_i
@@ -283,22 +384,10 @@ def newton_along_rays(quadratics: RayQuadratics, t: np.ndarray, steps: int,
         δ = −G′ / G″ = F F′ / (F′² − F F″)
 
     Where ``G`` is not convex (between two parts) the step is ``step_m`` uphill in F;
-    every step is clipped to ``3 step_m`` and t kept ≥ 0. Rays the field does not reach
-    (F = 0) keep their t.
+    every step is clipped to ``MAX_STEP_FACTOR · step_m`` and t kept ≥ 0. Rays the field
+    does not reach (F = 0) keep their t. Returns a new array.
     """
-    t = np.asarray(t, dtype=float)
-    limit = 3.0 * step_m
-    for _ in range(int(steps)):
-        F, dF, d2F = field_along_rays(quadratics, t)
-        curvature = dF * dF
-        curvature -= F * d2F
-        convex = F > 0
-        convex &= curvature > 0
-        step = np.sign(dF)
-        step *= step_m
-        np.divide(F * dF, curvature, out=step, where=convex)
-        np.maximum(step, -limit, out=step)
-        np.minimum(step, limit, out=step)
-        t = t + step
-        np.maximum(t, 0.0, out=t)
+    q = quadratics
+    t = np.array(t, dtype=np.float64, order='C')                    # a copy, stepped in place
+    _newton_kernel(t, int(steps), float(step_m), q.first, q.aa, q.ab, q.bb, q.cutoff_d)
     return t

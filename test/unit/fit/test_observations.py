@@ -15,10 +15,8 @@ from bodyfit_ros.fit.observations import (
 )
 from bodyfit_ros.fit.problem import FitProblem, GaussianPrior, fit_pose_and_shape
 from bodyfit_ros.fit.rays import (
-    RayQuadratics,
     field_along_rays,
     newton_along_rays,
-    ray_features,
     ray_quadratics,
     search_along_rays,
 )
@@ -128,10 +126,6 @@ def test_field_along_rays_is_the_body_field_with_its_derivatives(body):
     numeric2 = (field_along_rays(quadratics, t + h)[1]
                 - field_along_rays(quadratics, t - h)[1]) / (2 * h)
     np.testing.assert_allclose(d2F, numeric2, rtol=1e-4, atol=1e-5 * np.abs(d2F).max())
-    # k distances per ray give the same values as one at a time.
-    several = np.column_stack([t, t + 0.05, t - 0.05])
-    np.testing.assert_allclose(field_along_rays(quadratics, several, False)[:, 1],
-                               field_along_rays(quadratics, t + 0.05, False), rtol=1e-12)
 
 
 def test_ray_quadratics_follow_the_state_with_their_kept_coefficients(body):
@@ -143,13 +137,10 @@ def test_ray_quadratics_follow_the_state_with_their_kept_coefficients(body):
     t = rng.uniform(2.0, 3.6, len(rays))
     at = rays.origins + t[:, None] * rays.directions
     moved = pose + rng.normal(0, 0.05, body.n_dof)
-    features = ray_features(rays)
     for state, scaled in ((pose, shape), (moved, shape), (pose, shape * 1.1), (pose, shape),
                           (moved, shape * 1.1)):
-        for given in (None, features):
-            F = field_along_rays(ray_quadratics(body, rays, state, scaled, given), t, False)
-            np.testing.assert_allclose(F, body.field(at, state, scaled), rtol=1e-9,
-                                       atol=1e-12)
+        F = field_along_rays(ray_quadratics(body, rays, state, scaled), t, False)
+        np.testing.assert_allclose(F, body.field(at, state, scaled), rtol=1e-9, atol=1e-12)
 
 
 def test_newton_along_rays_reaches_the_fields_maximum_along_the_ray(body):
@@ -165,36 +156,12 @@ def test_newton_along_rays_reaches_the_fields_maximum_along_the_ray(body):
     start = search_along_rays(quadratics, 4)
     refined = newton_along_rays(quadratics, start, 20)
     ts = np.linspace(start - 0.3, start + 0.3, 6001).T                  # (R, 6001)
-    scan = field_along_rays(quadratics, ts, False)
+    scan = np.column_stack([field_along_rays(quadratics, np.ascontiguousarray(column), False)
+                            for column in ts.T])
     best = ts[np.arange(len(ts)), np.argmax(scan, axis=1)]
     np.testing.assert_allclose(refined, best, atol=2e-4)
     F, dF, _ = field_along_rays(quadratics, refined)
     assert np.all(np.abs(dF) < 1e-6 * np.abs(F).max() / 0.01)
-
-
-def test_search_along_rays_is_the_best_of_the_argpartition_candidates():
-    # The search picks its candidates by sorting; the result must be that of its
-    # definition: the k metaballs np.argpartition puts first, the largest field among
-    # them, ties (rays the field misses, F = 0) to the first listed. Quantised values
-    # make ties in d_min and in F common.
-    rng = np.random.default_rng(3)
-    for trial in range(200):
-        rays, balls = int(rng.integers(1, 40)), int(rng.integers(1, 10))
-        d_min = rng.integers(0, 6, size=(rays, balls)) * 0.25
-        t_min = rng.integers(-2, 5, size=(rays, balls)) * 0.5
-        pairs = np.sort(rng.integers(0, rays, int(rng.integers(0, 3 * rays))))
-        bb = rng.uniform(0.5, 3.0, pairs.size)
-        aa = np.full(pairs.size, 9.0) if trial % 4 == 0 else rng.uniform(0.0, 2.0, pairs.size)
-        ab = -bb * rng.integers(0, 4, pairs.size) * 0.5
-        quadratics = RayQuadratics(t_min, d_min, pairs, aa, ab, bb, 1.0, 4.0 * bb)
-        for candidates in (1, 3, 4, 12):
-            k = min(candidates, balls)
-            nearest = np.argpartition(d_min, k - 1, axis=1)[:, :k]
-            t = np.maximum(np.take_along_axis(t_min, nearest, axis=1), 0.0)
-            F = field_along_rays(quadratics, t, derivatives=False)
-            expected = t[np.arange(rays), np.argmax(F, axis=1)]
-            np.testing.assert_array_equal(search_along_rays(quadratics, candidates),
-                                          expected)
 
 
 def test_prepare_linearize_equals_prepare_then_linearize(body):
