@@ -21,12 +21,29 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from bodyfit_ros.compiled import kernel
 from bodyfit_ros.errors import InputError
+from bodyfit_ros.fit.kernel_types import (
+    I8,
+    IN_B1,
+    IN_B2,
+    IN_F2,
+    IN_F4_2,
+    IN_I1,
+    OUT_B1,
+    OUT_F1,
+    OUT_F2,
+    VOID,
+)
 from bodyfit_ros.fit.observations import TermDefaults, TermResiduals
 from bodyfit_ros.vision.camera import Rays
 
 #: Fraction of a metaball's radius where its four "across" points sit.
 ACROSS_FRACTION = 0.6
+#: Smallest depth in front of a camera a projected point may have, metres.
+MIN_DEPTH_M = 1e-3
+#: How far inside the image's last pixel centre the distance is read, pixels.
+BORDER_MARGIN_PX = 1.001
 
 
 @dataclass(frozen=True)
@@ -93,8 +110,8 @@ def model_silhouette(body, pose, shape, P, size: tuple[int, int]) -> np.ndarray:
     local = _SPHERE_DIRECTIONS[None, :, :] * ell.radii[:, None, :]          # (M, 26, 3)
     surface = ell.centres[:, None, :] + np.einsum('mij,mkj->mki', ell.rotations, local)
     h = surface @ P[:, :3].T + P[:, 3]
-    in_front = np.all(h[..., 2] > 1e-3, axis=1)
-    uv = h[..., :2] / np.where(h[..., 2:] > 1e-3, h[..., 2:], 1.0)
+    in_front = np.all(h[..., 2] > MIN_DEPTH_M, axis=1)
+    uv = h[..., :2] / np.where(h[..., 2:] > MIN_DEPTH_M, h[..., 2:], 1.0)
     for polygon in uv[in_front]:
         hull = cv2.convexHull(np.round(polygon).astype(np.int32))
         cv2.fillConvexPoly(mask, hull, 1)
@@ -154,103 +171,91 @@ def part_joints(body) -> np.ndarray:
     return joints
 
 
-def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a × b`` over the last axis of two broadcastable arrays.
+@kernel(VOID(IN_F2, IN_F2, IN_F4_2, OUT_F1, OUT_F2, OUT_B1))
+def _view_distance_kernel(points, P, outside_distance, residual, slope, in_front):
+    """Pixel distance of world points outside one silhouette, and its gradient.
 
-    The same products as ``np.cross``, about twice as fast on the small arrays of one
-    state.
-    """
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    return out
-
-
-def point_jacobian(body, pose, shape, points, joints, frames=None) -> np.ndarray:
-    """``∂X/∂pose`` of points rigid with joint frames, shape (K, 3, n_dof) (eq. 13).
-
-    A revolute DoF ``a`` on the chain of a point's joint contributes ``w_a × (X − o_a)``,
-    a prismatic one ``w_a`` (world axis ``w_a`` through the joint origin ``o_a``).
-    ``frames``: :meth:`BodyModel.joint_frames` at this state, when the caller has them.
-    """
-    if frames is None:
-        frames = body.joint_frames(pose, shape)
-    skeleton = body.skeleton
-    axes_world = np.einsum('jab,jb->ja', frames.R, skeleton.axes)            # (n, 3)
-    moves = body.chain_mask()[np.asarray(joints)]                             # (K, n)
-    lever = points[:, None, :] - frames.t[None, :, :]                         # (K, n, 3)
-    columns = cross(axes_world, lever)                                        # (K, n, 3)
-    prismatic = ~np.asarray(skeleton.revolute)
-    columns[:, prismatic, :] = axes_world[prismatic]
-    columns *= moves[..., None]
-    return np.transpose(columns, (0, 2, 1))
-
-
-def _bilinear(image: np.ndarray, uv: np.ndarray):
-    """Bilinear value and gradient (d/du, d/dv) of an image at sub-pixel points.
+    For every point X: ``h = P [X; 1]``, in front when ``h_z > MIN_DEPTH_M``; its pixel
+    ``(u, v) = (h_x, h_y) / h_z`` reads the distance bilinearly (clamped
+    ``BORDER_MARGIN_PX`` inside the image; beyond the border the distance keeps growing
+    at one pixel per pixel). Where the distance has a slope, ``∂r/∂X = ∇DT · ∂(u, v)/∂X``
+    with ``∂u/∂X = (P₀ − u P₂) / h_z`` (likewise v).
 
     Parameters
     ----------
-    image : ndarray, shape (H, W)
-        C-contiguous.
-    uv : ndarray, shape (N, 2)
-        Pixel coordinates; outside the image the value grows by the distance to it.
-
-    Returns
-    -------
-    value, du, dv : ndarray, shape (N,)
-        Value (image units) and its slopes per pixel.
-    """
-    h, w = image.shape
-    u = np.minimum(np.maximum(uv[:, 0], 0.0), w - 1.001)          # np.clip, faster
-    v = np.minimum(np.maximum(uv[:, 1], 0.0), h - 1.001)
-    u0, v0 = np.floor(u), np.floor(v)
-    fu, fv = u - u0, v - v0
-    # The four neighbours by flat index (one gather each instead of 2-D fancy indexing).
-    corner = v0.astype(np.intp) * w + u0.astype(np.intp)
-    flat = image.reshape(-1)
-    a, b = flat[corner], flat[corner + 1]
-    c, d = flat[corner + w], flat[corner + (w + 1)]
-    gu, gv = 1 - fu, 1 - fv
-    value = (a * gu + b * fu) * gv + (c * gu + d * fu) * fv
-    du = (b - a) * gv + (d - c) * fv
-    dv = (c - a) * gu + (d - b) * fu
-    # Beyond the border the distance keeps growing at one pixel per pixel.
-    outside = np.hypot(uv[:, 0] - u, uv[:, 1] - v)
-    return value + outside, du, dv
-
-
-def _view_distance(view: SilhouetteView, points: np.ndarray):
-    """Pixel distance of world points outside one silhouette, and its gradient.
-
-    Returns
-    -------
-    residual : ndarray, shape (K,)
-        ``DT(π(X))``, pixels; 0 for points behind the camera.
-    slope : ndarray, shape (K, 3)
-        ``∂r/∂X``, pixels per metre; zero where the distance is flat (inside the
+    points : (K, 3) world points, metres.
+    P : (3, 4) rectified projection.
+    outside_distance : (H, W) float32, pixels.
+    residual : out (K,), pixels: ``DT(π(X))``, 0 behind the camera.
+    slope : out (K, 3), pixels per metre: zero where the distance is flat (inside the
         silhouette) or the point is behind the camera.
-    in_front : ndarray of bool, shape (K,)
+    in_front : out (K,).
     """
-    homogeneous = points @ view.P[:, :3].T + view.P[:, 3]
-    z = homogeneous[:, 2]
-    in_front = z > 1e-3
-    z_safe = np.where(in_front, z, 1.0)
-    uv = homogeneous[:, :2] / z_safe[:, None]
-    value, du, dv = _bilinear(view.outside_distance, uv)
-    slope = np.zeros((len(points), 3))
-    # Most points project inside the silhouette, where du = dv = 0: the chain rule only
-    # for the others.
-    on_slope = np.flatnonzero(in_front & ((du != 0) | (dv != 0)))
-    if on_slope.size:
-        # ∂(u, v)/∂X for u = (P₀·X)/(P₂·X): (P₀ − u P₂)/z, likewise v.
-        M = view.P[:, :3]
-        duv_dX = ((M[None, :2, :] - uv[on_slope, :, None] * M[None, 2:3, :])
-                  / z_safe[on_slope, None, None])
-        slope[on_slope] = (du[on_slope, None] * duv_dX[:, 0, :]
-                           + dv[on_slope, None] * duv_dX[:, 1, :])
-    return np.where(in_front, value, 0.0), slope, in_front
+    height, width = outside_distance.shape
+    u_max = width - BORDER_MARGIN_PX
+    v_max = height - BORDER_MARGIN_PX
+    for k in range(points.shape[0]):
+        x, y, z = points[k, 0], points[k, 1], points[k, 2]
+        hx = x * P[0, 0] + y * P[0, 1] + z * P[0, 2] + P[0, 3]
+        hy = x * P[1, 0] + y * P[1, 1] + z * P[1, 2] + P[1, 3]
+        hz = x * P[2, 0] + y * P[2, 1] + z * P[2, 2] + P[2, 3]
+        front = hz > MIN_DEPTH_M
+        in_front[k] = front
+        slope[k, 0] = slope[k, 1] = slope[k, 2] = 0.0
+        if not front:
+            residual[k] = 0.0
+            continue
+        pu, pv = hx / hz, hy / hz
+        u = min(max(pu, 0.0), u_max)
+        v = min(max(pv, 0.0), v_max)
+        u0, v0 = np.floor(u), np.floor(v)
+        fu, fv = u - u0, v - v0
+        iu, iv = int(u0), int(v0)
+        a = outside_distance[iv, iu]
+        b = outside_distance[iv, iu + 1]
+        c = outside_distance[iv + 1, iu]
+        d = outside_distance[iv + 1, iu + 1]
+        gu, gv = 1.0 - fu, 1.0 - fv
+        value = (a * gu + b * fu) * gv + (c * gu + d * fu) * fv
+        du = (b - a) * gv + (d - c) * fv
+        dv = (c - a) * gu + (d - b) * fu
+        residual[k] = value + np.hypot(pu - u, pv - v)
+        if du != 0.0 or dv != 0.0:
+            for axis in range(3):
+                du_dX = (P[0, axis] - pu * P[2, axis]) / hz
+                dv_dX = (P[1, axis] - pv * P[2, axis]) / hz
+                slope[k, axis] = du * du_dX + dv * dv_dX
+
+
+@kernel(VOID(IN_F2, IN_I1, IN_I1, IN_F2, IN_F2, IN_F2, IN_B2, IN_B1, I8, OUT_F2))
+def _slope_jacobian_kernel(points, joints, rows, slope, axes_world, origins, chain,
+                           revolute, stride, jac_pose):
+    """``∂r/∂pose = ∂r/∂X · ∂X/∂pose`` of ``rows`` (eq. 13), every view's block.
+
+    ``slope`` stacks the views' (K, 3) slopes, (V K, 3); view v's row k of the Jacobian
+    is ``v · stride + k``. ``∂X/∂pose_a`` is ``w_a × (X − o_a)`` for a revolute DoF on the
+    chain of X's joint, ``w_a`` for a prismatic one, 0 off the chain.
+    """
+    views = slope.shape[0] // stride
+    for i in range(rows.shape[0]):
+        k = rows[i]
+        moves = chain[joints[k]]
+        x, y, z = points[k, 0], points[k, 1], points[k, 2]
+        for dof in range(axes_world.shape[0]):
+            if not moves[dof]:
+                continue
+            wx, wy, wz = axes_world[dof, 0], axes_world[dof, 1], axes_world[dof, 2]
+            if revolute[dof]:
+                lx, ly, lz = x - origins[dof, 0], y - origins[dof, 1], z - origins[dof, 2]
+                cx = wy * lz - wz * ly
+                cy = wz * lx - wx * lz
+                cz = wx * ly - wy * lx
+            else:
+                cx, cy, cz = wx, wy, wz
+            for view in range(views):
+                row = view * stride + k
+                jac_pose[row, dof] = (slope[row, 0] * cx + slope[row, 1] * cy
+                                      + slope[row, 2] * cz)
 
 
 @dataclass(frozen=True)
@@ -281,25 +286,33 @@ class InsideSilhouette(TermDefaults):
     def evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
         """Pixel distances outside the silhouettes, with pose (and shape) Jacobians."""
         points, joints = attached_points(body, pose, shape)
-        count = len(points)
-        residuals, slopes, valid = [], [], []
-        sloped = np.zeros(count, dtype=bool)
-        for view in self.views:
-            residual, slope, in_front = _view_distance(view, points)
-            residuals.append(residual)
-            slopes.append(slope)
-            valid.append(in_front)
-            sloped |= np.any(slope != 0, axis=1)
+        points = np.ascontiguousarray(points, dtype=np.float64)
+        count, views = len(points), len(self.views)
+        residuals = np.empty(count * views)
+        slopes = np.empty((count * views, 3))
+        valid = np.empty(count * views, dtype=np.bool_)
+        for v, view in enumerate(self.views):
+            block = slice(v * count, (v + 1) * count)
+            _view_distance_kernel(points, np.ascontiguousarray(view.P, dtype=np.float64),
+                                  np.ascontiguousarray(view.outside_distance,
+                                                       dtype=np.float32),
+                                  residuals[block], slopes[block], valid[block])
         # Only points on a slope of the distance (outside a silhouette, or at its border)
-        # have Jacobian rows; inside every silhouette the rows are zero.
+        # in some view have Jacobian rows; inside every silhouette the rows are zero.
+        sloped = np.any(slopes.reshape(views, count, 3) != 0, axis=(0, 2))
         rows = np.flatnonzero(sloped)
-        jac_points = point_jacobian(body, pose, shape, points[rows], joints[rows])
-        jac_pose = np.zeros((count * len(self.views), body.n_dof))
-        for v, slope in enumerate(slopes):
-            jac_pose[v * count + rows] = np.einsum('ka,kad->kd', slope[rows], jac_points)
+        jac_pose = np.zeros((count * views, body.n_dof))
+        frames = body.joint_frames(pose, shape)
+        skeleton = body.skeleton
+        axes_world = np.ascontiguousarray(np.einsum('jab,jb->ja', frames.R, skeleton.axes))
+        _slope_jacobian_kernel(points, np.ascontiguousarray(joints, dtype=np.int64),
+                               rows.astype(np.int64), slopes, axes_world,
+                               np.ascontiguousarray(frames.t, dtype=np.float64),
+                               np.ascontiguousarray(body.chain_mask(), dtype=np.bool_),
+                               np.ascontiguousarray(skeleton.revolute, dtype=np.bool_),
+                               count, jac_pose)
         # The shape moves these points too, but the term is about the pose: its shape
         # columns are left at zero (the outline rays constrain the widths).
-        jac_shape = np.zeros((count * len(self.views), body.n_shape)) if want_shape else None
-        active = np.concatenate([v * count + rows for v in range(len(self.views))])
-        return TermResiduals(np.concatenate(residuals), jac_pose, jac_shape,
-                             np.concatenate(valid), active=active)
+        jac_shape = np.zeros((count * views, body.n_shape)) if want_shape else None
+        active = np.concatenate([v * count + rows for v in range(views)])
+        return TermResiduals(residuals, jac_pose, jac_shape, valid, active=active)

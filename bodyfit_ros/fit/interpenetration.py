@@ -19,20 +19,35 @@ joint ``k`` that moves ``j`` (its frame turns with it)::
     ∂r/∂θ_k = −ρ_j (a / |a|) · ∂a/∂θ_k
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from bodyfit_ros.fit.inside import cross, part_joints, point_jacobian
+from bodyfit_ros.compiled import kernel
+from bodyfit_ros.fit.inside import part_joints
+from bodyfit_ros.fit.kernel_types import (
+    I8,
+    IN_B1,
+    IN_B2,
+    IN_F2,
+    IN_F3,
+    IN_I1,
+    IN_I2,
+    OUT_F1,
+    OUT_F2,
+    OUT_I1,
+)
 from bodyfit_ros.fit.observations import TermDefaults, TermResiduals
 
 #: Reach κ of the penalty, in units of the ellipsoid's radii.
 REACH = 1.5
 #: Pairs closer than this (in units of the ellipsoid) in the rest pose are neighbours.
 REST_CLEARANCE = 1.8
-#: Relative margin of the distance cull in :meth:`Interpenetration.evaluate`, far above
-#: the rounding of the distances (~1e-15).
-_CULL_MARGIN = 1.01
+#: Relative margin of the distance cull of :func:`_penetration_kernel`, far above the
+#: rounding of the distances (~1e-15), dimensionless.
+CULL_MARGIN = 1.01
+#: Smallest |a| the direction ``a / |a|`` of the Jacobian divides by (units of the radii).
+MIN_LENGTH = 1e-9
 
 
 @dataclass(frozen=True)
@@ -52,7 +67,6 @@ class Interpenetration(TermDefaults):
     loss: str = 'linear'
     loss_scale: float = 1.0
     name: str = 'interpenetration'
-    _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     @classmethod
     def for_body(cls, body, sigma: float = 0.01) -> 'Interpenetration':
@@ -67,65 +81,105 @@ class Interpenetration(TermDefaults):
     def evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
         """Penetration depths (metres) of the pairs, with pose Jacobians."""
         ell = body.metaball_ellipsoids(pose, shape)
-        pairs = self.pairs
-        count = len(pairs)
-        inv_radii = 1.0 / ell.radii
-        # A_j c for every metaball j and centre c, then a = A_j c_i − A_j c_j per pair.
-        A = ell.rotations.transpose(0, 2, 1) * inv_radii[:, :, None]            # (M, 3, 3)
-        mapped = np.matmul(ell.centres, A.transpose(0, 2, 1))                   # (M, M, 3)
-        # Few pairs are near: |a| ≥ |c_i − c_j| / r_max,j, so a pair whose centres are
-        # further apart than κ r_max,j is not inside and needs no a; the others get
-        # exactly the arithmetic of every pair. |c_i − c_j|² from the Gram matrix (one
-        # small product) is off by ~1e-15 |c|², far inside the cull's margin.
-        centres = ell.centres
-        norms = np.einsum('ij,ij->i', centres, centres)
-        apart = norms[:, None] + norms[None, :] - 2.0 * (centres @ centres.T)   # (M, M), m²
-        reach = np.square(_CULL_MARGIN * REACH * ell.radii.max(axis=1))         # (M,), m²
-        near = np.flatnonzero((apart < reach).reshape(-1)[self._flat_pairs(len(centres))])
-        i, j = pairs[:, 0], pairs[:, 1]
-        i_near, j_near = i[near], j[near]
-        a = mapped[j_near, i_near] - mapped[j_near, j_near]                     # (N, 3)
-        length = np.sqrt(np.einsum('pi,pi->p', a, a))
-        inside = length < REACH
-        rho = ell.radii.min(axis=1)[j_near]
-        residuals = np.zeros(count)
-        residuals[near] = np.where(inside, rho * (REACH - length), 0.0)
+        count = len(self.pairs)
+        frames = body.joint_frames(pose, shape)
+        skeleton = body.skeleton
+        axes_world = np.ascontiguousarray(np.einsum('jab,jb->ja', frames.R, skeleton.axes))
+        residuals = np.empty(count)
         jac_pose = np.zeros((count, body.n_dof))
-        rows = near[inside]
-        if rows.size:
-            ii, jj = i_near[inside], j_near[inside]
-            delta = ell.centres[ii] - ell.centres[jj]                             # (R, 3)
-            # Centre Jacobians of the metaballs involved only (few pairs are inside).
-            balls, index = np.unique(np.concatenate([ii, jj]), return_inverse=True)
-            joints = part_joints(body)[ell.part[balls]]
-            frames = body.joint_frames(pose, shape)
-            jac_c = point_jacobian(body, pose, shape, ell.centres[balls], joints,
-                                   frames=frames)                                  # (U, 3, n)
-            skeleton = body.skeleton
-            axes = np.einsum('jab,jb->ja', frames.R, skeleton.axes)               # (n, 3)
-            moves = body.chain_mask()[joints]                                      # (U, n)
-            revolute = np.asarray(skeleton.revolute)
-            ui, uj = index[:rows.size], index[rows.size:]
-            rel = jac_c[ui] - jac_c[uj]                                            # (R, 3, n)
-            turn = cross(axes[None, :, :], delta[:, None, :])                      # (R, n, 3)
-            turn *= (moves[uj] & revolute[None, :])[..., None]
-            rel -= np.transpose(turn, (0, 2, 1))
-            da = np.einsum('rji,rjn->rin', ell.rotations[jj], rel) * inv_radii[jj][..., None]
-            a_in, length_in = a[inside], length[inside]
-            unit = a_in / np.maximum(length_in, 1e-9)[:, None]
-            jac_pose[rows] = -rho[inside][:, None] * np.einsum('ri,rin->rn', unit, da)
+        rows = np.empty(count, dtype=np.int64)
+        inside = _penetration_kernel(
+            np.ascontiguousarray(self.pairs, dtype=np.int64),
+            np.ascontiguousarray(ell.centres, dtype=np.float64),
+            np.ascontiguousarray(ell.rotations, dtype=np.float64),
+            np.ascontiguousarray(ell.radii, dtype=np.float64),
+            np.ascontiguousarray(part_joints(body)[ell.part], dtype=np.int64),
+            axes_world, np.ascontiguousarray(frames.t, dtype=np.float64),
+            np.ascontiguousarray(body.chain_mask(), dtype=np.bool_),
+            np.ascontiguousarray(skeleton.revolute, dtype=np.bool_),
+            residuals, jac_pose, rows)
         jac_shape = np.zeros((count, body.n_shape)) if want_shape else None
         return TermResiduals(residuals, jac_pose, jac_shape, np.ones(count, bool),
-                             active=rows)
+                             active=rows[:inside])
 
-    def _flat_pairs(self, balls: int) -> np.ndarray:
-        """``i · M + j`` of every pair (index into an (M, M) array), made once."""
-        cached = self._cache.get('flat_pairs')
-        # Keyed by the pairs array itself too: copies made by ``replace`` share the cache.
-        if cached is None or cached[0] is not self.pairs or cached[1] != balls:
-            cached = (self.pairs, balls, self.pairs[:, 0] * balls + self.pairs[:, 1])
-            self._cache['flat_pairs'] = cached
-        return cached[2]
+
+@kernel(I8(IN_I2, IN_F2, IN_F3, IN_F2, IN_I1, IN_F2, IN_F2, IN_B2, IN_B1, OUT_F1, OUT_F2,
+           OUT_I1))
+def _penetration_kernel(pairs, centres, rotations, radii, joints, axes_world, origins, chain,
+                        revolute, residuals, jac_pose, rows):
+    """Penetration depth of every pair and the pose Jacobian of those inside (module doc).
+
+    Parameters
+    ----------
+    pairs : (P, 2) metaball indices ``(i, j)``.
+    centres, rotations, radii : (M, 3), (M, 3, 3), (M, 3): the metaball ellipsoids (world
+        centres and axes, metres; radii where one metaball reaches T, metres).
+    joints : (M,) the joint (DoF) every metaball moves with.
+    axes_world, origins : (n, 3) world axis and origin of every joint (DoF).
+    chain : (n, n) ``chain[j, a]``: DoF a moves joint j's frame. revolute : (n,).
+    residuals : out (P,), metres; 0 for the pairs not inside.
+    jac_pose : out (P, n), zeros on entry; filled on the rows of pairs inside.
+    rows : out (P,), the pairs inside in ascending order, up to the returned count.
+    """
+    inside = 0
+    for p in range(pairs.shape[0]):
+        i, j = pairs[p, 0], pairs[p, 1]
+        residuals[p] = 0.0
+        dx = centres[i, 0] - centres[j, 0]
+        dy = centres[i, 1] - centres[j, 1]
+        dz = centres[i, 2] - centres[j, 2]
+        # |a| ≥ |c_i − c_j| / r_max,j: a pair further apart than κ r_max,j is not inside.
+        r_max = max(radii[j, 0], max(radii[j, 1], radii[j, 2]))
+        if dx * dx + dy * dy + dz * dz >= (CULL_MARGIN * REACH * r_max) ** 2:
+            continue
+        R = rotations[j]
+        a0 = (R[0, 0] * dx + R[1, 0] * dy + R[2, 0] * dz) * (1.0 / radii[j, 0])
+        a1 = (R[0, 1] * dx + R[1, 1] * dy + R[2, 1] * dz) * (1.0 / radii[j, 1])
+        a2 = (R[0, 2] * dx + R[1, 2] * dy + R[2, 2] * dz) * (1.0 / radii[j, 2])
+        length = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        if not length < REACH:
+            continue
+        rho = min(radii[j, 0], min(radii[j, 1], radii[j, 2]))
+        residuals[p] = rho * (REACH - length)
+        rows[inside] = p
+        inside += 1
+        norm = max(length, MIN_LENGTH)
+        n0, n1, n2 = a0 / norm, a1 / norm, a2 / norm
+        moves_i, moves_j = chain[joints[i]], chain[joints[j]]
+        for dof in range(axes_world.shape[0]):
+            if not (moves_i[dof] or moves_j[dof]):
+                continue
+            wx, wy, wz = axes_world[dof, 0], axes_world[dof, 1], axes_world[dof, 2]
+            # ∂c_i/∂θ − ∂c_j/∂θ − [dof moves j] w × (c_i − c_j)   (module doc)
+            rx = ry = rz = 0.0
+            if revolute[dof]:
+                if moves_i[dof]:
+                    lx = centres[i, 0] - origins[dof, 0]
+                    ly = centres[i, 1] - origins[dof, 1]
+                    lz = centres[i, 2] - origins[dof, 2]
+                    rx += wy * lz - wz * ly
+                    ry += wz * lx - wx * lz
+                    rz += wx * ly - wy * lx
+                if moves_j[dof]:
+                    lx = centres[j, 0] - origins[dof, 0]
+                    ly = centres[j, 1] - origins[dof, 1]
+                    lz = centres[j, 2] - origins[dof, 2]
+                    rx -= wy * lz - wz * ly
+                    ry -= wz * lx - wx * lz
+                    rz -= wx * ly - wy * lx
+                    rx -= wy * dz - wz * dy
+                    ry -= wz * dx - wx * dz
+                    rz -= wx * dy - wy * dx
+            else:
+                if moves_i[dof]:
+                    rx, ry, rz = rx + wx, ry + wy, rz + wz
+                if moves_j[dof]:
+                    rx, ry, rz = rx - wx, ry - wy, rz - wz
+            da0 = (R[0, 0] * rx + R[1, 0] * ry + R[2, 0] * rz) * (1.0 / radii[j, 0])
+            da1 = (R[0, 1] * rx + R[1, 1] * ry + R[2, 1] * rz) * (1.0 / radii[j, 1])
+            da2 = (R[0, 2] * rx + R[1, 2] * ry + R[2, 2] * rz) * (1.0 / radii[j, 2])
+            jac_pose[p, dof] = -rho * (n0 * da0 + n1 * da1 + n2 * da2)
+    return inside
 
 
 def _normalised_offsets(ell) -> np.ndarray:

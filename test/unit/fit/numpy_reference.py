@@ -8,8 +8,14 @@ the tests check that every kernel agrees with them.
 
 import numpy as np
 
+from bodyfit_ros.fit.inside import SilhouetteView, attached_points, part_joints
+from bodyfit_ros.fit.observations import TermResiduals
 from bodyfit_ros.fit.rays import RayQuadratics
 from bodyfit_ros.vision.camera import Rays
+
+#: ``bodyfit_ros.fit.interpenetration``'s reach κ and the margin of its distance cull.
+REACH = 1.5
+_CULL_MARGIN = 1.01
 
 
 def ray_quadratics(body, rays: Rays, pose, shape,
@@ -255,3 +261,184 @@ def newton_along_rays(quadratics: RayQuadratics, t: np.ndarray, steps: int,
         t = t + step
         np.maximum(t, 0.0, out=t)
     return t
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a × b`` over the last axis of two broadcastable arrays.
+
+    The same products as ``np.cross``, about twice as fast on the small arrays of one
+    state.
+    """
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
+def point_jacobian(body, pose, shape, points, joints, frames=None) -> np.ndarray:
+    """``∂X/∂pose`` of points rigid with joint frames, shape (K, 3, n_dof) (eq. 13).
+
+    A revolute DoF ``a`` on the chain of a point's joint contributes ``w_a × (X − o_a)``,
+    a prismatic one ``w_a`` (world axis ``w_a`` through the joint origin ``o_a``).
+    ``frames``: :meth:`BodyModel.joint_frames` at this state, when the caller has them.
+    """
+    if frames is None:
+        frames = body.joint_frames(pose, shape)
+    skeleton = body.skeleton
+    axes_world = np.einsum('jab,jb->ja', frames.R, skeleton.axes)            # (n, 3)
+    moves = body.chain_mask()[np.asarray(joints)]                             # (K, n)
+    lever = points[:, None, :] - frames.t[None, :, :]                         # (K, n, 3)
+    columns = cross(axes_world, lever)                                        # (K, n, 3)
+    prismatic = ~np.asarray(skeleton.revolute)
+    columns[:, prismatic, :] = axes_world[prismatic]
+    columns *= moves[..., None]
+    return np.transpose(columns, (0, 2, 1))
+
+
+def _bilinear(image: np.ndarray, uv: np.ndarray):
+    """Bilinear value and gradient (d/du, d/dv) of an image at sub-pixel points.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W)
+        C-contiguous.
+    uv : ndarray, shape (N, 2)
+        Pixel coordinates; outside the image the value grows by the distance to it.
+
+    Returns
+    -------
+    value, du, dv : ndarray, shape (N,)
+        Value (image units) and its slopes per pixel.
+    """
+    h, w = image.shape
+    u = np.minimum(np.maximum(uv[:, 0], 0.0), w - 1.001)          # np.clip, faster
+    v = np.minimum(np.maximum(uv[:, 1], 0.0), h - 1.001)
+    u0, v0 = np.floor(u), np.floor(v)
+    fu, fv = u - u0, v - v0
+    # The four neighbours by flat index (one gather each instead of 2-D fancy indexing).
+    corner = v0.astype(np.intp) * w + u0.astype(np.intp)
+    flat = image.reshape(-1)
+    a, b = flat[corner], flat[corner + 1]
+    c, d = flat[corner + w], flat[corner + (w + 1)]
+    gu, gv = 1 - fu, 1 - fv
+    value = (a * gu + b * fu) * gv + (c * gu + d * fu) * fv
+    du = (b - a) * gv + (d - c) * fv
+    dv = (c - a) * gu + (d - b) * fu
+    # Beyond the border the distance keeps growing at one pixel per pixel.
+    outside = np.hypot(uv[:, 0] - u, uv[:, 1] - v)
+    return value + outside, du, dv
+
+
+def _view_distance(view: SilhouetteView, points: np.ndarray):
+    """Pixel distance of world points outside one silhouette, and its gradient.
+
+    Returns
+    -------
+    residual : ndarray, shape (K,)
+        ``DT(π(X))``, pixels; 0 for points behind the camera.
+    slope : ndarray, shape (K, 3)
+        ``∂r/∂X``, pixels per metre; zero where the distance is flat (inside the
+        silhouette) or the point is behind the camera.
+    in_front : ndarray of bool, shape (K,)
+    """
+    homogeneous = points @ view.P[:, :3].T + view.P[:, 3]
+    z = homogeneous[:, 2]
+    in_front = z > 1e-3
+    z_safe = np.where(in_front, z, 1.0)
+    uv = homogeneous[:, :2] / z_safe[:, None]
+    value, du, dv = _bilinear(view.outside_distance, uv)
+    slope = np.zeros((len(points), 3))
+    # Most points project inside the silhouette, where du = dv = 0: the chain rule only
+    # for the others.
+    on_slope = np.flatnonzero(in_front & ((du != 0) | (dv != 0)))
+    if on_slope.size:
+        # ∂(u, v)/∂X for u = (P₀·X)/(P₂·X): (P₀ − u P₂)/z, likewise v.
+        M = view.P[:, :3]
+        duv_dX = ((M[None, :2, :] - uv[on_slope, :, None] * M[None, 2:3, :])
+                  / z_safe[on_slope, None, None])
+        slope[on_slope] = (du[on_slope, None] * duv_dX[:, 0, :]
+                           + dv[on_slope, None] * duv_dX[:, 1, :])
+    return np.where(in_front, value, 0.0), slope, in_front
+
+
+def inside_evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
+    """``InsideSilhouette.evaluate`` before its loops were compiled."""
+    points, joints = attached_points(body, pose, shape)
+    count = len(points)
+    residuals, slopes, valid = [], [], []
+    sloped = np.zeros(count, dtype=bool)
+    for view in self.views:
+        residual, slope, in_front = _view_distance(view, points)
+        residuals.append(residual)
+        slopes.append(slope)
+        valid.append(in_front)
+        sloped |= np.any(slope != 0, axis=1)
+    # Only points on a slope of the distance (outside a silhouette, or at its border)
+    # have Jacobian rows; inside every silhouette the rows are zero.
+    rows = np.flatnonzero(sloped)
+    jac_points = point_jacobian(body, pose, shape, points[rows], joints[rows])
+    jac_pose = np.zeros((count * len(self.views), body.n_dof))
+    for v, slope in enumerate(slopes):
+        jac_pose[v * count + rows] = np.einsum('ka,kad->kd', slope[rows], jac_points)
+    # The shape moves these points too, but the term is about the pose: its shape
+    # columns are left at zero (the outline rays constrain the widths).
+    jac_shape = np.zeros((count * len(self.views), body.n_shape)) if want_shape else None
+    active = np.concatenate([v * count + rows for v in range(len(self.views))])
+    return TermResiduals(np.concatenate(residuals), jac_pose, jac_shape,
+                         np.concatenate(valid), active=active)
+
+
+def interpenetration_evaluate(self, body, pose, shape, want_shape: bool) -> TermResiduals:
+    """``Interpenetration.evaluate`` before its loops were compiled."""
+    ell = body.metaball_ellipsoids(pose, shape)
+    pairs = self.pairs
+    count = len(pairs)
+    inv_radii = 1.0 / ell.radii
+    # A_j c for every metaball j and centre c, then a = A_j c_i − A_j c_j per pair.
+    A = ell.rotations.transpose(0, 2, 1) * inv_radii[:, :, None]            # (M, 3, 3)
+    mapped = np.matmul(ell.centres, A.transpose(0, 2, 1))                   # (M, M, 3)
+    # Few pairs are near: |a| ≥ |c_i − c_j| / r_max,j, so a pair whose centres are
+    # further apart than κ r_max,j is not inside and needs no a; the others get
+    # exactly the arithmetic of every pair. |c_i − c_j|² from the Gram matrix (one
+    # small product) is off by ~1e-15 |c|², far inside the cull's margin.
+    centres = ell.centres
+    norms = np.einsum('ij,ij->i', centres, centres)
+    apart = norms[:, None] + norms[None, :] - 2.0 * (centres @ centres.T)   # (M, M), m²
+    reach = np.square(_CULL_MARGIN * REACH * ell.radii.max(axis=1))         # (M,), m²
+    near = np.flatnonzero((apart < reach).reshape(-1)[(pairs[:, 0] * len(centres) + pairs[:, 1])])
+    i, j = pairs[:, 0], pairs[:, 1]
+    i_near, j_near = i[near], j[near]
+    a = mapped[j_near, i_near] - mapped[j_near, j_near]                     # (N, 3)
+    length = np.sqrt(np.einsum('pi,pi->p', a, a))
+    inside = length < REACH
+    rho = ell.radii.min(axis=1)[j_near]
+    residuals = np.zeros(count)
+    residuals[near] = np.where(inside, rho * (REACH - length), 0.0)
+    jac_pose = np.zeros((count, body.n_dof))
+    rows = near[inside]
+    if rows.size:
+        ii, jj = i_near[inside], j_near[inside]
+        delta = ell.centres[ii] - ell.centres[jj]                             # (R, 3)
+        # Centre Jacobians of the metaballs involved only (few pairs are inside).
+        balls, index = np.unique(np.concatenate([ii, jj]), return_inverse=True)
+        joints = part_joints(body)[ell.part[balls]]
+        frames = body.joint_frames(pose, shape)
+        jac_c = point_jacobian(body, pose, shape, ell.centres[balls], joints,
+                               frames=frames)                                  # (U, 3, n)
+        skeleton = body.skeleton
+        axes = np.einsum('jab,jb->ja', frames.R, skeleton.axes)               # (n, 3)
+        moves = body.chain_mask()[joints]                                      # (U, n)
+        revolute = np.asarray(skeleton.revolute)
+        ui, uj = index[:rows.size], index[rows.size:]
+        rel = jac_c[ui] - jac_c[uj]                                            # (R, 3, n)
+        turn = cross(axes[None, :, :], delta[:, None, :])                      # (R, n, 3)
+        turn *= (moves[uj] & revolute[None, :])[..., None]
+        rel -= np.transpose(turn, (0, 2, 1))
+        da = np.einsum('rji,rjn->rin', ell.rotations[jj], rel) * inv_radii[jj][..., None]
+        a_in, length_in = a[inside], length[inside]
+        unit = a_in / np.maximum(length_in, 1e-9)[:, None]
+        jac_pose[rows] = -rho[inside][:, None] * np.einsum('ri,rin->rn', unit, da)
+    jac_shape = np.zeros((count, body.n_shape)) if want_shape else None
+    return TermResiduals(residuals, jac_pose, jac_shape, np.ones(count, bool),
+                         active=rows)

@@ -2,14 +2,10 @@ import cv2
 import numpy as np
 import pytest
 from fit_helpers import facing_pose
+from numpy_reference import point_jacobian
 
 from bodyfit_ros.errors import InputError
-from bodyfit_ros.fit.inside import (
-    InsideSilhouette,
-    SilhouetteView,
-    attached_points,
-    point_jacobian,
-)
+from bodyfit_ros.fit.inside import InsideSilhouette, SilhouetteView, attached_points
 from bodyfit_ros.fit.problem import GaussianPrior, fit_pose_and_shape
 
 P_LEFT = np.array([[300.0, 0, 160, 0], [0, 300.0, 120, 0], [0, 0, 1, 0]])

@@ -2,9 +2,7 @@
 
 import numpy as np
 import numpy_reference as reference
-import pytest
 from fit_helpers import facing_pose
-from rendered_case import rendered_case
 
 from bodyfit_ros.fit.observations import SilhouetteObservations
 from bodyfit_ros.fit.rays import (
@@ -30,11 +28,6 @@ def random_rays(body, pose, shape, rng, count=300):
     directions = targets - origins
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
     return Rays(origins, directions)
-
-
-@pytest.fixture(scope='module')
-def rendered():
-    return rendered_case()
 
 
 def cases(body, rendered):
