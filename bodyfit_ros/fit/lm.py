@@ -24,6 +24,20 @@ import scipy.linalg
 
 from bodyfit_ros.errors import InputError
 
+#: Factor λ first grows by after a rejected step (doubling itself at every further
+#: rejection, Nielsen 1999), dimensionless.
+DAMPING_GROWTH = 2.0
+#: Smallest factor λ shrinks by after an accepted step (Nielsen 1999), dimensionless.
+MIN_DAMPING_SHRINK = 1.0 / 3.0
+#: Floor of Marquardt's scaling ``diag(H)``, relative to its largest entry.
+RELATIVE_SCALE_FLOOR = 1e-9
+#: Floor of that largest entry (an all-zero ``H``), in the units of ``H``.
+ABSOLUTE_SCALE_FLOOR = 1e-12
+#: Damping of the unknowns pinned at a bound, relative to their scaling (no step).
+PINNED_DAMPING = 1e12
+#: Smallest cost a relative decrease is taken of (a zero cost), dimensionless.
+COST_FLOOR = 1e-300
+
 
 class NormalMatrix(Protocol):
     """What the solver needs of ``H``: its diagonal and a damped solve."""
@@ -211,7 +225,7 @@ def levenberg_marquardt(linearize: Callable[[np.ndarray], Linearization], x0: np
                         LMStatus.NOT_FINITE)
 
     damping = options.initial_damping
-    growth = 2.0
+    growth = DAMPING_GROWTH
     iterations = 0
     status = LMStatus.MAX_ITERATIONS
     while iterations < options.max_iterations:
@@ -222,14 +236,15 @@ def levenberg_marquardt(linearize: Callable[[np.ndarray], Linearization], x0: np
             break
         normal = _as_normal_matrix(current.normal)
         diag = normal.diagonal()
-        scale = np.maximum(diag, 1e-9 * max(float(np.max(diag, initial=0.0)), 1e-12))
+        scale = np.maximum(diag, RELATIVE_SCALE_FLOOR
+                           * max(float(np.max(diag, initial=0.0)), ABSOLUTE_SCALE_FLOOR))
         # Variables pinned at a bound by the gradient get no step (an active set expressed
         # as a very stiff damping, so structured normal matrices need no special case).
         pinned = ((x <= lower) & (gradient > 0)) | ((x >= upper) & (gradient < 0))
         accepted = False
         while damping <= options.max_damping:
             added = damping * scale
-            added[pinned] = 1e12 * scale[pinned]
+            added[pinned] = PINNED_DAMPING * scale[pinned]
             step = normal.solve(added, -gradient)
             candidate = np.clip(x + step, lower, upper)
             step = candidate - x
@@ -242,9 +257,9 @@ def levenberg_marquardt(linearize: Callable[[np.ndarray], Linearization], x0: np
             actual = current.cost - trial.cost
             if np.isfinite(trial.cost) and actual > 0:
                 gain = actual / predicted if predicted > 0 else 1.0
-                damping *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
-                growth = 2.0
-                relative = actual / max(current.cost, 1e-300)
+                damping *= max(MIN_DAMPING_SHRINK, 1.0 - (2.0 * gain - 1.0) ** 3)
+                growth = DAMPING_GROWTH
+                relative = actual / max(current.cost, COST_FLOOR)
                 x, current = candidate, trial
                 iterations += 1
                 accepted = True
@@ -252,7 +267,7 @@ def levenberg_marquardt(linearize: Callable[[np.ndarray], Linearization], x0: np
                     status = LMStatus.COST
                 break
             damping *= growth
-            growth *= 2.0
+            growth *= 2.0                   # the growth itself doubles (Nielsen)
         if status in (LMStatus.STEP, LMStatus.COST):
             break
         if not accepted:

@@ -17,6 +17,9 @@ import numpy as np
 
 from bodyfit_ros.errors import InputError
 
+#: Smallest ``s`` (and ``√s · s``) the Huber loss divides by, dimensionless.
+HUBER_FLOOR = 1e-300
+
 
 class LossValue(NamedTuple):
     """ρ and its first two derivatives with respect to ``s``, each shape (m,)."""
@@ -33,10 +36,10 @@ def _linear(z: np.ndarray) -> LossValue:
 
 def _huber(z: np.ndarray) -> LossValue:
     inside = z <= 1.0
-    root = np.sqrt(np.maximum(z, 1e-300))
+    root = np.sqrt(np.maximum(z, HUBER_FLOOR))
     rho = np.where(inside, z, 2.0 * root - 1.0)
     drho = np.where(inside, 1.0, 1.0 / root)
-    d2rho = np.where(inside, 0.0, -0.5 / np.maximum(root * z, 1e-300))
+    d2rho = np.where(inside, 0.0, -0.5 / np.maximum(root * z, HUBER_FLOOR))
     return LossValue(rho, drho, d2rho)
 
 

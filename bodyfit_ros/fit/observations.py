@@ -244,11 +244,16 @@ def evaluate_fields(body, pose, shape, point_sets, want_shape: bool) -> list:
 G_MIN = 0.01
 #: Largest metric scale s = 1/|∇D|, metres (where the field is nearly flat).
 MAX_SCALE_M = 1.0
+#: Smallest field value the model is taken to reach a point with (dimensionless; below
+#: it ``ln F`` and the divisions by F are meaningless).
+MIN_FIELD = 1e-300
+#: Smallest |∇D| the metric scale divides by, per metre.
+MIN_GRAD_D = 1e-12
 
 
 def _field_distance(F: np.ndarray):
     """``(D, valid, clamped)`` of field values: D = sqrt(max(−½ ln F, G_MIN))."""
-    valid = F > 1e-300
+    valid = F > MIN_FIELD
     G = -0.5 * np.log(np.where(valid, F, 1.0))
     clamped = G < G_MIN
     return np.sqrt(np.maximum(G, G_MIN)), valid, clamped
@@ -263,8 +268,8 @@ def metric_scale(body, points, pose, shape) -> np.ndarray:
 def _scale_of_field(result) -> np.ndarray:
     """:func:`metric_scale` from a :class:`FieldResult` that holds ``F`` and ``dF_dx``."""
     D, valid, _ = _field_distance(result.F)
-    grad_D = np.linalg.norm(result.dF_dx, axis=1) / np.maximum(4.0 * result.F * D, 1e-300)
-    scale = np.where(valid & (grad_D > 0), 1.0 / np.maximum(grad_D, 1e-12), 0.0)
+    grad_D = np.linalg.norm(result.dF_dx, axis=1) / np.maximum(4.0 * result.F * D, MIN_FIELD)
+    scale = np.where(valid & (grad_D > 0), 1.0 / np.maximum(grad_D, MIN_GRAD_D), 0.0)
     return np.minimum(scale, MAX_SCALE_M)
 
 
@@ -289,7 +294,7 @@ def _residual_of_field(body, sample: FieldSample, kind: str,
     if not jacobians:
         return TermResiduals(r, None, None, valid, sample)
     # dD/dθ = −(dF/dθ) / (4 F D); zero where D is clamped.
-    factor = np.where(valid & ~clamped, -scale / np.maximum(4.0 * F * D, 1e-300), 0.0)
+    factor = np.where(valid & ~clamped, -scale / np.maximum(4.0 * F * D, MIN_FIELD), 0.0)
     jac_pose = result.dF_dpose * factor[:, None]
     jac_shape = None if result.dF_dshape is None else result.dF_dshape * factor[:, None]
     return TermResiduals(r, jac_pose, jac_shape, valid, sample)

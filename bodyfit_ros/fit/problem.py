@@ -30,6 +30,9 @@ from bodyfit_ros.fit.observations import ObservationTerm, evaluate_fields
 #: Bounds of the shape coefficients (1.0 = the default body).
 SHAPE_LOWER = 0.6
 SHAPE_UPPER = 1.6
+#: States whose evaluation a problem keeps (the solver's latest: its solution, the
+#: accepted state a re-freeze starts from).
+RECENT_STATES = 4
 
 
 @dataclass(frozen=True)
@@ -346,7 +349,7 @@ class FitProblem:
         # The solver's last few states, so that :meth:`statistics` at its solution and
         # :meth:`prepare_linearize` at an accepted state do not evaluate every term again.
         self._recent[x.tobytes()] = (parts, self.terms)
-        while len(self._recent) > 4:
+        while len(self._recent) > RECENT_STATES:
             self._recent.pop(next(iter(self._recent)))
         return _LazyLinearization(float(cost), finish)
 
