@@ -28,7 +28,7 @@ from bodyfit_ros.fit.kernel_types import (
     IN_B1,
     IN_B2,
     IN_F2,
-    IN_F4_2,
+    IN_F32_2,
     IN_I1,
     OUT_B1,
     OUT_F1,
@@ -171,7 +171,7 @@ def part_joints(body) -> np.ndarray:
     return joints
 
 
-@kernel(VOID(IN_F2, IN_F2, IN_F4_2, OUT_F1, OUT_F2, OUT_B1))
+@kernel(VOID(IN_F2, IN_F2, IN_F32_2, OUT_F1, OUT_F2, OUT_B1))
 def _view_distance_kernel(points, P, outside_distance, residual, slope, in_front):
     """Pixel distance of world points outside one silhouette, and its gradient.
 

@@ -26,7 +26,7 @@ IN_I1 = _types.Array(I8, 1, 'C', readonly=True)
 IN_I2 = _types.Array(I8, 2, 'C', readonly=True)
 IN_B1 = _types.Array(B1, 1, 'C', readonly=True)
 IN_B2 = _types.Array(B1, 2, 'C', readonly=True)
-IN_F4_2 = _types.Array(_types.float32, 2, 'C', readonly=True)
+IN_F32_2 = _types.Array(_types.float32, 2, 'C', readonly=True)
 
 #: Writable C-contiguous outputs.
 OUT_F1 = _types.Array(F8, 1, 'C')
