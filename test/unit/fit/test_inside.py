@@ -2,14 +2,10 @@ import cv2
 import numpy as np
 import pytest
 from fit_helpers import facing_pose
+from numpy_reference import point_jacobian
 
 from bodyfit_ros.errors import InputError
-from bodyfit_ros.fit.inside import (
-    InsideSilhouette,
-    SilhouetteView,
-    attached_points,
-    point_jacobian,
-)
+from bodyfit_ros.fit.inside import InsideSilhouette, SilhouetteView, attached_points
 from bodyfit_ros.fit.problem import GaussianPrior, fit_pose_and_shape
 
 P_LEFT = np.array([[300.0, 0, 160, 0], [0, 300.0, 120, 0], [0, 0, 1, 0]])
@@ -134,9 +130,10 @@ def test_inside_jacobian_where_only_part_of_the_model_is_outside(body):
 
 
 def test_skipped_rows_do_not_change_the_linearisation(body):
+    from bodyfit_ros.fit.observations import TermDefaults
     from bodyfit_ros.fit.problem import FitProblem
 
-    class AllRows:
+    class AllRows(TermDefaults):
         """The same term, reporting every row as active."""
 
         def __init__(self, term):
