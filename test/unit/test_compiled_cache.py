@@ -74,3 +74,21 @@ def test_a_read_only_package_caches_its_kernels_in_the_user_cache(tmp_path):
     start()                                   # loads from the cache: nothing recompiled
     assert {p: p.stat().st_mtime_ns for p in indexes} == stamps
     assert sorted((cache / 'bodyfit_ros' / 'numba').rglob('*.nbi')) == indexes
+
+
+def test_every_kernel_is_compiled_at_import_and_never_later():
+    """Explicit signatures only: a call with other types fails instead of compiling."""
+    import importlib
+
+    from numba.core.registry import CPUDispatcher
+
+    modules = ['bodyfit_ros.model.field_kernel', 'bodyfit_ros.model.kinematics_kernel',
+               'bodyfit_ros.fit.rays', 'bodyfit_ros.fit.inside',
+               'bodyfit_ros.fit.interpenetration']
+    kernels = {f'{name}.{attr}': value for name in modules
+               for attr, value in vars(importlib.import_module(name)).items()
+               if isinstance(value, CPUDispatcher)}
+    assert len(kernels) >= 10, sorted(kernels)
+    for name, dispatcher in kernels.items():
+        assert dispatcher.signatures, f'{name} has no compiled signature'
+        assert not dispatcher._can_compile, f'{name} would compile on a later call'
