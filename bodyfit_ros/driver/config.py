@@ -1,16 +1,15 @@
-"""Settings of the per-frame driver's stages, one group per node.
+"""Settings of the per-frame driver's camera stages and of where the track starts.
 
 Each stage's settings are the ones its node declares as parameters, so a
 ``--params-file`` means the same live and offline: :class:`StereoStageConfig` is
-``stereo_node``'s, :class:`SilhouetteStageConfig` ``silhouette_node``'s and
-:class:`TrackingConfig` ``tracker_node``'s; :class:`DriverConfig` holds all three for the
-one-process path (``track_bag``, ``refine_shape``, ``pipeline``).
+``stereo_node``'s, :class:`SilhouetteStageConfig` ``silhouette_node``'s;
+:class:`FloorConfig` and :class:`InitConfig` are groups of ``tracker_node``'s, whose
+whole stage is :class:`~bodyfit_ros.driver.tracking_config.TrackingConfig`. This module
+imports only the vision core, so the stereo and silhouette nodes start without the fitter.
 """
 
 from dataclasses import dataclass, field
 
-from bodyfit_ros.fit.frame import FrameConfig
-from bodyfit_ros.fit.tracker import TrackerConfig
 from bodyfit_ros.keypoints import REQUIRED_CLICKS
 from bodyfit_ros.settings import check_settings, setting
 from bodyfit_ros.vision.silhouette import CleanupConfig, ColorBackgroundConfig
@@ -113,25 +112,3 @@ class InitConfig:
 
     def __post_init__(self):
         check_settings(self)
-
-
-@dataclass(frozen=True)
-class TrackingConfig:
-    """The tracking stage: observations, floor, initialisation, the tracker."""
-
-    frame: FrameConfig = field(default_factory=FrameConfig)
-    tracker: TrackerConfig = field(default_factory=TrackerConfig)
-    floor: FloorConfig = field(default_factory=FloorConfig)
-    init: InitConfig = field(default_factory=InitConfig)
-
-
-@dataclass(frozen=True)
-class DriverConfig:
-    """All stages, for the one-process path (raw stereo pairs in)."""
-
-    stereo: StereoStageConfig = field(default_factory=StereoStageConfig)
-    silhouettes: SilhouetteStageConfig = field(default_factory=SilhouetteStageConfig)
-    tracking: TrackingConfig = field(default_factory=TrackingConfig)
-    use_silhouettes: bool = setting(
-        True, 'Extract silhouettes and use them (false: stereo points only).',
-        runtime=False)

@@ -16,7 +16,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bodyfit_ros.driver.config import DriverConfig
 from bodyfit_ros.driver.stages import (
     CameraSilhouette,
     StereoStage,
@@ -24,6 +23,7 @@ from bodyfit_ros.driver.stages import (
     read_background_image,
 )
 from bodyfit_ros.driver.tracking import FrameResult, TrackingDriver
+from bodyfit_ros.driver.tracking_config import DriverConfig
 from bodyfit_ros.fit.initialize import Clicks
 from bodyfit_ros.fit.tracker import TrackState
 from bodyfit_ros.vision.calibration import CameraCalibration

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bodyfit_ros.driver.config import TrackingConfig
 from bodyfit_ros.driver.stages import organize_cloud
+from bodyfit_ros.driver.tracking_config import TrackingConfig
 from bodyfit_ros.errors import BodyfitError, InputError
 from bodyfit_ros.fit.frame import BodyRegion, FrameObservations, build_frame_observations
 from bodyfit_ros.fit.initialize import Clicks, click_targets

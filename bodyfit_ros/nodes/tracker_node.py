@@ -50,7 +50,8 @@ from collections import deque  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from bodyfit_ros.driver.config import FloorConfig, InitConfig, TrackingConfig  # noqa: E402
+from bodyfit_ros.driver.config import FloorConfig, InitConfig  # noqa: E402
+from bodyfit_ros.driver.tracking_config import TrackingConfig  # noqa: E402
 from bodyfit_ros.errors import BodyfitError, CalibrationError, ImageError, InputError  # noqa: E402
 from bodyfit_ros.fit.frame import FrameConfig  # noqa: E402
 from bodyfit_ros.fit.initialize import ClickCollector, check_click_order  # noqa: E402

@@ -2,7 +2,7 @@ import cv2
 import numpy as np
 import pytest
 from fit_helpers import facing_pose
-from numpy_reference import point_jacobian
+from fit_reference import point_jacobian
 
 from bodyfit_ros.errors import InputError
 from bodyfit_ros.fit.inside import InsideSilhouette, SilhouetteView, attached_points

@@ -1,7 +1,7 @@
 """Known answers of the field (bodyfit_ros.model.field_kernel) and its box culling."""
 
 import numpy as np
-import numpy_reference
+import model_reference
 from model_helpers import near_skin_points, random_pose, random_shape
 
 from bodyfit_ros.model.body import BodyModel
@@ -16,12 +16,12 @@ def _state(body, seed, n=400):
 
 def _boxes(body, pose, shape):
     """Every part's box, (3 B, 4) (the kernel's plan holds the same as (12, B))."""
-    return numpy_reference.field_plan(body, pose, shape)[3]
+    return model_reference.field_plan(body, pose, shape)[3]
 
 
 def test_compiled_field_plan_agrees_with_numpy(body):
     pose, shape, _ = _state(body, 4)
-    _, _, _, boxes, rows, _, screws = numpy_reference.field_plan(body, pose, shape)
+    _, _, _, boxes, rows, _, screws = model_reference.field_plan(body, pose, shape)
     q, scales = body.check_pose(pose), body.part_scales(shape)
     R, t = body._fk(q, scales)
     plan = body._field_plan(q, scales, R, t)
@@ -34,7 +34,7 @@ def test_compiled_field_plan_agrees_with_numpy(body):
 def test_pairs_are_the_points_in_each_part_box(body):
     pose, shape, points = _state(body, 0)
     Ab = _boxes(body, pose, shape)
-    pairs = numpy_reference.cull(Ab, points)
+    pairs = model_reference.cull(Ab, points)
     xh = np.hstack([points, np.ones((len(points), 1))])
     for b in range(body.n_parts):
         u = xh @ Ab[3 * b:3 * b + 3].T                       # box coordinates, (N, 3)
@@ -88,7 +88,7 @@ def _one_part_by_hand(body, pose, shape, b, x):
 def test_points_in_one_box_are_that_parts_metaballs(body):
     """Where a point lies in one part's box only, evaluate is that part summed by hand."""
     pose, shape, points = _state(body, 2, n=1500)
-    pairs = numpy_reference.cull(_boxes(body, pose, shape), points)
+    pairs = model_reference.cull(_boxes(body, pose, shape), points)
     count = np.bincount(pairs.point, minlength=len(points))
     res = body.evaluate(points, pose, shape)
     checked = 0

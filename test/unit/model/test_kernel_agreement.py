@@ -1,7 +1,7 @@
 """The compiled field kernel agrees with the former numpy implementation (the oracle).
 
 :meth:`BodyModel.evaluate` runs :func:`bodyfit_ros.model.field_kernel.evaluate_points`;
-:func:`numpy_reference.reference_evaluate` is the numpy code it replaced. They sum in
+:func:`model_reference.reference_evaluate` is the numpy code it replaced. They sum in
 other orders, so they agree to rounding: every entry within ``1e-9`` of the largest
 magnitude of its array (a pose-Jacobian entry is a difference of terms of about
 ``|x| |grad F|``, so entries near zero carry that much absolute rounding).
@@ -10,7 +10,7 @@ magnitude of its array (a pose-Jacobian entry is a difference of terms of about
 import numpy as np
 import pytest
 from model_helpers import near_skin_points, random_pose, random_shape
-from numpy_reference import reference_evaluate, reference_forward
+from model_reference import reference_evaluate, reference_forward
 
 from bodyfit_ros.fit.keypoint_fit import fit_to_keypoints
 from bodyfit_ros.keypoints import KEYPOINT_NAMES
