@@ -1,0 +1,390 @@
+"""Batch refinement: one LM over all tracked frames for the shape and every pose (paper §4).
+
+After the incremental track, the paper's "fitting step" solves for the shape of eq. 1 —
+one width and one length coefficient per body part, constant over the sequence — together
+with the pose of every frame, against all frames' observations at once::
+
+    Σ_f Σ_type Σ_i ρ_type((r_fi / σ_type)²)                        (eq. 10, 11 per frame)
+      + Σ_f Σ_k ((q_{f+1,k} − q_{f,k}) / (σ_k √Δ_f))²             temporal smoothness
+      + Σ_c ((θ_c − θ̂_c) / σ_c)²                                   pull to the tracked shape
+      ⇒ min  over  q_0 … q_{F-1} ∈ [joint limits],  θ ∈ [shape bounds]
+
+Each frame's observation terms are the ones the tracker builds for it
+(:meth:`bodyfit_ros.fit.tracker.Tracker.terms`), held in one
+:class:`~bodyfit_ros.fit.problem.FitProblem` per frame with the shape free, so a frame's
+whitening, robust loss and per-round re-freezing of metric scales and ray closest points
+are exactly the tracker's. ``Δ_f`` is the number of sequence steps between neighbouring
+batch frames (a lost frame left out doubles the gap: the prior is a random walk, so its
+variance grows with the gap).
+
+The normal matrix is the arrow matrix of :mod:`bodyfit_ros.fit.block_normal` (per-frame
+pose blocks, block-tridiagonal coupling of neighbours by the smoothness prior, shared
+shape columns); the damped steps are solved by its Schur complement with a block-Cholesky
+elimination of the poses, inside the bounded LM of :mod:`bodyfit_ros.fit.lm`.
+"""
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bodyfit_ros.errors import FitError, InputError
+from bodyfit_ros.fit.block_normal import ArrowNormalMatrix
+from bodyfit_ros.fit.lm import LMOptions, LMStatus, levenberg_marquardt
+from bodyfit_ros.fit.problem import SHAPE_LOWER, SHAPE_UPPER, FitProblem
+from bodyfit_ros.settings import check_settings, setting
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Settings of the batch refinement (each a :func:`~bodyfit_ros.settings.setting`)."""
+
+    max_iterations: int = setting(15, 'Accepted LM steps of the batch fit at most.', min=1,
+                                  max=10000)
+    cost_tol: float = setting(
+        1e-3, 'The batch fit ends when its rounds lower the cost by less than this '
+        'fraction (stall_rounds).', min=0.0, max=1.0)
+    stall_rounds: int = setting(2, 'Rounds in a row without a lower re-frozen cost that '
+                                'end the batch fit.', min=1, max=1000)
+    iterations_per_round: int = setting(
+        1, 'LM steps between re-freezing the metric scales and ray closest points.', min=1,
+        max=10000)
+    smooth_sigma_m: float = setting(
+        0.05, 'Temporal smoothness: root translation sigma between neighbouring frames.',
+        unit='metres', min=1e-5, max=100.0)
+    smooth_sigma_root_rad: float = setting(
+        0.15, 'Temporal smoothness: root rotation sigma between neighbouring frames.',
+        unit='radians', min=1e-5, max=100.0)
+    smooth_sigma_joint_rad: float = setting(
+        0.25, 'Temporal smoothness: joint angle sigma between neighbouring frames.',
+        unit='radians', min=1e-5, max=100.0)
+    width_sigma: float = setting(
+        0.10, 'Pull of the width coefficients toward the tracked shape (relative sigma).',
+        min=1e-5, max=100.0)
+    length_sigma: float = setting(
+        0.05, 'Pull of the length coefficients toward the tracked shape (relative sigma).',
+        min=1e-5, max=100.0)
+
+    def __post_init__(self):
+        check_settings(self)
+
+
+@dataclass(frozen=True)
+class BatchLayout:
+    """Where every unknown sits in the batch vector ``[q_0, …, q_{F-1}, θ]``.
+
+    Attributes
+    ----------
+    n_frames, n_dof, n_shape : int
+    """
+
+    n_frames: int
+    n_dof: int
+    n_shape: int
+
+    @property
+    def size(self) -> int:
+        """Length of the batch vector, ``F n_dof + n_shape``."""
+        return self.n_frames * self.n_dof + self.n_shape
+
+    def pack(self, poses: np.ndarray, shape: np.ndarray) -> np.ndarray:
+        """The batch vector of poses (F, n_dof) and a shape (n_shape,)."""
+        poses = np.asarray(poses, dtype=float).reshape(self.n_frames, self.n_dof)
+        return np.concatenate([poses.reshape(-1), np.asarray(shape, dtype=float)])
+
+    def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(poses (F, n_dof), shape (n_shape,))`` of a batch vector (views)."""
+        split = self.n_frames * self.n_dof
+        return x[:split].reshape(self.n_frames, self.n_dof), x[split:]
+
+    def frame_vector(self, x: np.ndarray, frame: int) -> np.ndarray:
+        """Frame ``frame``'s own unknowns ``[q_f, θ]``, what its FitProblem takes."""
+        poses, shape = self.unpack(x)
+        return np.concatenate([poses[frame], shape])
+
+
+@dataclass(frozen=True)
+class TrackedFrame:
+    """One frame of the incremental track, as the refinement sees it.
+
+    Attributes
+    ----------
+    index : int
+        Position in the sequence (gaps between batch frames widen the smoothness prior).
+    terms : sequence
+        The frame's observation terms (:meth:`Tracker.terms`).
+    pose : ndarray, shape (n_dof,)
+        The tracked pose (the start).
+    """
+
+    index: int
+    terms: Sequence
+    pose: np.ndarray
+
+
+@dataclass(frozen=True)
+class RefineResult:
+    """The outcome of :func:`refine_sequence`.
+
+    Attributes
+    ----------
+    indices : ndarray of int, shape (F,)
+        Sequence positions of the batch frames.
+    poses : ndarray, shape (F, n_dof)
+        Refined poses.
+    shape : ndarray, shape (n_shape,)
+        The refined shape (widths, then lengths; 1.0 = default body).
+    initial_shape : ndarray, shape (n_shape,)
+    initial_cost, cost : float
+        Batch cost (eq. 11 summed over frames + priors) before and after.
+    frame_costs_before, frame_costs_after : ndarray, shape (F,)
+        Each frame's observation cost (no priors) before and after.
+    inlier_ratio_before, inlier_ratio_after : ndarray, shape (F,)
+        Fraction of stereo points within the loss scale.
+    iterations : int
+        Accepted LM steps over all rounds.
+    status : LMStatus
+    """
+
+    indices: np.ndarray
+    poses: np.ndarray
+    shape: np.ndarray
+    initial_shape: np.ndarray
+    initial_cost: float
+    cost: float
+    frame_costs_before: np.ndarray
+    frame_costs_after: np.ndarray
+    inlier_ratio_before: np.ndarray
+    inlier_ratio_after: np.ndarray
+    iterations: int
+    status: LMStatus
+    stats: list = field(default_factory=list)
+
+    @property
+    def message(self) -> str:
+        """One line: what the batch fit did."""
+        return (f'{len(self.indices)} frames, {self.iterations} LM steps, cost '
+                f'{self.initial_cost:.6g} -> {self.cost:.6g} ({self.status.value})')
+
+
+class _BatchLinearization:
+    """Cost of a batch state at once; gradient and arrow normal matrix when first read."""
+
+    __slots__ = ('cost', '_finish', '_gradient', '_normal', 'frame_costs')
+
+    def __init__(self, cost: float, frame_costs: np.ndarray, finish):
+        self.cost = cost
+        self.frame_costs = frame_costs
+        self._finish = finish
+        self._gradient = self._normal = None
+
+    def _done(self):
+        if self._gradient is None:
+            self._gradient, self._normal = self._finish()
+            self._finish = None
+        return self._gradient, self._normal
+
+    @property
+    def gradient(self) -> np.ndarray:
+        """``∂cost/∂x``, shape (F n_dof + n_shape,)."""
+        return self._done()[0]
+
+    @property
+    def normal(self) -> ArrowNormalMatrix:
+        """The Gauss–Newton normal matrix in arrow form."""
+        return self._done()[1]
+
+
+class BatchProblem:
+    """All frames' observations, the smoothness prior and the shape pull, over one vector.
+
+    Parameters
+    ----------
+    body : BodyModel
+    frames : sequence of TrackedFrame
+        In sequence order (strictly increasing ``index``).
+    shape0 : ndarray, shape (n_shape,)
+        The tracked shape: the start and the centre of the shape pull.
+    config : RefineConfig
+    """
+
+    def __init__(self, body, frames: Sequence[TrackedFrame], shape0, config: RefineConfig):
+        if not len(frames):
+            raise FitError('no tracked frame to refine')
+        indices = np.array([f.index for f in frames])
+        if np.any(np.diff(indices) <= 0):
+            raise InputError('batch frames must be in increasing sequence order')
+        self.body = body
+        self.config = config
+        self.indices = indices
+        self.shape0 = body.check_shape(shape0).copy()
+        self.layout = BatchLayout(len(frames), body.n_dof, body.n_shape)
+        self.frames = [FitProblem(body, f.terms, self.shape0, free_shape=True)
+                       for f in frames]
+        step_sigma = np.full(body.n_dof, config.smooth_sigma_joint_rad)
+        step_sigma[:3] = config.smooth_sigma_m
+        step_sigma[3:6] = config.smooth_sigma_root_rad
+        gaps = np.diff(indices).astype(float)
+        #: Smoothness σ of every neighbour pair, shape (F - 1, n_dof).
+        self.smooth_sigma = step_sigma[None, :] * np.sqrt(gaps)[:, None]
+        B = body.n_parts
+        self.shape_sigma = np.r_[np.full(B, config.width_sigma), np.full(B, config.length_sigma)]
+        F = self.layout.n_frames
+        self.lower = np.concatenate([np.tile(body.lower, F), np.full(body.n_shape, SHAPE_LOWER)])
+        self.upper = np.concatenate([np.tile(body.upper, F), np.full(body.n_shape, SHAPE_UPPER)])
+        self.x0 = np.clip(self.layout.pack(np.array([f.pose for f in frames]), self.shape0),
+                          self.lower, self.upper)
+
+    # -- priors --------------------------------------------------------------------------
+    def _prior_cost(self, x: np.ndarray) -> float:
+        poses, shape = self.layout.unpack(x)
+        steps = np.diff(poses, axis=0) / self.smooth_sigma
+        pull = (shape - self.shape0) / self.shape_sigma
+        return 0.5 * float(np.sum(steps ** 2) + pull @ pull)
+
+    def _assemble(self, x: np.ndarray, frame_lins) -> tuple[np.ndarray, ArrowNormalMatrix]:
+        """The batch gradient and arrow normal matrix from the frames' own (eq. 11)."""
+        layout = self.layout
+        F, n, m = layout.n_frames, layout.n_dof, layout.n_shape
+        poses, shape = layout.unpack(x)
+        grad_pose = np.empty((F, n))
+        grad_shape = np.zeros(m)
+        blocks = np.empty((F, n, n))
+        border = np.empty((F, n, m))
+        corner = np.zeros((m, m))
+        for f, lin in enumerate(frame_lins):
+            g, h = lin.gradient, lin.normal
+            grad_pose[f] = g[:n]
+            grad_shape += g[n:]
+            blocks[f] = h[:n, :n]
+            border[f] = h[:n, n:]
+            corner += h[n:, n:]
+        # Smoothness: ½ Σ ((q_{f+1} − q_f)/σ)², diagonal weights w = 1/σ².
+        weight = 1.0 / self.smooth_sigma ** 2                          # (F - 1, n)
+        step = np.diff(poses, axis=0) * weight
+        grad_pose[:-1] -= step
+        grad_pose[1:] += step
+        diagonal = np.zeros((F, n))
+        diagonal[:-1] += weight
+        diagonal[1:] += weight
+        blocks[:, np.arange(n), np.arange(n)] += diagonal
+        coupling = np.zeros((F - 1, n, n))
+        coupling[:, np.arange(n), np.arange(n)] = -weight
+        # The pull toward the tracked shape.
+        grad_shape += (shape - self.shape0) / self.shape_sigma ** 2
+        corner[np.arange(m), np.arange(m)] += 1.0 / self.shape_sigma ** 2
+        gradient = np.concatenate([grad_pose.reshape(-1), grad_shape])
+        return gradient, ArrowNormalMatrix(blocks, coupling, border, corner)
+
+    def _combine(self, x: np.ndarray, frame_lins) -> _BatchLinearization:
+        x = np.array(x, dtype=float)
+        frame_costs = np.array([lin.cost for lin in frame_lins])
+        cost = float(frame_costs.sum()) + self._prior_cost(x)
+        return _BatchLinearization(cost, frame_costs, lambda: self._assemble(x, frame_lins))
+
+    # -- what the solver calls -----------------------------------------------------------
+    def linearize(self, x: np.ndarray) -> _BatchLinearization:
+        """Batch cost at ``x``; gradient and normal matrix when read (terms held frozen)."""
+        return self._combine(x, [problem.linearize(self.layout.frame_vector(x, f))
+                                 for f, problem in enumerate(self.frames)])
+
+    def prepare_linearize(self, x: np.ndarray) -> _BatchLinearization:
+        """Re-freeze every frame's per-fit constants at ``x``, then :meth:`linearize`."""
+        return self._combine(x, [problem.prepare_linearize(self.layout.frame_vector(x, f))
+                                 for f, problem in enumerate(self.frames)])
+
+    def frame_statistics(self, x: np.ndarray) -> list[dict]:
+        """Per frame, the per-type :class:`~bodyfit_ros.fit.problem.TermStats` at ``x``."""
+        return [problem.statistics(self.layout.frame_vector(x, f))
+                for f, problem in enumerate(self.frames)]
+
+    def solve(self, options: LMOptions, iterations_per_round: int = 1,
+              stall_rounds: int = 2):
+        """Bounded LM in rounds from :attr:`x0`, re-freezing the terms between rounds.
+
+        As :meth:`FitProblem.solve` does for one frame: rounds are compared by the cost
+        they start with (re-frozen at their own state), the fit ends when
+        ``stall_rounds`` rounds in a row start less than ``cost_tol`` below the best, and
+        the best re-frozen state is returned.
+
+        Returns
+        -------
+        x : ndarray
+        (start, start_stats) : (_BatchLinearization, list of dict)
+            At the first state (its ``frame_costs``, :meth:`frame_statistics`).
+        best : _BatchLinearization
+            At the best state.
+        iterations : int
+        status : LMStatus
+        """
+        x = self.x0.copy()
+        iterations, stalls = 0, 0
+        status = LMStatus.MAX_ITERATIONS
+        first = best = None
+        while True:
+            start = self.prepare_linearize(x)
+            if first is None:
+                first = start
+                first_stats = self.frame_statistics(x)
+            elif not start.cost < best[1].cost * (1.0 - options.cost_tol):
+                stalls += 1
+                if stalls >= stall_rounds:
+                    status = LMStatus.COST
+            else:
+                stalls = 0
+            if best is None or start.cost < best[1].cost:
+                best = (x, start)
+            if status is LMStatus.COST or iterations >= options.max_iterations:
+                break
+            budget = min(iterations_per_round, options.max_iterations - iterations)
+            result = levenberg_marquardt(self.linearize, x, self.lower, self.upper,
+                                         LMOptions(max_iterations=budget,
+                                                   initial_damping=options.initial_damping,
+                                                   cost_tol=options.cost_tol),
+                                         initial=start)
+            iterations += result.iterations
+            if result.iterations == 0:
+                status = result.status
+                break
+            x = result.x
+        x, best_lin = best
+        self.prepare_linearize(x)                    # the frames' terms at the best state
+        return x.copy(), (first, first_stats), best_lin, iterations, status
+
+
+def refine_sequence(body, frames: Sequence[TrackedFrame], shape0,
+                    config: RefineConfig = RefineConfig()) -> RefineResult:
+    """Refine the shape and every frame's pose of a track in one batch LM (paper §4).
+
+    Parameters
+    ----------
+    body : BodyModel
+    frames : sequence of TrackedFrame
+        The frames to refine (the caller leaves lost ones out), in sequence order.
+    shape0 : ndarray, shape (n_shape,)
+        The tracked shape.
+    config : RefineConfig
+
+    Returns
+    -------
+    RefineResult
+
+    Raises
+    ------
+    FitError
+        No frames.
+    """
+    problem = BatchProblem(body, frames, shape0, config)
+    options = LMOptions(max_iterations=config.max_iterations, cost_tol=config.cost_tol)
+    x, (first, first_stats), best, iterations, status = problem.solve(
+        options, config.iterations_per_round, config.stall_rounds)
+    stats = problem.frame_statistics(x)
+    poses, shape = problem.layout.unpack(x)
+    return RefineResult(problem.indices.copy(), poses.copy(), shape.copy(),
+                        problem.shape0.copy(), first.cost, best.cost, first.frame_costs,
+                        best.frame_costs, _inlier_ratios(first_stats), _inlier_ratios(stats),
+                        iterations, status, stats)
+
+
+def _inlier_ratios(stats: list[dict]) -> np.ndarray:
+    return np.array([s['points'].inlier_ratio if 'points' in s else 0.0 for s in stats])

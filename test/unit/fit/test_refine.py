@@ -1,0 +1,183 @@
+"""The batch refinement: known answer, finite-difference structure, Schur = dense solve."""
+
+import numpy as np
+import pytest
+from fit_helpers import facing_pose, skin_samples
+
+from bodyfit_ros.errors import FitError
+from bodyfit_ros.fit.block_normal import ArrowNormalMatrix
+from bodyfit_ros.fit.observations import PointObservations
+from bodyfit_ros.fit.refine import (
+    BatchLayout,
+    BatchProblem,
+    RefineConfig,
+    TrackedFrame,
+    refine_sequence,
+)
+
+#: Smoothness loose enough not to bias the known poses; a shape pull that barely pulls.
+LOOSE = RefineConfig(smooth_sigma_m=1.0, smooth_sigma_root_rad=1.0, smooth_sigma_joint_rad=1.0,
+                     width_sigma=10.0, length_sigma=10.0, max_iterations=25, cost_tol=1e-6)
+
+
+def _true_shape(body, rng):
+    return np.clip(1.0 + rng.normal(0.0, 0.06, body.n_shape), 0.85, 1.15)
+
+
+def _poses(body, count, rng):
+    base = facing_pose(body)
+    poses = []
+    for k in range(count):
+        pose = base.copy()
+        pose[6:] = np.clip(rng.normal(0.0, 0.15, body.n_dof - 6), body.lower[6:],
+                           body.upper[6:])
+        pose[0] += 0.05 * k
+        poses.append(pose)
+    return np.array(poses)
+
+
+def _frames(body, poses, shape, rng, count):
+    return [TrackedFrame(k, [PointObservations(skin_samples(body, pose, shape, count, rng),
+                                               sigma=0.01)], pose)
+            for k, pose in enumerate(poses)]
+
+
+def test_recovers_a_known_shape_and_the_poses(body):
+    rng = np.random.default_rng(3)
+    truth = _true_shape(body, rng)
+    poses = _poses(body, 3, rng)
+    frames = _frames(body, poses, truth, rng, 1500)
+    start = [TrackedFrame(f.index, f.terms, f.pose + np.r_[rng.normal(0, 0.01, 6),
+                                                          rng.normal(0, 0.03, body.n_dof - 6)])
+             for f in frames]
+    result = refine_sequence(body, start, body.default_shape(), LOOSE)
+    before = np.abs(result.initial_shape - truth)
+    after = np.abs(result.shape - truth)
+    assert result.cost < 0.05 * result.initial_cost, result.message
+    assert np.median(after) < 0.2 * np.median(before), (np.median(before), np.median(after))
+    assert np.max(after) < 0.05, dict(zip(body.shape_names, np.round(after, 3), strict=True))
+    kp_true = body.keypoints_batch(poses, truth)
+    kp = body.keypoints_batch(result.poses, result.shape)
+    assert np.max(np.linalg.norm(kp - kp_true, axis=2)) < 0.01
+    assert np.all(result.inlier_ratio_after > 0.99)
+    assert list(result.indices) == [0, 1, 2]
+    assert result.frame_costs_after.sum() < result.frame_costs_before.sum()
+
+
+def _tiny_problem(body, at_truth: bool):
+    rng = np.random.default_rng(5)
+    truth = _true_shape(body, rng)
+    poses = _poses(body, 3, rng)
+    frames = _frames(body, poses, truth, rng, 150)
+    if not at_truth:
+        frames = [TrackedFrame(f.index, f.terms, f.pose + rng.normal(0, 0.02, body.n_dof))
+                  for f in frames]
+    # Frame 2 follows a left-out frame: its smoothness σ grows by √2.
+    frames[2] = TrackedFrame(3, frames[2].terms, frames[2].pose)
+    config = RefineConfig(smooth_sigma_m=0.1, smooth_sigma_root_rad=0.3,
+                          smooth_sigma_joint_rad=0.5)
+    shape0 = truth if at_truth else truth * (1 + rng.normal(0, 0.02, body.n_shape))
+    problem = BatchProblem(body, frames, shape0, config)
+    problem.prepare_linearize(problem.x0)          # freeze the metric scales at the start
+    return problem
+
+
+def test_batch_gradient_matches_finite_differences(body):
+    problem = _tiny_problem(body, at_truth=False)
+    x = problem.x0
+    lin = problem.linearize(x)
+    rng = np.random.default_rng(0)
+    layout = problem.layout
+    # Pose entries of every frame, and shape entries.
+    picks = list(rng.choice(layout.n_frames * layout.n_dof, 12, replace=False))
+    picks += list(layout.n_frames * layout.n_dof + rng.choice(layout.n_shape, 6,
+                                                              replace=False))
+    h = 1e-6
+    for k in picks:
+        step = np.zeros_like(x)
+        step[k] = h
+        numeric = (problem.linearize(x + step).cost - problem.linearize(x - step).cost) / (2 * h)
+        assert numeric == pytest.approx(lin.gradient[k], rel=2e-3, abs=2e-3), k
+    assert problem.smooth_sigma[1, 0] == pytest.approx(np.sqrt(2.0) * problem.smooth_sigma[0, 0])
+
+
+def test_batch_normal_matrix_is_the_hessian_at_a_zero_residual_solution(body):
+    problem = _tiny_problem(body, at_truth=True)
+    x = problem.x0
+    normal = problem.linearize(x).normal
+    dense = normal.to_dense()
+    layout = problem.layout
+    n, F = layout.n_dof, layout.n_frames
+    # Columns of the Hessian by central differences of the batch gradient.
+    rng = np.random.default_rng(1)
+    columns = [0, 4, 15, n + 3, n + 27, 2 * n + 8, F * n + 2, F * n + 20]
+    columns += list(rng.choice(layout.size, 4, replace=False))
+    h = 1e-6
+    scale = np.max(np.abs(dense))
+    for k in columns:
+        step = np.zeros_like(x)
+        step[k] = h
+        numeric = (problem.linearize(x + step).gradient
+                   - problem.linearize(x - step).gradient) / (2 * h)
+        np.testing.assert_allclose(numeric, dense[:, k], atol=2e-4 * scale, rtol=1e-3)
+    # The structure: frames 0 and 2 are not neighbours, so their block is exactly zero.
+    assert not np.any(dense[0:n, 2 * n:3 * n])
+    assert np.any(dense[0:n, n:2 * n]) and np.any(dense[0:n, F * n:])
+
+
+def _random_arrow(rng, frames=5, n=4, m=3):
+    layout = BatchLayout(frames, n, m)
+    rows = []
+    for f in range(frames):                        # observations: own pose + shape
+        jac = np.zeros((8, layout.size))
+        jac[:, f * n:(f + 1) * n] = rng.normal(size=(8, n))
+        jac[:, frames * n:] = rng.normal(size=(8, m))
+        rows.append(jac)
+    for f in range(frames - 1):                    # smoothness: neighbours
+        jac = np.zeros((n, layout.size))
+        jac[:, f * n:(f + 1) * n] = -np.eye(n) * rng.uniform(0.5, 2.0)
+        jac[:, (f + 1) * n:(f + 2) * n] = np.eye(n) * rng.uniform(0.5, 2.0)
+        rows.append(jac)
+    jac = np.vstack(rows)
+    dense = jac.T @ jac
+    blocks = np.array([dense[f * n:(f + 1) * n, f * n:(f + 1) * n] for f in range(frames)])
+    coupling = np.array([dense[(f + 1) * n:(f + 2) * n, f * n:(f + 1) * n]
+                         for f in range(frames - 1)])
+    border = np.array([dense[f * n:(f + 1) * n, frames * n:] for f in range(frames)])
+    return ArrowNormalMatrix(blocks, coupling, border, dense[frames * n:, frames * n:]), dense
+
+
+def test_schur_solve_equals_the_dense_solve():
+    rng = np.random.default_rng(7)
+    arrow, dense = _random_arrow(rng)
+    np.testing.assert_allclose(arrow.to_dense(), dense, atol=1e-12)
+    np.testing.assert_allclose(arrow.diagonal(), np.diagonal(dense))
+    x = rng.normal(size=dense.shape[0])
+    np.testing.assert_allclose(arrow.matvec(x), dense @ x, atol=1e-10)
+    assert arrow.quadratic(x) == pytest.approx(x @ dense @ x)
+    for damping in (0.0, 1e-3, 1.0):
+        added = damping * np.diagonal(dense) + 1e-9
+        rhs = rng.normal(size=dense.shape[0])
+        expected = np.linalg.solve(dense + np.diag(added), rhs)
+        np.testing.assert_allclose(arrow.solve(added, rhs), expected, rtol=1e-7, atol=1e-9)
+
+
+def test_singular_blocks_fall_back_to_least_squares():
+    rng = np.random.default_rng(8)
+    arrow, dense = _random_arrow(rng, frames=3, n=4, m=2)
+    arrow.pose_blocks[1] = 0.0                     # an unobserved frame, no damping
+    arrow.coupling[:] = 0.0
+    rhs = rng.normal(size=dense.shape[0])
+    step = arrow.solve(np.zeros(dense.shape[0]), rhs)
+    assert np.all(np.isfinite(step))
+
+
+def test_layout_and_bad_input(body):
+    layout = BatchLayout(2, body.n_dof, body.n_shape)
+    poses = np.arange(2 * body.n_dof, dtype=float).reshape(2, -1)
+    x = layout.pack(poses, np.ones(body.n_shape))
+    back, shape = layout.unpack(x)
+    np.testing.assert_array_equal(back, poses)
+    np.testing.assert_array_equal(layout.frame_vector(x, 1), np.r_[poses[1], shape])
+    with pytest.raises(FitError):
+        refine_sequence(body, [], body.default_shape())
