@@ -73,23 +73,23 @@ def test_parameters_the_node_does_not_know_are_refused(tmp_path):
 def test_track_bag_checks_the_params_file_against_tracker_node(tmp_path, repo_root):
     from types import SimpleNamespace
 
-    from bodyfit_ros.tools import track_bag
+    from bodyfit_ros.tools.bag_track import driver_config
 
     args = SimpleNamespace(background_frames=None, point_residual=None, no_silhouettes=False,
                            params_file=repo_root / 'config' / 'bodyfit.yaml')
-    config = track_bag._config(args).tracking
+    config = driver_config(args).tracking
     assert config.tracker == TrackerConfig() and config.frame == FrameConfig()
     path = tmp_path / 'params.yaml'
     path.write_text('/**/stereo_node:\n  ros__parameters:\n    min_disparity: 0\n')
     with pytest.raises(InputError, match='no section for node tracker_node'):
-        track_bag._config(SimpleNamespace(**{**vars(args), 'params_file': path}))
+        driver_config(SimpleNamespace(**{**vars(args), 'params_file': path}))
     path.write_text('/**/tracker_node:\n  ros__parameters:\n    tracker.max_iteratons: 3\n')
     with pytest.raises(InputError, match='unknown tracker_node parameters: '
                        'tracker.max_iteratons'):
-        track_bag._config(SimpleNamespace(**{**vars(args), 'params_file': path}))
+        driver_config(SimpleNamespace(**{**vars(args), 'params_file': path}))
     path.write_text('/**/tracker_node:\n  ros__parameters:\n    tracker.cost_tol: 2.0\n')
     with pytest.raises(InputError, match=r'tracker.cost_tol = 2.0 is above its maximum 1.0'):
-        track_bag._config(SimpleNamespace(**{**vars(args), 'params_file': path}))
+        driver_config(SimpleNamespace(**{**vars(args), 'params_file': path}))
 
 
 def test_bad_files_and_unknown_settings_are_input_errors(tmp_path):
