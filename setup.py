@@ -32,6 +32,7 @@ setup(
             'make_demo_bag = bodyfit_ros.tools.make_demo_bag:main',
             'model_demo = bodyfit_ros.tools.model_demo:main',
             'track_bag = bodyfit_ros.tools.track_bag:main',
+            'refine_shape = bodyfit_ros.tools.refine_shape:main',
         ],
     },
 )

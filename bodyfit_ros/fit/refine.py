@@ -42,13 +42,8 @@ class RefineConfig:
     max_iterations: int = setting(15, 'Accepted LM steps of the batch fit at most.', min=1,
                                   max=10000)
     cost_tol: float = setting(
-        1e-3, 'The batch fit ends when its rounds lower the cost by less than this '
-        'fraction (stall_rounds).', min=0.0, max=1.0)
-    stall_rounds: int = setting(2, 'Rounds in a row without a lower re-frozen cost that '
-                                'end the batch fit.', min=1, max=1000)
-    iterations_per_round: int = setting(
-        1, 'LM steps between re-freezing the metric scales and ray closest points.', min=1,
-        max=10000)
+        1e-4, 'The batch fit ends when a step lowers the cost by less than this fraction.',
+        min=0.0, max=1.0)
     smooth_sigma_m: float = setting(
         0.05, 'Temporal smoothness: root translation sigma between neighbouring frames.',
         unit='metres', min=1e-5, max=100.0)
@@ -58,6 +53,17 @@ class RefineConfig:
     smooth_sigma_joint_rad: float = setting(
         0.25, 'Temporal smoothness: joint angle sigma between neighbouring frames.',
         unit='radians', min=1e-5, max=100.0)
+    anchor_sigma_m: float = setting(
+        0.10, "Pull of every frame's root translation toward its tracked value (keeps DoF the "
+        'data does not fix, which smoothness alone lets drift together).', unit='metres',
+        min=1e-5, max=1e6)
+    anchor_sigma_rad: float = setting(
+        0.30, "Pull of every frame's angles toward their tracked values (e.g. the head's "
+        'twist, which a round head does not fix).', unit='radians', min=1e-5, max=1e6)
+    initial_damping: float = setting(
+        1.0, 'LM damping at the start, relative to the normal matrix diagonal (large: '
+        'short first steps, which keep the frozen metric scales and ray closest points '
+        'valid).', min=1e-12, max=1e6)
     width_sigma: float = setting(
         0.10, 'Pull of the width coefficients toward the tracked shape (relative sigma).',
         min=1e-5, max=100.0)
@@ -227,6 +233,10 @@ class BatchProblem:
         gaps = np.diff(indices).astype(float)
         #: Smoothness σ of every neighbour pair, shape (F - 1, n_dof).
         self.smooth_sigma = step_sigma[None, :] * np.sqrt(gaps)[:, None]
+        anchor = np.full(body.n_dof, config.anchor_sigma_rad)
+        anchor[:3] = config.anchor_sigma_m
+        #: Anchor σ of every DoF, shape (n_dof,).
+        self.anchor_sigma = anchor
         B = body.n_parts
         self.shape_sigma = np.r_[np.full(B, config.width_sigma), np.full(B, config.length_sigma)]
         F = self.layout.n_frames
@@ -234,13 +244,16 @@ class BatchProblem:
         self.upper = np.concatenate([np.tile(body.upper, F), np.full(body.n_shape, SHAPE_UPPER)])
         self.x0 = np.clip(self.layout.pack(np.array([f.pose for f in frames]), self.shape0),
                           self.lower, self.upper)
+        #: The tracked poses, shape (F, n_dof): the start and the anchors' centres.
+        self.poses0 = self.layout.unpack(self.x0)[0].copy()
 
     # -- priors --------------------------------------------------------------------------
     def _prior_cost(self, x: np.ndarray) -> float:
         poses, shape = self.layout.unpack(x)
         steps = np.diff(poses, axis=0) / self.smooth_sigma
+        anchor = (poses - self.poses0) / self.anchor_sigma
         pull = (shape - self.shape0) / self.shape_sigma
-        return 0.5 * float(np.sum(steps ** 2) + pull @ pull)
+        return 0.5 * float(np.sum(steps ** 2) + np.sum(anchor ** 2) + pull @ pull)
 
     def _assemble(self, x: np.ndarray, frame_lins) -> tuple[np.ndarray, ArrowNormalMatrix]:
         """The batch gradient and arrow normal matrix from the frames' own (eq. 11)."""
@@ -267,6 +280,9 @@ class BatchProblem:
         diagonal = np.zeros((F, n))
         diagonal[:-1] += weight
         diagonal[1:] += weight
+        # The anchor: ½ Σ ((q_f − q̂_f)/σ_a)².
+        grad_pose += (poses - self.poses0) / self.anchor_sigma ** 2
+        diagonal += 1.0 / self.anchor_sigma ** 2
         blocks[:, np.arange(n), np.arange(n)] += diagonal
         coupling = np.zeros((F - 1, n, n))
         coupling[:, np.arange(n), np.arange(n)] = -weight
@@ -298,58 +314,34 @@ class BatchProblem:
         return [problem.statistics(self.layout.frame_vector(x, f))
                 for f, problem in enumerate(self.frames)]
 
-    def solve(self, options: LMOptions, iterations_per_round: int = 1,
-              stall_rounds: int = 2):
-        """Bounded LM in rounds from :attr:`x0`, re-freezing the terms between rounds.
+    def solve(self, options: LMOptions, initial: _BatchLinearization | None = None):
+        """Bounded LM from :attr:`x0` whose every trial state is re-frozen at itself.
 
-        As :meth:`FitProblem.solve` does for one frame: rounds are compared by the cost
-        they start with (re-frozen at their own state), the fit ends when
-        ``stall_rounds`` rounds in a row start less than ``cost_tol`` below the best, and
-        the best re-frozen state is returned.
+        The cost a state is judged by is the one with the terms' per-fit constants (metric
+        scales, ray closest points) frozen at that state — what :meth:`FitProblem.solve`
+        compares its rounds by. Here every trial goes through :meth:`prepare_linearize`, so a step
+        is accepted only when it lowers that cost: the fit decreases the re-frozen cost
+        monotonically. (Freezing once and iterating on the frozen function, or re-freezing
+        between rounds and keeping the last state, was measured on the demo bag: the frozen
+        scales' shape gradient misses the scales' own change and points the widths of
+        shins and feet the wrong way — they inflated by 0.2–0.6 and MPJPE rose from 45 to
+        63–73 mm on its first 12 frames.)
+
+        Parameters
+        ----------
+        options : LMOptions
+        initial : _BatchLinearization, optional
+            :meth:`prepare_linearize` at :attr:`x0`, when the caller has it.
 
         Returns
         -------
-        x : ndarray
-        (start, start_stats) : (_BatchLinearization, list of dict)
-            At the first state (its ``frame_costs``, :meth:`frame_statistics`).
-        best : _BatchLinearization
-            At the best state.
-        iterations : int
-        status : LMStatus
+        LMResult
+            ``x`` the solution; the frames' terms stay frozen there.
         """
-        x = self.x0.copy()
-        iterations, stalls = 0, 0
-        status = LMStatus.MAX_ITERATIONS
-        first = best = None
-        while True:
-            start = self.prepare_linearize(x)
-            if first is None:
-                first = start
-                first_stats = self.frame_statistics(x)
-            elif not start.cost < best[1].cost * (1.0 - options.cost_tol):
-                stalls += 1
-                if stalls >= stall_rounds:
-                    status = LMStatus.COST
-            else:
-                stalls = 0
-            if best is None or start.cost < best[1].cost:
-                best = (x, start)
-            if status is LMStatus.COST or iterations >= options.max_iterations:
-                break
-            budget = min(iterations_per_round, options.max_iterations - iterations)
-            result = levenberg_marquardt(self.linearize, x, self.lower, self.upper,
-                                         LMOptions(max_iterations=budget,
-                                                   initial_damping=options.initial_damping,
-                                                   cost_tol=options.cost_tol),
-                                         initial=start)
-            iterations += result.iterations
-            if result.iterations == 0:
-                status = result.status
-                break
-            x = result.x
-        x, best_lin = best
-        self.prepare_linearize(x)                    # the frames' terms at the best state
-        return x.copy(), (first, first_stats), best_lin, iterations, status
+        result = levenberg_marquardt(self.prepare_linearize, self.x0, self.lower, self.upper,
+                                     options, initial=initial)
+        self.prepare_linearize(result.x)             # the frames' terms at the solution
+        return result
 
 
 def refine_sequence(body, frames: Sequence[TrackedFrame], shape0,
@@ -375,15 +367,19 @@ def refine_sequence(body, frames: Sequence[TrackedFrame], shape0,
         No frames.
     """
     problem = BatchProblem(body, frames, shape0, config)
-    options = LMOptions(max_iterations=config.max_iterations, cost_tol=config.cost_tol)
-    x, (first, first_stats), best, iterations, status = problem.solve(
-        options, config.iterations_per_round, config.stall_rounds)
+    options = LMOptions(max_iterations=config.max_iterations, cost_tol=config.cost_tol,
+                        initial_damping=config.initial_damping)
+    first = problem.prepare_linearize(problem.x0)
+    first_stats = problem.frame_statistics(problem.x0)
+    lm = problem.solve(options, initial=first)
+    x = lm.x
+    best = problem.linearize(x)
     stats = problem.frame_statistics(x)
     poses, shape = problem.layout.unpack(x)
     return RefineResult(problem.indices.copy(), poses.copy(), shape.copy(),
                         problem.shape0.copy(), first.cost, best.cost, first.frame_costs,
                         best.frame_costs, _inlier_ratios(first_stats), _inlier_ratios(stats),
-                        iterations, status, stats)
+                        lm.iterations, lm.status, stats)
 
 
 def _inlier_ratios(stats: list[dict]) -> np.ndarray:
