@@ -34,6 +34,11 @@ from bodyfit_ros.fit.lm import LMOptions, LMStatus, levenberg_marquardt
 from bodyfit_ros.fit.problem import SHAPE_LOWER, SHAPE_UPPER, FitProblem
 from bodyfit_ros.settings import check_settings, setting
 
+#: How the shape part of the batch gradient is computed (:attr:`RefineConfig.shape_gradient`).
+SHAPE_GRADIENTS = ('jacobian', 'finite_differences')
+#: Step of the forward differences of :meth:`BatchProblem.refrozen_shape_gradient`.
+FD_SHAPE_STEP = 1e-3
+
 
 @dataclass(frozen=True)
 class RefineConfig:
@@ -64,6 +69,10 @@ class RefineConfig:
         1.0, 'LM damping at the start, relative to the normal matrix diagonal (large: '
         'short first steps, which keep the frozen metric scales and ray closest points '
         'valid).', min=1e-12, max=1e6)
+    shape_gradient: str = setting(
+        'finite_differences', "Shape part of the gradient: the terms' Jacobians "
+        '(their frozen metric scales) or forward differences of the re-frozen cost '
+        '(BatchProblem.refrozen_shape_gradient).', choices=SHAPE_GRADIENTS)
     width_sigma: float = setting(
         0.10, 'Pull of the width coefficients toward the tracked shape (relative sigma).',
         min=1e-5, max=100.0)
@@ -292,11 +301,53 @@ class BatchProblem:
         gradient = np.concatenate([grad_pose.reshape(-1), grad_shape])
         return gradient, ArrowNormalMatrix(blocks, coupling, border, corner)
 
-    def _combine(self, x: np.ndarray, frame_lins) -> _BatchLinearization:
+    def _combine(self, x: np.ndarray, frame_lins, refrozen: bool = False) -> _BatchLinearization:
         x = np.array(x, dtype=float)
         frame_costs = np.array([lin.cost for lin in frame_lins])
         cost = float(frame_costs.sum()) + self._prior_cost(x)
-        return _BatchLinearization(cost, frame_costs, lambda: self._assemble(x, frame_lins))
+
+        def finish():
+            gradient, normal = self._assemble(x, frame_lins)
+            if refrozen and self.config.shape_gradient == 'finite_differences':
+                gradient[self.layout.n_frames * self.layout.n_dof:] = \
+                    self.refrozen_shape_gradient(x, cost)
+            return gradient, normal
+
+        return _BatchLinearization(cost, frame_costs, finish)
+
+    def refrozen_cost(self, x: np.ndarray) -> float:
+        """The batch cost at ``x`` with every frame's terms re-frozen at ``x``.
+
+        Leaves the terms frozen at ``x`` (cost only: no Jacobian is evaluated).
+        """
+        total = self._prior_cost(x)
+        for f, problem in enumerate(self.frames):
+            v = self.layout.frame_vector(x, f)
+            problem.prepare(v)
+            total += problem.linearize(v).cost
+        return float(total)
+
+    def refrozen_shape_gradient(self, x: np.ndarray, cost: float) -> np.ndarray:
+        """``∂cost/∂θ`` of the re-frozen cost by forward differences, shape (n_shape,).
+
+        The terms' shape Jacobians hold their metric scales fixed; the scales' own change
+        with the shape is missing, and on the demo bag that turns the shape gradient
+        against the re-frozen cost's (cosine −0.5 on its first frames). This differentiates
+        the cost itself: one re-frozen evaluation of all frames per coefficient. The frames'
+        terms are left frozen at ``x`` as they were.
+        """
+        saved = [problem.terms for problem in self.frames]
+        split = self.layout.n_frames * self.layout.n_dof
+        gradient = np.empty(self.layout.n_shape)
+        for c in range(self.layout.n_shape):
+            shifted = x.copy()
+            step = FD_SHAPE_STEP if x[split + c] + FD_SHAPE_STEP <= self.upper[split + c] \
+                else -FD_SHAPE_STEP
+            shifted[split + c] += step
+            gradient[c] = (self.refrozen_cost(shifted) - cost) / step
+        for problem, terms in zip(self.frames, saved, strict=True):
+            problem.terms = terms
+        return gradient
 
     # -- what the solver calls -----------------------------------------------------------
     def linearize(self, x: np.ndarray) -> _BatchLinearization:
@@ -307,7 +358,7 @@ class BatchProblem:
     def prepare_linearize(self, x: np.ndarray) -> _BatchLinearization:
         """Re-freeze every frame's per-fit constants at ``x``, then :meth:`linearize`."""
         return self._combine(x, [problem.prepare_linearize(self.layout.frame_vector(x, f))
-                                 for f, problem in enumerate(self.frames)])
+                                 for f, problem in enumerate(self.frames)], refrozen=True)
 
     def frame_statistics(self, x: np.ndarray) -> list[dict]:
         """Per frame, the per-type :class:`~bodyfit_ros.fit.problem.TermStats` at ``x``."""

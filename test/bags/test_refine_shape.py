@@ -1,0 +1,150 @@
+"""``refine_shape`` on a small rendered bag: every output exists and parses; bad input."""
+
+import base64
+import os
+import re
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from bodyfit_ros.model.mesh import read_ply
+from bodyfit_ros.synth import MotionSegment, SequenceConfig
+from bodyfit_ros.tools.bagio import BagWriter, open_bag
+from bodyfit_ros.tools.evaluate import read_keypoints_csv, read_shape_yaml
+from bodyfit_ros.tools.make_demo_bag import write_sequence
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope='module')
+def small_bag(tmp_path_factory):
+    out = tmp_path_factory.mktemp('bag') / 'seq'
+    write_sequence(SequenceConfig(motion=(MotionSegment('stand', 0.35),), fps=15,
+                                  empty_frames=2), out, compression_level=1)
+    return out
+
+
+def run(*args):
+    env = {k: v for k, v in os.environ.items() if k != '_ROS_WHEELS_BOOTSTRAP_COMPLETE'}
+    env['PYTHONPATH'] = os.pathsep.join([str(REPO), env.get('PYTHONPATH', '')]).rstrip(
+        os.pathsep)
+    return subprocess.run([sys.executable, '-m', 'bodyfit_ros.tools.refine_shape',
+                           *map(str, args)], capture_output=True, text=True, timeout=600,
+                          env=env)
+
+
+@pytest.fixture(scope='module')
+def refined(small_bag, tmp_path_factory):
+    out = tmp_path_factory.mktemp('refined') / 'out'
+    result = run(small_bag / 'stereo', '--init-clicks', small_bag / 'clicks.yaml', '--output',
+                 out, '--truth', small_bag, '--background-frames', '2', '--sheet-frames', '2')
+    assert result.returncode == 0, result.stderr
+    return out, result
+
+
+def parse_bvh(text: str):
+    """A tiny BVH reader: joint names, channel count, frame count, frame time, motion."""
+    hierarchy, motion = text.split('MOTION', 1)
+    joints = re.findall(r'^\s*(?:ROOT|JOINT)\s+(\S+)', hierarchy, flags=re.M)
+    channels = sum(int(n) for n in re.findall(r'CHANNELS\s+(\d+)', hierarchy))
+    assert hierarchy.strip().startswith('HIERARCHY')
+    assert hierarchy.count('{') == hierarchy.count('}')
+    lines = [line for line in motion.strip().splitlines() if line.strip()]
+    frames = int(lines[0].split(':')[1])
+    frame_time = float(lines[1].split(':')[1])
+    values = np.array([[float(v) for v in line.split()] for line in lines[2:]])
+    return joints, channels, frames, frame_time, values
+
+
+def test_writes_every_output_and_they_parse(small_bag, refined):
+    out, result = refined
+    assert 'stage' not in result.stdout
+    progress = result.stderr
+    for stage in ('tracking', 'refining', 'writing'):
+        assert f'refine_shape: {stage}' in progress
+    assert 'tracking alone:  summary: MPJPE' in result.stdout
+    assert 'after refinement: summary: MPJPE' in result.stdout
+
+    table = read_keypoints_csv(out / 'keypoints.csv')
+    truth = read_keypoints_csv(small_bag / 'truth.csv')
+    assert list(table.stamps) == list(truth.stamps)
+    assert list(table.frames) == list(truth.frames)
+
+    model = yaml.safe_load((out / 'model.yaml').read_text())
+    assert set(model['parts']['l_thigh']) == {'width', 'length'}
+    assert set(read_shape_yaml(out / 'model.yaml')) == set(model['segment_lengths_m'])
+    assert all(0.05 < v < 1.0 for v in model['segment_lengths_m'].values())
+
+    with open_bag(out / 'refined') as bag:
+        messages = list(bag.messages())
+    assert [topic for topic, _, _ in messages] == ['/joint_states'] * len(table)
+    assert [stamp for _, stamp, _ in messages] == list(table.stamps)
+    names = list(messages[0][2].name)
+    assert [msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            for _, _, msg in messages] == list(table.stamps)
+    with open(out / 'refined' / 'refined.mcap', 'rb') as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        assert reader.get_summary().statistics.message_count == len(table)
+        decoded = [(schema.name, msg) for schema, _, _, msg in reader.iter_decoded_messages()]
+    assert {name for name, _ in decoded} == {'sensor_msgs/msg/JointState'}
+    assert np.allclose(decoded[-1][1].position, messages[-1][2].position)
+
+    urdf = ET.parse(out / 'body.urdf').getroot()
+    assert [j.get('name') for j in urdf.iter('joint')] == names
+
+    joints, channels, frames, frame_time, values = parse_bvh((out / 'motion.bvh').read_text())
+    assert frames == len(table) and values.shape == (frames, channels)
+    assert frame_time == pytest.approx(1 / 15, rel=1e-3)
+    assert len(joints) >= 10 and np.all(np.isfinite(values))
+
+    vertices, faces = read_ply(out / 'body.ply')
+    assert len(vertices) > 1000 and faces.max() < len(vertices)
+
+    page = (out / 'report.html').read_text()
+    images = re.findall(r'src="([^"]+)"', page)
+    assert len(images) == 4 and all(src.startswith('data:image/png;base64,') for src in images)
+    assert base64.b64decode(images[-1].split(',', 1)[1])[:4] == b'\x89PNG'
+    assert 'http' not in page
+
+
+def test_no_refine_writes_the_track(small_bag, tmp_path):
+    out = tmp_path / 'track'
+    result = run(small_bag / 'stereo' / 'stereo.mcap', '--init-clicks',
+                 small_bag / 'clicks.yaml', '--output', out, '--no-refine', '--quiet',
+                 '--background-frames', '2', '--sheet-frames', '0')
+    assert result.returncode == 0, result.stderr
+    assert result.stderr == ''
+    assert (out / 'keypoints.csv').read_text() == (out / 'keypoints_tracked.csv').read_text()
+
+
+def test_bad_input_exits_2_with_one_line_and_no_output(small_bag, tmp_path):
+    def one_line_error(result, text):
+        assert result.returncode == 2, result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1 and text in result.stderr
+        assert 'Traceback' not in result.stderr
+
+    one_line_error(run(tmp_path / 'nope', '--output', tmp_path / 'o1'), 'no such bag')
+    (tmp_path / 'clicks.yaml').write_text('frame: [')
+    one_line_error(run(small_bag / 'stereo', '--init-clicks', tmp_path / 'clicks.yaml',
+                       '--output', tmp_path / 'o2'), 'not valid YAML')
+    (tmp_path / 'taken').mkdir()
+    one_line_error(run(small_bag / 'stereo', '--output', tmp_path / 'taken'), 'output exists')
+    (tmp_path / 'a_file').write_text('')
+    one_line_error(run(small_bag / 'stereo', '--output', tmp_path / 'a_file' / 'out'),
+                   'cannot write')
+    one_line_error(run(small_bag / 'stereo', '--output', tmp_path / 'o3', '--namespace',
+                       '/nowhere'), '/nowhere')
+    empty = tmp_path / 'empty'
+    with BagWriter(empty) as bag:
+        bag.write_joint_state('/joint_states', 1, ['a'], [0.0])
+    one_line_error(run(empty, '--output', tmp_path / 'o4'), 'error')
+    for name in ('o1', 'o2', 'o3', 'o4'):
+        assert not (tmp_path / name).exists()
+    assert not list(tmp_path.glob('.o*'))
