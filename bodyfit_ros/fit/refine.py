@@ -6,8 +6,12 @@ with the pose of every frame, against all frames' observations at once::
 
     Σ_f Σ_type Σ_i ρ_type((r_fi / σ_type)²)                        (eq. 10, 11 per frame)
       + Σ_f Σ_k ((q_{f+1,k} − q_{f,k}) / (σ_k √Δ_f))²             temporal smoothness
+      + Σ_f Σ_k ((q_{f,k} − q̂_{f,k}) / σ_a,k)²                     anchor to the track
       + Σ_c ((θ_c − θ̂_c) / σ_c)²                                   pull to the tracked shape
       ⇒ min  over  q_0 … q_{F-1} ∈ [joint limits],  θ ∈ [shape bounds]
+
+(all halved). The anchor is wide (0.3 rad): it holds what the data does not fix (the
+head's twist) and the smoothness alone would let drift together over the sequence.
 
 Each frame's observation terms are the ones the tracker builds for it
 (:meth:`bodyfit_ros.fit.tracker.Tracker.terms`), held in one
@@ -20,7 +24,10 @@ variance grows with the gap).
 The normal matrix is the arrow matrix of :mod:`bodyfit_ros.fit.block_normal` (per-frame
 pose blocks, block-tridiagonal coupling of neighbours by the smoothness prior, shared
 shape columns); the damped steps are solved by its Schur complement with a block-Cholesky
-elimination of the poses, inside the bounded LM of :mod:`bodyfit_ros.fit.lm`.
+elimination of the poses, inside the bounded LM of :mod:`bodyfit_ros.fit.lm`. The LM
+judges every trial state by its *re-frozen* cost (:meth:`BatchProblem.solve`), so the cost
+falls monotonically, and takes the shape part of the gradient from forward differences of
+that cost (:meth:`BatchProblem.refrozen_shape_gradient`).
 """
 
 from collections.abc import Sequence
@@ -73,6 +80,10 @@ class RefineConfig:
         'finite_differences', "Shape part of the gradient: the terms' Jacobians "
         '(their frozen metric scales) or forward differences of the re-frozen cost '
         '(BatchProblem.refrozen_shape_gradient).', choices=SHAPE_GRADIENTS)
+    gradient_frames: int = setting(
+        8, 'Frames (evenly spread) whose re-frozen cost the shape gradient\'s forward '
+        'differences evaluate, scaled to stand for all; every trial step is still judged on '
+        'all frames.', min=1, max=100000)
     width_sigma: float = setting(
         0.10, 'Pull of the width coefficients toward the tracked shape (relative sigma).',
         min=1e-5, max=100.0)
@@ -310,41 +321,54 @@ class BatchProblem:
             gradient, normal = self._assemble(x, frame_lins)
             if refrozen and self.config.shape_gradient == 'finite_differences':
                 gradient[self.layout.n_frames * self.layout.n_dof:] = \
-                    self.refrozen_shape_gradient(x, cost)
+                    self.refrozen_shape_gradient(x)
             return gradient, normal
 
         return _BatchLinearization(cost, frame_costs, finish)
 
-    def refrozen_cost(self, x: np.ndarray) -> float:
-        """The batch cost at ``x`` with every frame's terms re-frozen at ``x``.
+    def refrozen_cost(self, x: np.ndarray, frames=None) -> float:
+        """The frames' observation cost at ``x`` with their terms re-frozen at ``x``.
 
-        Leaves the terms frozen at ``x`` (cost only: no Jacobian is evaluated).
+        Parameters
+        ----------
+        x : ndarray, shape (F n_dof + n_shape,)
+        frames : sequence of int, optional
+            Only these frames (default all); their terms are left frozen at ``x``. Cost
+            only: no Jacobian is evaluated; the priors are not included.
         """
-        total = self._prior_cost(x)
-        for f, problem in enumerate(self.frames):
+        total = 0.0
+        for f in range(self.layout.n_frames) if frames is None else frames:
+            problem = self.frames[f]
             v = self.layout.frame_vector(x, f)
             problem.prepare(v)
             total += problem.linearize(v).cost
         return float(total)
 
-    def refrozen_shape_gradient(self, x: np.ndarray, cost: float) -> np.ndarray:
+    def refrozen_shape_gradient(self, x: np.ndarray) -> np.ndarray:
         """``∂cost/∂θ`` of the re-frozen cost by forward differences, shape (n_shape,).
 
         The terms' shape Jacobians hold their metric scales fixed; the scales' own change
         with the shape is missing, and on the demo bag that turns the shape gradient
         against the re-frozen cost's (cosine −0.5 on its first frames). This differentiates
-        the cost itself: one re-frozen evaluation of all frames per coefficient. The frames'
-        terms are left frozen at ``x`` as they were.
+        the cost itself: one re-frozen evaluation per coefficient of ``gradient_frames``
+        frames spread over the sequence, scaled to stand for all (the priors' share is
+        exact). The frames' terms are left frozen at ``x`` as they were.
         """
         saved = [problem.terms for problem in self.frames]
-        split = self.layout.n_frames * self.layout.n_dof
+        F = self.layout.n_frames
+        split = F * self.layout.n_dof
+        picks = np.unique(np.round(np.linspace(0, F - 1, min(F, self.config.gradient_frames)))
+                          .astype(int))
+        weight = F / len(picks)
+        base = self.refrozen_cost(x, picks)
         gradient = np.empty(self.layout.n_shape)
         for c in range(self.layout.n_shape):
             shifted = x.copy()
             step = FD_SHAPE_STEP if x[split + c] + FD_SHAPE_STEP <= self.upper[split + c] \
                 else -FD_SHAPE_STEP
             shifted[split + c] += step
-            gradient[c] = (self.refrozen_cost(shifted) - cost) / step
+            data = weight * (self.refrozen_cost(shifted, picks) - base) / step
+            gradient[c] = data + (x[split + c] - self.shape0[c]) / self.shape_sigma[c] ** 2
         for problem, terms in zip(self.frames, saved, strict=True):
             problem.terms = terms
         return gradient

@@ -16,8 +16,11 @@ from bodyfit_ros.fit.refine import (
 )
 
 #: Smoothness loose enough not to bias the known poses; a shape pull that barely pulls.
+#: The shape gradient from the terms' Jacobians (exact for points on the skin; the forward
+#: differences are checked against it below).
 LOOSE = RefineConfig(smooth_sigma_m=1.0, smooth_sigma_root_rad=1.0, smooth_sigma_joint_rad=1.0,
-                     width_sigma=10.0, length_sigma=10.0, max_iterations=25, cost_tol=1e-6)
+                     width_sigma=10.0, length_sigma=10.0, max_iterations=25, cost_tol=1e-6,
+                     shape_gradient='jacobian')
 
 
 def _true_shape(body, rng):
@@ -123,6 +126,18 @@ def test_batch_normal_matrix_is_the_hessian_at_a_zero_residual_solution(body):
     # The structure: frames 0 and 2 are not neighbours, so their block is exactly zero.
     assert not np.any(dense[0:n, 2 * n:3 * n])
     assert np.any(dense[0:n, n:2 * n]) and np.any(dense[0:n, F * n:])
+
+
+def test_finite_difference_shape_gradient_agrees_near_a_zero_residual_solution(body):
+    problem = _tiny_problem(body, at_truth=True)
+    x = problem.x0.copy()
+    split = problem.layout.n_frames * problem.layout.n_dof
+    x[split:] += np.random.default_rng(2).normal(0.0, 0.01, body.n_shape)
+    jacobian = problem.prepare_linearize(x).gradient[split:]
+    numeric = problem.refrozen_shape_gradient(x)
+    cosine = jacobian @ numeric / np.linalg.norm(jacobian) / np.linalg.norm(numeric)
+    assert cosine > 0.95
+    np.testing.assert_allclose(numeric, jacobian, atol=0.2 * np.max(np.abs(jacobian)))
 
 
 def _random_arrow(rng, frames=5, n=4, m=3):
