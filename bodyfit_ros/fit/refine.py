@@ -168,8 +168,10 @@ class RefineResult:
     inlier_ratio_before, inlier_ratio_after : ndarray, shape (F,)
         Fraction of stereo points within the loss scale.
     iterations : int
-        Accepted LM steps over all rounds.
+        Accepted LM steps.
     status : LMStatus
+    stats : list of dict
+        Per frame, the per-type :class:`~bodyfit_ros.fit.problem.TermStats` after.
     """
 
     indices: np.ndarray

@@ -32,11 +32,13 @@ import numpy as np
 
 from bodyfit_ros.atomic import atomic_directory, write_text_atomic
 from bodyfit_ros.errors import FitError, InputError
+from bodyfit_ros.fit.initialize import load_clicks
 from bodyfit_ros.fit.refine import RefineConfig, TrackedFrame, refine_sequence
 from bodyfit_ros.fit.tracker import TrackState
 from bodyfit_ros.tools.bag_track import (
     TRACK_COLUMNS,
     add_tracking_arguments,
+    driver_config,
     evaluation_report,
     track_bag_pairs,
 )
@@ -69,6 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
                    'body.ply, refined/, report.html)')
     p.add_argument('--no-refine', action='store_true',
                    help='write the incremental track only (no batch fit)')
+    p.add_argument('--refine-iterations', type=int, default=RefineConfig().max_iterations,
+                   help='LM steps of the batch fit at most (default %(default)s)')
     p.add_argument('--sheet-frames', type=int, default=6,
                    help='frames in the report\'s contact sheet (default 6)')
     p.add_argument('--overwrite', action='store_true', help='replace an existing output')
@@ -89,6 +93,18 @@ def _check_output(path: Path, overwrite: bool) -> None:
                          'writable directory')
     if parent.exists():
         tempfile.TemporaryDirectory(dir=parent).cleanup()
+
+
+def _check_inputs(args) -> None:
+    """Fail before the long run on bad clicks, settings or topics (one line, no output)."""
+    if args.init_clicks:
+        load_clicks(args.init_clicks)
+    driver_config(args)
+    with open_bag(args.bag) as bag:
+        pairs = bag.stereo_pairs(StereoTopics.under(args.namespace),
+                                 int(args.sync_tolerance_ms * 1e6), args.start, args.stop)
+        if next(iter(pairs), None) is None:
+            raise InputError(f'{args.bag}: no stereo pairs in the range')
 
 
 def _batch_frames(track):
@@ -139,7 +155,9 @@ def _main(argv=None) -> int:
     if args.sheet_frames < 0:
         raise InputError('--sheet-frames must be >= 0')
     truth = resolve_truth(args.truth) if args.truth else None
+    refine_config = RefineConfig(max_iterations=args.refine_iterations)
     _check_output(args.output, args.overwrite)
+    _check_inputs(args)
 
     _say(args, f'tracking {args.bag}')
     track = track_bag_pairs(args, keep_observations=True,
@@ -168,7 +186,7 @@ def _main(argv=None) -> int:
         _say(args, f'refining the shape and {len(batch)} poses in one batch fit')
         cpu0, wall0 = time.process_time(), time.perf_counter()
         result = refine_sequence(body, [frame for _, frame in batch], tracked_shape,
-                                 RefineConfig())
+                                 refine_config)
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
         shape = result.shape
         for (record, _), pose in zip(batch, result.poses, strict=True):

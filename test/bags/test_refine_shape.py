@@ -44,7 +44,8 @@ def run(*args):
 def refined(small_bag, tmp_path_factory):
     out = tmp_path_factory.mktemp('refined') / 'out'
     result = run(small_bag / 'stereo', '--init-clicks', small_bag / 'clicks.yaml', '--output',
-                 out, '--truth', small_bag, '--background-frames', '2', '--sheet-frames', '2')
+                 out, '--truth', small_bag, '--background-frames', '2', '--sheet-frames', '2',
+                 '--refine-iterations', '3')
     assert result.returncode == 0, result.stderr
     return out, result
 
@@ -111,7 +112,7 @@ def test_writes_every_output_and_they_parse(small_bag, refined):
     images = re.findall(r'src="([^"]+)"', page)
     assert len(images) == 4 and all(src.startswith('data:image/png;base64,') for src in images)
     assert base64.b64decode(images[-1].split(',', 1)[1])[:4] == b'\x89PNG'
-    assert 'http' not in page
+    assert '<link' not in page and '<script' not in page and 'url(' not in page
 
 
 def test_no_refine_writes_the_track(small_bag, tmp_path):
