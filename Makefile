@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.bodyfit-installed
 PIP := $(BIN)/python -m pip --disable-pip-version-check -q
 
-.PHONY: demo demo-bag test lint bench venv clean
+.PHONY: demo demo-bag refine-demo test lint bench venv clean
 
 venv: $(STAMP)
 
@@ -21,6 +21,11 @@ $(STAMP): requirements.txt constraints.txt setup.py setup.cfg package.xml
 demo: $(STAMP)
 	OPENBLAS_NUM_THREADS=1 $(BIN)/track_bag bags/demo --init-clicks bags/demo/clicks.yaml \
 		--output out/demo --overwrite --truth bags/demo
+
+# Track the demo bag, refine shape and motion in one batch fit, write the model and report.
+refine-demo: $(STAMP)
+	$(BIN)/refine_shape bags/demo --init-clicks bags/demo/clicks.yaml \
+		--output out/refine-demo --overwrite --truth bags/demo
 
 # Regenerate the bundled demo bag (deterministic: the same bytes every time).
 demo-bag: $(STAMP)
