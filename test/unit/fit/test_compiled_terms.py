@@ -1,7 +1,7 @@
 """The compiled inside and interpenetration terms agree with their numpy predecessors."""
 
-import numpy as np
 import fit_reference as reference
+import numpy as np
 from fit_helpers import facing_pose
 from test_inside import P_LEFT, P_RIGHT, model_mask
 

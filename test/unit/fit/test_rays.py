@@ -1,7 +1,7 @@
 """The compiled ray kernels agree with the numpy implementation they replaced."""
 
-import numpy as np
 import fit_reference as reference
+import numpy as np
 from fit_helpers import facing_pose
 
 from bodyfit_ros.fit.observations import SilhouetteObservations

@@ -1,7 +1,7 @@
 """Known answers of the field (bodyfit_ros.model.field_kernel) and its box culling."""
 
-import numpy as np
 import model_reference
+import numpy as np
 from model_helpers import near_skin_points, random_pose, random_shape
 
 from bodyfit_ros.model.body import BodyModel
