@@ -111,7 +111,7 @@ def build_frame_observations(stereo: StereoCameraModel, points, left_mask=None,
     stereo : StereoCameraModel
         The pair's calibration.
     points : ndarray, shape (N, 3) or (H, W, 3)
-        Stereo points in the left rectified optical frame (NaN = invalid); an organised
+        Stereo points in the left rectified optical frame (NaN = invalid); an organized
         cloud (H, W, 3) lets ``mask_points`` gate by pixel.
     left_mask, right_mask : ndarray, shape (H, W), optional
         Silhouettes (nonzero = person) of the raw images, or of the rectified images when
@@ -143,23 +143,23 @@ def build_frame_observations(stereo: StereoCameraModel, points, left_mask=None,
         mask = mask.astype(bool)
         masks.append(mask if masks_rectified else
                      camera.rectify(mask.astype(np.uint8), cv2.INTER_NEAREST).astype(bool))
-    organised = cloud.ndim == 3
+    organized = cloud.ndim == 3
     gate = None
     if config.mask_points and masks[0] is not None:
         gate = masks[0]
         if config.mask_dilation_px > 0:
             size = 2 * config.mask_dilation_px + 1
             gate = cv2.dilate(gate.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
-    if organised and gate is not None:
+    if organized and gate is not None:
         if cloud.shape[:2] != gate.shape:
-            raise InputError(f'organised cloud is {cloud.shape[1]}x{cloud.shape[0]}, the '
+            raise InputError(f'organized cloud is {cloud.shape[1]}x{cloud.shape[0]}, the '
                              f'silhouette {gate.shape[1]}x{gate.shape[0]}')
         cloud = cloud[gate]
     cloud = cloud.reshape(-1, 3)
     good = np.all(np.isfinite(cloud), axis=1)
     good[good] &= (cloud[good, 2] >= config.min_depth_m) & (cloud[good, 2] <= config.max_depth_m)
-    if gate is not None and not organised:
-        # An unorganised cloud is gated by projecting it into the left rectified mask.
+    if gate is not None and not organized:
+        # An unorganized cloud is gated by projecting it into the left rectified mask.
         P = stereo.left.calibration.P
         h = cloud[good] @ P[:3, :3].T + P[:, 3]
         u = np.round(h[:, 0] / h[:, 2]).astype(int)

@@ -151,7 +151,7 @@ def make_node():
             self.diagnostics = Diagnostics(self, period_s=v['diagnostics.period_s'],
                                            log_period_s=v['log.throttle_s'])
             self.stage = StereoStage(stereo_stage_config_from(v))
-            self._rigs = StereoModelCache()
+            self._stereo_models = StereoModelCache()
             self.infos = {'left': conv.CameraInfoCache(), 'right': conv.CameraInfoCache()}
             self.frames = 0
             self.pace = Pace(self.diagnostics.log, 'stereo pairs')
@@ -223,18 +223,18 @@ def make_node():
             self.diagnostics.problem('internal', f'frame failed: {type(err).__name__}: {err}',
                                      ERROR)
 
-        def _rig_for(self, left_cal, right_cal):
-            return self._rigs.get(left_cal, right_cal)
+        def _stereo_for(self, left_cal, right_cal):
+            return self._stereo_models.get(left_cal, right_cal)
 
         # -- work ------------------------------------------------------------------------
         def _process(self, pair) -> None:
             left_msg, right_msg = pair
             stamp = conv.stamp_to_ns(left_msg.header)
             try:
-                rig = self._check_calibration()
+                stereo = self._check_calibration()
                 left = conv.image_to_numpy(left_msg)
                 right = conv.image_to_numpy(right_msg)
-                self._check_images(left_msg, right_msg, left, right, rig)
+                self._check_images(left_msg, right_msg, left, right, stereo)
             except (ImageError, CalibrationError) as err:
                 key = 'encoding' if 'encoding' in str(err) else (
                     'calibration' if isinstance(err, CalibrationError) else 'image')
@@ -242,20 +242,20 @@ def make_node():
                                          ERROR)
                 return
             v = self.values
-            result = self.stage.process(rig, left, right,
+            result = self.stage.process(stereo, left, right,
                                             rectified=v['use_rectified_input'],
                                             color_order='rgb')  # image_to_numpy gives RGB
-            self.publisher.submit((result, rig, left_msg))
+            self.publisher.submit((result, stereo, left_msg))
 
         def _publish(self, item) -> None:
             """Second pipeline stage: messages of frame k while frame k+1 is matched."""
-            result, rig, left_msg = item
+            result, stereo, left_msg = item
             header_stamp = left_msg.header.stamp
             frame_id = left_msg.header.frame_id
             # lazy: a message nobody subscribes to is not built (as image_pipeline does)
             if self.pub_disparity.get_subscription_count():
                 self.pub_disparity.publish(conv.disparity_to_msg(
-                    result.disparity, rig.f_px, rig.baseline_m, result.min_disparity,
+                    result.disparity, stereo.f_px, stereo.baseline_m, result.min_disparity,
                     result.max_disparity, result.delta_d, result.valid_window,
                     stamp=header_stamp, frame_id=frame_id))
             if self.pub_points.get_subscription_count():
@@ -281,10 +281,10 @@ def make_node():
                         topic = self.resolve_topic_name(f'{side}/camera_info')
                         raise CalibrationError(f'image arrived before any {topic}')
                     raise CalibrationError(f'{side}/camera_info is invalid: {cache.error}')
-            return self._rig_for(self.infos['left'].calibration,
+            return self._stereo_for(self.infos['left'].calibration,
                                  self.infos['right'].calibration)
 
-        def _check_images(self, left_msg, right_msg, left, right, rig) -> None:
+        def _check_images(self, left_msg, right_msg, left, right, stereo) -> None:
             if left_msg.encoding != right_msg.encoding:
                 raise ImageError(f'left and right encodings differ: {left_msg.encoding!r} vs '
                                  f'{right_msg.encoding!r}')
@@ -295,7 +295,7 @@ def make_node():
                 raise ImageError(f'left and right images differ in size: '
                                  f'{left.shape[1]}x{left.shape[0]} vs '
                                  f'{right.shape[1]}x{right.shape[0]}')
-            width, height = rig.size
+            width, height = stereo.size
             if left.shape[:2] != (height, width):
                 raise ImageError(f'image size {left.shape[1]}x{left.shape[0]} differs from '
                                  f'camera_info size {width}x{height}')

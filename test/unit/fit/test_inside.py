@@ -86,7 +86,7 @@ def test_bad_views_are_rejected():
         InsideSilhouette(())
 
 
-def test_unorganised_clouds_are_gated_by_the_silhouette_like_organised_ones():
+def test_unorganized_clouds_are_gated_by_the_silhouette_like_organized_ones():
     from bodyfit_ros.fit.frame import build_frame_observations
     from bodyfit_ros.vision.calibration import CameraCalibration
     from bodyfit_ros.vision.camera import StereoCameraModel
@@ -95,12 +95,12 @@ def test_unorganised_clouds_are_gated_by_the_silhouette_like_organised_ones():
     stereo = StereoCameraModel(CameraCalibration(320, 240, K, [0] * 5, P=P_LEFT),
                                CameraCalibration(320, 240, K, [0] * 5, P=P_RIGHT))
     u, v = np.meshgrid(np.arange(320.0), np.arange(240.0))
-    organised = stereo.left.back_project(np.column_stack([u.ravel(), v.ravel()]), 3.0,
+    organized = stereo.left.back_project(np.column_stack([u.ravel(), v.ravel()]), 3.0,
                                          rectified=True).reshape(240, 320, 3)
     mask = np.zeros((240, 320), bool)
     mask[100:140, 150:170] = True
-    a = build_frame_observations(stereo, organised, mask, mask, masks_rectified=True)
-    b = build_frame_observations(stereo, organised.reshape(-1, 3), mask, mask,
+    a = build_frame_observations(stereo, organized, mask, mask, masks_rectified=True)
+    b = build_frame_observations(stereo, organized.reshape(-1, 3), mask, mask,
                                  masks_rectified=True)
     assert len(a.points) == len(b.points) == (40 + 6) * (20 + 6)
     np.testing.assert_allclose(np.sort(a.points, axis=0), np.sort(b.points, axis=0))
