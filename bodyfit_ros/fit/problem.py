@@ -116,7 +116,7 @@ class _TermPart:
                          self.cost)
 
 
-class _LazyLinearization:
+class LazyLinearization:
     """A :class:`Linearization` whose gradient and normal matrix are summed when first read.
 
     Attributes
@@ -342,7 +342,7 @@ class FitProblem:
         self._recent[x.tobytes()] = (parts, self.terms)
         while len(self._recent) > RECENT_STATES:
             self._recent.pop(next(iter(self._recent)))
-        return _LazyLinearization(float(cost), finish)
+        return LazyLinearization(float(cost), finish)
 
     def statistics(self, x: np.ndarray) -> dict:
         """Per-type :class:`TermStats` at ``x``."""

@@ -38,7 +38,7 @@ import numpy as np
 from bodyfit_ros.errors import FitError, InputError
 from bodyfit_ros.fit.block_normal import ArrowNormalMatrix
 from bodyfit_ros.fit.lm import LMOptions, LMStatus, levenberg_marquardt
-from bodyfit_ros.fit.problem import SHAPE_LOWER, SHAPE_UPPER, FitProblem
+from bodyfit_ros.fit.problem import SHAPE_LOWER, SHAPE_UPPER, FitProblem, LazyLinearization
 from bodyfit_ros.settings import check_settings, setting
 
 #: How the shape part of the batch gradient is computed (:attr:`RefineConfig.shape_gradient`).
@@ -195,32 +195,17 @@ class RefineResult:
                 f'{self.initial_cost:.6g} -> {self.cost:.6g} ({self.status.value})')
 
 
-class _BatchLinearization:
-    """Cost of a batch state at once; gradient and arrow normal matrix when first read."""
+class _BatchLinearization(LazyLinearization):
+    """A batch state's cost and per-frame costs; gradient and normal matrix when read.
 
-    __slots__ = ('cost', '_finish', '_gradient', '_normal', 'frame_costs')
+    The normal matrix is an :class:`ArrowNormalMatrix`.
+    """
+
+    __slots__ = ('frame_costs',)
 
     def __init__(self, cost: float, frame_costs: np.ndarray, finish):
-        self.cost = cost
+        super().__init__(cost, finish)
         self.frame_costs = frame_costs
-        self._finish = finish
-        self._gradient = self._normal = None
-
-    def _done(self):
-        if self._gradient is None:
-            self._gradient, self._normal = self._finish()
-            self._finish = None
-        return self._gradient, self._normal
-
-    @property
-    def gradient(self) -> np.ndarray:
-        """``∂cost/∂x``, shape (F n_dof + n_shape,)."""
-        return self._done()[0]
-
-    @property
-    def normal(self) -> ArrowNormalMatrix:
-        """The Gauss–Newton normal matrix in arrow form."""
-        return self._done()[1]
 
 
 class BatchProblem:

@@ -15,20 +15,10 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from bodyfit_ros.model.mesh import read_ply
-from bodyfit_ros.synth import MotionSegment, SequenceConfig
 from bodyfit_ros.tools.bagio import BagWriter, open_bag
 from bodyfit_ros.tools.evaluate import read_keypoints_csv, read_shape_yaml
-from bodyfit_ros.tools.make_demo_bag import write_sequence
 
 REPO = Path(__file__).resolve().parents[2]
-
-
-@pytest.fixture(scope='module')
-def small_bag(tmp_path_factory):
-    out = tmp_path_factory.mktemp('bag') / 'seq'
-    write_sequence(SequenceConfig(motion=(MotionSegment('stand', 0.35),), fps=15,
-                                  empty_frames=2), out, compression_level=1)
-    return out
 
 
 def run(*args):

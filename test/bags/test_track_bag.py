@@ -6,21 +6,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
-from bodyfit_ros.synth import MotionSegment, SequenceConfig
 from bodyfit_ros.tools.evaluate import read_keypoints_csv
-from bodyfit_ros.tools.make_demo_bag import write_sequence
 
 TRACK_BAG = Path(sys.executable).with_name('track_bag')
-
-
-@pytest.fixture(scope='module')
-def small_bag(tmp_path_factory):
-    out = tmp_path_factory.mktemp('bag') / 'seq'
-    write_sequence(SequenceConfig(motion=(MotionSegment('stand', 0.35),), fps=15,
-                                  empty_frames=2), out, compression_level=1)
-    return out
 
 
 def run(*args, **kw):
