@@ -9,6 +9,13 @@ from dataclasses import dataclass, field
 
 from bodyfit_ros.errors import InputError
 
+#: Wall patterns of :class:`SceneConfig`: ``'posters'`` (a plain wall with three posters) or
+#: ``'clutter'`` (shelves, boxes and prints of many colours and contrasts).
+WALL_STYLES = ('posters', 'clutter')
+#: Clothing of :class:`SceneConfig`: ``'default'`` (red striped shirt, blue trousers) or
+#: ``'like_wall'`` (shirt and trousers printed with the clutter wall's colours).
+CLOTHING_STYLES = ('default', 'like_wall')
+
 #: Motion kinds understood by :class:`MotionSegment`.
 MOTION_KINDS = ('stand', 'arms', 'walk_turn', 'bend_squat', 'walk_wave')
 
@@ -198,6 +205,10 @@ class SceneConfig:
         Optical blur (Gaussian sigma) before the noise; 0 disables it.
     right_gain : float
         Brightness gain of the right camera relative to the left one.
+    wall_style : str
+        One of :data:`WALL_STYLES`.
+    clothing : str
+        One of :data:`CLOTHING_STYLES`.
     """
 
     person_distance_m: float = 2.7
@@ -208,8 +219,16 @@ class SceneConfig:
     noise_sigma: float = 2.0
     blur_sigma_px: float = 0.5
     right_gain: float = 1.03
+    wall_style: str = 'posters'
+    clothing: str = 'default'
 
     def __post_init__(self):
+        if self.wall_style not in WALL_STYLES:
+            raise InputError(f'unknown wall_style {self.wall_style!r}; expected one of '
+                             f'{", ".join(WALL_STYLES)}')
+        if self.clothing not in CLOTHING_STYLES:
+            raise InputError(f'unknown clothing {self.clothing!r}; expected one of '
+                             f'{", ".join(CLOTHING_STYLES)}')
         if not 0.8 < self.person_distance_m < self.wall_distance_m - 0.5:
             raise InputError(f'person_distance_m must lie in (0.8, wall_distance_m - 0.5), '
                              f'got {self.person_distance_m}')

@@ -156,7 +156,8 @@ class _CameraView:
         t_bg = np.where(floor, t_floor, t_wall)
         hit = o + t_bg[:, None] * d
         colour = np.empty((len(d), 3))
-        colour[~floor] = wall_albedo(hit[~floor, 0], hit[~floor, 1], noise) * self._shade(
+        colour[~floor] = wall_albedo(hit[~floor, 0], hit[~floor, 1], noise,
+                                       scene.wall_style) * self._shade(
             np.array([0.0, 0.0, -1.0]))
         colour[floor] = floor_albedo(hit[floor, 0], hit[floor, 2], noise) * self._shade(
             np.array([0.0, -1.0, 0.0]))
@@ -167,7 +168,7 @@ class _CameraView:
         lam = np.maximum(np.asarray(normals) @ self.light, 0.0)
         return self.ambient + (1.0 - self.ambient) * 1.1 * lam
 
-    def render(self, prims, noise):
+    def render(self, prims, noise, clothing: str = 'default'):
         """Linear colour (N, 3), person mask (N,), person t (N,), scene t (N,)."""
         n = len(self.dirs)
         best_t = np.full(n, np.inf)
@@ -193,7 +194,7 @@ class _CameraView:
             facing = np.einsum('ij,ij->i', normals, self.dirs[idx]) > 0
             normals[facing] *= -1.0
             q = (pts - prim.origin) @ prim.frame
-            albedo = body_albedo(prim.material, q, prim.texture_offset, noise)
+            albedo = body_albedo(prim.material, q, prim.texture_offset, noise, clothing)
             colour[idx] = albedo * self._shade(normals)[:, None]
         scene_t = np.where(mask, best_t, self.bg_t)
         return colour, mask, np.where(mask, best_t, np.inf), scene_t
@@ -249,7 +250,8 @@ class StereoRenderer:
         prims = body_primitives(skel) if skel is not None else []
         out = {}
         for side, view in enumerate(self.views):
-            colour, mask, person_t, scene_t = view.render(prims, self.noise)
+            colour, mask, person_t, scene_t = view.render(prims, self.noise,
+                                                          self.config.scene.clothing)
             out[side] = (self._sensor(colour.reshape(*view.shape, 3), index, side),
                          mask.reshape(view.shape),
                          person_t.reshape(view.shape).astype(np.float32),

@@ -80,8 +80,50 @@ _HAIR = np.array([0.20, 0.13, 0.08])
 _STRIPE = np.array([0.92, 0.86, 0.62])
 
 
+#: Colours of the clutter wall's objects, linear RGB (the default clothes' colours among
+#: them, so a person stands in front of their own colours somewhere).
+_CLUTTER = np.array([
+    [0.72, 0.20, 0.16], [0.16, 0.22, 0.42], [0.62, 0.64, 0.58], [0.85, 0.75, 0.35],
+    [0.25, 0.45, 0.30], [0.55, 0.35, 0.55], [0.12, 0.11, 0.10], [0.80, 0.58, 0.45],
+    [0.40, 0.30, 0.22], [0.90, 0.90, 0.88], [0.30, 0.55, 0.70], [0.65, 0.45, 0.20],
+])
+
+
+def clutter_albedo(a: np.ndarray, b: np.ndarray, noise: ValueNoise3D,
+                   cell_m: float = 0.22) -> np.ndarray:
+    """A cluttered pattern of many coloured objects on a 2-D surface, shape (N, 3).
+
+    Staggered cells (``cell_m`` wide, 0.8 of that high) of colours drawn from
+    :data:`_CLUTTER` by the noise, each with its own fine grain and dark edges
+    (shelves and box outlines).
+
+    Parameters
+    ----------
+    a, b : ndarray, shape (N,)
+        Surface coordinates, metres (horizontal, vertical).
+    noise : ValueNoise3D
+    cell_m : float
+        Cell width, metres.
+    """
+    height = 0.8 * cell_m
+    row = np.floor(b / height)
+    shifted = a / cell_m + 0.5 * (row % 2)
+    col = np.floor(shifted)
+    pick = noise(np.stack([col * 0.731 + 3.1, row * 0.917 + 7.3, np.full_like(a, 2.5)],
+                          axis=1))
+    index = np.clip(((pick + 1.0) * 0.5 * len(_CLUTTER) * 1.6).astype(np.int64)
+                    % len(_CLUTTER), 0, len(_CLUTTER) - 1)
+    p = np.stack([a, b, np.full_like(a, 5.9)], axis=1)
+    grain = noise(p * 35.0 + 200.0)
+    colour = _CLUTTER[index] * (1.0 + 0.25 * grain[:, None])
+    edge = (np.abs(shifted - np.round(shifted)) * cell_m < 0.01) | (
+        np.abs(b / height - np.round(b / height)) * height < 0.012)
+    colour[edge] *= 0.35
+    return np.clip(colour, 0.0, 1.0)
+
+
 def body_albedo(material: int, q: np.ndarray, offset: np.ndarray,
-                noise: ValueNoise3D) -> np.ndarray:
+                noise: ValueNoise3D, clothing: str = 'default') -> np.ndarray:
     """Albedo of body-surface points.
 
     Parameters
@@ -94,12 +136,18 @@ def body_albedo(material: int, q: np.ndarray, offset: np.ndarray,
     offset : ndarray, shape (3,)
         Per-part offset into the noise, so parts do not repeat each other.
     noise : ValueNoise3D
+    clothing : {'default', 'like_wall'}
+        ``'like_wall'``: shirt and trousers printed with the clutter wall's pattern
+        (:func:`clutter_albedo`, smaller cells).
 
     Returns
     -------
     ndarray, shape (N, 3)
         Linear RGB in [0, 1].
     """
+    if clothing == 'like_wall' and material in (SHIRT, TROUSERS):
+        around = np.arctan2(q[:, 0], q[:, 2]) * 0.12 + offset[0]
+        return clutter_albedo(around, q[:, 1] + offset[1], noise, cell_m=0.09)
     n1 = noise(q * 30.0 + offset)
     n2 = noise(q * 75.0 + offset + 5.0)
     if material == SHIRT:
@@ -121,8 +169,15 @@ def body_albedo(material: int, q: np.ndarray, offset: np.ndarray,
     return np.clip(colour, 0.0, 1.0)
 
 
-def wall_albedo(x: np.ndarray, y: np.ndarray, noise: ValueNoise3D) -> np.ndarray:
-    """Albedo of the back wall at camera-frame ``x``, ``y`` (metres), shape (N, 3)."""
+def wall_albedo(x: np.ndarray, y: np.ndarray, noise: ValueNoise3D,
+                style: str = 'posters') -> np.ndarray:
+    """Albedo of the back wall at camera-frame ``x``, ``y`` (metres), shape (N, 3).
+
+    ``style`` ``'posters'``: a plain wall with three posters; ``'clutter'``:
+    :func:`clutter_albedo`.
+    """
+    if style == 'clutter':
+        return clutter_albedo(x, y, noise)
     p = np.stack([x, y, np.full_like(x, 3.7)], axis=1)
     low = noise(p * 1.2 + 40.0)
     mid = noise(p * 9.0 + 60.0)
