@@ -13,12 +13,14 @@ from bodyfit_ros.fit.frame import FrameConfig
 from bodyfit_ros.fit.tracker import TrackerConfig
 from bodyfit_ros.keypoints import REQUIRED_CLICKS
 from bodyfit_ros.settings import check_settings, setting
+from bodyfit_ros.vision.guided_silhouette import GuidedSilhouetteConfig
 from bodyfit_ros.vision.silhouette import CleanupConfig, ColorBackgroundConfig
 from bodyfit_ros.vision.stereo import StereoConfig
 from bodyfit_ros.vision.subpixel import SubpixelConfig
 
-#: Silhouette methods shared by the node and the offline driver.
-SILHOUETTE_METHODS = ('background', 'median')
+#: Silhouette methods shared by the node and the offline driver (silhouette_node also has
+#: ``'disparity'``); ``'guided'`` needs the disparity and uses the tracker's model masks.
+SILHOUETTE_METHODS = ('guided', 'background', 'median')
 
 
 @dataclass(frozen=True)
@@ -40,11 +42,12 @@ class BackgroundConfig:
     """The learned colour background."""
 
     learn_frames: int = setting(
-        3, 'Frames with nobody in view learned as the background at start-up (a given '
-        'background image replaces them).', unit='frames', min=1, max=1000, runtime=False)
+        3, 'background: frames with nobody in view learned as the background at start-up '
+        '(a given background image replaces them; guided needs none).', unit='frames',
+        min=1, max=1000, runtime=False)
     left_image: str = setting(
         '', 'Background image file of the left camera (PNG/JPG of the raw image size); '
-        'empty = learn from the first frames.', runtime=False)
+        'empty = learn from the first frames (guided: around the person).', runtime=False)
     right_image: str = setting('', 'Background image file of the right camera.',
                                runtime=False)
 
@@ -69,8 +72,16 @@ class MedianConfig:
 class SilhouetteStageConfig:
     """The silhouette stage of one camera."""
 
-    method: str = setting('background', 'How the person is found.',
-                          choices=SILHOUETTE_METHODS, runtime=False)
+    method: str = setting(
+        'guided', 'How the person is found: guided = from the disparity at start, then '
+        'around the fitted model\'s projection against a background learned outside it '
+        '(no empty scene needed); background = colour model of an empty scene seen first; '
+        'median = running temporal median.', choices=SILHOUETTE_METHODS, runtime=False)
+    model_mask_max_age_s: float = setting(
+        0.5, 'guided: the latest model mask is used when it is at most this much older than '
+        'the images (else the silhouettes come without the model, from the disparity).',
+        unit='seconds', min=0.0, max=60.0)
+    guided: GuidedSilhouetteConfig = field(default_factory=GuidedSilhouetteConfig)
     background: BackgroundConfig = field(default_factory=BackgroundConfig)
     median: MedianConfig = field(default_factory=MedianConfig)
     color: ColorBackgroundConfig = field(default_factory=ColorBackgroundConfig)

@@ -1,20 +1,24 @@
 """The per-camera stages before tracking: stereo points and silhouettes.
 
 ``stereo_node`` runs :class:`StereoStage`, ``silhouette_node`` one
-:class:`CameraSilhouette` per camera, and the one-process driver
+:class:`CameraSilhouette` per camera (colour methods) or one :class:`GuidedSilhouetteStage`
+(the default, ``guided``: disparity and the tracker's model masks), and the one-process
+driver
 (:class:`bodyfit_ros.driver.stereo_driver.StereoFrameDriver`) runs exactly the same
 objects, so a cloud and a mask mean the same live and offline. The cloud crosses from the
 stereo stage to the tracking stage as ``points2`` carries it: float32 points, valid ones
 only (:func:`cloud_as_published`), laid back on the pixel grid by :func:`organize_cloud`.
 """
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from bodyfit_ros.driver.config import SilhouetteStageConfig, StereoStageConfig
 from bodyfit_ros.errors import ImageError
+from bodyfit_ros.fit.inside import model_silhouette
 from bodyfit_ros.vision.camera import StereoCameraModel
+from bodyfit_ros.vision.guided_silhouette import GuidedMasks, GuidedSilhouettes
 from bodyfit_ros.vision.silhouette import ColorBackground, clean_mask, median_background
 from bodyfit_ros.vision.stereo import StereoProcessor, StereoResult, to_gray
 from bodyfit_ros.vision.subpixel import refine_disparity
@@ -206,3 +210,128 @@ class CameraSilhouette:
             model = self._model
             model.config = c.color
         return clean_mask(model.foreground(image), c.cleanup)
+
+
+def model_masks(body, pose: np.ndarray, shape: np.ndarray,
+                stereo: StereoCameraModel) -> tuple[np.ndarray, np.ndarray]:
+    """The body's projection into both RAW images (what ``*/model_mask`` carries).
+
+    Parameters
+    ----------
+    body : BodyModel
+    pose : ndarray, shape (n_dof,)
+    shape : ndarray, shape (n_shape,)
+    stereo : StereoCameraModel
+        The pose's frame is its stereo frame (left rectified optical).
+
+    Returns
+    -------
+    left, right : ndarray, shape (H, W), bool
+    """
+    out = []
+    for camera in (stereo.left, stereo.right):
+        rectified = model_silhouette(body, pose, shape, camera.calibration.P,
+                                     (camera.height, camera.width))
+        out.append(camera.unrectify(rectified.astype(np.uint8)).astype(bool))
+    return out[0], out[1]
+
+
+@dataclass(frozen=True)
+class ModelMaskUse:
+    """Whether a frame's silhouettes used the model masks, and why (not).
+
+    Attributes
+    ----------
+    used : bool
+    stamp_ns : int or None
+        Stamp of the model masks used (or of the latest ones, when not used).
+    message : str
+        One line for the diagnostics (``'model mask of 0.067 s before'``, ``'no model mask
+        yet: from the disparity'``, ...).
+    """
+
+    used: bool
+    stamp_ns: int | None
+    message: str
+
+
+class GuidedSilhouetteStage:
+    """The ``guided`` silhouettes of a stereo pair with the latest model masks.
+
+    :meth:`set_model_masks` hands over the body's projection at a fit (from the tracker:
+    ``*/model_mask`` live, the previous frame's estimate offline); :meth:`masks` uses the
+    latest one that is older than the images by at most ``model_mask_max_age_s`` (a model
+    mask of the same or a later stamp is not used), else works without it.
+
+    Parameters
+    ----------
+    rig : StereoCameraModel
+    config : SilhouetteStageConfig
+    backgrounds : (ndarray or None, ndarray or None), optional
+        Empty-scene images (raw) per camera.
+    """
+
+    def __init__(self, rig: StereoCameraModel,
+                 config: SilhouetteStageConfig = SilhouetteStageConfig(),
+                 backgrounds=(None, None)):
+        self.config = config
+        self.silhouettes = GuidedSilhouettes(rig, config.guided, config.cleanup, backgrounds)
+        self._model: tuple | None = None   # (stamp_ns, left, right)
+
+    @property
+    def rig(self) -> StereoCameraModel:
+        """The stereo pair."""
+        return self.silhouettes.rig
+
+    def reconfigure(self, config: SilhouetteStageConfig) -> None:
+        """Use new settings from the next pair on (what was learned is kept)."""
+        self.config = config
+        self.silhouettes.config = config.guided
+        self.silhouettes.cleanup = config.cleanup
+
+    def set_model_masks(self, stamp_ns: int, left: np.ndarray, right: np.ndarray) -> None:
+        """The body's projection at the fit of the frame ``stamp_ns`` (raw images)."""
+        self._model = (int(stamp_ns), np.asarray(left), np.asarray(right))
+
+    def clear_model_masks(self) -> None:
+        """Forget the model masks (the track was lost)."""
+        self._model = None
+
+    def model_mask_use(self, stamp_ns: int) -> ModelMaskUse:
+        """Whether the pair ``stamp_ns`` would use the latest model masks."""
+        if self._model is None:
+            return ModelMaskUse(False, None, 'no model mask yet: silhouettes from the '
+                                'disparity')
+        model_stamp = self._model[0]
+        age_s = (int(stamp_ns) - model_stamp) / 1e9
+        if age_s <= 0:
+            return ModelMaskUse(False, model_stamp, f'model mask is {-age_s:.3f} s newer than '
+                                'the images: not used, silhouettes from the disparity')
+        if age_s > self.config.model_mask_max_age_s:
+            return ModelMaskUse(False, model_stamp, f'model mask is {age_s:.3f} s old (> '
+                                f'{self.config.model_mask_max_age_s:g} s): silhouettes from '
+                                'the disparity')
+        return ModelMaskUse(True, model_stamp, f'model mask of {age_s:.3f} s before')
+
+    def masks(self, left_raw: np.ndarray, right_raw: np.ndarray, disparity: np.ndarray,
+              stamp_ns: int) -> tuple[GuidedMasks, ModelMaskUse]:
+        """The silhouettes of one raw pair (see :meth:`GuidedSilhouettes.masks`).
+
+        Parameters
+        ----------
+        left_raw, right_raw : ndarray, shape (H, W) or (H, W, 3)
+        disparity : ndarray, shape (H, W), float32, pixels, or None
+            The pair's left rectified disparity.
+        stamp_ns : int
+
+        Returns
+        -------
+        GuidedMasks, ModelMaskUse
+        """
+        use = self.model_mask_use(stamp_ns)
+        model = self._model[1:] if use.used else None
+        result = self.silhouettes.masks(left_raw, right_raw, disparity, model)
+        if use.used and result.prior != 'model':
+            use = replace(use, used=False, message=f'{use.message}, not usable: '
+                          + '; '.join(result.notes))
+        return result, use

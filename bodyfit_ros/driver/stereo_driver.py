@@ -10,15 +10,28 @@ is learned (silhouette_node publishes nothing then) and before a clicked pair. O
 thing only the one-process driver can do: a clicked pair that comes before all
 background frames were learned ends the learning with the frames seen so far (the
 clicked pair shows the person; silhouette_node does not know the clicks).
+
+With the default ``guided`` silhouettes the stereo stage runs first on every pair (the
+silhouettes need its disparity) and the body's projection at each fit is handed to the
+silhouette stage for the following pairs, as tracker_node's ``*/model_mask`` reach
+silhouette_node live (:class:`~bodyfit_ros.driver.stages.GuidedSilhouetteStage` picks the
+same model mask by stamp in both).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from bodyfit_ros.driver.config import DriverConfig
-from bodyfit_ros.driver.stages import CameraSilhouette, StereoStage, cloud_as_published
-from bodyfit_ros.driver.tracking import FrameResult, TrackingDriver
+from bodyfit_ros.driver.stages import (
+    CameraSilhouette,
+    GuidedSilhouetteStage,
+    ModelMaskUse,
+    StereoStage,
+    cloud_as_published,
+    model_masks,
+)
+from bodyfit_ros.driver.tracking import FrameResult, Problem, Severity, TrackingDriver
 from bodyfit_ros.fit.initialize import Clicks
 from bodyfit_ros.fit.tracker import TrackState
 from bodyfit_ros.vision.calibration import CameraCalibration
@@ -41,12 +54,15 @@ class PairResult:
     left_mask, right_mask : ndarray, shape (H, W), bool, or None
         Silhouettes of the raw images (None while the background is learned, or
         without silhouettes).
+    model_mask : ModelMaskUse or None
+        ``guided`` silhouettes: whether they used the model masks, and why (not).
     """
 
     frame: FrameResult
     stereo: StereoResult | None = None
     left_mask: np.ndarray | None = None
     right_mask: np.ndarray | None = None
+    model_mask: ModelMaskUse | None = None
 
     @property
     def state(self) -> TrackState:
@@ -86,8 +102,14 @@ class StereoFrameDriver:
         self.stereo_model = StereoCameraModel(left, right)
         self.stereo = StereoStage(config.stereo)
         images = (None, None) if backgrounds is None else tuple(backgrounds)
-        self.silhouettes = {side: CameraSilhouette(config.silhouettes, image)
-                            for side, image in zip(SIDES, images, strict=True)}
+        self.guided = None
+        self.silhouettes = {}
+        if config.silhouettes.method == 'guided':
+            self.guided = GuidedSilhouetteStage(self.stereo_model, config.silhouettes, images)
+        else:
+            self.silhouettes = {side: CameraSilhouette(config.silhouettes, image)
+                                for side, image in zip(SIDES, images, strict=True)}
+        self.body = body
         self.tracking = TrackingDriver(body, config.tracking, clicks)
 
     @property
@@ -113,6 +135,9 @@ class StereoFrameDriver:
         -------
         PairResult
         """
+        if self.guided is not None and self.config.use_silhouettes:
+            return self._process_guided(left_raw, right_raw, int(stamp_ns), frame_id,
+                                        color_order)
         left_mask = right_mask = None
         if self.config.use_silhouettes:
             clicks = self.tracking.clicks
@@ -132,3 +157,22 @@ class StereoFrameDriver:
         frame = self.tracking.track(self.stereo_model, cloud_as_published(stereo), left_mask,
                                     right_mask, stamp_ns, frame_id)
         return PairResult(frame, stereo, left_mask, right_mask)
+
+    def _process_guided(self, left_raw, right_raw, stamp_ns: int, frame_id: str,
+                        color_order: str) -> PairResult:
+        """One pair with the ``guided`` silhouettes: stereo, silhouettes, tracking."""
+        stereo = self.stereo.process(self.stereo_model, left_raw, right_raw,
+                                     color_order=color_order)
+        masks, use = self.guided.masks(left_raw, right_raw, stereo.disparity, stamp_ns)
+        notes = tuple(Problem('silhouette', note, Severity.WARN) for note in masks.notes)
+        if self.tracking.waiting_for_clicks(stamp_ns):
+            frame = self.tracking.waiting_result(stamp_ns)
+            return PairResult(replace(frame, problems=frame.problems + notes), None,
+                              masks.left, masks.right, use)
+        frame = self.tracking.track(self.stereo_model, cloud_as_published(stereo), masks.left,
+                                    masks.right, stamp_ns, frame_id)
+        if frame.has_pose:
+            self.guided.set_model_masks(stamp_ns, *model_masks(
+                self.body, frame.estimate.pose, frame.estimate.shape, self.stereo_model))
+        return PairResult(replace(frame, problems=notes + frame.problems), stereo,
+                          masks.left, masks.right, use)

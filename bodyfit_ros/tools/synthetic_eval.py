@@ -7,7 +7,7 @@ same per-frame driver as ``track_bag`` and evaluate with the evaluator of ``eval
 """
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -17,6 +17,7 @@ from bodyfit_ros.keypoints import KEYPOINT_NAMES
 from bodyfit_ros.model.default_body import default_body
 from bodyfit_ros.synth import StereoRenderer, segment_lengths
 from bodyfit_ros.tools.evaluate import EvaluationResult, KeypointTable, evaluate_keypoints
+from bodyfit_ros.vision.silhouette import iou
 
 
 @dataclass(frozen=True)
@@ -34,6 +35,11 @@ class SyntheticRun:
         LM iterations of every tracked frame.
     shape : ndarray, shape (n_shape,) or None
         The tracker's final shape (widths, then lengths).
+    silhouette_iou : dict of str to list of float
+        ``'left'`` / ``'right'``: IoU of the silhouette with the renderer's true mask on
+        every frame with the person (0 where the driver gave no silhouette).
+    model_mask_used : list of bool
+        Per frame with the person: whether the silhouettes used the model masks.
     """
 
     evaluation: EvaluationResult
@@ -41,6 +47,8 @@ class SyntheticRun:
     frame_times_s: list
     iterations: list
     shape: np.ndarray | None = None
+    silhouette_iou: dict = field(default_factory=dict)
+    model_mask_used: list = field(default_factory=list)
 
 
 def simulated_clicks(renderer: StereoRenderer, index: int, noise_px: float,
@@ -69,7 +77,7 @@ def track_rendered(sequence, config: DriverConfig = DriverConfig(),
         What to render; its ``empty_frames`` leading frames train the background.
     config : DriverConfig
         Its silhouettes' ``background.learn_frames`` is set to the sequence's empty
-        frames.
+        frames (at least 1: the ``background`` method then learns the person).
     init : {'clicks', 'auto'}
         Start from simulated clicks on the first person frame, or automatically.
     click_noise_px : float
@@ -84,13 +92,14 @@ def track_rendered(sequence, config: DriverConfig = DriverConfig(),
     left, right = renderer.calibration
     silhouettes = config.silhouettes
     config = replace(config, silhouettes=replace(silhouettes, background=replace(
-        silhouettes.background, learn_frames=sequence.empty_frames)))
+        silhouettes.background, learn_frames=max(1, sequence.empty_frames))))
     first = sequence.empty_frames
     clicks = simulated_clicks(renderer, first, click_noise_px, seed) if init == 'clicks' \
         else None
     driver = StereoFrameDriver(default_body(), left, right, config, clicks=clicks)
     truth, predicted = {}, {}
     states, times, iterations = [], [], []
+    ious, used = {'left': [], 'right': []}, []
     for index in range(sequence.frame_count):
         frame = renderer.render_frame(index)
         if frame.keypoints is not None:
@@ -105,9 +114,15 @@ def track_rendered(sequence, config: DriverConfig = DriverConfig(),
         iterations.append(result.estimate.iterations if result.estimate is not None else 0)
         if result.frame.keypoints is not None:
             predicted[frame.stamp_ns] = result.frame.keypoints
+        if frame.keypoints is not None:
+            for side, mask, truth_mask in (('left', result.left_mask, frame.left_mask),
+                                           ('right', result.right_mask, frame.right_mask)):
+                ious[side].append(0.0 if mask is None else iou(mask, truth_mask))
+            used.append(result.model_mask is not None and result.model_mask.used)
     truth_table = KeypointTable.from_mapping(truth, source='rendered truth')
     pred_table = (KeypointTable.from_mapping(predicted, source='tracker') if predicted else
                   KeypointTable.from_arrays([], np.zeros((0, 15, 3)), source='tracker'))
     evaluation = evaluate_keypoints(truth_table, pred_table,
                                     segment_truth=segment_lengths(sequence.body))
-    return SyntheticRun(evaluation, states, times, iterations, driver.tracker.shape)
+    return SyntheticRun(evaluation, states, times, iterations, driver.tracker.shape, ious,
+                        used)
