@@ -2,7 +2,17 @@
 
 Topics (relative, so ``--ros-args -r __ns:=/stereo`` places them):
 
-- ``method:=background`` (default) or ``median``: subscribes ``left/image_raw`` and
+- ``method:=guided`` (default,
+  :class:`~bodyfit_ros.driver.stages.GuidedSilhouetteStage`, no empty scene needed):
+  subscribes ``disparity``, both camera infos, ``left/image_raw`` and
+  ``right/image_raw`` (paired with each disparity by stamp, as for ``disparity``), and
+  tracker_node's ``left/model_mask`` / ``right/model_mask`` (mono8, the body's projection
+  at its latest fit, raw image pixels). The latest pair of model masks older than the
+  images by at most ``model_mask_max_age_s`` guides the silhouettes; without one (none
+  yet, too old, the wrong size) they come from the disparity alone and the diagnostics
+  say so. A per-pixel background is learned outside the person's dilated projection.
+  Stamps = the disparity's, frames = the camera infos'.
+- ``method:=background`` or ``median``: subscribes ``left/image_raw`` and
   ``right/image_raw``; each image gives a silhouette with the image's stamp and
   ``frame_id`` on ``left/silhouette`` / ``right/silhouette``, in raw image pixels.
   ``background`` learns the empty scene from the first ``background.learn_frames`` images
@@ -24,6 +34,7 @@ Topics (relative, so ``--ros-args -r __ns:=/stereo`` places them):
 from __future__ import annotations
 
 import sys
+import threading
 from dataclasses import replace
 
 import numpy as np
@@ -40,6 +51,7 @@ from bodyfit_ros.ros.qos import QOS_PARAMS
 from bodyfit_ros.settings import config_from, params_of
 from bodyfit_ros.vision import silhouette as sil
 from bodyfit_ros.vision.disparity_silhouette import DisparitySilhouette, DisparitySilhouetteConfig
+from bodyfit_ros.vision.guided_silhouette import GuidedSilhouetteConfig
 
 NODE_NAME = 'silhouette_node'
 
@@ -53,9 +65,14 @@ _DISPARITY.update({name: replace(p, name=name.replace('disparity.disparity.', 'd
 
 #: Parameters; those that are fields of the core's configs take their description, unit
 #: and range from the settings declared there.
+_STAGE = {p.name: p for p in params_of(SilhouetteStageConfig, '')}
+
 PARAMS = (
-    Param('method', 'background', 'How the person is found.',
-          choices=('background', 'median', 'disparity'), read_only=True),
+    replace(_STAGE['method'], choices=SILHOUETTE_METHODS + ('disparity',),
+            description=_STAGE['method'].description + ' disparity = in front of the '
+            'background disparity of an empty scene seen first.', read_only=True),
+    _STAGE['model_mask_max_age_s'],
+    *params_of(GuidedSilhouetteConfig, 'guided'),
     *params_of(BackgroundConfig, 'background'),
     *params_of(MedianConfig, 'median'),
     *params_of(sil.ColorBackgroundConfig, 'color'),
@@ -88,7 +105,8 @@ def silhouette_config_from(values: dict) -> SilhouetteStageConfig:
     color, _, cleanup = configs_from(values)
     method = values['method'] if values['method'] in SILHOUETTE_METHODS else 'background'
     return SilhouetteStageConfig(
-        method=method,
+        method=method, model_mask_max_age_s=float(values['model_mask_max_age_s']),
+        guided=config_from(GuidedSilhouetteConfig, values, 'guided'),
         background=config_from(BackgroundConfig, values, 'background'),
         median=config_from(MedianConfig, values, 'median'), color=color, cleanup=cleanup)
 
@@ -139,7 +157,7 @@ def make_node():
     from sensor_msgs.msg import CameraInfo, Image
     from stereo_msgs.msg import DisparityImage
 
-    from bodyfit_ros.driver.stages import CameraSilhouette
+    from bodyfit_ros.driver.stages import CameraSilhouette, GuidedSilhouetteStage
     from bodyfit_ros.ros import conversions as conv
     from bodyfit_ros.ros.diagnostics import ERROR, WARN, Diagnostics
     from bodyfit_ros.ros.params import declare_parameters
@@ -165,15 +183,24 @@ def make_node():
                          for s in SIDES}
             self.published = dict.fromkeys(SIDES, 0)
             self.subs = []
-            if self.method == 'disparity':
+            if self.method in ('disparity', 'guided'):
                 self.infos = {s: conv.CameraInfoCache() for s in SIDES}
                 self._rigs = StereoModelCache()
                 self.disp_model = None
+                self.guided = None                  # GuidedSilhouetteStage, per rig
+                self._model_lock = threading.Lock()
+                self._model_masks = dict.fromkeys(SIDES)   # side -> (stamp_ns, mask)
+                self._model_masks_seen = False
                 self.worker = LatestWorker(self._process_disparity,
                                            on_error=self._on_worker_error,
                                            name='silhouette-disparity')
                 guard = self.diagnostics.guard
-                if v['disparity.refine_edges']:
+                if self.method == 'guided':
+                    for s in SIDES:
+                        self.subs.append(create_subscription(
+                            self, Image, f'{s}/model_mask',
+                            guard(lambda m, s=s: self._on_model_mask(s, m)), sub_qos))
+                if self.method == 'guided' or v['disparity.refine_edges']:
                     self.sync = Synchronizer(
                         3, self.worker.submit,
                         tolerance_ns=int(round(v['disparity.sync_tolerance_ms'] * 1e6)),
@@ -308,6 +335,9 @@ def make_node():
                 self.diagnostics.problem(key, f'disparity at {stamp_s:.6f} s skipped: {err}',
                                          ERROR)
                 return
+            if self.method == 'guided':
+                self._process_guided(rig, disparity, images, msg.header.stamp)
+                return
             if self.disp_model is None or self.disp_model.rig is not rig:
                 self.disp_model = DisparitySilhouette(rig, self.disp_cfg, self.cleanup_cfg)
             model = self.disp_model
@@ -324,6 +354,65 @@ def make_node():
             for s, mask in zip(SIDES, masks, strict=True):
                 self._publish(s, mask, msg.header.stamp, self.infos[s].calibration.frame_id)
 
+        # -- guided method -------------------------------------------------------------
+        def _on_model_mask(self, side: str, msg) -> None:
+            stamp = conv.stamp_to_ns(msg)
+            try:
+                if msg.encoding not in ('mono8', '8UC1'):
+                    raise ImageError(f'model mask encoding {msg.encoding!r} is not '
+                                     'supported; supported: mono8')
+                if msg.encoding == '8UC1':
+                    msg.encoding = 'mono8'
+                mask = conv.image_to_numpy(msg)
+            except ImageError as err:
+                self.diagnostics.problem('model_mask', f'{side} model mask at '
+                                         f'{stamp / 1e9:.6f} s ignored: {err}', ERROR)
+                return
+            with self._model_lock:
+                self._model_masks[side] = (stamp, mask)
+                self._model_masks_seen = True
+
+        def _latest_model_masks(self):
+            """The newest model masks of both cameras with one stamp, or None."""
+            with self._model_lock:
+                left, right = self._model_masks['left'], self._model_masks['right']
+            if left is None or right is None or left[0] != right[0]:
+                return None
+            return left[0], left[1], right[1]
+
+        def _process_guided(self, rig, disparity, images, stamp) -> None:
+            stamp_ns = conv.stamp_to_ns(stamp)
+            stamp_s = stamp_ns / 1e9
+            if self.guided is None or self.guided.rig is not rig:
+                backgrounds = []
+                for s in SIDES:
+                    path = self.values[f'background.{s}_image']
+                    backgrounds.append(load_background(path, 'rgb8') if path else None)
+                self.guided = GuidedSilhouetteStage(rig, self.stage_config, backgrounds)
+            stage = self.guided
+            stage.reconfigure(self.stage_config)
+            latest = self._latest_model_masks()
+            if latest is not None:
+                stage.set_model_masks(*latest)
+            try:
+                masks, use = stage.masks(images[0], images[1], disparity, stamp_ns)
+            except ImageError as err:
+                self.diagnostics.problem('image', f'images at {stamp_s:.6f} s skipped: '
+                                         f'{err}', ERROR)
+                return
+            for note in masks.notes:
+                self.diagnostics.problem('model_mask' if 'model mask' in note
+                                         else 'background', f'images at {stamp_s:.6f} s: '
+                                         f'{note}', WARN)
+            for s, mask in zip(SIDES, (masks.left, masks.right), strict=True):
+                self._publish(s, mask, stamp, self.infos[s].calibration.frame_id)
+            self.diagnostics.set_values(prior=masks.prior, model_mask=use.message,
+                                        background_known=f'{masks.known_fraction:.3f}')
+            if not use.used and self._model_masks_seen:
+                # the tracker sent model masks before: a late or unusable one is news
+                self.diagnostics.problem('model_mask', f'images at {stamp_s:.6f} s: '
+                                         f'{use.message}', WARN)
+
         def _raw_image(self, side: str, msg, width: int, height: int) -> np.ndarray:
             if msg.encoding == '32FC1':
                 raise ImageError("unsupported image encoding '32FC1' for silhouettes; "
@@ -335,7 +424,7 @@ def make_node():
             return image
 
         def close(self) -> None:
-            if self.method == 'disparity':
+            if self.method in ('disparity', 'guided'):
                 self.worker.stop()
             else:
                 for w in self.workers.values():

@@ -13,8 +13,12 @@ Topics (relative; ``--ros-args -r __ns:=/stereo`` places them beside stereo_node
   = its body part) and ``keypoints`` (MarkerArray: one SPHERE per keypoint, ``ns`` = its
   name), both in the cloud's frame; ``robot_description`` (std_msgs/String,
   transient-local: the URDF of the current fitted body hanging from the cloud's frame,
-  republished when the shape changes); ``/diagnostics`` (tracking state, cost,
-  iterations, inlier ratio, outside px, latency, dropped frames).
+  republished when the shape changes); ``left/model_mask`` and ``right/model_mask``
+  (mono8, 255 = the body's projection at this frame's fit into each RAW image, stamp =
+  the cloud's, frame = the camera_info's; for every frame with a pose, before the other
+  outputs; silhouette_node's ``guided`` method uses them for the next images);
+  ``/diagnostics`` (tracking state, cost, iterations, inlier ratio, outside px, latency,
+  dropped frames).
 
 Synchronization: ``points2`` is matched with both silhouettes (approximate, tolerance
 ``sync.tolerance_ms``; latest wins). With ``silhouettes.enabled:=false`` only ``points2``
@@ -85,6 +89,9 @@ PARAMS = (
     Param('silhouettes.startup_timeout_s', 10.0,
           'Before the first silhouette arrives, clouds wait this long (from the first '
           'cloud) before being tracked with points only, seconds.', min=0.0, max=3600.0),
+    Param('publish.model_masks', True,
+          'Publish left/model_mask and right/model_mask (the body\'s projection at each '
+          'fit, for silhouette_node\'s guided method).', read_only=True),
     Param('publish.lost_frames', True,
           'Also publish joint_states/markers for frames whose state is lost.'),
     Param('markers.alpha', 0.6, 'Opacity of the metaball ellipsoids.', min=0.0, max=1.0),
@@ -121,6 +128,7 @@ def make_node():
     from visualization_msgs.msg import MarkerArray
 
     from bodyfit_ros.driver import Severity, TrackingDriver
+    from bodyfit_ros.driver.stages import model_masks
     from bodyfit_ros.fit.initialize import load_clicks
     from bodyfit_ros.fit.tracker import TrackState
     from bodyfit_ros.model import default_body, to_urdf
@@ -176,6 +184,10 @@ def make_node():
             self.pub_joints = create_publisher(self, JointState, 'joint_states', pub_qos)
             self.pub_markers = create_publisher(self, MarkerArray, 'markers', pub_qos)
             self.pub_keypoints = create_publisher(self, MarkerArray, 'keypoints', pub_qos)
+            self.pub_model_masks = {}
+            if v['publish.model_masks']:
+                self.pub_model_masks = {s: create_publisher(self, Image, f'{s}/model_mask',
+                                                            pub_qos) for s in ('left', 'right')}
             self.pub_description = create_publisher(
                 self, String, 'robot_description', make_qos('reliable', 1, 'transient_local'))
             self.worker = LatestWorker(self._process, on_error=self._on_worker_error,
@@ -484,10 +496,23 @@ def make_node():
             if result.started_from not in (None, 'automatic'):
                 self.get_logger().info(f'track started from the {result.started_from} at '
                                        f'{stamp_s:.6f} s ({result.estimate.message})')
+            self._publish_model_masks(result, rig, cloud_msg.header.stamp)
             self._publish(result, cloud_msg)
             latency_ms = (time.monotonic() - arrival) * 1e3
             self.latencies_ms.append(latency_ms)
             self._report(result, latency_ms)
+
+        def _publish_model_masks(self, result, rig, stamp) -> None:
+            """The body's projection at this fit into both raw images (mono8, 255 = body)."""
+            if not self.pub_model_masks or not result.has_pose:
+                return
+            estimate = result.estimate
+            masks = model_masks(self.body, estimate.pose, estimate.shape, rig)
+            for pub, mask, camera in zip(self.pub_model_masks.values(), masks,
+                                         (rig.left, rig.right), strict=True):
+                pub.publish(conv.numpy_to_image(np.where(mask, np.uint8(255), np.uint8(0)),
+                                                'mono8', stamp=stamp,
+                                                frame_id=camera.calibration.frame_id))
 
         def _publish(self, result, cloud_msg) -> None:
             estimate = result.estimate

@@ -42,7 +42,7 @@ left rectified one of :class:`~bodyfit_ros.vision.stereo.StereoResult` (and of t
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -97,11 +97,14 @@ class GuidedSilhouetteConfig:
         64.0, 'Beyond the band, pixels that differ from the learned background are still '
         'the person up to this far from the prior (a limb that moved), at 320 px.',
         unit='pixels', min=0.0, max=500.0)
+    reach_close_px: float = setting(
+        2.0, 'Closing radius bridging gaps in what differs from the background before it is '
+        'followed out to reach_px, at 320 px.', unit='pixels', min=0.0, max=50.0)
     learn_margin_px: float = setting(
         6.0, 'The background learns only pixels farther than this from the prior, the '
         'near region and the mask, at 320 px.', unit='pixels', min=0.0, max=500.0)
     threshold: float = setting(
-        3.0, 'A pixel differs from the learned background when the RMS over channels of '
+        2.5, 'A pixel differs from the learned background when the RMS over channels of '
         '(I - mean) / spread exceeds this.', min=0.1, max=100.0)
     min_spread: float = setting(
         5.0, 'Floor of the per-pixel spread of the learned background.',
@@ -112,9 +115,17 @@ class GuidedSilhouetteConfig:
     histogram_bits: int = setting(
         4, 'Bits per channel of the colour histograms of person and background.', min=1,
         max=6)
+    colour_log_odds_clip: float = setting(
+        2.0, 'Where the background is unknown: the colours\' log odds are clipped to this '
+        '(a colour the wall also has does not overrule the prior alone).', min=0.0,
+        max=50.0)
     prior_log_odds: float = setting(
-        1.0, 'Where the background is unknown: the prior\'s vote (log odds for the person '
-        'inside it, against outside) added to the colours\' log odds.', min=0.0, max=20.0)
+        2.5, 'Where the background is unknown: the model prior\'s vote (log odds for the '
+        'person inside it, against outside) added to the colours\' log odds.', min=0.0,
+        max=20.0)
+    near_prior_log_odds: float = setting(
+        1.0, 'The same for the near region (before a fit: SGBM widens it, the colours must '
+        'be able to overrule it).', min=0.0, max=20.0)
     near_log_odds: float = setting(
         0.0, 'Where the background is unknown: the near region\'s vote (disparity: in front '
         'of the scene or not), log odds.', min=0.0, max=20.0)
@@ -290,7 +301,8 @@ class GuidedSilhouettes:
             priors = near
         out = []
         for side, image, prior, near_mask in zip(SIDES, images, priors, near, strict=True):
-            out.append(self._camera_mask(side, image, prior, near_mask, notes))
+            out.append(self._camera_mask(side, image, prior, near_mask, notes,
+                                         kind == PRIOR_MODEL))
         known = float(np.mean([self._backgrounds[s].known.mean() for s in SIDES]))
         return GuidedMasks(out[0], out[1], kind, tuple(notes), near[0], near[1], known)
 
@@ -359,7 +371,8 @@ class GuidedSilhouettes:
             return None
         return priors
 
-    def _camera_mask(self, side: str, image: np.ndarray, prior, near, notes: list):
+    def _camera_mask(self, side: str, image: np.ndarray, prior, near, notes: list,
+                     model_prior: bool = False):
         c = self.config
         scale = image.shape[1] / REFERENCE_WIDTH_PX
         background = self._backgrounds[side]
@@ -370,7 +383,11 @@ class GuidedSilhouettes:
         elif not prior.any():
             mask = np.zeros(image.shape[:2], bool)
         else:
-            mask = self._refine(image, prior, near, background, scale)
+            vote = c.prior_log_odds if model_prior else c.near_prior_log_odds
+            mask = self._refine(image, prior, near, background, scale, vote)
+        if model_prior and near is not None:
+            near = None      # the model places the person; the near region's halo would
+            #                  keep the background behind it unknown
         # learn what is surely background: far from the prior, the near region and the mask
         occupied = mask.copy()
         for extra in (prior, near):
@@ -386,7 +403,7 @@ class GuidedSilhouettes:
         return mask
 
     def _refine(self, image: np.ndarray, prior: np.ndarray, near, background: LearnedBackground,
-                scale: float) -> np.ndarray:
+                scale: float, vote: float) -> np.ndarray:
         c = self.config
         band = c.band_px * scale
         outer = _dilate(prior, band)
@@ -398,9 +415,10 @@ class GuidedSilhouettes:
         ring = _dilate(outer, 2.0 * band) & ~outer
         person_samples = (_erode(prior, 0.5 * band) & ~same) | (outer & differs)
         background_samples = ring | (outer & same)
-        log_odds = appearance_log_odds(image, person_samples, background_samples,
-                                       c.histogram_bits)
-        log_odds += np.where(prior, c.prior_log_odds, -c.prior_log_odds).astype(np.float32)
+        log_odds = np.clip(appearance_log_odds(image, person_samples, background_samples,
+                                               c.histogram_bits),
+                           -c.colour_log_odds_clip, c.colour_log_odds_clip)
+        log_odds += np.where(prior, vote, -vote).astype(np.float32)
         if near is not None and c.near_log_odds > 0:
             log_odds += np.where(near, c.near_log_odds, -c.near_log_odds).astype(np.float32)
         if c.smooth_px > 0:
@@ -414,12 +432,19 @@ class GuidedSilhouettes:
         if reach > band and mask.any():
             near_mask = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2,
                                               cv2.DIST_MASK_5) <= reach
-            moved = (differs & near_mask) | mask
+            if c.reach_close_px > 0:     # bridge the gaps where a limb matches the wall
+                differs = cv2.morphologyEx(differs.astype(np.uint8), cv2.MORPH_CLOSE,
+                                           _disk(c.reach_close_px * scale)).astype(bool)
+            # unknown pixels of the band bridge to it (the limb left them, uncertain)
+            bridges = ~known & outer
+            moved = ((differs | bridges) & near_mask) | mask
             count, labels = cv2.connectedComponents(moved.astype(np.uint8), connectivity=8)
             keep = np.zeros(count, bool)
             keep[np.unique(labels[mask])] = True
             keep[0] = False
-            mask = clean_mask(keep[labels], self.cleanup)
+            # (connected to the mask through the bridges, so no single component)
+            mask = clean_mask(mask | (keep[labels] & differs),
+                              replace(self.cleanup, max_components=0))
         return mask
 
 
