@@ -77,11 +77,51 @@
     qos.publisher.durability: 'volatile'
 /**/silhouette_node:
   ros__parameters:
-    # How the person is found.
-    method: 'background'
-    # Frames with nobody in view learned as the background at start-up (a given background image replaces them), frames.
+    # How the person is found: guided = from the disparity at start, then around the fitted model's projection against a background learned outside it (no empty scene needed); background = colour model of an empty scene seen first; median = running temporal median. disparity = in front of the background disparity of an empty scene seen first.
+    method: 'guided'
+    # guided: the latest model mask is used when it is at most this much older than the images (else the silhouettes come without the model, from the disparity), seconds.
+    model_mask_max_age_s: 0.5
+    # Percentile of the depths of the off-floor points taken as the far layer (the scene behind the person), percent.
+    guided.near.far_percentile: 80.0
+    # A point is near when it lies this much in front of the far layer, metres.
+    guided.near.depth_margin_m: 0.5
+    # Nearest depth accepted, metres.
+    guided.near.min_depth_m: 0.3
+    # Points this high above the floor plane (found once) are not floor, metres.
+    guided.near.floor_min_height_m: 0.05
+    # Disparity maps searched for the floor before giving up, frames.
+    guided.near.floor_tries: 10
+    # Half width of the band around the prior's outline where the outline is searched, at 320 px image width (scales with the width), pixels.
+    guided.band_px: 8.0
+    # Beyond the band, pixels that differ from the learned background are still the person up to this far from the prior (a limb that moved), at 320 px, pixels.
+    guided.reach_px: 64.0
+    # Closing radius bridging gaps in what differs from the background before it is followed out to reach_px, at 320 px, pixels.
+    guided.reach_close_px: 2.0
+    # The background learns only pixels farther than this from the prior, the near region and the mask, at 320 px, pixels.
+    guided.learn_margin_px: 6.0
+    # A pixel differs from the learned background when the RMS over channels of (I - mean) / spread exceeds this.
+    guided.threshold: 2.5
+    # Floor of the per-pixel spread of the learned background, intensity units (0-255).
+    guided.min_spread: 5.0
+    # The background averages over about this many frames per pixel (then adapts, as an exponential average), frames.
+    guided.adapt_frames: 30
+    # Bits per channel of the colour histograms of person and background.
+    guided.histogram_bits: 4
+    # Where the background is unknown: the colours' log odds are clipped to this (a colour the wall also has does not overrule the prior alone).
+    guided.colour_log_odds_clip: 2.0
+    # Where the background is unknown: the model prior's vote (log odds for the person inside it, against outside) added to the colours' log odds.
+    guided.prior_log_odds: 2.5
+    # The same for the near region (before a fit: SGBM widens it, the colours must be able to overrule it).
+    guided.near_prior_log_odds: 1.0
+    # Where the background is unknown: the near region's vote (disparity: in front of the scene or not), log odds.
+    guided.near_log_odds: 0.0
+    # Gaussian smoothing of the log odds, at 320 px (0 = none), pixels.
+    guided.smooth_px: 1.0
+    # A prior or mask covering more of the image is not believed (nothing is learned from that frame).
+    guided.max_person_fraction: 0.6
+    # background: frames with nobody in view learned as the background at start-up (a given background image replaces them; guided needs none), frames.
     background.learn_frames: 3
-    # Background image file of the left camera (PNG/JPG of the raw image size); empty = learn from the first frames.
+    # Background image file of the left camera (PNG/JPG of the raw image size); empty = learn from the first frames (guided: around the person).
     background.left_image: ''
     # Background image file of the right camera.
     background.right_image: ''
@@ -159,6 +199,8 @@
     silhouettes.timeout_s: 1.0
     # Before the first silhouette arrives, clouds wait this long (from the first cloud) before being tracked with points only, seconds.
     silhouettes.startup_timeout_s: 10.0
+    # Publish left/model_mask and right/model_mask (the body's projection at each fit, for silhouette_node's guided method).
+    publish.model_masks: true
     # Also publish joint_states/markers for frames whose state is lost.
     publish.lost_frames: true
     # Opacity of the metaball ellipsoids.

@@ -46,8 +46,8 @@ def publish_pair(pubs, left, right, stamp, encoding='rgb8'):
 
 
 def test_learned_background_silhouettes(frames):
-    with NodeProcess('silhouette_node', ['-r', '__ns:=/stereo', '-p',
-                                         'background.learn_frames:=3', '-p',
+    with NodeProcess('silhouette_node', ['-r', '__ns:=/stereo', '-p', 'method:=background',
+                                         '-p', 'background.learn_frames:=3', '-p',
                                          'log.throttle_s:=0.1']) as proc, \
             TestNode('sil_test') as test:
         pubs = {s: test.publisher(Image, f'/stereo/{s}/image_raw', make_qos('reliable', 20))
@@ -91,7 +91,7 @@ def test_given_background_image_files(tmp_path, rig, frames):
     for side, cam in (('left', rig.left), ('right', rig.right)):
         paths[side] = tmp_path / f'{side}.png'
         cv2.imwrite(str(paths[side]), render_view(cam, [])[0][..., ::-1])  # PNG is BGR
-    with NodeProcess('silhouette_node', ['-r', '__ns:=/files',
+    with NodeProcess('silhouette_node', ['-r', '__ns:=/files', '-p', 'method:=background',
                                          '-p', f'background.left_image:={paths["left"]}',
                                          '-p', f'background.right_image:={paths["right"]}']) \
             as proc, TestNode('sil_files_test') as test:
@@ -201,6 +201,76 @@ def test_disparity_method(rig, frames, refine):
             # the outline from the appearance near the disparity mask, or the disparity's
             assert sil.iou(conv.image_to_numpy(msg) == 255, truth) >= (0.95 if refine else 0.8)
     assert config.max_disparity == 63
+
+
+def test_guided_method_uses_the_model_masks_and_reports_bad_ones(rig, frames):
+    """The default method: no empty scene, model masks by stamp, bad ones reported."""
+    from stereo_msgs.msg import DisparityImage
+
+    matcher = StereoProcessor(StereoConfig())
+    person = frames['person']
+    result = matcher.process(rig, *person)
+    ns = '/guided'
+    with NodeProcess('silhouette_node', ['-r', f'__ns:={ns}', '-p', 'log.throttle_s:=0.1']) \
+            as proc, TestNode('sil_guided_test') as test:
+        pub = test.publisher(DisparityImage, f'{ns}/disparity', make_qos('reliable', 20))
+        images = {s: test.publisher(Image, f'{ns}/{s}/image_raw', make_qos('reliable', 20))
+                  for s in ('left', 'right')}
+        model = {s: test.publisher(Image, f'{ns}/{s}/model_mask', make_qos('reliable', 20))
+                 for s in ('left', 'right')}
+        infos = {s: test.publisher(CameraInfo, f'{ns}/{s}/camera_info') for s in
+                 ('left', 'right')}
+        got = {s: test.collect(Image, f'{ns}/{s}/silhouette') for s in ('left', 'right')}
+        assert test.wait_for_subscribers([pub, *images.values(), *model.values(),
+                                          *infos.values()]), proc.output()
+        assert wait_until(lambda: test.node.count_publishers(f'{ns}/right/silhouette'), 20)
+        for side, cal in (('left', rig.left.calibration), ('right', rig.right.calibration)):
+            infos[side].publish(conv.calibration_to_camera_info(cal))
+        time.sleep(0.3)
+
+        def publish(stamp):
+            publish_pair(images, *person, stamp)
+            pub.publish(conv.disparity_to_msg(
+                result.disparity, rig.f_px, rig.baseline_m, result.min_disparity,
+                result.max_disparity, result.delta_d, result.valid_window, stamp=stamp,
+                frame_id='left_optical'))
+
+        def publish_model(stamp, masks):
+            for side, mask in zip(('left', 'right'), masks, strict=True):
+                model[side].publish(conv.numpy_to_image(
+                    np.where(mask, 255, 0).astype(np.uint8), 'mono8', stamp=stamp,
+                    frame_id=f'{side}_optical'))
+
+        def served(stamp):
+            return wait_until(lambda: all(any(conv.stamp_to_ns(m) == stamp for m in got[s])
+                                          for s in ('left', 'right')), 15)
+
+        stamp = START
+        publish(stamp)             # the person in view at once: from the disparity
+        assert served(stamp), proc.output()
+        publish_model(stamp, frames['masks'])        # the tracker's fit of that frame
+        time.sleep(0.3)
+        for _ in range(3):
+            stamp += 66_666_667
+            publish(stamp)
+            assert served(stamp), proc.output()
+        for side, truth in zip(('left', 'right'), frames['masks'], strict=True):
+            msg = next(m for m in got[side] if conv.stamp_to_ns(m) == stamp)
+            assert msg.header.frame_id == f'{side}_optical' and msg.encoding == 'mono8'
+            assert sil.iou(conv.image_to_numpy(msg) == 255, truth) >= 0.85
+        # a model mask of the wrong size: reported, ignored, the silhouettes still come
+        publish_model(stamp, [np.ones((10, 12), bool)] * 2)
+        time.sleep(0.3)
+        stamp += 66_666_667
+        publish(stamp)
+        assert served(stamp), proc.output()
+        assert proc.wait_output('model mask ignored: size 12x10 differs'), proc.output()
+        # model masks that stop coming: too old after model_mask_max_age_s, reported
+        stamp += 2_000_000_000
+        publish(stamp)
+        assert served(stamp), proc.output()
+        assert proc.wait_output('s old (> 0.5 s): silhouettes from the disparity'), \
+            proc.output()
 
 
 def test_large_images_at_30_hz_arrive_without_loss():

@@ -131,7 +131,8 @@ class Echo:
 def outputs(ns: str) -> tuple[str, ...]:
     """The echo specs of a node's outputs in namespace ``ns``."""
     return (f'JointState:{ns}/joint_states', f'MarkerArray:{ns}/keypoints',
-            f'MarkerArray:{ns}/markers', 'DiagnosticArray:/diagnostics')
+            f'MarkerArray:{ns}/markers', 'DiagnosticArray:/diagnostics',
+            f'Image:{ns}/left/model_mask', f'Image:{ns}/right/model_mask')
 
 
 class Rig:
@@ -339,7 +340,9 @@ def clicked_run(data, repo_root):
         run = {'sent': sent, 'description': description, 'output': rig.proc.output(),
                'joint_states': rig.joint_states(), 'statuses': rig.statuses(),
                'keypoints': rig.echo.messages(f'{NS}/keypoints'),
-               'markers': rig.echo.messages(f'{NS}/markers')}
+               'markers': rig.echo.messages(f'{NS}/markers'),
+               'model_masks': {s: rig.echo.messages(f'{NS}/{s}/model_mask')
+                               for s in ('left', 'right')}}
     finally:
         rig.close()          # at once: the later runs get the CPU
     return run
@@ -354,6 +357,25 @@ def test_joint_states_for_every_frame_fed(clicked_run, data):
         assert m['frame_id'] == data['frame_id']
         assert all(math.isfinite(p) for p in m['position'])
     assert 'track started from the clicks file' in clicked_run['output']
+
+
+def test_model_masks_for_every_frame_fed(clicked_run, data):
+    sent = clicked_run['sent']
+    for side in ('left', 'right'):
+        got = clicked_run['model_masks'][side]
+        assert [m['stamp_ns'] for m in got] == sent
+        cal = data[f'{side}_cal']
+        for m, index in zip(got, range(1, N_FRAMES), strict=True):
+            assert m['frame_id'] == cal.frame_id and m['encoding'] == 'mono8'
+            assert (m['width'], m['height']) == (cal.width, cal.height)
+            assert m['values'] == [0, 255]
+            # the body's projection covers about the person's silhouette (raw pixels)
+            truth = data['frames'][index][f'{side}_mask']
+            assert 0.5 < m['nonzero'] / np.count_nonzero(truth) < 2.0
+            rows, cols = np.nonzero(truth)
+            u0, v0, u1, v1 = m['box']
+            assert abs(u0 - cols.min()) < 15 and abs(u1 - cols.max()) < 15
+            assert abs(v0 - rows.min()) < 15 and abs(v1 - rows.max()) < 15
 
 
 def test_keypoints_and_markers_in_the_cloud_frame(clicked_run, data):

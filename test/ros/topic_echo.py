@@ -4,7 +4,8 @@ Usage::
 
     python topic_echo.py [--transient-local] [--best-effort] TYPE:TOPIC [TYPE:TOPIC ...]
 
-TYPE is one of ``JointState``, ``MarkerArray``, ``String``, ``DiagnosticArray``.
+TYPE is one of ``JointState``, ``MarkerArray``, ``String``, ``DiagnosticArray``,
+``Image`` (summarized: stamp, frame, encoding, size and the nonzero pixels' bounding box).
 Prints ``ready`` once subscribed, then one JSON line per message received, with the
 topic, the type and a summary of the message (stamps in integer ns). Runs until SIGINT.
 """
@@ -36,6 +37,18 @@ def summarize(kind: str, msg) -> dict:
                                  for m in msg.markers]}
     if kind == 'String':
         return {'data': msg.data}
+    if kind == 'Image':
+        import numpy as np
+
+        pixels = np.frombuffer(bytes(msg.data), np.uint8)
+        rows = pixels.reshape(msg.height, msg.step) if msg.height else pixels
+        on_rows, on_cols = np.nonzero(rows)
+        box = ([int(on_cols.min()), int(on_rows.min()), int(on_cols.max()),
+                int(on_rows.max())] if len(on_rows) else [])
+        return {'stamp_ns': stamp_to_ns(msg), 'frame_id': msg.header.frame_id,
+                'encoding': msg.encoding, 'width': msg.width, 'height': msg.height,
+                'values': sorted({int(v) for v in np.unique(pixels)}),
+                'nonzero': int(np.count_nonzero(pixels)), 'box': box}
     if kind == 'DiagnosticArray':
         return {'status': [{'name': s.name, 'level': s.level[0], 'message': s.message,
                             'values': {kv.key: kv.value for kv in s.values}}
@@ -56,14 +69,14 @@ def main() -> None:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from sensor_msgs.msg import JointState
+    from sensor_msgs.msg import Image, JointState
     from std_msgs.msg import String
     from visualization_msgs.msg import MarkerArray
 
     from bodyfit_ros.ros.qos import make_qos
 
     types = {'JointState': JointState, 'MarkerArray': MarkerArray, 'String': String,
-             'DiagnosticArray': DiagnosticArray}
+             'DiagnosticArray': DiagnosticArray, 'Image': Image}
     qos = make_qos('best_effort' if args.best_effort else 'reliable', 100,
                    'transient_local' if args.transient_local else 'volatile')
     from rclpy.signals import SignalHandlerOptions
