@@ -15,6 +15,7 @@ BENCHES = (
     ['bench_latency.py', '--seconds', '6'],
     ['bench_tracker.py'],
     ['bench_accuracy.py', '--ablations'],
+    ['bench_silhouettes.py'],
 )
 
 

@@ -66,3 +66,13 @@ def test_bench_accuracy_tracks_a_short_sequence():
     assert 0 < pa_mpjpe <= mpjpe < 150.0      # a track, not a lost one (it is ~50 mm)
     assert 0 <= limb < 20.0
     assert numbers(line_with(output, 'mean').split(')', 1)[1])[0] == mpjpe
+
+
+def test_bench_silhouettes_prints_iou_and_mpjpe():
+    output = run_bench('bench_silhouettes.py', '--only', 'plain', '--duration', '0.6',
+                       '--no-lead-in-only')
+    row = numbers(line_with(output, 'plain        guided'))
+    lead_in, iou_left_min, iou_left_mean, iou_right_min, iou_right_mean = row[:5]
+    assert lead_in == 0
+    assert 0.0 < iou_left_min <= iou_left_mean <= 1.0
+    assert 0.0 < iou_right_min <= iou_right_mean <= 1.0
