@@ -79,6 +79,10 @@ class NearRegionConfig:
         unit='metres', min=0.0, max=2.0)
     floor_tries: int = setting(10, 'Disparity maps searched for the floor before giving up.',
                                unit='frames', min=0, max=10000)
+    min_area_fraction: float = setting(
+        0.01, 'Smallest near region kept, fraction of the image (a person at 2.7 m covers '
+        'about 0.06; blobs of matching noise on an empty scene about 0.003).', min=0.0,
+        max=0.99)
 
     def __post_init__(self):
         check_settings(self)
@@ -318,8 +322,10 @@ class GuidedSilhouettes:
         if self.floor is None and self._floor_tries < c.floor_tries:
             self._floor_tries += 1
             self.floor = fit_floor(points)
-        left = clean_mask(near_region(points, self.floor, c), self.cleanup)
-        right = clean_mask(warp_left_to_right(left, d, self.rig.delta_cx), self.cleanup)
+        cleanup = replace(self.cleanup, min_area_fraction=max(self.cleanup.min_area_fraction,
+                                                              c.min_area_fraction))
+        left = clean_mask(near_region(points, self.floor, c), cleanup)
+        right = clean_mask(warp_left_to_right(left, d, self.rig.delta_cx), cleanup)
         return (self.rig.left.unrectify(left.astype(np.uint8)).astype(bool),
                 self.rig.right.unrectify(right.astype(np.uint8)).astype(bool))
 

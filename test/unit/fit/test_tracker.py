@@ -91,12 +91,16 @@ ARMS_JUMP = SequenceConfig(motion=(MotionSegment('arms', 1.5),), fps=15, empty_f
 
 
 def _with_tracker(**changes) -> DriverConfig:
-    """The default driver settings (2 background frames) with tracker changes."""
+    """The driver with the colour silhouettes of an empty scene (2 frames), tracker changes.
+
+    These tests are about the tracker, on the masks they were measured with (the default
+    ``guided`` silhouettes follow the previous fit, which a one-frame arm jump outruns).
+    """
     from dataclasses import replace
 
     base = DriverConfig()
-    silhouettes = replace(base.silhouettes, background=replace(base.silhouettes.background,
-                                                               learn_frames=2))
+    silhouettes = replace(base.silhouettes, method='background',
+                          background=replace(base.silhouettes.background, learn_frames=2))
     tracking = replace(base.tracking, tracker=replace(base.tracking.tracker, **changes))
     return replace(base, silhouettes=silhouettes, tracking=tracking)
 
