@@ -224,11 +224,12 @@ def test_guided_method_uses_the_model_masks_and_reports_bad_ones(rig, frames):
         assert test.wait_for_subscribers([pub, *images.values(), *model.values(),
                                           *infos.values()]), proc.output()
         assert wait_until(lambda: test.node.count_publishers(f'{ns}/right/silhouette'), 20)
-        for side, cal in (('left', rig.left.calibration), ('right', rig.right.calibration)):
-            infos[side].publish(conv.calibration_to_camera_info(cal))
-        time.sleep(0.3)
 
         def publish(stamp):
+            for side, cal in (('left', rig.left.calibration),
+                              ('right', rig.right.calibration)):
+                infos[side].publish(conv.calibration_to_camera_info(cal))
+            time.sleep(0.05)
             publish_pair(images, *person, stamp)
             pub.publish(conv.disparity_to_msg(
                 result.disparity, rig.f_px, rig.baseline_m, result.min_disparity,
@@ -241,12 +242,16 @@ def test_guided_method_uses_the_model_masks_and_reports_bad_ones(rig, frames):
                     np.where(mask, 255, 0).astype(np.uint8), 'mono8', stamp=stamp,
                     frame_id=f'{side}_optical'))
 
-        def served(stamp):
+        def served(stamp, timeout_s=15.0):
             return wait_until(lambda: all(any(conv.stamp_to_ns(m) == stamp for m in got[s])
-                                          for s in ('left', 'right')), 15)
+                                          for s in ('left', 'right')), timeout_s)
 
         stamp = START
-        publish(stamp)             # the person in view at once: from the disparity
+        for _ in range(10):        # (until discovery has settled: infos may be lost first)
+            stamp += 1000
+            publish(stamp)         # the person in view at once: from the disparity
+            if served(stamp, 3.0):
+                break
         assert served(stamp), proc.output()
         publish_model(stamp, frames['masks'])        # the tracker's fit of that frame
         time.sleep(0.3)
