@@ -91,6 +91,8 @@
     guided.near.floor_min_height_m: 0.05
     # Disparity maps searched for the floor before giving up, frames.
     guided.near.floor_tries: 10
+    # Smallest near region kept, fraction of the image (a person at 2.7 m covers about 0.06; blobs of matching noise on an empty scene about 0.003).
+    guided.near.min_area_fraction: 0.01
     # Half width of the band around the prior's outline where the outline is searched, at 320 px image width (scales with the width), pixels.
     guided.band_px: 8.0
     # Beyond the band, pixels that differ from the learned background are still the person up to this far from the prior (a limb that moved), at 320 px, pixels.
@@ -99,6 +101,8 @@
     guided.reach_close_px: 2.0
     # The background learns only pixels farther than this from the prior, the near region and the mask, at 320 px, pixels.
     guided.learn_margin_px: 6.0
+    # Before the first fit (the near region as the prior) the background learns only pixels farther than this from it, at 320 px, pixels.
+    guided.near_learn_margin_px: 10.0
     # A pixel differs from the learned background when the RMS over channels of (I - mean) / spread exceeds this.
     guided.threshold: 2.5
     # Floor of the per-pixel spread of the learned background, intensity units (0-255).

@@ -13,9 +13,12 @@ person is, in each camera's raw image:
    carried to the right image through the disparity.
 
 A per-pixel colour background (:class:`LearnedBackground`) learns only from pixels OUTSIDE
-the dilated prior (and the dilated near region, and the dilated mask just found), so it
-fills in as the person moves and never learns the person; with an empty lead-in the near
-region is empty and the whole frame is learned. A given background image starts it.
+the dilated model projection and the dilated mask just found, so it fills in as the
+person moves and never learns the person. Before the first fit it learns outside the
+near region by a wider margin (``near_learn_margin_px``); with an empty lead-in the near
+region is empty and the whole frame is learned. A given background image starts it. A
+floor plane with points clearly below it is not the floor (it was fitted through the
+person) and is refused.
 
 The mask is then decided around the prior's outline, in a band of ``band_px``
 (scaled with the image width from 320 px): ::
@@ -107,6 +110,10 @@ class GuidedSilhouetteConfig:
     learn_margin_px: float = setting(
         6.0, 'The background learns only pixels farther than this from the prior, the '
         'near region and the mask, at 320 px.', unit='pixels', min=0.0, max=500.0)
+    near_learn_margin_px: float = setting(
+        10.0, 'Before the first fit (the near region as the prior) the background learns '
+        'only pixels farther than this from it, at 320 px.', unit='pixels', min=0.0,
+        max=500.0)
     threshold: float = setting(
         2.5, 'A pixel differs from the learned background when the RMS over channels of '
         '(I - mean) / spread exceeds this.', min=0.1, max=100.0)
@@ -321,7 +328,7 @@ class GuidedSilhouettes:
         c = self.config.near
         if self.floor is None and self._floor_tries < c.floor_tries:
             self._floor_tries += 1
-            self.floor = fit_floor(points)
+            self.floor = _supporting_plane(fit_floor(points), points)
         cleanup = replace(self.cleanup, min_area_fraction=max(self.cleanup.min_area_fraction,
                                                               c.min_area_fraction))
         left = clean_mask(near_region(points, self.floor, c), cleanup)
@@ -401,11 +408,14 @@ class GuidedSilhouettes:
                 occupied |= extra
         if prior is None and near is None:
             return mask                       # nothing tells where the person is
+
         if occupied.mean() > c.max_person_fraction:
             notes.append(f'{side}: {occupied.mean():.0%} of the image looks like the person; '
                          'background not learned on this frame')
             return mask
-        background.learn(image, ~_dilate(occupied, c.learn_margin_px * scale))
+        # the near region alone is less sure of what is NOT the person: a wider margin
+        margin = c.learn_margin_px if model_prior else c.near_learn_margin_px
+        background.learn(image, ~_dilate(occupied, margin * scale))
         return mask
 
     def _refine(self, image: np.ndarray, prior: np.ndarray, near, background: LearnedBackground,
@@ -517,6 +527,22 @@ def near_region(points: np.ndarray, floor: Plane | None,
     far = float(np.percentile(z[valid], c.far_percentile))
     with np.errstate(invalid='ignore'):
         return valid & (z < far - c.depth_margin_m) & (z > c.min_depth_m)
+
+
+#: A floor has (almost) nothing below it: largest share of the points more than
+#: :data:`BELOW_FLOOR_M` under a candidate plane.
+MAX_BELOW_FLOOR_FRACTION = 0.05
+BELOW_FLOOR_M = 0.1
+
+
+def _supporting_plane(plane: Plane | None, points: np.ndarray) -> Plane | None:
+    """The plane if it can be the floor: almost no point lies clearly below it."""
+    if plane is None:
+        return None
+    cloud = points.reshape(-1, 3)
+    cloud = cloud[np.isfinite(cloud[:, 2])]
+    below = np.count_nonzero(cloud @ plane.normal - plane.offset < -BELOW_FLOOR_M)
+    return plane if below <= MAX_BELOW_FLOOR_FRACTION * max(len(cloud), 1) else None
 
 
 def _size(mask: np.ndarray) -> str:
