@@ -22,9 +22,10 @@ Topics (relative; ``--ros-args -r __ns:=/stereo`` places them beside stereo_node
 
 Synchronization: ``points2`` is matched with both silhouettes (approximate, tolerance
 ``sync.tolerance_ms``; latest wins). With ``silhouettes.enabled:=false`` only ``points2``
-is used. When a cloud's silhouettes have not come after ``silhouettes.timeout_s`` (or no
-silhouette arrived for that long), the cloud is tracked with its points only and a
-warning is logged; as soon as silhouettes flow again they are used. Before the very first
+is used. When a cloud's silhouettes have not come after ``silhouettes.timeout_s``, the
+cloud is tracked with its points only and a warning is logged; the following clouds do not
+wait for theirs until a silhouette arrives again, then they are used. (Silhouettes may
+follow their cloud: the default ``guided`` method waits for the disparity.) Before the very first
 silhouette, clouds wait up to ``silhouettes.startup_timeout_s`` (silhouette_node learns
 the background first). All work runs in one
 drop-stale worker thread, so callbacks return at once and slow frames are skipped, never
@@ -166,6 +167,7 @@ def make_node():
             self._click_targets = None            # (targets, frame_id) from /clicked_point
             self._pending_cloud = None            # (msg, monotonic arrival) awaiting sils
             self._last_sil_time = None
+            self._sil_missed = False              # a cloud's silhouettes timed out since
             self._first_cloud_time = None
             self._last_stamp = None               # newest frame stamp processed
             self._newest_ns = None                # newest input stamp received
@@ -297,6 +299,7 @@ def make_node():
                 self._check_time_jump(conv.stamp_to_ns(msg))
                 with self._lock:
                     self._last_sil_time = time.monotonic()
+                    self._sil_missed = False
                 feed(msg)
             return on_silhouette
 
@@ -342,10 +345,13 @@ def make_node():
         def _starved(self, now: float) -> tuple[bool, float]:
             """Whether silhouettes are missing for good (call with the lock held).
 
-            After the last silhouette, ``silhouettes.timeout_s``; before the first one,
-            ``silhouettes.startup_timeout_s`` after the first cloud (silhouette_node
-            publishes nothing while it learns the background, and tracking those
-            frames on points only would start the track on the room).
+            After the last silhouette: once a cloud's silhouettes did not come within
+            ``silhouettes.timeout_s`` (and none came since), so a slow input rate alone
+            (frames seconds apart) does not count, and silhouettes that follow their cloud
+            (the ``guided`` method waits for the disparity) are waited for; before the
+            first one, ``silhouettes.startup_timeout_s`` after the first cloud
+            (silhouette_node publishes nothing while it learns the background, and
+            tracking those frames on points only would start the track on the room).
             """
             v = self.values
             if v['silhouettes.timeout_s'] <= 0:
@@ -355,7 +361,7 @@ def make_node():
                                 else now)
                 return silent > v['silhouettes.startup_timeout_s'], silent
             silent = now - self._last_sil_time
-            return silent > v['silhouettes.timeout_s'], silent
+            return self._sil_missed and silent > v['silhouettes.timeout_s'], silent
 
         def _on_set(self, messages) -> None:
             cloud = messages[0]
@@ -378,6 +384,7 @@ def make_node():
                     and not waiting_first
                 if due:
                     self._pending_cloud = None
+                    self._sil_missed = True
             if pending is not None and waiting_first and now - pending[1] >= timeout:
                 self.diagnostics.log.warning(
                     'first_silhouettes', 'waiting for the first silhouettes on '
