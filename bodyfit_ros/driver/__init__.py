@@ -1,6 +1,7 @@
 """The per-frame driver: one program for every frame, live and offline.
 
-``tracker_node`` runs :class:`TrackingDriver` on the clouds and silhouettes it receives;
+``tracker_node`` runs :class:`TrackingDriver` on the clouds and silhouettes it receives
+(and publishes the body's projection, :func:`model_masks`, for the silhouettes);
 ``stereo_node`` and ``silhouette_node`` run the stages of :mod:`.stages`;
 ``track_bag``, the benchmarks and the batch refinement run :class:`StereoFrameDriver`,
 the same stages and driver in one process. Every frame ends in a :class:`FrameResult`
@@ -20,6 +21,7 @@ _EXPORTS = {
     'DriverConfig': 'tracking_config', 'TrackingConfig': 'tracking_config',
     'CameraSilhouette': 'stages', 'StereoStage': 'stages', 'cloud_as_published': 'stages',
     'organize_cloud': 'stages', 'read_background_image': 'stages',
+    'GuidedSilhouetteStage': 'stages', 'ModelMaskUse': 'stages', 'model_masks': 'stages',
     'PairResult': 'stereo_driver', 'StereoFrameDriver': 'stereo_driver',
     'FrameResult': 'tracking', 'Problem': 'tracking', 'Severity': 'tracking',
     'TrackingDriver': 'tracking',

@@ -13,14 +13,19 @@ Topics (relative; ``--ros-args -r __ns:=/stereo`` places them beside stereo_node
   = its body part) and ``keypoints`` (MarkerArray: one SPHERE per keypoint, ``ns`` = its
   name), both in the cloud's frame; ``robot_description`` (std_msgs/String,
   transient-local: the URDF of the current fitted body hanging from the cloud's frame,
-  republished when the shape changes); ``/diagnostics`` (tracking state, cost,
-  iterations, inlier ratio, outside px, latency, dropped frames).
+  republished when the shape changes); ``left/model_mask`` and ``right/model_mask``
+  (mono8, 255 = the body's projection at this frame's fit into each RAW image, stamp =
+  the cloud's, frame = the camera_info's; for every frame with a pose, before the other
+  outputs; silhouette_node's ``guided`` method uses them for the next images);
+  ``/diagnostics`` (tracking state, cost, iterations, inlier ratio, outside px, latency,
+  dropped frames).
 
 Synchronization: ``points2`` is matched with both silhouettes (approximate, tolerance
 ``sync.tolerance_ms``; latest wins). With ``silhouettes.enabled:=false`` only ``points2``
-is used. When a cloud's silhouettes have not come after ``silhouettes.timeout_s`` (or no
-silhouette arrived for that long), the cloud is tracked with its points only and a
-warning is logged; as soon as silhouettes flow again they are used. Before the very first
+is used. When a cloud's silhouettes have not come after ``silhouettes.timeout_s``, the
+cloud is tracked with its points only and a warning is logged; the following clouds do not
+wait for theirs until a silhouette arrives again, then they are used. (Silhouettes may
+follow their cloud: the default ``guided`` method waits for the disparity.) Before the very first
 silhouette, clouds wait up to ``silhouettes.startup_timeout_s`` (silhouette_node learns
 the background first). All work runs in one
 drop-stale worker thread, so callbacks return at once and slow frames are skipped, never
@@ -85,6 +90,9 @@ PARAMS = (
     Param('silhouettes.startup_timeout_s', 10.0,
           'Before the first silhouette arrives, clouds wait this long (from the first '
           'cloud) before being tracked with points only, seconds.', min=0.0, max=3600.0),
+    Param('publish.model_masks', True,
+          'Publish left/model_mask and right/model_mask (the body\'s projection at each '
+          'fit, for silhouette_node\'s guided method).', read_only=True),
     Param('publish.lost_frames', True,
           'Also publish joint_states/markers for frames whose state is lost.'),
     Param('markers.alpha', 0.6, 'Opacity of the metaball ellipsoids.', min=0.0, max=1.0),
@@ -122,6 +130,7 @@ def make_node():
     from visualization_msgs.msg import MarkerArray
 
     from bodyfit_ros.driver import Severity, TrackingDriver
+    from bodyfit_ros.driver.stages import model_masks
     from bodyfit_ros.fit.initialize import load_clicks
     from bodyfit_ros.fit.tracker import TrackState
     from bodyfit_ros.model import default_body, to_urdf
@@ -160,6 +169,7 @@ def make_node():
             self._click_targets = None            # (targets, frame_id) from /clicked_point
             self._pending_cloud = None            # (msg, monotonic arrival) awaiting sils
             self._last_sil_time = None
+            self._sil_missed = False              # a cloud's silhouettes timed out since
             self._first_cloud_time = None
             self._last_stamp = None               # newest frame stamp processed
             self._newest_ns = None                # newest input stamp received
@@ -179,6 +189,10 @@ def make_node():
             self.pub_joints = create_publisher(self, JointState, 'joint_states', pub_qos)
             self.pub_markers = create_publisher(self, MarkerArray, 'markers', pub_qos)
             self.pub_keypoints = create_publisher(self, MarkerArray, 'keypoints', pub_qos)
+            self.pub_model_masks = {}
+            if v['publish.model_masks']:
+                self.pub_model_masks = {s: create_publisher(self, Image, f'{s}/model_mask',
+                                                            pub_qos) for s in ('left', 'right')}
             self.pub_description = create_publisher(
                 self, String, 'robot_description', make_qos('reliable', 1, 'transient_local'))
             self.worker = LatestWorker(self._process, on_error=self._on_worker_error,
@@ -288,6 +302,7 @@ def make_node():
                 self._check_time_jump(conv.stamp_to_ns(msg))
                 with self._lock:
                     self._last_sil_time = time.monotonic()
+                    self._sil_missed = False
                 feed(msg)
             return on_silhouette
 
@@ -333,10 +348,13 @@ def make_node():
         def _starved(self, now: float) -> tuple[bool, float]:
             """Whether silhouettes are missing for good (call with the lock held).
 
-            After the last silhouette, ``silhouettes.timeout_s``; before the first one,
-            ``silhouettes.startup_timeout_s`` after the first cloud (silhouette_node
-            publishes nothing while it learns the background, and tracking those
-            frames on points only would start the track on the room).
+            After the last silhouette: once a cloud's silhouettes did not come within
+            ``silhouettes.timeout_s`` (and none came since), so a slow input rate alone
+            (frames seconds apart) does not count, and silhouettes that follow their cloud
+            (the ``guided`` method waits for the disparity) are waited for; before the
+            first one, ``silhouettes.startup_timeout_s`` after the first cloud
+            (silhouette_node publishes nothing while it learns the background, and
+            tracking those frames on points only would start the track on the room).
             """
             v = self.values
             if v['silhouettes.timeout_s'] <= 0:
@@ -346,7 +364,7 @@ def make_node():
                                 else now)
                 return silent > v['silhouettes.startup_timeout_s'], silent
             silent = now - self._last_sil_time
-            return silent > v['silhouettes.timeout_s'], silent
+            return self._sil_missed and silent > v['silhouettes.timeout_s'], silent
 
         def _on_set(self, messages) -> None:
             cloud = messages[0]
@@ -369,6 +387,7 @@ def make_node():
                     and not waiting_first
                 if due:
                     self._pending_cloud = None
+                    self._sil_missed = True
             if pending is not None and waiting_first and now - pending[1] >= timeout:
                 self.diagnostics.log.warning(
                     'first_silhouettes', 'waiting for the first silhouettes on '
@@ -487,10 +506,23 @@ def make_node():
             if result.started_from not in (None, 'automatic'):
                 self.get_logger().info(f'track started from the {result.started_from} at '
                                        f'{stamp_s:.6f} s ({result.estimate.message})')
+            self._publish_model_masks(result, rig, cloud_msg.header.stamp)
             self._publish(result, cloud_msg)
             latency_ms = (time.monotonic() - arrival) * 1e3
             self.latencies_ms.append(latency_ms)
             self._report(result, latency_ms)
+
+        def _publish_model_masks(self, result, rig, stamp) -> None:
+            """The body's projection at this fit into both raw images (mono8, 255 = body)."""
+            if not self.pub_model_masks or not result.has_pose:
+                return
+            estimate = result.estimate
+            masks = model_masks(self.body, estimate.pose, estimate.shape, rig)
+            for pub, mask, camera in zip(self.pub_model_masks.values(), masks,
+                                         (rig.left, rig.right), strict=True):
+                pub.publish(conv.numpy_to_image(np.where(mask, np.uint8(255), np.uint8(0)),
+                                                'mono8', stamp=stamp,
+                                                frame_id=camera.calibration.frame_id))
 
         def _publish(self, result, cloud_msg) -> None:
             estimate = result.estimate
