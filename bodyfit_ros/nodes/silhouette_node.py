@@ -386,7 +386,7 @@ def make_node():
                 backgrounds = []
                 for s in SIDES:
                     path = self.values[f'background.{s}_image']
-                    backgrounds.append(load_background(path, 'rgb8') if path else None)
+                    backgrounds.append(read_background_image(path) if path else None)
                 self.guided = GuidedSilhouetteStage(rig, self.stage_config, backgrounds)
             stage = self.guided
             stage.reconfigure(self.stage_config)
