@@ -284,23 +284,23 @@ class GuidedSilhouetteStage:
 
     Parameters
     ----------
-    rig : StereoCameraModel
+    stereo : StereoCameraModel
     config : SilhouetteStageConfig
     backgrounds : (ndarray or None, ndarray or None), optional
         Empty-scene images (raw) per camera.
     """
 
-    def __init__(self, rig: StereoCameraModel,
+    def __init__(self, stereo: StereoCameraModel,
                  config: SilhouetteStageConfig = SilhouetteStageConfig(),
                  backgrounds=(None, None)):
         self.config = config
-        self.silhouettes = GuidedSilhouettes(rig, config.guided, config.cleanup, backgrounds)
+        self.silhouettes = GuidedSilhouettes(stereo, config.guided, config.cleanup, backgrounds)
         self._model: tuple | None = None   # (stamp_ns, left, right)
 
     @property
-    def rig(self) -> StereoCameraModel:
+    def stereo(self) -> StereoCameraModel:
         """The stereo pair."""
-        return self.silhouettes.rig
+        return self.silhouettes.stereo
 
     def reconfigure(self, config: SilhouetteStageConfig) -> None:
         """Use new settings from the next pair on (what was learned is kept)."""

@@ -179,9 +179,9 @@ def make_node():
             self.subs = []
             if self.method in ('disparity', 'guided'):
                 self.infos = {s: conv.CameraInfoCache() for s in SIDES}
-                self._rigs = StereoModelCache()
+                self._stereo_models = StereoModelCache()
                 self.disp_model = None
-                self.guided = None                  # GuidedSilhouetteStage, per rig
+                self.guided = None                  # GuidedSilhouetteStage, per stereo
                 self._model_lock = threading.Lock()
                 self._model_masks = dict.fromkeys(SIDES)   # side -> (stamp_ns, mask)
                 self._model_masks_seen = False
@@ -313,16 +313,16 @@ def make_node():
                     raise CalibrationError(
                         f'disparity arrived before any valid {s}/camera_info'
                         + (f' ({cache.error})' if cache.error else ''))
-            return self._rigs.get(self.infos['left'].calibration,
+            return self._stereo_models.get(self.infos['left'].calibration,
                                   self.infos['right'].calibration)
 
         def _process_disparity(self, item) -> None:
             msg, *image_msgs = item
             stamp_s = conv.stamp_to_ns(msg) / 1e9
             try:
-                rig = self._stereo()
+                stereo = self._stereo()
                 disparity = conv.msg_to_disparity(msg)
-                width, height = rig.size
+                width, height = stereo.size
                 if disparity.shape != (height, width):
                     raise ImageError(f'disparity is {disparity.shape[1]}x{disparity.shape[0]}'
                                      f' but camera_info is {width}x{height}')
@@ -335,10 +335,10 @@ def make_node():
                                          ERROR)
                 return
             if self.method == 'guided':
-                self._process_guided(rig, disparity, images, msg.header.stamp)
+                self._process_guided(stereo, disparity, images, msg.header.stamp)
                 return
-            if self.disp_model is None or self.disp_model.rig is not rig:
-                self.disp_model = DisparitySilhouette(rig, self.disp_cfg, self.cleanup_cfg)
+            if self.disp_model is None or self.disp_model.stereo is not stereo:
+                self.disp_model = DisparitySilhouette(stereo, self.disp_cfg, self.cleanup_cfg)
             model = self.disp_model
             model.config, model.cleanup = self.disp_cfg, self.cleanup_cfg
             if model.frames_learned < self.values['background.learn_frames']:
@@ -379,15 +379,15 @@ def make_node():
                 return None
             return left[0], left[1], right[1]
 
-        def _process_guided(self, rig, disparity, images, stamp) -> None:
+        def _process_guided(self, stereo, disparity, images, stamp) -> None:
             stamp_ns = conv.stamp_to_ns(stamp)
             stamp_s = stamp_ns / 1e9
-            if self.guided is None or self.guided.rig is not rig:
+            if self.guided is None or self.guided.stereo is not stereo:
                 backgrounds = []
                 for s in SIDES:
                     path = self.values[f'background.{s}_image']
                     backgrounds.append(read_background_image(path) if path else None)
-                self.guided = GuidedSilhouetteStage(rig, self.stage_config, backgrounds)
+                self.guided = GuidedSilhouetteStage(stereo, self.stage_config, backgrounds)
             stage = self.guided
             stage.reconfigure(self.stage_config)
             latest = self._latest_model_masks()

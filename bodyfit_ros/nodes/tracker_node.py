@@ -163,7 +163,7 @@ def make_node():
             self.diagnostics = Diagnostics(self, period_s=v['diagnostics.period_s'],
                                            log_period_s=v['log.throttle_s'])
             self.infos = {'left': conv.CameraInfoCache(), 'right': conv.CameraInfoCache()}
-            self._rigs = StereoModelCache()
+            self._stereo_models = StereoModelCache()
             self._lock = threading.Lock()
             self._pending_config = None           # TrackingConfig to apply
             self._click_targets = None            # (targets, frame_id) from /clicked_point
@@ -427,7 +427,7 @@ def make_node():
                         topic = self.resolve_topic_name(f'{side}/camera_info')
                         raise CalibrationError(f'cloud arrived before any {topic}')
                     raise CalibrationError(f'{side}/camera_info is invalid: {cache.error}')
-            return self._rigs.get(self.infos['left'].calibration,
+            return self._stereo_models.get(self.infos['left'].calibration,
                                   self.infos['right'].calibration)
 
         def _mask(self, side: str, msg, stamp_s: float):
@@ -470,13 +470,13 @@ def make_node():
                 return
             self._apply_pending()
             try:
-                rig = self._stereo()
+                stereo = self._stereo()
             except CalibrationError as err:
                 self.diagnostics.problem('calibration', f'cloud at {stamp_s:.6f} s skipped: '
                                          f'{err}', ERROR)
                 return
             frame_id = cloud_msg.header.frame_id
-            expected = rig.left.calibration.frame_id
+            expected = stereo.left.calibration.frame_id
             if expected and frame_id != expected:     # (an info without a frame: no check)
                 self.diagnostics.problem(
                     'frame', f'cloud at {stamp_s:.6f} s skipped: its frame {frame_id!r} is not '
@@ -490,7 +490,7 @@ def make_node():
                 self.diagnostics.problem('cloud', f'cloud at {stamp_s:.6f} s skipped: {err}',
                                          ERROR)
                 return
-            result = self.driver.track(rig, points, self._mask('left', left_msg, stamp_s),
+            result = self.driver.track(stereo, points, self._mask('left', left_msg, stamp_s),
                                        self._mask('right', right_msg, stamp_s), stamp,
                                        frame_id)
             for problem in result.problems:
@@ -506,20 +506,20 @@ def make_node():
             if result.started_from not in (None, 'automatic'):
                 self.get_logger().info(f'track started from the {result.started_from} at '
                                        f'{stamp_s:.6f} s ({result.estimate.message})')
-            self._publish_model_masks(result, rig, cloud_msg.header.stamp)
+            self._publish_model_masks(result, stereo, cloud_msg.header.stamp)
             self._publish(result, cloud_msg)
             latency_ms = (time.monotonic() - arrival) * 1e3
             self.latencies_ms.append(latency_ms)
             self._report(result, latency_ms)
 
-        def _publish_model_masks(self, result, rig, stamp) -> None:
+        def _publish_model_masks(self, result, stereo, stamp) -> None:
             """The body's projection at this fit into both raw images (mono8, 255 = body)."""
             if not self.pub_model_masks or not result.has_pose:
                 return
             estimate = result.estimate
-            masks = model_masks(self.body, estimate.pose, estimate.shape, rig)
+            masks = model_masks(self.body, estimate.pose, estimate.shape, stereo)
             for pub, mask, camera in zip(self.pub_model_masks.values(), masks,
-                                         (rig.left, rig.right), strict=True):
+                                         (stereo.left, stereo.right), strict=True):
                 pub.publish(conv.numpy_to_image(np.where(mask, np.uint8(255), np.uint8(0)),
                                                 'mono8', stamp=stamp,
                                                 frame_id=camera.calibration.frame_id))

@@ -132,19 +132,20 @@ class DisparitySilhouette:
 
     Parameters
     ----------
-    rig : StereoCameraModel
+    stereo : StereoCameraModel
         The pair (rectified focal length, principal point, baseline).
     config : DisparitySilhouetteConfig, optional
     cleanup : CleanupConfig, optional
         Clean-up of the coarse and of the refined masks.
     """
 
-    def __init__(self, rig: StereoCameraModel, config: DisparitySilhouetteConfig | None = None,
+    def __init__(self, stereo: StereoCameraModel, config: DisparitySilhouetteConfig | None = None,
                  cleanup: CleanupConfig | None = None):
-        self.rig = rig
+        self.stereo = stereo
         self.config = config or DisparitySilhouetteConfig()
         self.cleanup = cleanup or CleanupConfig()
-        self._disparity = DisparityForeground(rig.f_px * rig.baseline_m, self.config.disparity)
+        self._disparity = DisparityForeground(stereo.f_px * stereo.baseline_m,
+                                              self.config.disparity)
         self._appearance: dict[str, ColorBackground | None] = dict.fromkeys(SIDES)
         self._scene: dict[str, tuple | None] = dict.fromkeys(SIDES)  # float32 mean, spread
         self._floor_key = None
@@ -227,10 +228,10 @@ class DisparitySilhouette:
         """
         d = np.asarray(disparity, dtype=np.float32)
         left = self.coarse(d)
-        right = warp_left_to_right(left, d, self.rig.delta_cx)
+        right = warp_left_to_right(left, d, self.stereo.delta_cx)
         out = []
         for side, mask, image, camera in zip(SIDES, (left, right), (left_raw, right_raw),
-                                             (self.rig.left, self.rig.right), strict=True):
+                                             (self.stereo.left, self.stereo.right), strict=True):
             model = self._appearance[side]
             refine = image is not None and model is not None and self.config.refine_edges
             if side == 'right' and not refine:
@@ -306,7 +307,7 @@ class DisparitySilhouette:
         return cached[0], cached[1]
 
     def _check_size(self, array: np.ndarray, what: str) -> None:
-        width, height = self.rig.size
+        width, height = self.stereo.size
         if array.shape[:2] != (height, width):
             raise ImageError(f'{what} is {array.shape[1] if array.ndim > 1 else "?"}x'
                              f'{array.shape[0]}, the cameras {width}x{height}')
@@ -319,16 +320,16 @@ class DisparitySilhouette:
             self._floor = (None, None, None)
             bg = self._disparity.background()
             if c.floor and bg is not None:
-                points = self.rig.points_from_disparity(bg)
+                points = self.stereo.points_from_disparity(bg)
                 plane = fit_floor(points, tolerance_m=min(c.floor_tolerance_m, 0.02))
                 if plane is not None:
                     with np.errstate(invalid='ignore'):
                         floor_px = np.abs(plane.height(points.reshape(-1, 3))).reshape(
                             bg.shape) < c.floor_tolerance_m
                     # f B (n . r(p)) per pixel, r(p) = ((u - cx) / fx, (v - cy) / fy, 1)
-                    rays = self.rig.points_from_disparity(
-                        np.full(bg.shape, self.rig.f_px * self.rig.baseline_m, np.float32))
+                    rays = self.stereo.points_from_disparity(
+                        np.full(bg.shape, self.stereo.f_px * self.stereo.baseline_m, np.float32))
                     slope = (rays @ plane.normal.astype(np.float32)) * np.float32(
-                        self.rig.f_px * self.rig.baseline_m)
+                        self.stereo.f_px * self.stereo.baseline_m)
                     self._floor = (plane, floor_px, slope.astype(np.float32))
         return self._floor

@@ -254,16 +254,16 @@ class GuidedSilhouettes:
 
     Parameters
     ----------
-    rig : StereoCameraModel
+    stereo : StereoCameraModel
     config : GuidedSilhouetteConfig, optional
     cleanup : CleanupConfig, optional
     backgrounds : (ndarray or None, ndarray or None), optional
         Images of the empty scene per camera (raw, the images' channel order).
     """
 
-    def __init__(self, rig: StereoCameraModel, config: GuidedSilhouetteConfig | None = None,
+    def __init__(self, stereo: StereoCameraModel, config: GuidedSilhouetteConfig | None = None,
                  cleanup: CleanupConfig | None = None, backgrounds=(None, None)):
-        self.rig = rig
+        self.stereo = stereo
         self.config = config or GuidedSilhouetteConfig()
         self.cleanup = cleanup or CleanupConfig()
         self._given = dict(zip(SIDES, backgrounds, strict=True))
@@ -320,11 +320,11 @@ class GuidedSilhouettes:
     def near_masks(self, disparity) -> tuple[np.ndarray, np.ndarray]:
         """The near region in both raw images (see :func:`near_region`)."""
         d = np.asarray(disparity, dtype=np.float32)
-        width, height = self.rig.size
+        width, height = self.stereo.size
         if d.shape != (height, width):
             raise ImageError(f'disparity is {d.shape[1]}x{d.shape[0]}, the cameras '
                              f'{width}x{height}')
-        points = self.rig.points_from_disparity(d)
+        points = self.stereo.points_from_disparity(d)
         c = self.config.near
         if self.floor is None and self._floor_tries < c.floor_tries:
             self._floor_tries += 1
@@ -332,16 +332,16 @@ class GuidedSilhouettes:
         cleanup = replace(self.cleanup, min_area_fraction=max(self.cleanup.min_area_fraction,
                                                               c.min_area_fraction))
         left = clean_mask(near_region(points, self.floor, c), cleanup)
-        right = clean_mask(warp_left_to_right(left, d, self.rig.delta_cx), cleanup)
-        return (self.rig.left.unrectify(left.astype(np.uint8)).astype(bool),
-                self.rig.right.unrectify(right.astype(np.uint8)).astype(bool))
+        right = clean_mask(warp_left_to_right(left, d, self.stereo.delta_cx), cleanup)
+        return (self.stereo.left.unrectify(left.astype(np.uint8)).astype(bool),
+                self.stereo.right.unrectify(right.astype(np.uint8)).astype(bool))
 
     # -- helpers -----------------------------------------------------------------------
     def _image(self, side: str, image) -> np.ndarray:
         array = np.asarray(image)
         if array.ndim == 2:
             array = array[..., None]
-        width, height = self.rig.size
+        width, height = self.stereo.size
         if array.ndim != 3 or array.shape[:2] != (height, width):
             raise ImageError(f'{side} image has shape {np.shape(image)}, the cameras '
                              f'{width}x{height}')

@@ -167,7 +167,7 @@ def default_person() -> list[Ellipsoid]:
             Ellipsoid((-0.25, 0.0, 2.45), (0.06, 0.35, 0.06), seed=13)]
 
 
-def render_pair(rig: StereoCameraModel, objects=None, background_depth_m: float = 4.0,
+def render_pair(stereo: StereoCameraModel, objects=None, background_depth_m: float = 4.0,
                 noise_sigma: float = 0.0, seed: int = 0):
     """Both raw images, masks and the left depth of a scene.
 
@@ -178,8 +178,8 @@ def render_pair(rig: StereoCameraModel, objects=None, background_depth_m: float 
         ``left_depth`` (float64, metres, stereo frame Z).
     """
     objects = default_person() if objects is None else objects
-    left, lmask, ldepth = render_view(rig.left, objects, background_depth_m, noise_sigma, seed)
-    right, rmask, _ = render_view(rig.right, objects, background_depth_m, noise_sigma,
+    left, lmask, ldepth = render_view(stereo.left, objects, background_depth_m, noise_sigma, seed)
+    right, rmask, _ = render_view(stereo.right, objects, background_depth_m, noise_sigma,
                                   seed + 1)
     return {'left': left, 'right': right, 'left_mask': lmask, 'right_mask': rmask,
             'left_depth': ldepth}
