@@ -357,12 +357,7 @@ def make_node():
         def _on_model_mask(self, side: str, msg) -> None:
             stamp = conv.stamp_to_ns(msg)
             try:
-                if msg.encoding not in ('mono8', '8UC1'):
-                    raise ImageError(f'model mask encoding {msg.encoding!r} is not '
-                                     'supported; supported: mono8')
-                if msg.encoding == '8UC1':
-                    msg.encoding = 'mono8'
-                mask = conv.image_to_numpy(msg)
+                mask = conv.mask_to_numpy(msg, 'model mask')
             except ImageError as err:
                 self.diagnostics.problem('model_mask', f'{side} model mask at '
                                          f'{stamp / 1e9:.6f} s ignored: {err}', ERROR)

@@ -435,12 +435,7 @@ def make_node():
             if msg is None:
                 return None
             try:
-                if msg.encoding not in ('mono8', '8UC1'):
-                    raise ImageError(f'silhouette encoding {msg.encoding!r} is not supported;'
-                                     ' supported: mono8')
-                if msg.encoding == '8UC1':
-                    msg.encoding = 'mono8'
-                return conv.image_to_numpy(msg)
+                return conv.mask_to_numpy(msg, 'silhouette')
             except ImageError as err:
                 self.diagnostics.problem('silhouette', f'{side} silhouette at {stamp_s:.6f} s'
                                          f' ignored: {err}', ERROR)

@@ -27,6 +27,7 @@ from sensor_msgs.msg import (
 from std_msgs.msg import Header
 from stereo_msgs.msg import DisparityImage
 
+from bodyfit_ros.errors import ImageError
 from bodyfit_ros.ros import msgconv
 from bodyfit_ros.ros.msgconv import (
     IMAGE_ENCODINGS,
@@ -77,6 +78,20 @@ def make_header(stamp, frame_id: str) -> Header:
 
 
 # -- Image --------------------------------------------------------------------------------
+def mask_to_numpy(msg: Image, what: str = 'mask') -> np.ndarray:
+    """A mono8 mask message (silhouette, model mask) as a uint8 (H, W) array.
+
+    Raises
+    ------
+    ImageError
+        Another encoding than ``mono8`` / ``8UC1``, or a malformed image.
+    """
+    if msg.encoding not in ('mono8', '8UC1'):
+        raise ImageError(f'{what} encoding {msg.encoding!r} is not supported; supported: '
+                         'mono8')
+    return image_to_numpy(msg)
+
+
 def image_to_numpy(msg: Image) -> np.ndarray:
     """The pixels of a ``sensor_msgs/Image``: :func:`msgconv.image_to_array` (RGB rule).
 
