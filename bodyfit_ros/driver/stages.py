@@ -1,13 +1,14 @@
 """The per-camera stages before tracking: stereo points and silhouettes.
 
 ``stereo_node`` runs :class:`StereoStage`, ``silhouette_node`` one
-:class:`CameraSilhouette` per camera (colour methods) or one :class:`GuidedSilhouetteStage`
-(the default, ``guided``: disparity and the tracker's model masks), and the one-process
-driver
+:class:`CameraSilhouette` per camera (colour methods) or one
+:class:`GuidedSilhouetteStage` (``method:=guided``: disparity and the tracker's model
+masks), and the one-process driver
 (:class:`bodyfit_ros.driver.stereo_driver.StereoFrameDriver`) runs exactly the same
 objects, so a cloud and a mask mean the same live and offline. The cloud crosses from the
 stereo stage to the tracking stage as ``points2`` carries it: float32 points, valid ones
-only (:func:`cloud_as_published`), laid back on the pixel grid by :func:`organize_cloud`.
+only (:func:`cloud_as_published`), laid back on the pixel grid by :func:`organize_cloud`
+(the one-process driver hands over that grid directly: the same array).
 """
 
 from dataclasses import dataclass, replace

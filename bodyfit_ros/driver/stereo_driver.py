@@ -3,15 +3,16 @@
 The live path splits a frame over three nodes — ``stereo_node`` (:class:`StereoStage`),
 ``silhouette_node`` (one :class:`CameraSilhouette` per camera) and ``tracker_node``
 (:class:`TrackingDriver`) — and :class:`StereoFrameDriver` runs the same three objects in
-that order, handing the cloud over as ``points2`` carries it (float32, valid points
-only), so offline tools (``track_bag``, the benchmarks, ``refine_shape``) get what the
+that order, handing the cloud over as ``points2`` carries it (float32; where the tracker
+lays it on the pixel grid, that grid directly, see :meth:`StereoFrameDriver._cloud`), so
+offline tools (``track_bag``, the benchmarks, ``refine_shape``) get what the
 nodes publish, to rounding. Frames wait as they do live: while the silhouettes' background
 is learned (silhouette_node publishes nothing then) and before a clicked pair. One
 thing only the one-process driver can do: a clicked pair that comes before all
 background frames were learned ends the learning with the frames seen so far (the
 clicked pair shows the person; silhouette_node does not know the clicks).
 
-With the default ``guided`` silhouettes the stereo stage runs first on every pair (the
+With the ``guided`` silhouettes the stereo stage runs first on every pair (the
 silhouettes need its disparity) and the body's projection at each fit is handed to the
 silhouette stage for the following pairs, as tracker_node's ``*/model_mask`` reach
 silhouette_node live (:class:`~bodyfit_ros.driver.stages.GuidedSilhouetteStage` picks the
@@ -160,9 +161,20 @@ class StereoFrameDriver:
                               right_mask)
         stereo = self.stereo.process(self.stereo_model, left_raw, right_raw,
                                      color_order=color_order)
-        frame = self.tracking.track(self.stereo_model, cloud_as_published(stereo), left_mask,
-                                    right_mask, stamp_ns, frame_id)
+        frame = self.tracking.track(self.stereo_model, self._cloud(stereo, left_mask),
+                                    left_mask, right_mask, stamp_ns, frame_id)
         return PairResult(frame, stereo, left_mask, right_mask)
+
+    def _cloud(self, stereo, left_mask) -> np.ndarray:
+        """The cloud for the tracking stage, as stereo_node publishes it (float32).
+
+        Where the tracker lays the cloud on the pixel grid (a left silhouette gates the
+        points) it gets that grid directly: the same array
+        (:func:`~bodyfit_ros.driver.stages.organize_cloud` of the valid points), without
+        the cost of rebuilding it. Otherwise the valid points, in stereo_node's order.
+        """
+        gated = left_mask is not None and self.config.tracking.frame.mask_points
+        return cloud_as_published(stereo, organized=gated)
 
     def _process_guided(self, left_raw, right_raw, stamp_ns: int, frame_id: str,
                         color_order: str) -> PairResult:
@@ -175,8 +187,8 @@ class StereoFrameDriver:
             frame = self.tracking.waiting_result(stamp_ns)
             return PairResult(replace(frame, problems=frame.problems + notes), None,
                               masks.left, masks.right, use)
-        frame = self.tracking.track(self.stereo_model, cloud_as_published(stereo), masks.left,
-                                    masks.right, stamp_ns, frame_id)
+        frame = self.tracking.track(self.stereo_model, self._cloud(stereo, masks.left),
+                                    masks.left, masks.right, stamp_ns, frame_id)
         if frame.has_pose:
             self.guided.set_model_masks(stamp_ns, *model_masks(
                 self.body, frame.estimate.pose, frame.estimate.shape, self.stereo_model))
