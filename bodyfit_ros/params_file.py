@@ -20,7 +20,7 @@ def _matches(key: str, node: str) -> bool:
     return key == node or key.endswith('/' + node)
 
 
-def read_node_parameters(path, node: str, known=None) -> dict:
+def read_node_parameters(path, node: str, known=None, required: bool = True) -> dict:
     """One node's ``ros__parameters`` from a ROS 2 parameters file.
 
     The node's sections are those whose key is ``node``, ``/**/node`` or ends in
@@ -37,6 +37,8 @@ def read_node_parameters(path, node: str, known=None) -> dict:
         The node's parameter names: a key of the node's own sections not among them is
         refused (ROS would ignore it silently). Keys of ``/**`` sections, meant for every
         node, are not checked.
+    required : bool
+        Refuse a file without a section for the node (else: no values).
 
     Returns
     -------
@@ -66,6 +68,8 @@ def read_node_parameters(path, node: str, known=None) -> dict:
         values = _flattened(section['ros__parameters'])
         (wildcard if is_wildcard else own).update(values)
         found = True
+    if not found and not required:
+        return {}
     if not found:
         sections = ', '.join(str(k) for k in document) or 'none'
         raise InputError(f'{path}: no section for node {node} (sections: {sections})')

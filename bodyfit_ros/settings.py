@@ -235,6 +235,22 @@ class Param:
         """None when ``value`` is allowed, else a one-line reason naming the parameter."""
         return _reason(self.name, value, self.default, self.min, self.max, self.choices)
 
+    def accept(self, value):
+        """``value`` as this parameter takes it (an int for a float is a float).
+
+        Raises
+        ------
+        InputError
+            The value is not allowed (:meth:`check`'s reason).
+        """
+        if isinstance(self.default, float) and isinstance(value, int) \
+                and not isinstance(value, bool):
+            value = float(value)
+        reason = self.check(value)
+        if reason:
+            raise InputError(reason)
+        return value
+
     def help_line(self) -> str:
         """One line for ``--help``."""
         extra = []

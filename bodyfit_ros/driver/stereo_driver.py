@@ -116,7 +116,6 @@ class StereoFrameDriver:
         else:
             self.silhouettes = {side: CameraSilhouette(config.silhouettes, image)
                                 for side, image in zip(SIDES, images, strict=True)}
-        self.body = body
         self.tracking = TrackingDriver(body, config.tracking, clicks)
 
     @property
@@ -191,6 +190,7 @@ class StereoFrameDriver:
                                     masks.left, masks.right, stamp_ns, frame_id)
         if frame.has_pose:
             self.guided.set_model_masks(stamp_ns, *model_masks(
-                self.body, frame.estimate.pose, frame.estimate.shape, self.stereo_model))
+                self.tracking.body, frame.estimate.pose, frame.estimate.shape,
+                self.stereo_model))
         return PairResult(replace(frame, problems=notes + frame.problems), stereo,
                           masks.left, masks.right, use)

@@ -256,14 +256,15 @@ class TrackingDriver:
     def _predicted_region(self) -> BodyRegion | None:
         """The predicted body's metaballs, dilated by ``frame.body_gate_m`` (or None)."""
         predicted = self.tracker.prediction()
-        if predicted is None:
-            return None
-        balls = self.body.metaball_ellipsoids(*predicted)
-        return BodyRegion(balls.centres, balls.radii.max(axis=1) + self.config.frame.body_gate_m)
+        return None if predicted is None else self._region_of(*predicted)
 
     def _clicked_region(self, targets: dict) -> BodyRegion:
         """The body fitted to the clicked key points, its metaballs dilated."""
         pose, shape, _ = fit_to_keypoints(self.body, targets)
+        return self._region_of(pose, shape)
+
+    def _region_of(self, pose: np.ndarray, shape: np.ndarray) -> BodyRegion:
+        """The body's metaballs at a state, each a ball dilated by ``frame.body_gate_m``."""
         balls = self.body.metaball_ellipsoids(pose, shape)
         return BodyRegion(balls.centres, balls.radii.max(axis=1) + self.config.frame.body_gate_m)
 

@@ -83,14 +83,7 @@ def declare_parameters(node: Node, specs: Sequence[Param]) -> dict[str, object]:
             param = node.declare_parameter(spec.name, spec.default, descriptor(spec))
         except Exception as err:  # rclpy raises its own exception types for bad overrides
             raise InputError(f'parameter {spec.name}: {err}') from err
-        value = param.value
-        if isinstance(spec.default, float) and isinstance(value, int) \
-                and not isinstance(value, bool):
-            value = float(value)
-        reason = spec.check(value)
-        if reason:
-            raise InputError(reason)
-        values[spec.name] = value
+        values[spec.name] = spec.accept(param.value)
     node.add_on_set_parameters_callback(on_set)
     return values
 

@@ -12,21 +12,9 @@ from pathlib import Path
 from bodyfit_ros.driver import DriverConfig
 from bodyfit_ros.errors import InputError
 from bodyfit_ros.params_file import read_node_parameters
-from bodyfit_ros.yaml_file import read_yaml
 
 #: Parameters every ROS 2 node has (a params file may set them).
 ROS_BUILTIN_PARAMS = frozenset({'use_sim_time'})
-
-
-def _section_names(path: Path) -> list[str]:
-    document = read_yaml(path, 'parameters file')
-    if not isinstance(document, dict):
-        raise InputError(f'{path}: a parameters file maps node names to ros__parameters')
-    return [str(key) for key in document]
-
-
-def _has_section(names: list[str], node: str) -> bool:
-    return any(name == node or name.endswith('/' + node) for name in names)
 
 
 def node_values(path, node_module, required: bool = False) -> dict:
@@ -47,22 +35,15 @@ def node_values(path, node_module, required: bool = False) -> dict:
         No section (when required), or keys the node does not declare.
     """
     path = Path(path)
-    node = node_module.NODE_NAME
-    names = _section_names(path)
     values = {p.name: p.default for p in node_module.PARAMS}
-    if not required and not _has_section(names, node):
-        return values
-    given = read_node_parameters(path, node, known=set(values) | ROS_BUILTIN_PARAMS)
+    given = read_node_parameters(path, node_module.NODE_NAME,
+                                 known=set(values) | ROS_BUILTIN_PARAMS, required=required)
     for spec in node_module.PARAMS:
         if spec.name in given:  # (the nodes' own checks: rclpy applies them live)
-            value = given[spec.name]
-            if isinstance(spec.default, float) and isinstance(value, int) \
-                    and not isinstance(value, bool):
-                value = float(value)
-            reason = spec.check(value)
-            if reason:
-                raise InputError(f'{path}: {reason}')
-            values[spec.name] = value
+            try:
+                values[spec.name] = spec.accept(given[spec.name])
+            except InputError as err:
+                raise InputError(f'{path}: {err}') from err
     return values
 
 

@@ -57,3 +57,12 @@ def test_bad_params_files_are_refused_with_one_line(tmp_path, text, message):
     with pytest.raises(InputError, match=message.replace('.', r'\.')) as caught:
         driver_config_from_file(path)
     assert '\n' not in str(caught.value)
+
+
+def test_a_wildcard_section_reaches_a_stage_without_its_own_section(tmp_path):
+    path = tmp_path / 'params.yaml'
+    path.write_text('/**:\n  ros__parameters:\n    subpixel.enabled: false\n'
+                    '/**/tracker_node:\n  ros__parameters:\n    tracker.max_iterations: 4\n')
+    config = driver_config_from_file(path)
+    assert not config.stereo.refine_subpixel
+    assert config.tracking.tracker.max_iterations == 4
