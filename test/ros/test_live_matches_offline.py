@@ -1,8 +1,8 @@
 """Live and offline are one program: the three nodes over DDS give track_bag's keypoints.
 
 The demo bag's first frames are played, pair by pair, into ``stereo_node →
-silhouette_node → tracker_node`` (separate processes, loopback DDS, all defaults, the
-same clicks file), each pair only after the tracker answered the previous one, so nothing
+silhouette_node → tracker_node`` (separate processes, loopback DDS, all defaults but
+reliable subscriptions, the same clicks file), each pair only after the tracker answered the previous one, so nothing
 is dropped; ``track_bag`` tracks the same frames offline. Both must track the same frames
 and their keypoints must agree per frame to well under a millimetre (median ≤ 1 mm, 95th
 percentile ≤ 5 mm: what rounding in a chaotic fit may leave).
@@ -76,7 +76,10 @@ def test_three_nodes_over_dds_give_track_bags_keypoints(tmp_path):
 
     topics, pairs = recorded_pairs()
     assert len(pairs) == FRAMES
-    remap = ['-r', f'__ns:={NAMESPACE}']
+    # Reliable subscriptions: under load a best-effort image lost by silhouette_node shifts
+    # its background learning by a frame, which is a dropped frame, not a difference of
+    # the two programs (what this test measures).
+    remap = ['-r', f'__ns:={NAMESPACE}', '-p', 'qos.subscriber.reliability:=reliable']
     nodes = [NodeProcess('stereo_node', remap),
              NodeProcess('silhouette_node', remap),
              NodeProcess('tracker_node', remap + ['-p', f'init.clicks_file:={BAG}/clicks.yaml'])]
