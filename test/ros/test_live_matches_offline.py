@@ -3,9 +3,10 @@
 The demo bag's first frames are played, pair by pair, into ``stereo_node →
 silhouette_node → tracker_node`` (separate processes, loopback DDS, all defaults but
 reliable subscriptions, the same clicks file), each pair only after the tracker answered
-the previous one, so nothing is dropped; ``track_bag`` tracks the same frames offline. Both must track the same frames
-and their keypoints must agree per frame to well under a millimetre (median ≤ 1 mm, 95th
-percentile ≤ 5 mm: what rounding in a chaotic fit may leave).
+the previous one, so nothing is dropped; ``track_bag`` tracks the same frames offline.
+Both must track the same frames and their keypoints must agree per frame to well under a
+millimetre (median ≤ 1 mm, 95th percentile ≤ 5 mm: what rounding in a chaotic fit may
+leave).
 """
 
 import os
