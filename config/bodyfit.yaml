@@ -11,6 +11,10 @@
     sync.tolerance_ms: 5.0
     # Images buffered per camera while waiting for a partner.
     sync.queue_size: 8
+    # A camera whose images stop this long while the other's keep coming is reported (diagnostics WARN; 0 = never), seconds.
+    sync.camera_timeout_s: 2.0
+    # An image older than the newest by more than this means time jumped back (a bag looped): the synchronizer restarts (0 = never), seconds.
+    sync.time_jump_s: 1.0
     # Matcher: 0 = block matching (BM), 1 = semi-global (SGBM).
     stereo_algorithm: 1
     # BM only: odd pre-filter window side, pixels.
@@ -161,6 +165,8 @@
     disparity.sync_tolerance_ms: 5.0
     # Images buffered per camera while their disparity is being matched.
     disparity.sync_queue_size: 10
+    # An input older than the newest by more than this means time jumped back (a bag looped): synchronizer and backgrounds restart (0 = never), seconds.
+    time_jump_s: 1.0
     # Opening radius (speckle removal; 0 = none), pixels.
     cleanup.open_radius_px: 1
     # Closing radius (gap bridging; 0 = none), pixels.
@@ -329,6 +335,8 @@
     init.clicks_max_delay_s: 0.5
     # Keypoints to click with RViz Publish Point (/clicked_point), in this order.
     init.click_order: ['pelvis', 'neck', 'head', 'l_wrist', 'r_wrist', 'l_ankle', 'r_ankle']
+    # Frames in a row with too few person points (the person left the view) after which the track is forgotten: the next ones are no_person, and the person's return starts a new track automatically (0 = coast for ever, lost), frames.
+    init.forget_after_frames: 15
     # Reliability of the subscriptions (sensor data: best_effort).
     qos.subscriber.reliability: 'best_effort'
     # History depth of the subscriptions, messages.

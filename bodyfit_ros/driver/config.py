@@ -108,7 +108,7 @@ class FloorConfig:
 
 @dataclass(frozen=True)
 class InitConfig:
-    """Where the track starts."""
+    """Where the track starts, and when a track whose person left is given up."""
 
     clicks_file: str = setting(
         '', 'clicks.yaml (DESIGN.md §5): start the track at the clicked pair (first frame '
@@ -120,6 +120,11 @@ class InitConfig:
     click_order: tuple = setting(
         REQUIRED_CLICKS, 'Keypoints to click with RViz Publish Point (/clicked_point), in '
         'this order.', runtime=False)
+    forget_after_frames: int = setting(
+        15, 'Frames in a row with too few person points (the person left the view) after '
+        'which the track is forgotten: the next ones are no_person, and the person\'s '
+        'return starts a new track automatically (0 = coast for ever, lost).',
+        unit='frames', min=0, max=100000)
 
     def __post_init__(self):
         check_settings(self)

@@ -117,6 +117,8 @@ class TrackingDriver:
         self.floor: Plane | None = None
         self._floor_tries = 0
         self._clicked: tuple[dict, str] | None = None
+        #: Frames in a row the running track had too few person points (coasted).
+        self.frames_without_person = 0
 
     # -- control -------------------------------------------------------------------------
     def reconfigure(self, config: TrackingConfig) -> None:
@@ -125,8 +127,13 @@ class TrackingDriver:
         self.tracker.reconfigure(config.tracker)
 
     def reset(self) -> None:
-        """Forget the track; the next frame initialises again (the floor is kept)."""
+        """Forget the track; the next frame initialises again (the floor is kept).
+
+        What a node calls when time jumps back (a bag looped): with the stamps, the
+        constant-velocity prediction and the shape estimate of the old track are void.
+        """
         self.tracker.reset()
+        self.frames_without_person = 0
 
     def use_clicked_points(self, targets: dict, frame_id: str = '') -> None:
         """(Re-)start the track at the next frame from 3-D key points clicked in RViz.
@@ -210,6 +217,7 @@ class TrackingDriver:
             observations = build_frame_observations(
                 stereo, fit_points, None, None, self.config.frame, floor=self.floor,
                 region=self._clicked_region(targets))
+        forgotten = self._forget_when_gone(observations, targets)
         estimate = None
         if targets is not None:
             try:
@@ -233,12 +241,37 @@ class TrackingDriver:
             return FrameResult(stamp_ns, TrackState.LOST, None, observations, None,
                                tuple(problems), fit_s, 'non-finite fit; track reset')
         message = estimate.message
+        if forgotten:
+            message = (f'no person for {self.frames_without_person} frames: track forgotten '
+                       f'({message})')
         if source is not None and source != 'automatic':
             message = f'initialised from the {source}: {message}'
         return FrameResult(stamp_ns, estimate.state, estimate, observations, source,
                            tuple(problems), fit_s, message)
 
     # -- helpers -------------------------------------------------------------------------
+    def _forget_when_gone(self, observations: FrameObservations, targets) -> bool:
+        """Give the track up once the person has been out of view long enough.
+
+        A running track coasts (state ``lost``, the pose predicted) through frames with
+        too few person points; after ``init.forget_after_frames`` of them in a row it is
+        reset, so the frames say ``no_person`` until the person is back and a new track
+        starts. Returns True when this frame gave it up or it stays given up.
+        """
+        if targets is not None or len(observations.points) >= self.config.tracker.min_points:
+            self.frames_without_person = 0
+            return False
+        if not self.tracker.initialized:
+            if self.frames_without_person:
+                self.frames_without_person += 1
+            return self.frames_without_person > 0
+        self.frames_without_person += 1
+        limit = self.config.init.forget_after_frames
+        if limit > 0 and self.frames_without_person > limit:
+            self.tracker.reset()
+            return True
+        return False
+
     @staticmethod
     def _checked_mask(side: str, mask, camera, problems: list) -> np.ndarray | None:
         """A silhouette as a bool array of the camera's size, or None (reported)."""

@@ -29,6 +29,14 @@ Topics (relative, so ``--ros-args -r __ns:=/stereo`` places them):
   right image through the disparity, resampled onto the raw images, its outline located by
   the appearance change near it; stamps = the disparity's, frames = the camera infos'.
 - publishes ``/diagnostics``.
+
+Faults: time jumping back by more than ``time_jump_s`` (a bag looped) is a clean restart,
+logged in one line: the synchronizer, the learned backgrounds (``background``, ``median``,
+``disparity``, ``guided``: learned again from the next images, as on the first pass; a
+background read from a file is read again) and the stored model masks are forgotten. A
+camera_info that changes mid-stream (``disparity``, ``guided``) is used from the next
+disparity: the stage is rebuilt for the new rectification, so its background disparity is
+learned again; one line says what changed.
 """
 
 from __future__ import annotations
@@ -90,6 +98,10 @@ PARAMS = (
           read_only=True),
     Param('disparity.sync_queue_size', 10, 'Images buffered per camera while their '
           'disparity is being matched.', min=1, max=100, read_only=True),
+    Param('time_jump_s', 1.0,
+          'An input older than the newest by more than this means time jumped back (a bag '
+          'looped): synchronizer and backgrounds restart (0 = never), seconds.', min=0.0,
+          max=1e6, read_only=True),
     *params_of(sil.CleanupConfig, 'cleanup'),
     Param('diagnostics.period_s', 1.0, 'Period of the /diagnostics status, seconds.',
           min=0.0, max=60.0, read_only=True),
@@ -149,12 +161,12 @@ def make_node():
         read_background_image,
     )
     from bodyfit_ros.ros import conversions as conv
+    from bodyfit_ros.ros.calibration import StereoCalibration
     from bodyfit_ros.ros.diagnostics import ERROR, WARN, Diagnostics
     from bodyfit_ros.ros.pace import Pace
     from bodyfit_ros.ros.params import declare_parameters
     from bodyfit_ros.ros.qos import create_publisher, create_subscription, qos_from_parameters
-    from bodyfit_ros.ros.sync import LatestWorker, Synchronizer
-    from bodyfit_ros.vision.camera import StereoModelCache
+    from bodyfit_ros.ros.sync import LatestWorker, Synchronizer, TimeJump, describe_jump
 
     class SilhouetteNode(Node):
         """Person masks per camera."""
@@ -176,10 +188,13 @@ def make_node():
             self.pace = Pace(self.diagnostics.log, 'images')
             self.workers, self.worker, self.sync = {}, None, None
             self.extractors = dict.fromkeys(SIDES)
+            self.time_jump = TimeJump(v['time_jump_s'])
+            self._reset_lock = threading.Lock()
+            self._resets = set()                    # workers to restart: 'left', 'right', ...
             self.subs = []
             if self.method in ('disparity', 'guided'):
-                self.infos = {s: conv.CameraInfoCache() for s in SIDES}
-                self._stereo_models = StereoModelCache()
+                self.calibration = StereoCalibration(
+                    lambda side: self.resolve_topic_name(f'{side}/camera_info'))
                 self.disp_model = None
                 self.guided = None                  # GuidedSilhouetteStage, per stereo
                 self._model_lock = threading.Lock()
@@ -199,18 +214,20 @@ def make_node():
                         3, self.worker.submit,
                         tolerance_ns=int(round(v['disparity.sync_tolerance_ms'] * 1e6)),
                         queue_size=v['disparity.sync_queue_size'], on_drop=self._on_sync_drop)
-                    on_disparity = self.sync.input(0, conv.stamp_to_ns)
+                    feeds = [self.sync.input(i, conv.stamp_to_ns) for i in range(3)]
                     for i, s in enumerate(SIDES):
                         self.subs.append(create_subscription(
                             self, Image, f'{s}/image_raw',
-                            guard(self.sync.input(i + 1, conv.stamp_to_ns)), sub_qos))
+                            guard(self._checking_time(feeds[i + 1])), sub_qos))
+                    on_disparity = feeds[0]
                 else:
                     self.sync = None
 
                     def on_disparity(msg):
                         self.worker.submit((msg, None, None))
-                self.subs.append(create_subscription(self, DisparityImage, 'disparity',
-                                                     guard(on_disparity), sub_qos))
+                self.subs.append(create_subscription(
+                    self, DisparityImage, 'disparity',
+                    guard(self._checking_time(on_disparity)), sub_qos))
                 for s in SIDES:
                     self.subs.append(create_subscription(
                         self, CameraInfo, f'{s}/camera_info',
@@ -221,7 +238,8 @@ def make_node():
                                                 name=f'silhouette-{s}') for s in SIDES}
                 for s in SIDES:
                     self.subs.append(create_subscription(
-                        self, Image, f'{s}/image_raw', self.workers[s].submit, sub_qos))
+                        self, Image, f'{s}/image_raw',
+                        self._checking_time(self.workers[s].submit), sub_qos))
             self.add_on_set_parameters_callback(self._on_params)
             self.get_logger().info(
                 f'silhouette_node: method {self.method} → '
@@ -242,6 +260,37 @@ def make_node():
                 if extractor is not None:
                     extractor.config = self.stage_config
             return SetParametersResult(successful=True)
+
+        # -- time jumping back ---------------------------------------------------------
+        def _checking_time(self, feed):
+            """A subscription callback: a time jump restarts the node, then ``feed(msg)``."""
+            def on_message(msg):
+                stamp = conv.stamp_to_ns(msg)
+                before = self.time_jump.check(stamp)
+                if before is not None:
+                    self._restart(before, stamp)
+                feed(msg)
+            return on_message
+
+        def _restart(self, before: int, stamp: int) -> None:
+            """Forget what was keyed on the old time line (the workers at their next item)."""
+            if self.sync is not None:
+                self.sync.reset()
+            with self._reset_lock:
+                self._resets.update(SIDES + ('stereo',))
+            if self.method == 'guided':
+                with self._model_lock:
+                    self._model_masks = dict.fromkeys(SIDES)
+            self.diagnostics.problem('time', describe_jump(
+                before, stamp, 'synchronizer, backgrounds and model masks'), WARN)
+
+        def _take_reset(self, what: str) -> bool:
+            """Whether the worker of ``what`` has to restart (once per time jump)."""
+            with self._reset_lock:
+                if what not in self._resets:
+                    return False
+                self._resets.discard(what)
+                return True
 
         def _on_worker_error(self, err: BaseException) -> None:
             self.diagnostics.problem('internal', f'frame failed: {type(err).__name__}: {err}',
@@ -265,6 +314,8 @@ def make_node():
         # -- colour methods ------------------------------------------------------------
         def _process_image(self, side: str, msg) -> None:
             stamp_s = conv.stamp_to_ns(msg) / 1e9
+            if self._take_reset(side):
+                self.extractors[side] = None        # learned again, or re-read from its file
             try:
                 if msg.encoding == '32FC1':
                     raise ImageError("unsupported image encoding '32FC1' for silhouettes; "
@@ -301,26 +352,21 @@ def make_node():
                     ['disparity', 'left image', 'right image']), WARN)
 
         def _on_info(self, side: str, msg) -> None:
-            error = self.infos[side].update_reporting(msg)
-            if error is not None:
-                self.diagnostics.problem('calibration', f'{side}/camera_info rejected: {error}',
-                                         ERROR)
-
-        def _stereo(self):
-            for s in SIDES:
-                cache = self.infos[s]
-                if cache.calibration is None:
-                    raise CalibrationError(
-                        f'disparity arrived before any valid {s}/camera_info'
-                        + (f' ({cache.error})' if cache.error else ''))
-            return self._stereo_models.get(self.infos['left'].calibration,
-                                  self.infos['right'].calibration)
+            update = self.calibration.update(side, msg)
+            if update.rejected is not None:
+                self.diagnostics.problem('calibration', f'{side}/camera_info rejected: '
+                                         f'{update.rejected}', ERROR)
+            if update.changed is not None:
+                self.diagnostics.problem(f'camera_info.{side}', update.changed + ' (background '
+                                         'disparity learned again)', WARN)
 
         def _process_disparity(self, item) -> None:
             msg, *image_msgs = item
             stamp_s = conv.stamp_to_ns(msg) / 1e9
+            if self._take_reset('stereo'):
+                self.disp_model = self.guided = None  # backgrounds learned again
             try:
-                stereo = self._stereo()
+                stereo = self.calibration.stereo('disparity')
                 disparity = conv.msg_to_disparity(msg)
                 width, height = stereo.size
                 if disparity.shape != (height, width):
@@ -351,7 +397,8 @@ def make_node():
                                          f'{err}', ERROR)
                 return
             for s, mask in zip(SIDES, masks, strict=True):
-                self._publish(s, mask, msg.header.stamp, self.infos[s].calibration.frame_id)
+                self._publish(s, mask, msg.header.stamp,
+                              getattr(stereo, s).calibration.frame_id)
 
         # -- guided method -------------------------------------------------------------
         def _on_model_mask(self, side: str, msg) -> None:
@@ -399,7 +446,7 @@ def make_node():
                                          else 'background', f'images at {stamp_s:.6f} s: '
                                          f'{note}', WARN)
             for s, mask in zip(SIDES, (masks.left, masks.right), strict=True):
-                self._publish(s, mask, stamp, self.infos[s].calibration.frame_id)
+                self._publish(s, mask, stamp, getattr(stereo, s).calibration.frame_id)
             self.diagnostics.set_values(prior=masks.prior, model_mask=use.message,
                                         background_known=f'{masks.known_fraction:.3f}')
             if not use.used and self._model_masks_seen:

@@ -15,6 +15,14 @@ Topics (relative; start with ``--ros-args -r __ns:=/stereo`` to match ``/stereo/
 
 Messages nobody subscribes to are not built. Slow frames are dropped, not queued
 (synchronizer + drop-stale worker, latest wins).
+
+Faults: a camera whose images stop for ``sync.camera_timeout_s`` while the other's keep
+coming is reported (a WARN status naming the silent topic; the other camera's images are
+dropped, never queued, and pairs are served again with the stopped camera's next image,
+logged once). Time jumping back by more than ``sync.time_jump_s`` (a bag looped) resets
+the synchronizer, logged in one line. A camera_info that changes mid-stream (a new
+calibration) is used from the next pair: the rectification maps are rebuilt from it, and
+one line says what changed.
 """
 
 from __future__ import annotations
@@ -60,6 +68,13 @@ PARAMS = (
           min=0.0, max=1000.0),
     Param('sync.queue_size', 8, 'Images buffered per camera while waiting for a partner.',
           min=1, max=100, read_only=True),
+    Param('sync.camera_timeout_s', 2.0,
+          'A camera whose images stop this long while the other\'s keep coming is reported '
+          '(diagnostics WARN; 0 = never), seconds.', min=0.0, max=3600.0, read_only=True),
+    Param('sync.time_jump_s', 1.0,
+          'An image older than the newest by more than this means time jumped back (a bag '
+          'looped): the synchronizer restarts (0 = never), seconds.', min=0.0, max=1e6,
+          read_only=True),
     Param('stereo_algorithm', 1, 'Matcher: 0 = block matching (BM), 1 = semi-global (SGBM).',
           choices=(0, 1)),
     _matcher('prefilter_size'),
@@ -134,12 +149,12 @@ def make_node():
 
     from bodyfit_ros.driver.stages import StereoStage
     from bodyfit_ros.ros import conversions as conv
+    from bodyfit_ros.ros.calibration import StereoCalibration
     from bodyfit_ros.ros.diagnostics import ERROR, WARN, Diagnostics
     from bodyfit_ros.ros.pace import Pace
     from bodyfit_ros.ros.params import declare_parameters
     from bodyfit_ros.ros.qos import create_publisher, create_subscription, qos_from_parameters
-    from bodyfit_ros.ros.sync import LatestWorker, Synchronizer
-    from bodyfit_ros.vision.camera import StereoModelCache
+    from bodyfit_ros.ros.sync import LatestWorker, Synchronizer, TimeJump, describe_jump
 
     class StereoNode(Node):
         """Disparity and point cloud from a synchronized stereo pair."""
@@ -151,8 +166,10 @@ def make_node():
             self.diagnostics = Diagnostics(self, period_s=v['diagnostics.period_s'],
                                            log_period_s=v['log.throttle_s'])
             self.stage = StereoStage(stereo_stage_config_from(v))
-            self._stereo_models = StereoModelCache()
-            self.infos = {'left': conv.CameraInfoCache(), 'right': conv.CameraInfoCache()}
+            self.calibration = StereoCalibration(
+                lambda side: self.resolve_topic_name(f'{side}/camera_info'))
+            self.time_jump = TimeJump(v['sync.time_jump_s'])
+            self._silent = {}                     # input index -> seconds, while reported
             self.frames = 0
             self.pace = Pace(self.diagnostics.log, 'stereo pairs')
             sub_qos = qos_from_parameters(v, 'subscriber')
@@ -170,16 +187,21 @@ def make_node():
             self.pub_disparity = create_publisher(self, DisparityImage, 'disparity', pub_qos)
             self.pub_points = create_publisher(self, PointCloud2, 'points2', pub_qos)
             guard = self.diagnostics.guard
+            self.image_topics = [self.resolve_topic_name(f'{s}/{kind}')
+                                 for s in ('left', 'right')]
             self.subs = [
                 create_subscription(self, Image, f'left/{kind}',
-                                    guard(self.sync.input(0, conv.stamp_to_ns)), sub_qos),
+                                    guard(lambda m: self._on_image(0, m)), sub_qos),
                 create_subscription(self, Image, f'right/{kind}',
-                                    guard(self.sync.input(1, conv.stamp_to_ns)), sub_qos),
+                                    guard(lambda m: self._on_image(1, m)), sub_qos),
                 create_subscription(self, CameraInfo, 'left/camera_info',
                                     guard(lambda m: self._on_info('left', m)), sub_qos),
                 create_subscription(self, CameraInfo, 'right/camera_info',
                                     guard(lambda m: self._on_info('right', m)), sub_qos),
             ]
+            if v['sync.camera_timeout_s'] > 0:
+                self._camera_timer = self.create_timer(
+                    min(0.5, v['sync.camera_timeout_s'] / 2), self._check_cameras)
             self.add_on_set_parameters_callback(self._on_params)
             self.get_logger().info(
                 f'stereo_node: {kind} → {self.resolve_topic_name("disparity")}, '
@@ -207,10 +229,41 @@ def make_node():
 
         # -- callbacks -------------------------------------------------------------------
         def _on_info(self, side: str, msg) -> None:
-            error = self.infos[side].update_reporting(msg)
-            if error is not None:
-                self.diagnostics.problem('calibration', f'{side}/camera_info rejected: {error}',
-                                         ERROR)
+            update = self.calibration.update(side, msg)
+            if update.rejected is not None:
+                self.diagnostics.problem('calibration', f'{side}/camera_info rejected: '
+                                         f'{update.rejected}', ERROR)
+            if update.changed is not None:
+                self.diagnostics.problem(f'camera_info.{side}', update.changed, WARN)
+
+        def _on_image(self, index: int, msg) -> None:
+            stamp = conv.stamp_to_ns(msg)
+            before = self.time_jump.check(stamp)
+            if before is not None:
+                self.sync.reset()
+                self.diagnostics.problem('time', describe_jump(before, stamp, 'synchronizer'),
+                                         WARN)
+            self.sync.add(index, stamp, msg)
+
+        def _check_cameras(self) -> None:
+            """Report a camera that stopped while the other goes on, and its return."""
+            timeout = self.values['sync.camera_timeout_s']
+            silent = dict(self.sync.silent_inputs(timeout))
+            ages = self.sync.arrival_ages() or [0.0, 0.0]
+            for index, seconds in silent.items():
+                other = self.image_topics[1 - index]
+                self.diagnostics.problem(
+                    'camera', f'no image on {self.image_topics[index]} for {seconds:.1f} s '
+                    f'while {other} keeps coming (camera stopped?); those are dropped '
+                    'meanwhile, not queued', WARN)
+            for index, seconds in self._silent.items():
+                if index not in silent and ages[index] <= timeout:
+                    self.get_logger().info(f'{self.image_topics[index]} is back (silent '
+                                           f'for over {seconds:.1f} s); serving pairs again')
+            # (a camera reported silent stays so while nothing at all comes)
+            self._silent = silent | {i: t for i, t in self._silent.items()
+                                     if i not in silent and ages[i] > timeout}
+            self.diagnostics.set_values(silent_cameras=len(silent))
 
         def _on_sync_drop(self, event) -> None:
             self.diagnostics.problem('sync', event.describe(['left image', 'right image']),
@@ -223,15 +276,12 @@ def make_node():
             self.diagnostics.problem('internal', f'frame failed: {type(err).__name__}: {err}',
                                      ERROR)
 
-        def _stereo_for(self, left_cal, right_cal):
-            return self._stereo_models.get(left_cal, right_cal)
-
         # -- work ------------------------------------------------------------------------
         def _process(self, pair) -> None:
             left_msg, right_msg = pair
             stamp = conv.stamp_to_ns(left_msg.header)
             try:
-                stereo = self._check_calibration()
+                stereo = self.calibration.stereo('image')
                 left = conv.image_to_numpy(left_msg)
                 right = conv.image_to_numpy(right_msg)
                 self._check_images(left_msg, right_msg, left, right, stereo)
@@ -272,17 +322,6 @@ def make_node():
                 sync_dropped=sum(self.sync.dropped.values()),
                 worker_dropped=self.worker.dropped + self.publisher.dropped,
                 density=f'{result.density:.3f}', **self.pace.values(dropped))
-
-        def _check_calibration(self):
-            for side in ('left', 'right'):
-                cache = self.infos[side]
-                if cache.calibration is None:
-                    if cache.received == 0:
-                        topic = self.resolve_topic_name(f'{side}/camera_info')
-                        raise CalibrationError(f'image arrived before any {topic}')
-                    raise CalibrationError(f'{side}/camera_info is invalid: {cache.error}')
-            return self._stereo_for(self.infos['left'].calibration,
-                                 self.infos['right'].calibration)
 
         def _check_images(self, left_msg, right_msg, left, right, stereo) -> None:
             if left_msg.encoding != right_msg.encoding:

@@ -136,6 +136,7 @@ def make_node():
     from bodyfit_ros.model import default_body, to_urdf
     from bodyfit_ros.ros import conversions as conv
     from bodyfit_ros.ros import markers
+    from bodyfit_ros.ros.calibration import StereoCalibration
     from bodyfit_ros.ros.diagnostics import ERROR, WARN, Diagnostics
     from bodyfit_ros.ros.pace import Pace
     from bodyfit_ros.ros.params import declare_parameters
@@ -145,8 +146,7 @@ def make_node():
         make_qos,
         qos_from_parameters,
     )
-    from bodyfit_ros.ros.sync import LatestWorker, Synchronizer
-    from bodyfit_ros.vision.camera import StereoModelCache
+    from bodyfit_ros.ros.sync import LatestWorker, Synchronizer, TimeJump, describe_jump
 
     state_level = {TrackState.LOST: WARN, TrackState.REINITIALIZED: WARN}
     severity_level = {Severity.WARN: WARN, Severity.ERROR: ERROR}
@@ -162,8 +162,9 @@ def make_node():
             self.click_collector = ClickCollector(v['init.click_order'])
             self.diagnostics = Diagnostics(self, period_s=v['diagnostics.period_s'],
                                            log_period_s=v['log.throttle_s'])
-            self.infos = {'left': conv.CameraInfoCache(), 'right': conv.CameraInfoCache()}
-            self._stereo_models = StereoModelCache()
+            self.calibration = StereoCalibration(
+                lambda side: self.resolve_topic_name(f'{side}/camera_info'))
+            self.time_jump = TimeJump(v['sync.time_jump_s'])
             self._lock = threading.Lock()
             self._pending_config = None           # TrackingConfig to apply
             self._click_targets = None            # (targets, frame_id) from /clicked_point
@@ -172,7 +173,6 @@ def make_node():
             self._sil_missed = False              # a cloud's silhouettes timed out since
             self._first_cloud_time = None
             self._last_stamp = None               # newest frame stamp processed
-            self._newest_ns = None                # newest input stamp received
             self._reset_pending = False
             self._published_shape = None
             self._published_frame = None
@@ -292,10 +292,12 @@ def make_node():
 
         # -- inputs -----------------------------------------------------------------------
         def _on_info(self, side: str, msg) -> None:
-            error = self.infos[side].update_reporting(msg)
-            if error is not None:
-                self.diagnostics.problem('calibration', f'{side}/camera_info rejected: {error}',
-                                         ERROR)
+            update = self.calibration.update(side, msg)
+            if update.rejected is not None:
+                self.diagnostics.problem('calibration', f'{side}/camera_info rejected: '
+                                         f'{update.rejected}', ERROR)
+            if update.changed is not None:
+                self.diagnostics.problem(f'camera_info.{side}', update.changed, WARN)
 
         def _silhouette_callback(self, feed):
             def on_silhouette(msg):
@@ -330,20 +332,17 @@ def make_node():
             next frame, in the worker) and the stale-frame guard. Checked on every input
             (silhouettes usually come before their cloud).
             """
-            jump_s = self.values['sync.time_jump_s']
+            self.time_jump.threshold_s = self.values['sync.time_jump_s']
+            newest = self.time_jump.check(stamp)
+            if newest is None:
+                return
             with self._lock:
-                newest = self._newest_ns
-                jumped = newest is not None and jump_s > 0 and stamp < newest - jump_s * 1e9
-                self._newest_ns = stamp if jumped or newest is None else max(newest, stamp)
-                if jumped:
-                    self._reset_pending = True
-                    self._pending_cloud = None
-            if jumped:
-                if self.sync is not None:
-                    self.sync.reset()
-                self.diagnostics.problem(
-                    'time', f'time jumped back from {newest / 1e9:.6f} s to {stamp / 1e9:.6f} s'
-                    ' (bag looped or restarted?): synchronizer and track reset', WARN)
+                self._reset_pending = True
+                self._pending_cloud = None
+            if self.sync is not None:
+                self.sync.reset()
+            self.diagnostics.problem('time', describe_jump(newest, stamp,
+                                                           'synchronizer and track'), WARN)
 
         def _starved(self, now: float) -> tuple[bool, float]:
             """Whether silhouettes are missing for good (call with the lock held).
@@ -419,17 +418,6 @@ def make_node():
                                      ERROR)
 
         # -- work (worker thread) ---------------------------------------------------------
-        def _stereo(self):
-            for side in ('left', 'right'):
-                cache = self.infos[side]
-                if cache.calibration is None:
-                    if cache.received == 0:
-                        topic = self.resolve_topic_name(f'{side}/camera_info')
-                        raise CalibrationError(f'cloud arrived before any {topic}')
-                    raise CalibrationError(f'{side}/camera_info is invalid: {cache.error}')
-            return self._stereo_models.get(self.infos['left'].calibration,
-                                  self.infos['right'].calibration)
-
         def _mask(self, side: str, msg, stamp_s: float):
             """A silhouette message as an array, or None (reported) when unusable."""
             if msg is None:
@@ -465,7 +453,7 @@ def make_node():
                 return
             self._apply_pending()
             try:
-                stereo = self._stereo()
+                stereo = self.calibration.stereo('cloud')
             except CalibrationError as err:
                 self.diagnostics.problem('calibration', f'cloud at {stamp_s:.6f} s skipped: '
                                          f'{err}', ERROR)

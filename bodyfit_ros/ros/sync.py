@@ -22,6 +22,17 @@ Synchronizer semantics
 * The callback runs after the internal lock is released, in the thread that called
   :meth:`Synchronizer.add`; the synchronizer never blocks on it. Hand slow work to a
   :class:`LatestWorker` so the subscription callbacks return at once.
+* An input that stops (a camera unplugged) while the others go on is visible through
+  :meth:`Synchronizer.silent_inputs`; the others' messages do not pile up meanwhile (the
+  bounded buffers drop the oldest), and matching resumes with the stopped input's next
+  message.
+
+Time jumping back
+-----------------
+A bag played in a loop restarts its stamps: every input then looks out of order for as
+long as the first pass lasted. :class:`TimeJump` notices it (an input older than the
+newest by more than a threshold); the node then calls :meth:`Synchronizer.reset` and
+restarts whatever else it keyed on stamps.
 """
 
 from __future__ import annotations
@@ -118,6 +129,8 @@ class Synchronizer:
         self._msgs: list[list] = [[] for _ in range(n_inputs)]
         self._last_in: list[int | None] = [None] * n_inputs
         self._last_set_ns: int | None = None
+        self._arrival: list[float | None] = [None] * n_inputs   # monotonic, seconds
+        self._first_arrival: float | None = None
         #: Messages dropped so far, by reason.
         self.dropped: Counter = Counter()
         #: Sets emitted so far.
@@ -131,6 +144,42 @@ class Synchronizer:
                 self._msgs[i].clear()
             self._last_in = [None] * self.n_inputs
             self._last_set_ns = None
+
+    def arrival_ages(self, now: float | None = None) -> list[float] | None:
+        """Seconds since each input's last message; None before any message.
+
+        An input never heard from counts from the first message of any input.
+        """
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            if self._first_arrival is None:
+                return None
+            return [now - (t if t is not None else self._first_arrival)
+                    for t in self._arrival]
+
+    def silent_inputs(self, silent_s: float, now: float | None = None
+                      ) -> list[tuple[int, float]]:
+        """Inputs that stopped while another one goes on.
+
+        Parameters
+        ----------
+        silent_s : float
+            An input counts as stopped after this long without a message, seconds.
+        now : float, optional
+            Monotonic time, seconds (default: now).
+
+        Returns
+        -------
+        list of (int, float)
+            ``(input index, seconds since its last message)`` for every input silent for
+            more than ``silent_s`` while some other input had a message within
+            ``silent_s``; an input never heard from is silent since the first message of
+            any input. Empty when everything arrives, or nothing does.
+        """
+        ages = self.arrival_ages(now)
+        if ages is None or min(ages) > silent_s:
+            return []                          # all quiet: the source stopped, not a camera
+        return [(i, age) for i, age in enumerate(ages) if age > silent_s]
 
     def input(self, index: int, stamp_of: Callable[[object], int]) -> Callable[[object], None]:
         """A subscription callback feeding input ``index``, ``stamp_of(msg)`` → ns."""
@@ -159,6 +208,9 @@ class Synchronizer:
         ready = None
         stamp_ns = int(stamp_ns)
         with self._lock:
+            self._arrival[index] = time.monotonic()
+            if self._first_arrival is None:
+                self._first_arrival = self._arrival[index]
             last = self._last_in[index]
             if last is not None and stamp_ns <= last:
                 drops.append(self._drop('duplicate' if stamp_ns == last else 'out_of_order',
@@ -213,6 +265,47 @@ class Synchronizer:
         self._last_set_ns = max(picked)
         self.matched += 1
         return tuple(messages)
+
+
+class TimeJump:
+    """Notices time jumping back across a node's inputs (a bag looped or restarted).
+
+    Thread safe: every subscription callback offers its message's stamp.
+
+    Parameters
+    ----------
+    threshold_s : float
+        A stamp older than the newest one seen by more than this is a jump back, seconds;
+        0 = never.
+    """
+
+    def __init__(self, threshold_s: float):
+        self.threshold_s = float(threshold_s)
+        self._lock = threading.Lock()
+        self._newest: int | None = None
+        #: Jumps seen so far.
+        self.jumps = 0
+
+    def check(self, stamp_ns: int) -> int | None:
+        """Offer one input stamp (ns); returns the newest stamp before it when time jumped.
+
+        After a jump the new stamp is the newest: the new time line goes on from it.
+        """
+        stamp_ns = int(stamp_ns)
+        with self._lock:
+            newest = self._newest
+            jumped = (newest is not None and self.threshold_s > 0
+                      and stamp_ns < newest - self.threshold_s * 1e9)
+            self._newest = stamp_ns if jumped or newest is None else max(newest, stamp_ns)
+            if jumped:
+                self.jumps += 1
+        return newest if jumped else None
+
+
+def describe_jump(before_ns: int, stamp_ns: int, what: str) -> str:
+    """The one log line of a time jump: from when to when, and what was reset."""
+    return (f'time jumped back from {before_ns / 1e9:.6f} s to {stamp_ns / 1e9:.6f} s '
+            f'(bag looped or restarted?): {what} reset')
 
 
 class LatestWorker:

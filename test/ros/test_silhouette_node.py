@@ -181,9 +181,9 @@ def test_disparity_method(rig, frames, refine):
         for _ in range(20):
             publish(*frames['empty'][0], stamp)
             stamp += 1000
-            if proc.wait_output('disparity arrived before any valid left/camera_info', 0.5):
+            if proc.wait_output(f'disparity arrived before any {ns}/left/camera_info', 0.5):
                 break
-        assert 'disparity arrived before any valid left/camera_info' in proc.output()
+        assert f'disparity arrived before any {ns}/left/camera_info' in proc.output()
         for side, cal in (('left', rig.left.calibration), ('right', rig.right.calibration)):
             infos[side].publish(conv.calibration_to_camera_info(cal))
         time.sleep(0.3)

@@ -6,7 +6,7 @@ import time
 import pytest
 
 from bodyfit_ros.errors import InputError
-from bodyfit_ros.ros.sync import LatestWorker, Synchronizer
+from bodyfit_ros.ros.sync import LatestWorker, Synchronizer, TimeJump, describe_jump
 
 MS = 1_000_000
 
@@ -151,3 +151,51 @@ def test_latest_worker_reports_errors_and_keeps_going():
     worker.wait_idle()
     worker.stop()
     assert done == ['good'] and isinstance(errors[0], ValueError)
+
+
+# -- faults: a camera that stops, time jumping back ---------------------------------------
+def test_silent_inputs_name_the_stopped_camera_only_while_the_other_goes_on():
+    sync, sets, _ = make(queue=4)
+    assert sync.silent_inputs(1.0) == [] and sync.arrival_ages() is None
+    t0 = time.monotonic()
+    sync.add(0, 100 * MS, 'L')
+    sync.add(1, 100 * MS, 'R')
+    assert sync.silent_inputs(1.0, now=t0 + 0.5) == []
+    # the right camera stops, the left goes on: its images are dropped, never queued
+    time.sleep(1.2)
+    for k in range(1, 20):
+        sync.add(0, (100 + 33 * k) * MS, f'L{k}')
+    assert len(sets) == 1 and sum(sync.dropped.values()) >= 15
+    now = time.monotonic()
+    silent = sync.silent_inputs(1.0, now=now)
+    assert [i for i, _ in silent] == [1] and silent[0][1] >= 1.2
+    # nothing at all for longer than the timeout: the source stopped, no camera is named
+    assert sync.silent_inputs(1.0, now=now + 5.0) == []
+    # the camera comes back: pairs are served again at once
+    sync.add(1, (100 + 33 * 19) * MS, 'R19')
+    assert sets[-1] == ('L19', 'R19') and sync.silent_inputs(1.0) == []
+
+
+def test_silent_inputs_count_a_camera_never_heard_from():
+    sync, _, _ = make()
+    t0 = time.monotonic()
+    sync.add(0, 1 * MS, 'L')
+    assert sync.silent_inputs(0.5, now=t0 + 0.1) == []
+    time.sleep(1.2)
+    sync.add(0, 2 * MS, 'L2')
+    assert [i for i, _ in sync.silent_inputs(1.0, now=time.monotonic())] == [1]
+
+
+def test_time_jump_is_seen_once_and_the_new_time_line_goes_on():
+    jump = TimeJump(1.0)
+    assert jump.check(10 * 10**9) is None
+    assert jump.check(int(9.5 * 10**9)) is None          # out of order, not a jump
+    assert jump.check(12 * 10**9) is None
+    assert jump.check(1 * 10**9) == 12 * 10**9 and jump.jumps == 1
+    assert jump.check(int(1.1 * 10**9)) is None          # the new line, not a second jump
+    assert jump.check(int(0.5 * 10**9)) is None           # within the threshold
+    never = TimeJump(0.0)
+    assert never.check(10**12) is None and never.check(0) is None and never.jumps == 0
+    line = describe_jump(12 * 10**9, 10**9, 'synchronizer')
+    assert line == ('time jumped back from 12.000000 s to 1.000000 s (bag looped or '
+                    'restarted?): synchronizer reset')
