@@ -76,3 +76,19 @@ def test_bench_silhouettes_prints_iou_and_mpjpe():
     assert lead_in == 0
     assert 0.0 < iou_left_min <= iou_left_mean <= 1.0
     assert 0.0 < iou_right_min <= iou_right_mean <= 1.0
+
+
+def test_bench_load_prints_memory_latency_and_drops():
+    output = run_bench('bench_load.py', '--seconds', '10', '--capacity-frames', '2',
+                       '--rss-period', '0.5')
+    capacity = numbers(line_with(output, 'capacity').split('->')[1])[0]
+    assert capacity > 0
+    sent, answered = numbers(line_with(output, 'load:').split('for')[1])[1:3]
+    assert 0 < answered <= sent
+    latency = line_with(output, 'latency')
+    p50, p95, worst = (float(re.search(rf'{k} (\d+) ms', latency).group(1))
+                       for k in ('p50', 'p95', 'max'))
+    assert 0 < p50 <= p95 <= worst
+    assert 'growth' in line_with(output, 'RSS tracker_node')
+    assert 'dropped_worker' in line_with(output, '/diagnostics counters')
+    assert line_with(output, 'node alive at the end') == 'node alive at the end: True'

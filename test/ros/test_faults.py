@@ -203,6 +203,82 @@ def test_a_subscriber_that_goes_away_mid_stream_changes_nothing(stereo, scenes):
     assert proc.process.poll() is None and 'Traceback' not in proc.output()
 
 
+# -- silhouette_node ------------------------------------------------------------------------
+def test_silhouette_node_restarts_cleanly_when_time_jumps_back():
+    """Disparity method with edge refinement: disparity and both images synchronized.
+
+    After the jump the synchronizer would drop every set as stale for as long as the first
+    pass lasted; the node resets it and learns the background disparity again.
+    """
+    from bodyfit_ros.vision import silhouette as sil
+    from bodyfit_ros.vision.scenes import default_person, render_view
+    from bodyfit_ros.vision.stereo import StereoConfig
+
+    rig = StereoCameraModel(*make_rig(W, H, distortion=(-0.05, 0.01, 0, 0, 0)))
+    empty = [(render_view(rig.left, [], noise_sigma=2.0, seed=k)[0],
+              render_view(rig.right, [], noise_sigma=2.0, seed=k + 50)[0]) for k in range(2)]
+    left, left_mask, _ = render_view(rig.left, default_person(), noise_sigma=2.0, seed=7)
+    right, right_mask, _ = render_view(rig.right, default_person(), noise_sigma=2.0, seed=8)
+    core = StereoProcessor(StereoConfig())
+    ns = '/faults_sil'
+    args = ['-r', f'__ns:={ns}', '-p', 'method:=disparity', '-p', 'background.learn_frames:=2',
+            '-p', 'disparity.refine_edges:=true', '-p', 'log.throttle_s:=0.1']
+    with NodeProcess('silhouette_node', args) as proc, TestNode('faults_sil') as test:
+        pub = test.publisher(DisparityImage, f'{ns}/disparity', make_qos('reliable', 20))
+        images = {s: test.publisher(Image, f'{ns}/{s}/image_raw', make_qos('reliable', 20))
+                  for s in ('left', 'right')}
+        infos = {s: test.publisher(CameraInfo, f'{ns}/{s}/camera_info') for s in
+                 ('left', 'right')}
+        got = {s: test.collect(Image, f'{ns}/{s}/silhouette') for s in ('left', 'right')}
+        assert test.wait_for_subscribers([pub, *infos.values(), *images.values()]), \
+            proc.output()
+        assert wait_until(lambda: test.node.count_publishers(f'{ns}/right/silhouette'), 20)
+
+        def publish(pair, stamp):
+            for side, image in zip(('left', 'right'), pair, strict=True):
+                images[side].publish(conv.numpy_to_image(image, 'rgb8', stamp=stamp,
+                                                         frame_id=f'{side}_optical'))
+            result = core.process(rig, *pair)
+            pub.publish(conv.disparity_to_msg(
+                result.disparity, rig.f_px, rig.baseline_m, result.min_disparity,
+                result.max_disparity, result.delta_d, result.valid_window, stamp=stamp,
+                frame_id='left_optical'))
+
+        def person_served(stamp):
+            return wait_until(lambda: all(any(conv.stamp_to_ns(m) == stamp for m in got[s])
+                                          for s in ('left', 'right')), 20)
+
+        def one_pass(start):
+            for side, cal in (('left', rig.left.calibration), ('right', rig.right.calibration)):
+                infos[side].publish(conv.calibration_to_camera_info(cal))
+            time.sleep(0.3)
+            stamp = start
+            for pair in empty:
+                publish(pair, stamp)
+                stamp += 33_333_333
+                time.sleep(0.3)           # one at a time: each is learned
+            publish((left, right), stamp)
+            assert person_served(stamp), proc.output()[-3000:]
+            for side, truth in zip(('left', 'right'), (left_mask, right_mask), strict=True):
+                msg = next(m for m in got[side] if conv.stamp_to_ns(m) == stamp)
+                assert sil.iou(conv.image_to_numpy(msg) == 255, truth) >= 0.95
+            return stamp
+
+        start = 1_700_000_100_000_000_000
+        for _ in range(10):               # discovery: until the first pass is served
+            try:
+                last = one_pass(start)
+                break
+            except AssertionError:
+                start += 10**9
+        else:
+            raise AssertionError(proc.output()[-3000:])
+        one_pass(last - 10 * 10**9)       # the bag again, 10 s earlier
+        assert proc.output().count('time jumped back from') == 1, proc.output()[-3000:]
+        assert 'synchronizer, backgrounds and model masks reset' in proc.output()
+        assert proc.process.poll() is None
+
+
 # -- tracker_node ---------------------------------------------------------------------------
 N_PERSON = 16            # rendered frames with the person (after one empty frame)
 
