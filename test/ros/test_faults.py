@@ -370,7 +370,9 @@ def test_person_leaving_the_view_and_coming_back_is_reacquired(tracker, tdata):
     gap = seen[before:]
     last_no_person = len(gap) - 1 - gap[::-1].index('no_person')
     assert 'lost' in gap[:last_no_person], gap       # coasting (lost) first, then no person
-    assert any('track forgotten' in s['message'] for s in rig.statuses()), \
+    # the status's message: once the coasting frames' (held) lost warning expires
+    assert wait_until(lambda: any('track forgotten' in s['message']
+                                  for s in rig.statuses()), 30), \
         [s['message'] for s in rig.statuses()[-5:]]
     # back in view: a new track within 15 frames, started automatically
     back = []
