@@ -13,6 +13,7 @@ No assertion is on a duration: waits have generous timeouts, and what is asserte
 what arrived (stamps, states, counts, log lines).
 """
 
+import threading
 import time
 
 import numpy as np
@@ -162,28 +163,34 @@ def test_camera_info_changing_mid_stream_is_used_from_the_next_pair(stereo, scen
 
 def test_a_slow_subscriber_does_not_hold_the_others_back(stereo, scenes):
     scene, proc = scenes['full'], stereo['proc']
-    handled = []
+    handled, release = [], threading.Event()
 
     def slow(msg):
         handled.append(conv.stamp_to_ns(msg))
-        time.sleep(5.0)                   # e.g. a viewer that cannot keep up
+        release.wait(20.0)                # e.g. a viewer that cannot keep up
 
     with TestNode('faults_slow') as slow_node:
         slow_node.node.create_subscription(PointCloud2, f'{SNS}/points2', slow,
                                            make_qos('reliable', 10))
-        assert wait_until(lambda: stereo['test'].node.count_subscribers(f'{SNS}/points2')
-                          >= 2, 20)
-        time.sleep(0.5)
-        sent = []
-        for _ in range(6):
-            sent.append(stereo_pair(stereo, scene))
-            time.sleep(0.2)
-        # the fast subscriber has the newest pair while the slow one is still at its first
-        # or second message: the node did not wait for the slow reader
-        assert served_pair(stereo, sent[-1]), proc.output()[-3000:]
-        assert len(handled) <= 2, handled
-        got = {conv.stamp_to_ns(m) for m in stereo['points2']} & set(sent)
-        assert len(got) >= 3, (len(got), proc.output()[-2000:])
+        try:
+            # until the slow reader has its first message (then it is stuck in it)
+            for _ in range(20):
+                assert served_pair(stereo, stereo_pair(stereo, scene))
+                if wait_until(lambda: handled, 2.0):
+                    break
+            assert handled, proc.output()[-3000:]
+            sent = []
+            for _ in range(6):
+                sent.append(stereo_pair(stereo, scene))
+                time.sleep(0.2)
+            # the fast subscriber has the newest pair while the slow one is still in its
+            # first message: the node did not wait for the slow reader
+            assert served_pair(stereo, sent[-1]), proc.output()[-3000:]
+            assert len(handled) == 1, handled
+            got = {conv.stamp_to_ns(m) for m in stereo['points2']} & set(sent)
+            assert len(got) >= 3, (len(got), proc.output()[-2000:])
+        finally:
+            release.set()                 # let its callback return: a clean shutdown
     assert proc.process.poll() is None
 
 
@@ -193,10 +200,13 @@ def test_a_subscriber_that_goes_away_mid_stream_changes_nothing(stereo, scenes):
     box = gone.collect(DisparityImage, f'{SNS}/disparity')
     assert wait_until(lambda: stereo['test'].node.count_subscribers(f'{SNS}/disparity')
                       >= 2, 20)
-    time.sleep(0.5)
-    first = stereo_pair(stereo, scene)
-    assert served_pair(stereo, first)
-    assert wait_until(lambda: any(conv.stamp_to_ns(m) == first for m in box), 10)
+    # until it has one (the graph shows a subscription before the node's writer matched it)
+    for _ in range(20):
+        first = stereo_pair(stereo, scene)
+        assert served_pair(stereo, first)
+        if wait_until(lambda s=first: any(conv.stamp_to_ns(m) == s for m in box), 2.0):
+            break
+    assert box, proc.output()[-3000:]
     gone.close()                          # mid-stream, without unsubscribing first
     for _ in range(3):
         assert served_pair(stereo, stereo_pair(stereo, scene)), proc.output()[-3000:]
