@@ -27,6 +27,7 @@ setup(
             'stereo_node = bodyfit_ros.nodes.stereo_node:main',
             'silhouette_node = bodyfit_ros.nodes.silhouette_node:main',
             'tracker_node = bodyfit_ros.nodes.tracker_node:main',
+            'pipeline = bodyfit_ros.nodes.pipeline:main',
             'play_bag = bodyfit_ros.tools.play_bag:main',
             'evaluate = bodyfit_ros.tools.evaluate:main',
             'make_demo_bag = bodyfit_ros.tools.make_demo_bag:main',

@@ -75,6 +75,8 @@
     qos.publisher.depth: 10
     # Durability of the publishers.
     qos.publisher.durability: 'volatile'
+    # Frames that may wait for a node's worker: 1 = latest wins (a stale frame is dropped, latency stays bounded); more = a queue (no frame dropped while it is not full; latency grows while the node is slower than its input, e.g. a bag played to the end).
+    worker.queue_depth: 1
 /**/silhouette_node:
   ros__parameters:
     # How the person is found: guided = from the disparity at start, then around the fitted model's projection against a background learned outside it (no empty scene needed); background = colour model of an empty scene seen first; median = running temporal median. disparity = in front of the background disparity of an empty scene seen first.
@@ -189,6 +191,8 @@
     qos.publisher.depth: 10
     # Durability of the publishers.
     qos.publisher.durability: 'volatile'
+    # Frames that may wait for a node's worker: 1 = latest wins (a stale frame is dropped, latency stays bounded); more = a queue (no frame dropped while it is not full; latency grows while the node is slower than its input, e.g. a bag played to the end).
+    worker.queue_depth: 1
 /**/tracker_node:
   ros__parameters:
     # Largest stamp difference between points2 and the silhouettes, milliseconds; 0 = exact stamps.
@@ -341,3 +345,5 @@
     qos.publisher.depth: 10
     # Durability of the publishers.
     qos.publisher.durability: 'volatile'
+    # Frames that may wait for a node's worker: 1 = latest wins (a stale frame is dropped, latency stays bounded); more = a queue (no frame dropped while it is not full; latency grows while the node is slower than its input, e.g. a bag played to the end).
+    worker.queue_depth: 1

@@ -48,6 +48,7 @@ from bodyfit_ros.driver.config import (
 from bodyfit_ros.errors import BodyfitError, CalibrationError, ImageError
 from bodyfit_ros.ros.params import Param
 from bodyfit_ros.ros.qos import QOS_PARAMS
+from bodyfit_ros.ros.sync import WORKER_PARAMS
 from bodyfit_ros.settings import config_from, params_of
 from bodyfit_ros.vision import silhouette as sil
 from bodyfit_ros.vision.disparity_silhouette import DisparitySilhouette, DisparitySilhouetteConfig
@@ -95,7 +96,7 @@ PARAMS = (
           min=0.0, max=60.0, read_only=True),
     Param('log.throttle_s', 5.0, 'Repeated problems are logged once per this period, s.',
           min=0.0, max=3600.0, read_only=True),
-) + QOS_PARAMS
+) + QOS_PARAMS + WORKER_PARAMS
 
 SIDES = ('left', 'right')
 
@@ -187,7 +188,8 @@ def make_node():
                 self._model_masks_seen = False
                 self.worker = LatestWorker(self._process_disparity,
                                            on_error=self._on_worker_error,
-                                           name='silhouette-disparity')
+                                           name='silhouette-disparity',
+                                           depth=v['worker.queue_depth'])
                 guard = self.diagnostics.guard
                 if self.method == 'guided':
                     for s in SIDES:
@@ -218,7 +220,9 @@ def make_node():
             else:
                 self.workers = {s: LatestWorker(lambda m, s=s: self._process_image(s, m),
                                                 on_error=self._on_worker_error,
-                                                name=f'silhouette-{s}') for s in SIDES}
+                                                name=f'silhouette-{s}',
+                                                depth=v['worker.queue_depth'])
+                                for s in SIDES}
                 for s in SIDES:
                     self.subs.append(create_subscription(
                         self, Image, f'{s}/image_raw', self.workers[s].submit, sub_qos))

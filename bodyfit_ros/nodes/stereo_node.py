@@ -28,6 +28,7 @@ from bodyfit_ros.driver.config import StereoStageConfig
 from bodyfit_ros.errors import BodyfitError, CalibrationError, ImageError
 from bodyfit_ros.ros.params import Param
 from bodyfit_ros.ros.qos import QOS_PARAMS
+from bodyfit_ros.ros.sync import WORKER_PARAMS
 from bodyfit_ros.settings import config_from, params_of
 from bodyfit_ros.vision.stereo import StereoConfig
 from bodyfit_ros.vision.subpixel import SubpixelConfig
@@ -92,7 +93,7 @@ PARAMS = (
           min=0.0, max=60.0, read_only=True),
     Param('log.throttle_s', 5.0, 'Repeated problems are logged once per this period, s.',
           min=0.0, max=3600.0, read_only=True),
-) + QOS_PARAMS
+) + QOS_PARAMS + WORKER_PARAMS
 
 _SGBM_MODES = ('sgbm', 'hh', 'sgbm_3way', 'hh4')
 #: The parameters that configure the matcher (changing one rebuilds it).
@@ -164,9 +165,10 @@ def make_node():
             # two pipeline stages (matching, then messages), each drop-stale: matching
             # (OpenCV, GIL released) of one frame overlaps building the previous' messages
             self.worker = LatestWorker(self._process, on_error=self._on_worker_error,
-                                       name='stereo-match')
+                                       name='stereo-match', depth=v['worker.queue_depth'])
             self.publisher = LatestWorker(self._publish, on_error=self._on_worker_error,
-                                          name='stereo-publish')
+                                          name='stereo-publish',
+                                          depth=v['worker.queue_depth'])
             self.pub_disparity = create_publisher(self, DisparityImage, 'disparity', pub_qos)
             self.pub_points = create_publisher(self, PointCloud2, 'points2', pub_qos)
             guard = self.diagnostics.guard

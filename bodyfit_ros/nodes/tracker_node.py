@@ -64,6 +64,7 @@ from bodyfit_ros.fit.tracker import TrackerConfig  # noqa: E402
 from bodyfit_ros.keypoints import KEYPOINT_NAMES  # noqa: E402
 from bodyfit_ros.ros.params import Param  # noqa: E402
 from bodyfit_ros.ros.qos import QOS_PARAMS  # noqa: E402
+from bodyfit_ros.ros.sync import WORKER_PARAMS  # noqa: E402
 from bodyfit_ros.settings import config_from, params_of  # noqa: E402
 
 NODE_NAME = 'tracker_node'
@@ -106,7 +107,8 @@ PARAMS = (
     Param('log.throttle_s', 5.0, 'Repeated problems are logged once per this period, s.',
           min=0.0, max=3600.0, read_only=True),
 ) + (params_of(TrackerConfig, 'tracker') + params_of(FrameConfig, 'frame')
-     + params_of(FloorConfig, 'floor') + params_of(InitConfig, 'init') + QOS_PARAMS)
+     + params_of(FloorConfig, 'floor') + params_of(InitConfig, 'init') + QOS_PARAMS
+     + WORKER_PARAMS)
 SPECS = {p.name: p for p in PARAMS}
 
 
@@ -196,7 +198,7 @@ def make_node():
             self.pub_description = create_publisher(
                 self, String, 'robot_description', make_qos('reliable', 1, 'transient_local'))
             self.worker = LatestWorker(self._process, on_error=self._on_worker_error,
-                                       name='tracker-worker')
+                                       name='tracker-worker', depth=v['worker.queue_depth'])
             self.use_silhouettes = v['silhouettes.enabled']
             self.subs = [
                 create_subscription(self, CameraInfo, f'{s}/camera_info',

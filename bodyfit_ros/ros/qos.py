@@ -18,6 +18,7 @@ from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallba
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSPolicyKind, QoSProfile, ReliabilityPolicy
 
+from bodyfit_ros.ros.in_process import current_bus
 from bodyfit_ros.ros.params import Param
 
 _RELIABILITY = {'best_effort': ReliabilityPolicy.BEST_EFFORT,
@@ -97,7 +98,14 @@ def _incompatible_type_logger(node: Node, topic: str, side: str) -> Callable:
 
 def create_subscription(node: Node, msg_type, topic: str, callback: Callable,
                         qos: QoSProfile, **kwargs):
-    """``node.create_subscription`` with logged incompatible-QoS and -type events."""
+    """``node.create_subscription`` with logged incompatible-QoS and -type events.
+
+    Inside the ``pipeline`` executable, a topic its nodes exchange is subscribed
+    in-process instead (:mod:`bodyfit_ros.ros.in_process`): same callback, no DDS reader.
+    """
+    bus = current_bus()
+    if bus is not None and bus.handles(topic):
+        return bus.subscribe(node, msg_type, topic, callback, qos)
     events = SubscriptionEventCallbacks(
         incompatible_qos=_incompatible_qos_logger(node, topic, 'subscription'),
         incompatible_type=_incompatible_type_logger(node, topic, 'subscription'))
@@ -106,8 +114,16 @@ def create_subscription(node: Node, msg_type, topic: str, callback: Callable,
 
 
 def create_publisher(node: Node, msg_type, topic: str, qos: QoSProfile, **kwargs):
-    """``node.create_publisher`` with logged incompatible-QoS and -type events."""
+    """``node.create_publisher`` with logged incompatible-QoS and -type events.
+
+    Inside the ``pipeline`` executable, a topic its nodes exchange is also handed to the
+    in-process subscriptions (:mod:`bodyfit_ros.ros.in_process`).
+    """
     events = PublisherEventCallbacks(
         incompatible_qos=_incompatible_qos_logger(node, topic, 'publisher'),
         incompatible_type=_incompatible_type_logger(node, topic, 'publisher'))
-    return node.create_publisher(msg_type, topic, qos, event_callbacks=events, **kwargs)
+    publisher = node.create_publisher(msg_type, topic, qos, event_callbacks=events, **kwargs)
+    bus = current_bus()
+    if bus is not None and bus.handles(topic):
+        return bus.advertise(publisher)
+    return publisher

@@ -29,11 +29,12 @@ from __future__ import annotations
 import bisect
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from bodyfit_ros.errors import InputError
+from bodyfit_ros.settings import Param
 
 #: Reasons a message can be dropped, the keys of :attr:`Synchronizer.dropped`.
 DROP_REASONS = ('duplicate', 'out_of_order', 'stale', 'unmatched', 'overflow')
@@ -215,11 +216,23 @@ class Synchronizer:
         return tuple(messages)
 
 
+#: The hand-off parameter every node declares (its workers' ``depth``).
+WORKER_PARAMS = (
+    Param('worker.queue_depth', 1, 'Frames that may wait for a node\'s worker: 1 = latest '
+          'wins (a stale frame is dropped, latency stays bounded); more = a queue (no frame '
+          'dropped while it is not full; latency grows while the node is slower than its '
+          'input, e.g. a bag played to the end).', min=1, max=1000, read_only=True),
+)
+
+
 class LatestWorker:
     """A thread that processes only the newest submitted item (drop-stale, latest wins).
 
     ``submit`` never blocks: it replaces a pending, not yet started item (counted in
-    :attr:`dropped`). The handler runs in the worker thread, outside the lock.
+    :attr:`dropped`). The handler runs in the worker thread, outside the lock. With
+    ``depth`` > 1 it is a bounded queue instead: up to ``depth`` items wait, in order, and
+    only when it is full is the oldest dropped (nothing is lost while the worker keeps up
+    on average; latency grows with the queue).
 
     Parameters
     ----------
@@ -229,16 +242,17 @@ class LatestWorker:
         ``on_error(exception)`` for exceptions the handler raises (the worker keeps going).
     name : str
         Thread name.
+    depth : int
+        Items that may wait (1 = latest wins).
     """
 
     def __init__(self, handler: Callable[[object], None],
                  on_error: Callable[[BaseException], None] | None = None,
-                 name: str = 'latest-worker'):
+                 name: str = 'latest-worker', depth: int = 1):
         self._handler = handler
         self._on_error = on_error
         self._cond = threading.Condition()
-        self._pending = None
-        self._has_pending = False
+        self._waiting: deque = deque(maxlen=max(1, int(depth)))
         self._stop = False
         self._busy = False
         #: Items replaced before they were processed.
@@ -248,14 +262,17 @@ class LatestWorker:
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
+    @property
+    def _has_pending(self) -> bool:
+        return bool(self._waiting)
+
     def submit(self, item) -> bool:
         """Queue ``item``; returns True when it replaced an unprocessed item."""
         with self._cond:
-            replaced = self._has_pending
+            replaced = len(self._waiting) == self._waiting.maxlen
             if replaced:
                 self.dropped += 1
-            self._pending = item
-            self._has_pending = True
+            self._waiting.append(item)
             self._cond.notify()
         return replaced
 
@@ -285,9 +302,7 @@ class LatestWorker:
                     self._cond.wait()
                 if self._stop:
                     return
-                item = self._pending
-                self._pending = None
-                self._has_pending = False
+                item = self._waiting.popleft()
                 self._busy = True
             try:
                 self._handler(item)

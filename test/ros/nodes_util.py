@@ -8,6 +8,7 @@ Its combined output goes to a file the test can read at any time.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -27,12 +28,16 @@ from bodyfit_ros.ros.fastdds import use_large_message_profile  # noqa: E402
 use_large_message_profile()
 
 
+ECHO = Path(__file__).with_name('topic_echo.py')
+
+
 def node_command(name: str) -> list[str]:
-    """The command that starts node ``name`` the way a user would."""
+    """The command that starts executable ``name`` (a node or a tool) as a user would."""
     script = Path(sys.executable).parent / name
     if script.is_file():
         return [str(script)]
-    return [sys.executable, '-m', f'bodyfit_ros.nodes.{name}']
+    package = 'tools' if (REPO / 'bodyfit_ros' / 'tools' / f'{name}.py').is_file() else 'nodes'
+    return [sys.executable, '-m', f'bodyfit_ros.{package}.{name}']
 
 
 class NodeProcess:
@@ -46,12 +51,15 @@ class NodeProcess:
         Arguments after ``--ros-args`` (``['-p', 'x:=1', '-r', '__ns:=/stereo']``).
     env : dict, optional
         Extra environment variables.
+    args : list of str, optional
+        Arguments before ``--ros-args`` (a tool's, e.g. ``play_bag``'s bag and options).
     """
 
     def __init__(self, name: str, ros_args: list[str] | None = None,
-                 env: dict | None = None):
+                 env: dict | None = None, args: list[str] | None = None):
         self.name = name
-        self.command = node_command(name) + (['--ros-args', *ros_args] if ros_args else [])
+        self.command = node_command(name) + list(args or ()) + (
+            ['--ros-args', *ros_args] if ros_args else [])
         environ = self.child_env()
         environ.update(env or {})
         self._log = tempfile.NamedTemporaryFile('w+b', prefix=f'{name}-', suffix='.log',
@@ -101,6 +109,76 @@ class NodeProcess:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+class Echo:
+    """``topic_echo.py`` (the ``ros2 topic echo`` role) in its own process.
+
+    Its JSON lines are parsed on demand (:meth:`messages`).
+    """
+
+    def __init__(self, *specs: str, transient_local: bool = False):
+        env = dict(os.environ)
+        env.pop('_ROS_WHEELS_BOOTSTRAP_COMPLETE', None)
+        env['PYTHONUNBUFFERED'] = '1'
+        env.setdefault('PYTHONPATH', str(REPO))
+        self._out = tempfile.NamedTemporaryFile('w+b', prefix='echo-', suffix='.log',
+                                                delete=False)
+        command = [sys.executable, str(ECHO), *specs]
+        if transient_local:
+            command.append('--transient-local')
+        self.process = subprocess.Popen(command, stdout=self._out, stderr=subprocess.STDOUT,
+                                        env=env, cwd=REPO)
+        assert wait_until(lambda: 'ready' in self.text(), 30), self.text()
+
+    def text(self) -> str:
+        return Path(self._out.name).read_text(errors='replace')
+
+    def messages(self, topic: str | None = None) -> list[dict]:
+        out = []
+        for line in self.text().splitlines():
+            if line.startswith('{'):
+                try:
+                    msg = json.loads(line)
+                except json.JSONDecodeError:
+                    continue  # a line being written
+                if topic is None or msg['topic'] == topic:
+                    out.append(msg)
+        return out
+
+    def stop(self) -> int:
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(15)
+            except subprocess.TimeoutExpired:
+                self.process.terminate()
+                self.process.wait(15)
+        self._out.close()
+        return self.process.returncode
+
+
+def track_bag_keypoints(bag: Path, clicks: Path, output: Path,
+                        stop: int | None = None) -> dict:
+    """``track_bag``'s keypoints of a bag (run as a user would, into ``output``).
+
+    Returns
+    -------
+    dict
+        Left image stamp (ns) → keypoints, ndarray shape (15, 3), metres.
+    """
+    from bodyfit_ros.tools.evaluate import read_keypoints_csv
+
+    env = {k: v for k, v in os.environ.items() if k != '_ROS_WHEELS_BOOTSTRAP_COMPLETE'}
+    env.setdefault('PYTHONPATH', str(REPO))
+    command = [*node_command('track_bag'), str(bag), '--init-clicks', str(clicks),
+               '--output', str(output), '-q']
+    if stop is not None:
+        command += ['--stop', str(stop)]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=900, env=env)
+    assert result.returncode == 0, result.stderr
+    table = read_keypoints_csv(output / 'keypoints.csv')
+    return {int(s): table.points[k] for k, s in enumerate(table.stamps)}
 
 
 class TestNode:

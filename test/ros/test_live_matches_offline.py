@@ -9,19 +9,14 @@ millimetre (median ≤ 1 mm, 95th percentile ≤ 5 mm: what rounding in a chaoti
 leave).
 """
 
-import os
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
-from nodes_util import REPO, NodeProcess, TestNode, wait_until
+from nodes_util import REPO, NodeProcess, TestNode, track_bag_keypoints, wait_until
 
 from bodyfit_ros.keypoints import KEYPOINT_NAMES
 from bodyfit_ros.tools.bagio import StereoTopics, open_bag
-from bodyfit_ros.tools.evaluate import read_keypoints_csv
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -32,18 +27,6 @@ NAMESPACE = '/stereo'
 QUIET_WAIT_S = 1.5
 #: How long the tracker may take for a tracked pair, seconds.
 FRAME_TIMEOUT_S = 60.0
-
-
-def offline_keypoints(tmp_path: Path) -> dict:
-    env = {k: v for k, v in os.environ.items() if k != '_ROS_WHEELS_BOOTSTRAP_COMPLETE'}
-    out = tmp_path / 'offline'
-    result = subprocess.run(
-        [str(Path(sys.executable).with_name('track_bag')), str(BAG / 'stereo'),
-         '--init-clicks', str(BAG / 'clicks.yaml'), '--output', str(out), '--stop',
-         str(FRAMES), '-q'], capture_output=True, text=True, timeout=600, env=env)
-    assert result.returncode == 0, result.stderr
-    table = read_keypoints_csv(out / 'keypoints.csv')
-    return {int(s): table.points[k] for k, s in enumerate(table.stamps)}
 
 
 def recorded_pairs():
@@ -72,7 +55,8 @@ def test_three_nodes_over_dds_give_track_bags_keypoints(tmp_path):
 
     from bodyfit_ros.ros.conversions import stamp_to_ns
 
-    offline = offline_keypoints(tmp_path)
+    offline = track_bag_keypoints(BAG / 'stereo', BAG / 'clicks.yaml', tmp_path / 'offline',
+                                  stop=FRAMES)
     assert len(offline) == FRAMES - 4
 
     topics, pairs = recorded_pairs()

@@ -7,13 +7,9 @@ metaball model), turned into stereo points by the same StereoProcessor stereo_no
 silhouettes are the renderer's true masks.
 """
 
-import json
 import math
-import os
-import signal
 import subprocess
 import sys
-import tempfile
 import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -22,7 +18,7 @@ import numpy as np
 import pytest
 import yaml
 from geometry_msgs.msg import PointStamped
-from nodes_util import REPO, NodeProcess, TestNode, wait_until
+from nodes_util import Echo, NodeProcess, TestNode, wait_until
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
 from bodyfit_ros.driver import organize_cloud
@@ -40,7 +36,6 @@ from bodyfit_ros.vision.stereo import StereoProcessor
 pytestmark = pytest.mark.ros
 
 NS = '/stereo'
-ECHO = Path(__file__).with_name('topic_echo.py')
 #: Generous: the tracker takes up to seconds per frame (automatic initialisation more).
 FRAME_TIMEOUT_S = 90.0
 N_FRAMES = 4
@@ -84,50 +79,6 @@ def data(tmp_path_factory):
 
 
 # -- processes ----------------------------------------------------------------------------
-class Echo:
-    """``topic_echo.py`` in its own process; its JSON lines parsed on demand."""
-
-    def __init__(self, *specs: str, transient_local: bool = False):
-        env = dict(os.environ)
-        env.pop('_ROS_WHEELS_BOOTSTRAP_COMPLETE', None)
-        env['PYTHONUNBUFFERED'] = '1'
-        env.setdefault('PYTHONPATH', str(REPO))
-        self._out = tempfile.NamedTemporaryFile('w+b', prefix='echo-', suffix='.log',
-                                                delete=False)
-        command = [sys.executable, str(ECHO), *specs]
-        if transient_local:
-            command.append('--transient-local')
-        self.process = subprocess.Popen(command, stdout=self._out, stderr=subprocess.STDOUT,
-                                        env=env, cwd=REPO)
-        assert wait_until(lambda: 'ready' in self.text(), 30), self.text()
-
-    def text(self) -> str:
-        return Path(self._out.name).read_text(errors='replace')
-
-    def messages(self, topic: str | None = None) -> list[dict]:
-        out = []
-        for line in self.text().splitlines():
-            if line.startswith('{'):
-                try:
-                    msg = json.loads(line)
-                except json.JSONDecodeError:
-                    continue  # a line being written
-                if topic is None or msg['topic'] == topic:
-                    out.append(msg)
-        return out
-
-    def stop(self) -> int:
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGINT)
-            try:
-                self.process.wait(15)
-            except subprocess.TimeoutExpired:
-                self.process.terminate()
-                self.process.wait(15)
-        self._out.close()
-        return self.process.returncode
-
-
 def outputs(ns: str) -> tuple[str, ...]:
     """The echo specs of a node's outputs in namespace ``ns``."""
     return (f'JointState:{ns}/joint_states', f'MarkerArray:{ns}/keypoints',

@@ -151,3 +151,25 @@ def test_latest_worker_reports_errors_and_keeps_going():
     worker.wait_idle()
     worker.stop()
     assert done == ['good'] and isinstance(errors[0], ValueError)
+
+
+def test_latest_worker_with_a_depth_queues_in_order_and_drops_the_oldest_when_full():
+    import threading
+
+    started, gate, done = threading.Event(), threading.Event(), []
+
+    def handler(item):
+        started.set()
+        gate.wait(5)
+        done.append(item)
+
+    worker = LatestWorker(handler, depth=3)
+    worker.submit(0)
+    assert started.wait(5)     # 0 is being processed (blocked on the gate)
+    replaced = [worker.submit(k) for k in range(1, 6)]
+    gate.set()
+    assert worker.wait_idle(5)
+    worker.stop()
+    assert replaced == [False, False, False, True, True]
+    assert done == [0, 3, 4, 5]      # 1 and 2, the oldest waiting, made room
+    assert worker.dropped == 2 and worker.processed == 4
