@@ -35,7 +35,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 --dist loadfile
 
 lint: $(STAMP)
-	$(BIN)/ruff check bodyfit_ros test bench
+	$(BIN)/ruff check bodyfit_ros test bench launch setup.py
 
 bench: $(STAMP)
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python bench/run_all.py

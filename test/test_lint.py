@@ -10,6 +10,6 @@ REPO = Path(__file__).resolve().parents[1]
 def test_ruff_is_clean():
     ruff = Path(sys.executable).with_name('ruff')
     result = subprocess.run(
-        [str(ruff), 'check', '--no-cache', 'bodyfit_ros', 'test', 'bench', 'setup.py'],
+        [str(ruff), 'check', '--no-cache', 'bodyfit_ros', 'test', 'bench', 'launch', 'setup.py'],
         cwd=REPO, capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr
