@@ -8,7 +8,13 @@ processes), the same parameters, topics and outputs. What they exchange -- ``poi
 (:mod:`bodyfit_ros.ros.in_process`), never serialised, and still published over DDS
 whenever another process subscribes. Example::
 
-    pipeline --ros-args -r __ns:=/stereo -p tracker_node:init.clicks_file:=clicks.yaml
+    pipeline --ros-args -r __ns:=/stereo --params-file config/bodyfit.yaml \
+        -p init.clicks_file:=clicks.yaml
+
+A ``-p name:=value`` reaches every node that declares ``name`` (``init.clicks_file``:
+only the tracker; ``sync.queue_size``: stereo and tracker). rcl's ``-p node:name:=value``
+matches a node's name only outside a namespace, so settings for one of the nodes go in a
+params file's ``/**/tracker_node:`` (etc.) section.
 """
 
 from __future__ import annotations

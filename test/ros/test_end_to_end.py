@@ -16,9 +16,12 @@ tracker takes longer than the bag's 0.1 s frame period (0.2-0.6 s measured, load
 with the default latest-wins hand-off it serves only a part of the frames (that is the
 live design: bounded latency, stale frames dropped). Here the nodes subscribe reliably
 and hand frames to their workers through a queue as long as the bag
-(``-p worker.queue_depth:=64``, ``qos.subscriber.depth:=64``), so every frame is tracked
-and the tracker catches up after the bag ends: the test proves the path and the
-agreement, not the rate (bench/bench_latency.py measures that).
+(``-p worker.queue_depth:=64``, ``qos.subscriber.depth:=64``), the synchronizers buffer
+as much (``sync.queue_size:=64``: the silhouettes run up to seconds ahead of the cloud),
+the tracker does not take that lead for a bag restart (``sync.time_jump_s:=0``) and waits
+for late silhouettes (``silhouettes.timeout_s``), so every frame is tracked and the
+tracker catches up after the bag ends: the test proves the path and the agreement, not
+the rate (bench/bench_latency.py measures that).
 """
 
 import time
@@ -48,7 +51,10 @@ ROS_ARGS = ['-r', f'__ns:={NAMESPACE}',
             '-p', 'qos.subscriber.reliability:=reliable',
             '-p', f'qos.subscriber.depth:={QUEUE}',
             '-p', f'worker.queue_depth:={QUEUE}',
-            '-p', f'tracker_node:init.clicks_file:={BAG / "clicks.yaml"}']
+            '-p', f'sync.queue_size:={QUEUE}',
+            '-p', 'sync.time_jump_s:=0.0',
+            '-p', f'silhouettes.timeout_s:={QUIET_S:.1f}',
+            '-p', f'init.clicks_file:={BAG / "clicks.yaml"}']
 
 
 @pytest.fixture(scope='module')
