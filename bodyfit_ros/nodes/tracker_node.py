@@ -174,7 +174,7 @@ def make_node():
             self._sil_missed = False              # a cloud's silhouettes timed out since
             self._first_cloud_time = None
             self._last_stamp = None               # newest frame stamp processed
-            self._newest_ns = None                # newest input stamp received
+            self._newest_ns: dict[str, int] = {}  # newest stamp received, per input
             self._reset_pending = False
             self._published_shape = None
             self._published_frame = None
@@ -214,7 +214,7 @@ def make_node():
                 for i, s in ((1, 'left'), (2, 'right')):
                     self.subs.append(create_subscription(
                         self, Image, f'{s}/silhouette',
-                        self._silhouette_callback(self.sync.input(i, conv.stamp_to_ns)),
+                        self._silhouette_callback(s, self.sync.input(i, conv.stamp_to_ns)),
                         sub_qos))
                 timeout = v['silhouettes.timeout_s']
                 period = min(0.1, max(timeout / 4, 0.01)) if timeout > 0 else 0.1
@@ -299,9 +299,9 @@ def make_node():
                 self.diagnostics.problem('calibration', f'{side}/camera_info rejected: {error}',
                                          ERROR)
 
-        def _silhouette_callback(self, feed):
+        def _silhouette_callback(self, side: str, feed):
             def on_silhouette(msg):
-                self._check_time_jump(conv.stamp_to_ns(msg))
+                self._check_time_jump(conv.stamp_to_ns(msg), side)
                 with self._lock:
                     self._last_sil_time = time.monotonic()
                     self._sil_missed = False
@@ -310,7 +310,7 @@ def make_node():
 
         def _on_cloud(self, msg) -> None:
             now = time.monotonic()
-            self._check_time_jump(conv.stamp_to_ns(msg))
+            self._check_time_jump(conv.stamp_to_ns(msg), 'points2')
             if self.sync is None:
                 self.worker.submit((msg, None, None, now))
                 return
@@ -325,18 +325,24 @@ def make_node():
             else:
                 self._feed_cloud(msg)
 
-        def _check_time_jump(self, stamp: int) -> None:
-            """An input much older than the newest: time jumped back (a bag looped).
+        def _check_time_jump(self, stamp: int, source: str) -> None:
+            """An input much older than its own newest: time jumped back (a bag looped).
 
             Everything keyed on stamps starts over: the synchronizer, the track (at the
-            next frame, in the worker) and the stale-frame guard. Checked on every input
-            (silhouettes usually come before their cloud).
+            next frame, in the worker) and the stale-frame guard. Each input (``source``:
+            the cloud, each silhouette) is compared with its own newest stamp only: the
+            silhouettes routinely run ahead of the slower stereo cloud, by more than
+            ``sync.time_jump_s`` on a loaded machine, and that lead is no jump. After a
+            jump the other inputs' history is forgotten (they follow on the new time line).
             """
             jump_s = self.values['sync.time_jump_s']
             with self._lock:
-                newest = self._newest_ns
+                newest = self._newest_ns.get(source)
                 jumped = newest is not None and jump_s > 0 and stamp < newest - jump_s * 1e9
-                self._newest_ns = stamp if jumped or newest is None else max(newest, stamp)
+                if jumped:
+                    self._newest_ns = {}
+                self._newest_ns[source] = stamp if newest is None or jumped else max(newest,
+                                                                                    stamp)
                 if jumped:
                     self._reset_pending = True
                     self._pending_cloud = None

@@ -550,6 +550,32 @@ def test_time_jumping_back_restarts_the_track(bad_run, data):
     serve_good_frame(bad_run)
 
 
+def test_silhouettes_far_ahead_of_their_cloud_are_no_time_jump(bad_run, data):
+    """On a loaded machine the silhouettes run seconds ahead of the slower stereo cloud.
+
+    Silhouettes of four frames up to 1.5 s later (more than ``sync.time_jump_s``) come
+    before the first frame's cloud: each input's stamps still go forward, so no reset;
+    the cloud is matched with its own silhouettes and served.
+    """
+    rig, clock = bad_run['rig'], bad_run['clock']
+    jumps = rig.proc.output().count('time jumped back from')
+    first = clock.next()
+    f = data['frames'][GOOD]
+    for k in range(4):
+        for side in ('left', 'right'):
+            rig.pubs[f'{side}/silhouette'].publish(conv.numpy_to_image(
+                np.where(f[f'{side}_mask'], 255, 0).astype(np.uint8), 'mono8',
+                stamp=first + k * 500_000_000, frame_id=data[f'{side}_cal'].frame_id))
+    clock.stamp = first + 3 * 500_000_000
+    time.sleep(0.3)
+    rig.send(GOOD, first, left=None, right=None)
+    assert rig.served(first), rig.proc.output()[-4000:]
+    assert rig.proc.output().count('time jumped back from') == jumps, rig.proc.output()[-3000:]
+    assert f'cloud at {first / 1e9:.6f} s: its silhouettes did not come' not in \
+        rig.proc.output()
+    serve_good_frame(bad_run)
+
+
 def set_parameter(rig, name, value):
     """Set one parameter of the running node through its service; (successful, reason)."""
     from rcl_interfaces.srv import SetParameters
