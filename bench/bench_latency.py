@@ -236,7 +236,9 @@ def run_tracked(width, height, executables, sequence_s, play_s, node_args=(),
 
 def report(label, served, total, lat, what):
     if len(lat) == 0:
-        print(f'{label}: no {what} received', flush=True)
+        print(f'{label}: {served}/{total} frames served: no {what} to time'
+              f'{" (the first, the initialisation, is left out)" if served else ""}',
+              flush=True)
         return
     print(f'{label}: {served}/{total} frames served ({100 * served / max(1, total):.0f} %), '
           f'latency image → {what} p50 {np.percentile(lat, 50):.1f} ms, '
