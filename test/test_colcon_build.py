@@ -66,7 +66,8 @@ def test_package_is_in_the_ament_index(colcon_install):
     prefix, share = result.stdout.split()
     assert Path(prefix) == colcon_install / 'bodyfit_ros'
     assert (Path(share) / 'package.xml').is_file()
-    assert (Path(share) / 'config').is_dir()
+    assert (Path(share) / 'config' / 'bodyfit.yaml').is_file()
+    assert (Path(share) / 'launch' / 'bodyfit.launch.py').is_file()   # ros2 launch finds it
 
 
 def test_every_declared_executable_is_installed_and_runs(colcon_install):
