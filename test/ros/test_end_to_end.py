@@ -66,10 +66,16 @@ def offline(tmp_path_factory):
     return keypoints
 
 
-def play_live(executables: list[str]) -> tuple[list[dict], list[dict]]:
-    """Play the demo bag at 1× into the executables; the echo's joint states, keypoints."""
+def play_live(executables: list[str]) -> tuple[list[dict], list[dict], list[dict]]:
+    """Play the demo bag at 1× into the executables; what the echo received.
+
+    Returns the echoed joint states, keypoints and left silhouettes (a topic the
+    pipeline's nodes exchange in-process).
+    """
     joints_topic, keypoints_topic = f'{NAMESPACE}/joint_states', f'{NAMESPACE}/keypoints'
-    echo = Echo(f'JointState:{joints_topic}', f'MarkerArray:{keypoints_topic}')
+    silhouette_topic = f'{NAMESPACE}/left/silhouette'
+    echo = Echo(f'JointState:{joints_topic}', f'MarkerArray:{keypoints_topic}',
+                f'Image:{silhouette_topic}')
     nodes = [NodeProcess(name, ROS_ARGS) for name in executables]
     player = None
     try:
@@ -94,7 +100,8 @@ def play_live(executables: list[str]) -> tuple[list[dict], list[dict]]:
         echo_code = echo.stop()
     assert codes == [0] * len(nodes), [n.output()[-3000:] for n in nodes]
     assert echo_code == 0, echo.text()[-2000:]
-    return echo.messages(joints_topic), echo.messages(keypoints_topic)
+    return (echo.messages(joints_topic), echo.messages(keypoints_topic),
+            echo.messages(silhouette_topic))
 
 
 def keypoints_by_stamp(messages: list[dict]) -> dict:
@@ -124,5 +131,8 @@ def check_against_offline(offline: dict, joints: list[dict], keypoints: list[dic
     ['pipeline'],
 ], ids=['three_nodes', 'pipeline'])
 def test_bag_at_1x_to_echo_matches_track_bag(offline, executables):
-    joints, keypoints = play_live(executables)
+    joints, keypoints, silhouettes = play_live(executables)
     check_against_offline(offline, joints, keypoints)
+    # what the nodes exchange is still on DDS for other processes (pipeline: forwarded
+    # by the in-process publisher once a remote subscriber matched)
+    assert set(offline) <= {msg['stamp_ns'] for msg in silhouettes}, len(silhouettes)
