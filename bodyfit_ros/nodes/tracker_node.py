@@ -64,6 +64,7 @@ from bodyfit_ros.fit.tracker import TrackerConfig  # noqa: E402
 from bodyfit_ros.keypoints import KEYPOINT_NAMES  # noqa: E402
 from bodyfit_ros.ros.params import Param  # noqa: E402
 from bodyfit_ros.ros.qos import QOS_PARAMS  # noqa: E402
+from bodyfit_ros.ros.sync import WORKER_PARAMS  # noqa: E402
 from bodyfit_ros.settings import config_from, params_of  # noqa: E402
 
 NODE_NAME = 'tracker_node'
@@ -106,7 +107,8 @@ PARAMS = (
     Param('log.throttle_s', 5.0, 'Repeated problems are logged once per this period, s.',
           min=0.0, max=3600.0, read_only=True),
 ) + (params_of(TrackerConfig, 'tracker') + params_of(FrameConfig, 'frame')
-     + params_of(FloorConfig, 'floor') + params_of(InitConfig, 'init') + QOS_PARAMS)
+     + params_of(FloorConfig, 'floor') + params_of(InitConfig, 'init') + QOS_PARAMS
+     + WORKER_PARAMS)
 SPECS = {p.name: p for p in PARAMS}
 
 
@@ -196,7 +198,7 @@ def make_node():
             self.pub_description = create_publisher(
                 self, String, 'robot_description', make_qos('reliable', 1, 'transient_local'))
             self.worker = LatestWorker(self._process, on_error=self._on_worker_error,
-                                       name='tracker-worker')
+                                       name='tracker-worker', depth=v['worker.queue_depth'])
             self.use_silhouettes = v['silhouettes.enabled']
             self.subs = [
                 create_subscription(self, CameraInfo, f'{s}/camera_info',
@@ -212,7 +214,7 @@ def make_node():
                 for i, s in ((1, 'left'), (2, 'right')):
                     self.subs.append(create_subscription(
                         self, Image, f'{s}/silhouette',
-                        self._silhouette_callback(self.sync.input(i, conv.stamp_to_ns)),
+                        self._silhouette_callback(s, self.sync.input(i, conv.stamp_to_ns)),
                         sub_qos))
                 timeout = v['silhouettes.timeout_s']
                 period = min(0.1, max(timeout / 4, 0.01)) if timeout > 0 else 0.1
@@ -299,9 +301,9 @@ def make_node():
             if update.changed is not None:
                 self.diagnostics.problem(f'camera_info.{side}', update.changed, WARN)
 
-        def _silhouette_callback(self, feed):
+        def _silhouette_callback(self, side: str, feed):
             def on_silhouette(msg):
-                self._check_time_jump(conv.stamp_to_ns(msg))
+                self._check_time_jump(conv.stamp_to_ns(msg), side)
                 with self._lock:
                     self._last_sil_time = time.monotonic()
                     self._sil_missed = False
@@ -310,7 +312,7 @@ def make_node():
 
         def _on_cloud(self, msg) -> None:
             now = time.monotonic()
-            self._check_time_jump(conv.stamp_to_ns(msg))
+            self._check_time_jump(conv.stamp_to_ns(msg), 'points2')
             if self.sync is None:
                 self.worker.submit((msg, None, None, now))
                 return
@@ -325,15 +327,18 @@ def make_node():
             else:
                 self._feed_cloud(msg)
 
-        def _check_time_jump(self, stamp: int) -> None:
-            """An input much older than the newest: time jumped back (a bag looped).
+        def _check_time_jump(self, stamp: int, source: str) -> None:
+            """An input much older than its own newest: time jumped back (a bag looped).
 
             Everything keyed on stamps starts over: the synchronizer, the track (at the
-            next frame, in the worker) and the stale-frame guard. Checked on every input
-            (silhouettes usually come before their cloud).
+            next frame, in the worker) and the stale-frame guard. Each input (``source``:
+            the cloud, each silhouette) is compared with its own newest stamp only: the
+            silhouettes routinely run ahead of the slower stereo cloud, by more than
+            ``sync.time_jump_s`` on a loaded machine, and that lead is no jump. After a
+            jump the other inputs' history is forgotten (they follow on the new time line).
             """
             self.time_jump.threshold_s = self.values['sync.time_jump_s']
-            newest = self.time_jump.check(stamp)
+            newest = self.time_jump.check(stamp, source)
             if newest is None:
                 return
             with self._lock:

@@ -40,11 +40,12 @@ from __future__ import annotations
 import bisect
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from bodyfit_ros.errors import InputError
+from bodyfit_ros.settings import Param
 
 #: Reasons a message can be dropped, the keys of :attr:`Synchronizer.dropped`.
 DROP_REASONS = ('duplicate', 'out_of_order', 'stale', 'unmatched', 'overflow')
@@ -270,35 +271,42 @@ class Synchronizer:
 class TimeJump:
     """Notices time jumping back across a node's inputs (a bag looped or restarted).
 
-    Thread safe: every subscription callback offers its message's stamp.
+    Thread safe: every subscription callback offers its message's stamp. Each input
+    (``source``) is compared with its own newest stamp only: one input may run ahead of
+    another (silhouettes ahead of the slower stereo cloud, by more than the threshold on a
+    loaded machine), and that lead is no jump. After a jump every input's history is
+    forgotten: the others follow on the new time line.
 
     Parameters
     ----------
     threshold_s : float
-        A stamp older than the newest one seen by more than this is a jump back, seconds;
+        A stamp older than its input's newest by more than this is a jump back, seconds;
         0 = never.
     """
 
     def __init__(self, threshold_s: float):
         self.threshold_s = float(threshold_s)
         self._lock = threading.Lock()
-        self._newest: int | None = None
+        self._newest: dict[str, int] = {}
         #: Jumps seen so far.
         self.jumps = 0
 
-    def check(self, stamp_ns: int) -> int | None:
-        """Offer one input stamp (ns); returns the newest stamp before it when time jumped.
+    def check(self, stamp_ns: int, source: str = '') -> int | None:
+        """Offer one input's stamp (ns); its input's previous newest if time jumped back.
 
-        After a jump the new stamp is the newest: the new time line goes on from it.
+        None when it did not. After a jump the new stamp is the newest: the new time line
+        goes on from it.
         """
         stamp_ns = int(stamp_ns)
         with self._lock:
-            newest = self._newest
+            newest = self._newest.get(source)
             jumped = (newest is not None and self.threshold_s > 0
                       and stamp_ns < newest - self.threshold_s * 1e9)
-            self._newest = stamp_ns if jumped or newest is None else max(newest, stamp_ns)
             if jumped:
+                self._newest = {}
                 self.jumps += 1
+            self._newest[source] = (stamp_ns if jumped or newest is None
+                                    else max(newest, stamp_ns))
         return newest if jumped else None
 
 
@@ -308,11 +316,23 @@ def describe_jump(before_ns: int, stamp_ns: int, what: str) -> str:
             f'(bag looped or restarted?): {what} reset')
 
 
+#: The hand-off parameter every node declares (its workers' ``depth``).
+WORKER_PARAMS = (
+    Param('worker.queue_depth', 1, 'Frames that may wait for a node\'s worker: 1 = latest '
+          'wins (a stale frame is dropped, latency stays bounded); more = a queue (no frame '
+          'dropped while it is not full; latency grows while the node is slower than its '
+          'input, e.g. a bag played to the end).', min=1, max=1000, read_only=True),
+)
+
+
 class LatestWorker:
     """A thread that processes only the newest submitted item (drop-stale, latest wins).
 
     ``submit`` never blocks: it replaces a pending, not yet started item (counted in
-    :attr:`dropped`). The handler runs in the worker thread, outside the lock.
+    :attr:`dropped`). The handler runs in the worker thread, outside the lock. With
+    ``depth`` > 1 it is a bounded queue instead: up to ``depth`` items wait, in order, and
+    only when it is full is the oldest dropped (nothing is lost while the worker keeps up
+    on average; latency grows with the queue).
 
     Parameters
     ----------
@@ -322,16 +342,17 @@ class LatestWorker:
         ``on_error(exception)`` for exceptions the handler raises (the worker keeps going).
     name : str
         Thread name.
+    depth : int
+        Items that may wait (1 = latest wins).
     """
 
     def __init__(self, handler: Callable[[object], None],
                  on_error: Callable[[BaseException], None] | None = None,
-                 name: str = 'latest-worker'):
+                 name: str = 'latest-worker', depth: int = 1):
         self._handler = handler
         self._on_error = on_error
         self._cond = threading.Condition()
-        self._pending = None
-        self._has_pending = False
+        self._waiting: deque = deque(maxlen=max(1, int(depth)))
         self._stop = False
         self._busy = False
         #: Items replaced before they were processed.
@@ -341,14 +362,17 @@ class LatestWorker:
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
+    @property
+    def _has_pending(self) -> bool:
+        return bool(self._waiting)
+
     def submit(self, item) -> bool:
         """Queue ``item``; returns True when it replaced an unprocessed item."""
         with self._cond:
-            replaced = self._has_pending
+            replaced = len(self._waiting) == self._waiting.maxlen
             if replaced:
                 self.dropped += 1
-            self._pending = item
-            self._has_pending = True
+            self._waiting.append(item)
             self._cond.notify()
         return replaced
 
@@ -378,9 +402,7 @@ class LatestWorker:
                     self._cond.wait()
                 if self._stop:
                     return
-                item = self._pending
-                self._pending = None
-                self._has_pending = False
+                item = self._waiting.popleft()
                 self._busy = True
             try:
                 self._handler(item)

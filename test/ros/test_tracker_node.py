@@ -7,13 +7,9 @@ metaball model), turned into stereo points by the same StereoProcessor stereo_no
 silhouettes are the renderer's true masks.
 """
 
-import json
 import math
-import os
-import signal
 import subprocess
 import sys
-import tempfile
 import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -22,7 +18,7 @@ import numpy as np
 import pytest
 import yaml
 from geometry_msgs.msg import PointStamped
-from nodes_util import REPO, NodeProcess, TestNode, wait_until
+from nodes_util import Echo, NodeProcess, TestNode, wait_until
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
 from bodyfit_ros.driver import organize_cloud
@@ -40,7 +36,6 @@ from bodyfit_ros.vision.stereo import StereoProcessor
 pytestmark = pytest.mark.ros
 
 NS = '/stereo'
-ECHO = Path(__file__).with_name('topic_echo.py')
 #: Generous: the tracker takes up to seconds per frame (automatic initialisation more).
 FRAME_TIMEOUT_S = 90.0
 N_FRAMES = 4
@@ -84,50 +79,6 @@ def data(tmp_path_factory):
 
 
 # -- processes ----------------------------------------------------------------------------
-class Echo:
-    """``topic_echo.py`` in its own process; its JSON lines parsed on demand."""
-
-    def __init__(self, *specs: str, transient_local: bool = False):
-        env = dict(os.environ)
-        env.pop('_ROS_WHEELS_BOOTSTRAP_COMPLETE', None)
-        env['PYTHONUNBUFFERED'] = '1'
-        env.setdefault('PYTHONPATH', str(REPO))
-        self._out = tempfile.NamedTemporaryFile('w+b', prefix='echo-', suffix='.log',
-                                                delete=False)
-        command = [sys.executable, str(ECHO), *specs]
-        if transient_local:
-            command.append('--transient-local')
-        self.process = subprocess.Popen(command, stdout=self._out, stderr=subprocess.STDOUT,
-                                        env=env, cwd=REPO)
-        assert wait_until(lambda: 'ready' in self.text(), 30), self.text()
-
-    def text(self) -> str:
-        return Path(self._out.name).read_text(errors='replace')
-
-    def messages(self, topic: str | None = None) -> list[dict]:
-        out = []
-        for line in self.text().splitlines():
-            if line.startswith('{'):
-                try:
-                    msg = json.loads(line)
-                except json.JSONDecodeError:
-                    continue  # a line being written
-                if topic is None or msg['topic'] == topic:
-                    out.append(msg)
-        return out
-
-    def stop(self) -> int:
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGINT)
-            try:
-                self.process.wait(15)
-            except subprocess.TimeoutExpired:
-                self.process.terminate()
-                self.process.wait(15)
-        self._out.close()
-        return self.process.returncode
-
-
 def outputs(ns: str) -> tuple[str, ...]:
     """The echo specs of a node's outputs in namespace ``ns``."""
     return (f'JointState:{ns}/joint_states', f'MarkerArray:{ns}/keypoints',
@@ -596,6 +547,32 @@ def test_time_jumping_back_restarts_the_track(bad_run, data):
     assert wait_until(lambda: any(s['values'].get('state') == 'initialized'
                                   for s in rig.statuses()[-5:]), 10)
     bad_run['clock'].stamp = stamp               # carry on from the new time line
+    serve_good_frame(bad_run)
+
+
+def test_silhouettes_far_ahead_of_their_cloud_are_no_time_jump(bad_run, data):
+    """On a loaded machine the silhouettes run seconds ahead of the slower stereo cloud.
+
+    Silhouettes of four frames up to 1.5 s later (more than ``sync.time_jump_s``) come
+    before the first frame's cloud: each input's stamps still go forward, so no reset;
+    the cloud is matched with its own silhouettes and served.
+    """
+    rig, clock = bad_run['rig'], bad_run['clock']
+    jumps = rig.proc.output().count('time jumped back from')
+    first = clock.next()
+    f = data['frames'][GOOD]
+    for k in range(4):
+        for side in ('left', 'right'):
+            rig.pubs[f'{side}/silhouette'].publish(conv.numpy_to_image(
+                np.where(f[f'{side}_mask'], 255, 0).astype(np.uint8), 'mono8',
+                stamp=first + k * 500_000_000, frame_id=data[f'{side}_cal'].frame_id))
+    clock.stamp = first + 3 * 500_000_000
+    time.sleep(0.3)
+    rig.send(GOOD, first, left=None, right=None)
+    assert rig.served(first), rig.proc.output()[-4000:]
+    assert rig.proc.output().count('time jumped back from') == jumps, rig.proc.output()[-3000:]
+    assert f'cloud at {first / 1e9:.6f} s: its silhouettes did not come' not in \
+        rig.proc.output()
     serve_good_frame(bad_run)
 
 

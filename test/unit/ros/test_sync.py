@@ -199,3 +199,35 @@ def test_time_jump_is_seen_once_and_the_new_time_line_goes_on():
     line = describe_jump(12 * 10**9, 10**9, 'synchronizer')
     assert line == ('time jumped back from 12.000000 s to 1.000000 s (bag looped or '
                     'restarted?): synchronizer reset')
+
+
+def test_latest_worker_with_a_depth_queues_in_order_and_drops_the_oldest_when_full():
+    import threading
+
+    started, gate, done = threading.Event(), threading.Event(), []
+
+    def handler(item):
+        started.set()
+        gate.wait(5)
+        done.append(item)
+
+    worker = LatestWorker(handler, depth=3)
+    worker.submit(0)
+    assert started.wait(5)     # 0 is being processed (blocked on the gate)
+    replaced = [worker.submit(k) for k in range(1, 6)]
+    gate.set()
+    assert worker.wait_idle(5)
+    worker.stop()
+    assert replaced == [False, False, False, True, True]
+    assert done == [0, 3, 4, 5]      # 1 and 2, the oldest waiting, made room
+    assert worker.dropped == 2 and worker.processed == 4
+
+
+def test_time_jump_compares_each_input_with_its_own_history():
+    jump = TimeJump(1.0)
+    assert jump.check(10 * 10**9, 'left') is None
+    assert jump.check(2 * 10**9, 'cloud') is None        # a slower input, far behind: no jump
+    assert jump.check(3 * 10**9, 'cloud') is None
+    assert jump.check(1 * 10**9, 'left') == 10 * 10**9   # its own history went back
+    assert jump.jumps == 1
+    assert jump.check(int(2.5 * 10**9), 'cloud') is None  # history forgotten at the jump
