@@ -307,6 +307,8 @@
     frame.max_points: 4000
     # Outline pixels kept per silhouette (evenly along the contour).
     frame.max_rays_per_camera: 300
+    # A silhouette covering more of its image than this is not believed (a mask stream gone all-foreground): the frame is fitted without it, and says so.
+    frame.max_silhouette_fraction: 0.6
     # Keep only stereo points whose left pixel lies on the (dilated) silhouette.
     frame.mask_points: true
     # Dilation of the silhouette for mask_points, pixels.

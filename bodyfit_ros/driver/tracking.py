@@ -185,9 +185,15 @@ class TrackingDriver:
                                               'kept', Severity.WARN))
         if self.waiting_for_clicks(stamp_ns) and self._clicked is None:
             return self.waiting_result(stamp_ns)
-        masks = [self._checked_mask(side, mask, camera, problems)
+        masks = [self._checked_mask(side, mask, camera, problems,
+                                    self.config.frame.max_silhouette_fraction)
                  for side, mask, camera in (('left', left_mask, stereo.left),
                                             ('right', right_mask, stereo.right))]
+        if (self.tracker.initialized and all(m is not None for m in masks)
+                and not any(m.any() for m in masks)):
+            problems.append(Problem('silhouette', 'both silhouettes are empty: nobody in view '
+                                    '(or the silhouette stage lost the person)',
+                                    Severity.INFO))
         self._learn_floor(points)
         fit_points = points
         if masks[0] is not None and self.config.frame.mask_points:
@@ -240,8 +246,13 @@ class TrackingDriver:
 
     # -- helpers -------------------------------------------------------------------------
     @staticmethod
-    def _checked_mask(side: str, mask, camera, problems: list) -> np.ndarray | None:
-        """A silhouette as a bool array of the camera's size, or None (reported)."""
+    def _checked_mask(side: str, mask, camera, problems: list,
+                      max_fraction: float = 1.0) -> np.ndarray | None:
+        """A silhouette as a bool array of the camera's size, or None (reported).
+
+        A mask of another size, or covering more than ``max_fraction`` of the image (its
+        outline would be the image border), is not used.
+        """
         if mask is None:
             return None
         mask = np.asarray(mask)
@@ -251,7 +262,13 @@ class TrackingDriver:
                                     f'{mask.shape[0] if mask.ndim else "?"} differs from '
                                     f'camera_info size {camera.width}x{camera.height}'))
             return None
-        return mask > 0
+        mask = mask > 0
+        if mask.mean() > max_fraction:
+            problems.append(Problem('silhouette', f'{side} silhouette ignored: it covers '
+                                    f'{mask.mean():.0%} of the image (more than '
+                                    f'{max_fraction:.0%})', Severity.WARN))
+            return None
+        return mask
 
     def _predicted_region(self) -> BodyRegion | None:
         """The predicted body's metaballs, dilated by ``frame.body_gate_m`` (or None)."""

@@ -33,6 +33,10 @@ class FrameConfig:
     max_rays_per_camera: int = setting(
         300, 'Outline pixels kept per silhouette (evenly along the contour).', min=0,
         max=1000000)
+    max_silhouette_fraction: float = setting(
+        0.6, 'A silhouette covering more of its image than this is not believed (a mask '
+        'stream gone all-foreground): the frame is fitted without it, and says so.',
+        min=0.01, max=1.0)
     mask_points: bool = setting(
         True, 'Keep only stereo points whose left pixel lies on the (dilated) silhouette.')
     mask_dilation_px: int = setting(3, 'Dilation of the silhouette for mask_points.',
