@@ -8,10 +8,11 @@ same sequences without silhouettes (points only: the paper's Figure 1 set-up) an
 the paper's algebraic point residual instead of the metric one.
 
 Run: ``.venv/bin/python bench/bench_accuracy.py [--quick] [--ablations] [--size 320x240]
-[--seed N] [--tracker JSON] [--frame JSON]`` (``--seed``: another draw of the click
-noise; the tracked sequences are chaotic, so a second draw shows how much of a difference
-is luck; ``--tracker`` and ``--frame``: :class:`TrackerConfig` and :class:`FrameConfig`
-changes, e.g. ``'{"cost_tol": 0.01}'``).
+[--seed N] [--tracker JSON] [--frame JSON] [--method background,guided]``
+(``--seed``: another draw of the click noise; the tracked sequences are chaotic, so a
+second draw shows how much of a difference is luck; ``--tracker`` and ``--frame``:
+:class:`TrackerConfig` and :class:`FrameConfig` changes, e.g. ``'{"cost_tol": 0.01}'``;
+``--method``: the silhouette methods compared, each run on every sequence).
 """
 
 import os
@@ -57,8 +58,13 @@ def sequences(quick: bool, width_px: int, height_px: int):
                               fps=15, empty_frames=3, rig=rig))
 
 
-def variants(ablations: bool, tracker_changes: dict, frame_changes: dict):
+def variants(ablations: bool, tracker_changes: dict, frame_changes: dict,
+             method: str | None = None):
     base = DriverConfig()
+    label = ''
+    if method is not None:
+        base = replace(base, silhouettes=replace(base.silhouettes, method=method))
+        label = f', {method}'
 
     def with_tracker(config, **changes):
         tracking = config.tracking
@@ -68,7 +74,7 @@ def variants(ablations: bool, tracker_changes: dict, frame_changes: dict):
     base = with_tracker(base, **tracker_changes)
     base = replace(base, tracking=replace(base.tracking, frame=replace(base.tracking.frame,
                                                                        **frame_changes)))
-    yield 'full (metric, silhouettes)', base
+    yield f'full (metric, silhouettes{label})', base
     if ablations:
         yield 'points only', with_tracker(base, use_silhouettes=False, use_coverage=False,
                                           use_inside=False)
@@ -94,14 +100,19 @@ def main() -> None:
     parser.add_argument('--frame', default='{}',
                         help='FrameConfig fields to change (observations per frame), as a '
                         'JSON object (e.g. \'{"max_rays_per_camera": 200}\')')
+    parser.add_argument('--method', default='',
+                        help='comma-separated silhouette methods to compare (default: the '
+                        'configured one)')
     args = parser.parse_args()
     width_px, height_px = (int(v) for v in args.size.lower().split('x'))
     tracker_changes, frame_changes = json.loads(args.tracker), json.loads(args.frame)
     print(f'rendered {width_px}x{height_px}, 15 fps, click noise seed {args.seed}, '
           f'tracker changes {tracker_changes}, frame changes {frame_changes}')
-    print(f'{"sequence":<34s} {"variant":<28s} {"MPJPE":>7s} {"PA-MPJPE":>9s} '
+    print(f'{"sequence":<34s} {"variant":<38s} {"MPJPE":>7s} {"PA-MPJPE":>9s} '
           f'{"limb %":>7s} {"cover %":>8s} {"lost":>5s} {"ms/frame":>9s} {"width":>6s}')
-    for variant, config in variants(args.ablations, tracker_changes, frame_changes):
+    methods = args.method.split(',') if args.method else [None]
+    for variant, config in (v for method in methods for v in
+                            variants(args.ablations, tracker_changes, frame_changes, method)):
         scores = []
         for name, sequence in sequences(args.quick, width_px, height_px):
             if args.only not in name:
@@ -115,12 +126,12 @@ def main() -> None:
                 else float('nan')
             scores.append((e.mpjpe_mm, e.pa_mpjpe_mm, e.limb_length_error_pct,
                            e.coverage_pct))
-            print(f'{name:<34s} {variant:<28s} {e.mpjpe_mm:7.1f} {e.pa_mpjpe_mm:9.1f} '
+            print(f'{name:<34s} {variant:<38s} {e.mpjpe_mm:7.1f} {e.pa_mpjpe_mm:9.1f} '
                   f'{e.limb_length_error_pct:7.1f} {e.coverage_pct:8.1f} {lost:5d} '
                   f'{1e3 * np.median(run.frame_times_s):9.0f} {widths:6.2f}'
                   f'   ({time.perf_counter() - started:.0f} s)', flush=True)
         mean = np.mean(scores, axis=0)
-        print(f'{"mean":<34s} {variant:<28s} {mean[0]:7.1f} {mean[1]:9.1f} {mean[2]:7.1f} '
+        print(f'{"mean":<34s} {variant:<38s} {mean[0]:7.1f} {mean[1]:9.1f} {mean[2]:7.1f} '
               f'{mean[3]:8.1f}', flush=True)
 
 
