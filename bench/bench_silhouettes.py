@@ -9,7 +9,9 @@ tracking MPJPE. ``--method`` compares silhouette methods (``guided``, the defaul
 ``background``, the colour model of an empty scene).
 
 Run: ``PYTHONPATH=. .venv/bin/python bench/bench_silhouettes.py [--size 320x240]
-[--method guided,background] [--only NAME] [--lead-in 5] [--duration 2.0]``
+[--method guided,background] [--only NAME] [--lead-in 5] [--duration 2.0] [--guided JSON]
+[--frame JSON]`` (``--guided``, ``--frame``: :class:`GuidedSilhouetteConfig` and
+:class:`FrameConfig` changes)
 """
 
 import os
@@ -43,16 +45,19 @@ def main() -> None:
     parser.add_argument('--duration', type=float, default=2.0,
                         help='motion after the lead-in, seconds (default 2.0)')
     parser.add_argument('--guided', default='{}',
-                        help='GuidedSilhouetteConfig changes, JSON (e.g. \'{"graph_cut": '
-                        'false}\')')
+                        help='GuidedSilhouetteConfig changes, JSON (e.g. \'{"near_log_odds": '
+                        '1.0}\')')
+    parser.add_argument('--frame', default='{}',
+                        help='FrameConfig changes, JSON (e.g. \'{"doubtful_outline_px": 3}\')')
     parser.add_argument('--no-lead-in-only', action='store_true',
                         help='skip the runs with an empty lead-in')
     args = parser.parse_args()
     width_px, height_px = (int(v) for v in args.size.lower().split('x'))
     names = [n for n in PRESET_NAMES if not args.only or n in args.only.split(',')]
-    guided_changes = json.loads(args.guided)
+    guided_changes, frame_changes = json.loads(args.guided), json.loads(args.frame)
     print(f'rendered {width_px}x{height_px}, 15 fps, clicks with 2 px noise; IoU over the '
-          f'person frames after the {SETTLE_FRAMES}th; guided changes {guided_changes}')
+          f'person frames after the {SETTLE_FRAMES}th; guided changes {guided_changes}, '
+          f'frame changes {frame_changes}')
     print(f'{"sequence":<12s} {"method":<11s} {"lead-in":>7s} {"IoU L min":>9s} '
           f'{"mean":>6s} {"IoU R min":>9s} {"mean":>6s} {"model %":>7s} {"MPJPE":>7s} '
           f'{"cover %":>7s} {"ms/frame":>8s}')
@@ -60,7 +65,8 @@ def main() -> None:
         base = DriverConfig()
         silhouettes = replace(base.silhouettes, method=method,
                               guided=replace(base.silhouettes.guided, **guided_changes))
-        config = replace(base, silhouettes=silhouettes)
+        tracking = replace(base.tracking, frame=replace(base.tracking.frame, **frame_changes))
+        config = replace(base, silhouettes=silhouettes, tracking=tracking)
         for name in names:
             mpjpe = {}
             lead_ins = (0,) if args.no_lead_in_only else (0, args.lead_in)

@@ -103,6 +103,8 @@
     guided.learn_margin_px: 6.0
     # Before the first fit (the near region as the prior) the background learns only pixels farther than this from it, at 320 px, pixels.
     guided.near_learn_margin_px: 10.0
+    # With the model as the prior, pixels of the near region (in front of the scene in the disparity) dilated by this are not learned either, at 320 px (-1 = the near region does not block learning), pixels.
+    guided.near_blocks_learning_px: 1.0
     # A pixel differs from the learned background when the RMS over channels of (I - mean) / spread exceeds this.
     guided.threshold: 2.5
     # Floor of the per-pixel spread of the learned background, intensity units (0-255).
@@ -119,6 +121,12 @@
     guided.near_prior_log_odds: 1.0
     # Where the background is unknown: the near region's vote (disparity: in front of the scene or not), log odds.
     guided.near_log_odds: 0.0
+    # Where the background is unknown: the largest vote of the depth layers (which of the person's and the scene's disparity matches the two images better near the near region, bodyfit_ros.vision.depth_layers), log odds (0 = not used).
+    guided.depth_layer_log_odds: 0.0
+    # How far from the near region the depth layers are tried, at 320 px, pixels.
+    guided.depth_layer_radius_px: 6.0
+    # Matching cost difference worth one unit of the depth layers' log odds, intensity units (0-255).
+    guided.depth_layer_sigma: 8.0
     # Gaussian smoothing of the log odds, at 320 px (0 = none), pixels.
     guided.smooth_px: 1.0
     # A prior or mask covering more of the image is not believed (nothing is learned from that frame).
@@ -309,6 +317,10 @@
     frame.max_rays_per_camera: 300
     # A silhouette covering more of its image than this is not believed (a mask stream gone all-foreground): the frame is fitted without it, and says so.
     frame.max_silhouette_fraction: 0.6
+    # Outline pixels without a depth edge within this radius (the stereo depths around them span less than doubtful_depth_m) are doubtful and left out: the silhouette's edge is not where the person meets what lies behind (0 = every outline pixel used), pixels.
+    frame.doubtful_outline_px: 0
+    # Depth step that counts as an edge for doubtful_outline_px, metres.
+    frame.doubtful_depth_m: 0.3
     # Keep only stereo points whose left pixel lies on the (dilated) silhouette.
     frame.mask_points: true
     # Dilation of the silhouette for mask_points, pixels.

@@ -37,6 +37,14 @@ class FrameConfig:
         0.6, 'A silhouette covering more of its image than this is not believed (a mask '
         'stream gone all-foreground): the frame is fitted without it, and says so.',
         min=0.01, max=1.0)
+    doubtful_outline_px: int = setting(
+        0, 'Outline pixels without a depth edge within this radius (the stereo depths '
+        'around them span less than doubtful_depth_m) are doubtful and left out: the '
+        'silhouette\'s edge is not where the person meets what lies behind (0 = every '
+        'outline pixel used).', unit='pixels', min=0, max=100)
+    doubtful_depth_m: float = setting(
+        0.3, 'Depth step that counts as an edge for doubtful_outline_px.', unit='metres',
+        min=0.0, max=100.0)
     mask_points: bool = setting(
         True, 'Keep only stereo points whose left pixel lies on the (dilated) silhouette.')
     mask_dilation_px: int = setting(3, 'Dilation of the silhouette for mask_points.',
@@ -148,6 +156,9 @@ def build_frame_observations(stereo: StereoCameraModel, points, left_mask=None,
         masks.append(mask if masks_rectified else
                      camera.rectify(mask.astype(np.uint8), cv2.INTER_NEAREST).astype(bool))
     organized = cloud.ndim == 3
+    depths = (None, None)
+    if organized and config.doubtful_outline_px > 0:
+        depths = _depth_images(stereo, cloud)
     gate = None
     if config.mask_points and masks[0] is not None:
         gate = masks[0]
@@ -180,14 +191,71 @@ def build_frame_observations(stereo: StereoCameraModel, points, left_mask=None,
     cloud = cloud[even_subsample(len(cloud), config.max_points)]
 
     rays, views = [], []
-    for mask, camera in zip(masks, (stereo.left, stereo.right), strict=True):
+    for mask, camera, depth in zip(masks, (stereo.left, stereo.right), depths, strict=True):
         if mask is None or not mask.any():
             continue
         uv = outline_pixels(mask)
+        if depth is not None:
+            uv = uv[depth_edge_near(depth, uv, config.doubtful_outline_px,
+                                    config.doubtful_depth_m)]
         uv = uv[even_subsample(len(uv), config.max_rays_per_camera)]
         rays.append(camera.rays(uv, rectified=True))
         views.append(SilhouetteView.from_mask(camera.calibration.P, mask))
     return FrameObservations(cloud, tuple(rays), tuple(views), stereo)
+
+
+def _depth_images(stereo: StereoCameraModel, cloud: np.ndarray):
+    """Depth per pixel of both rectified images from an organized cloud (NaN = none).
+
+    The left one is the cloud's Z; the right one the cloud projected by the right
+    camera's rectified ``P`` (nearest point per pixel).
+    """
+    left = np.asarray(cloud[..., 2], dtype=np.float64)
+    height, width = left.shape
+    points = cloud.reshape(-1, 3)
+    points = points[np.all(np.isfinite(points), axis=1)]
+    P = stereo.right.calibration.P
+    h = points @ P[:3, :3].T + P[:, 3]
+    with np.errstate(invalid='ignore', divide='ignore'):
+        u = np.round(h[:, 0] / h[:, 2])
+        v = np.round(h[:, 1] / h[:, 2])
+    inside = (h[:, 2] > 0) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    right = np.full((height, width), np.inf)
+    np.minimum.at(right, (v[inside].astype(int), u[inside].astype(int)),
+                  points[inside, 2].astype(np.float64))
+    right[np.isinf(right)] = np.nan
+    return left, right
+
+
+def depth_edge_near(depth: np.ndarray, uv: np.ndarray, radius_px: int,
+                    step_m: float) -> np.ndarray:
+    """Which pixels have a depth edge within ``radius_px``.
+
+    ``edge(u, v) = max Z - min Z >= step_m`` over the depths of the square window of half
+    width ``radius_px`` around the pixel; a window with a pixel without depth counts as an
+    edge (no evidence against one: the band beside a person that only one camera sees has
+    no disparity).
+
+    Parameters
+    ----------
+    depth : ndarray, shape (H, W), metres (NaN = none)
+    uv : ndarray, shape (N, 2), int
+        Pixels (column, row).
+    radius_px : int
+    step_m : float
+
+    Returns
+    -------
+    ndarray, shape (N,), bool
+    """
+    valid = np.isfinite(depth)
+    size = 2 * int(radius_px) + 1
+    kernel = np.ones((size, size), np.uint8)
+    high = cv2.dilate(np.where(valid, depth, -np.inf).astype(np.float32), kernel)
+    low = cv2.erode(np.where(valid, depth, np.inf).astype(np.float32), kernel)
+    gap = cv2.dilate((~valid).astype(np.uint8), kernel) > 0
+    u, v = uv[:, 0].astype(int), uv[:, 1].astype(int)
+    return gap[v, u] | (high[v, u] - low[v, u] >= step_m)
 
 
 def merge_rays(rays: tuple) -> Rays:

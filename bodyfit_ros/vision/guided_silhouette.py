@@ -53,6 +53,7 @@ import numpy as np
 from bodyfit_ros.errors import ImageError
 from bodyfit_ros.settings import check_settings, setting
 from bodyfit_ros.vision.camera import StereoCameraModel
+from bodyfit_ros.vision.depth_layers import depth_layer_log_odds
 from bodyfit_ros.vision.floor import Plane, fit_floor
 from bodyfit_ros.vision.silhouette import CleanupConfig, clean_mask, warp_left_to_right
 
@@ -114,6 +115,11 @@ class GuidedSilhouetteConfig:
         10.0, 'Before the first fit (the near region as the prior) the background learns '
         'only pixels farther than this from it, at 320 px.', unit='pixels', min=0.0,
         max=500.0)
+    near_blocks_learning_px: float = setting(
+        1.0, 'With the model as the prior, pixels of the near region (in front of the '
+        'scene in the disparity) dilated by this are not learned either, at 320 px '
+        '(-1 = the near region does not block learning).', unit='pixels', min=-1.0,
+        max=500.0)
     threshold: float = setting(
         2.5, 'A pixel differs from the learned background when the RMS over channels of '
         '(I - mean) / spread exceeds this.', min=0.1, max=100.0)
@@ -140,6 +146,17 @@ class GuidedSilhouetteConfig:
     near_log_odds: float = setting(
         0.0, 'Where the background is unknown: the near region\'s vote (disparity: in front '
         'of the scene or not), log odds.', min=0.0, max=20.0)
+    depth_layer_log_odds: float = setting(
+        0.0, 'Where the background is unknown: the largest vote of the depth layers '
+        '(which of the person\'s and the scene\'s disparity matches the two images better '
+        'near the near region, bodyfit_ros.vision.depth_layers), log odds (0 = not used).',
+        min=0.0, max=20.0)
+    depth_layer_radius_px: float = setting(
+        6.0, 'How far from the near region the depth layers are tried, at 320 px.',
+        unit='pixels', min=1.0, max=100.0)
+    depth_layer_sigma: float = setting(
+        8.0, 'Matching cost difference worth one unit of the depth layers\' log odds.',
+        unit='intensity units (0-255)', min=0.1, max=255.0)
     smooth_px: float = setting(
         1.0, 'Gaussian smoothing of the log odds, at 320 px (0 = none).', unit='pixels',
         min=0.0, max=20.0)
@@ -303,22 +320,29 @@ class GuidedSilhouettes:
                                                              strict=True)]
         notes: list[str] = []
         near = (None, None)
+        layers = (None, None)
         if disparity is not None:
-            near = self.near_masks(disparity)
+            near_rectified, near = self._near_masks(disparity)
+            layers = self._depth_layers(images, disparity, near_rectified)
         priors = self._model_priors(model_masks, images, notes)
         kind = PRIOR_MODEL
         if priors is None:
             kind = PRIOR_DISPARITY if near[0] is not None else PRIOR_NONE
             priors = near
         out = []
-        for side, image, prior, near_mask in zip(SIDES, images, priors, near, strict=True):
+        for side, image, prior, near_mask, layer in zip(SIDES, images, priors, near, layers,
+                                                        strict=True):
             out.append(self._camera_mask(side, image, prior, near_mask, notes,
-                                         kind == PRIOR_MODEL))
+                                         kind == PRIOR_MODEL, layer))
         known = float(np.mean([self._backgrounds[s].known.mean() for s in SIDES]))
         return GuidedMasks(out[0], out[1], kind, tuple(notes), near[0], near[1], known)
 
     def near_masks(self, disparity) -> tuple[np.ndarray, np.ndarray]:
         """The near region in both raw images (see :func:`near_region`)."""
+        return self._near_masks(disparity)[1]
+
+    def _near_masks(self, disparity):
+        """The near region, left rectified, and in both raw images."""
         d = np.asarray(disparity, dtype=np.float32)
         width, height = self.stereo.size
         if d.shape != (height, width):
@@ -333,8 +357,18 @@ class GuidedSilhouettes:
                                                               c.min_area_fraction))
         left = clean_mask(near_region(points, self.floor, c), cleanup)
         right = clean_mask(warp_left_to_right(left, d, self.stereo.delta_cx), cleanup)
-        return (self.stereo.left.unrectify(left.astype(np.uint8)).astype(bool),
-                self.stereo.right.unrectify(right.astype(np.uint8)).astype(bool))
+        return left, (self.stereo.left.unrectify(left.astype(np.uint8)).astype(bool),
+                      self.stereo.right.unrectify(right.astype(np.uint8)).astype(bool))
+
+    def _depth_layers(self, images, disparity, near_rectified):
+        """The depth layers' log odds per raw image (None when not used)."""
+        c = self.config
+        if c.depth_layer_log_odds <= 0 or not near_rectified.any():
+            return None, None
+        scale = images[0].shape[1] / REFERENCE_WIDTH_PX
+        return depth_layer_log_odds(self.stereo, images[0], images[1], disparity,
+                                    near_rectified, c.depth_layer_radius_px * scale,
+                                    c.depth_layer_sigma, c.depth_layer_log_odds)
 
     # -- helpers -----------------------------------------------------------------------
     def _image(self, side: str, image) -> np.ndarray:
@@ -385,7 +419,7 @@ class GuidedSilhouettes:
         return priors
 
     def _camera_mask(self, side: str, image: np.ndarray, prior, near, notes: list,
-                     model_prior: bool = False):
+                     model_prior: bool = False, layers=None):
         c = self.config
         scale = image.shape[1] / REFERENCE_WIDTH_PX
         background = self._backgrounds[side]
@@ -397,29 +431,31 @@ class GuidedSilhouettes:
             mask = np.zeros(image.shape[:2], bool)
         else:
             vote = c.prior_log_odds if model_prior else c.near_prior_log_odds
-            mask = self._refine(image, prior, near, background, scale, vote)
-        if model_prior and near is not None:
-            near = None      # the model places the person; the near region's halo would
-            #                  keep the background behind it unknown
-        # learn what is surely background: far from the prior, the near region and the mask
-        occupied = mask.copy()
-        for extra in (prior, near):
-            if extra is not None:
-                occupied |= extra
+            mask = self._refine(image, prior, near, background, scale, vote, layers)
         if prior is None and near is None:
             return mask                       # nothing tells where the person is
-
+        # learn what is surely background: far from the prior and the mask, and not in
+        # front of the scene in the disparity (a prior or mask shifted off the person
+        # would otherwise teach the background the person's uncovered side)
+        occupied = mask.copy()
+        if prior is not None:
+            occupied |= prior
+        if not model_prior and near is not None:
+            occupied |= near
         if occupied.mean() > c.max_person_fraction:
             notes.append(f'{side}: {occupied.mean():.0%} of the image looks like the person; '
                          'background not learned on this frame')
             return mask
         # the near region alone is less sure of what is NOT the person: a wider margin
         margin = c.learn_margin_px if model_prior else c.near_learn_margin_px
-        background.learn(image, ~_dilate(occupied, margin * scale))
+        learn = ~_dilate(occupied, margin * scale)
+        if model_prior and near is not None and c.near_blocks_learning_px >= 0:
+            learn &= ~_dilate(near, c.near_blocks_learning_px * scale)
+        background.learn(image, learn)
         return mask
 
     def _refine(self, image: np.ndarray, prior: np.ndarray, near, background: LearnedBackground,
-                scale: float, vote: float) -> np.ndarray:
+                scale: float, vote: float, layers=None) -> np.ndarray:
         c = self.config
         band = c.band_px * scale
         outer = _dilate(prior, band)
@@ -437,6 +473,8 @@ class GuidedSilhouettes:
         log_odds += np.where(prior, vote, -vote).astype(np.float32)
         if near is not None and c.near_log_odds > 0:
             log_odds += np.where(near, c.near_log_odds, -c.near_log_odds).astype(np.float32)
+        if layers is not None:
+            log_odds += layers
         if c.smooth_px > 0:
             log_odds = cv2.GaussianBlur(log_odds, (0, 0), c.smooth_px * scale)
         by_colour = log_odds > 0
