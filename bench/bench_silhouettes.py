@@ -10,8 +10,10 @@ tracking MPJPE. ``--method`` compares silhouette methods (``guided``, the defaul
 
 Run: ``PYTHONPATH=. .venv/bin/python bench/bench_silhouettes.py [--size 320x240]
 [--method guided,background] [--only NAME] [--lead-in 5] [--duration 2.0] [--guided JSON]
-[--frame JSON]`` (``--guided``, ``--frame``: :class:`GuidedSilhouetteConfig` and
-:class:`FrameConfig` changes)
+[--frame JSON] [--stand-in]`` (``--guided``, ``--frame``: :class:`GuidedSilhouetteConfig`
+and :class:`FrameConfig` changes; ``--stand-in``: the silhouette stage alone, the previous
+frame's true masks shifted by up to 2 px and dilated or eroded by 1 px standing in for the
+fit, no tracker)
 """
 
 import os
@@ -24,14 +26,50 @@ import json  # noqa: E402
 import time  # noqa: E402
 from dataclasses import replace  # noqa: E402
 
+import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bodyfit_ros.driver import DriverConfig  # noqa: E402
+from bodyfit_ros.driver.stages import GuidedSilhouetteStage, StereoStage  # noqa: E402
+from bodyfit_ros.synth import StereoRenderer  # noqa: E402
 from bodyfit_ros.synth.presets import PRESET_NAMES, silhouette_preset  # noqa: E402
 from bodyfit_ros.tools.synthetic_eval import track_rendered  # noqa: E402
+from bodyfit_ros.vision.camera import StereoCameraModel  # noqa: E402
+from bodyfit_ros.vision.silhouette import iou  # noqa: E402
 
 #: Frames after the first person frame left out of the IoU (the silhouettes settle).
 SETTLE_FRAMES = 5
+
+
+def model_stand_in(mask: np.ndarray, seed: int) -> np.ndarray:
+    """A fit's projection stand-in: the true mask shifted (up to 2 px), grown or shrunk."""
+    rng = np.random.default_rng(seed)
+    shift = np.float32([[1, 0, rng.integers(-2, 3)], [0, 1, rng.integers(-2, 3)]])
+    moved = cv2.warpAffine(mask.astype(np.uint8), shift, mask.shape[::-1],
+                           flags=cv2.INTER_NEAREST)
+    kernel = np.ones((3, 3), np.uint8)
+    grown = cv2.dilate(moved, kernel) if rng.random() < 0.5 else cv2.erode(moved, kernel)
+    return grown.astype(bool)
+
+
+def stand_in_ious(sequence, config: DriverConfig) -> dict:
+    """Per-frame IoU of the guided silhouettes fed the model stand-in (person frames)."""
+    renderer = StereoRenderer(sequence)
+    stereo_model = StereoCameraModel(*renderer.calibration)
+    stage = GuidedSilhouetteStage(stereo_model, config.silhouettes)
+    stereo = StereoStage(config.stereo)
+    ious = {'left': [], 'right': []}
+    for index in range(sequence.frame_count):
+        frame = renderer.render_frame(index)
+        disparity = stereo.process(stereo_model, frame.left_raw, frame.right_raw).disparity
+        masks, _ = stage.masks(frame.left_raw, frame.right_raw, disparity, frame.stamp_ns)
+        if frame.keypoints is None:
+            continue
+        ious['left'].append(iou(masks.left, frame.left_mask))
+        ious['right'].append(iou(masks.right, frame.right_mask))
+        stage.set_model_masks(frame.stamp_ns, model_stand_in(frame.left_mask, index),
+                              model_stand_in(frame.right_mask, index + 100))
+    return ious
 
 
 def main() -> None:
@@ -49,6 +87,8 @@ def main() -> None:
                         '1.0}\')')
     parser.add_argument('--frame', default='{}',
                         help='FrameConfig changes, JSON (e.g. \'{"doubtful_outline_px": 3}\')')
+    parser.add_argument('--stand-in', action='store_true',
+                        help='the silhouette stage alone with a model stand-in (no tracker)')
     parser.add_argument('--no-lead-in-only', action='store_true',
                         help='skip the runs with an empty lead-in')
     args = parser.parse_args()
@@ -74,6 +114,14 @@ def main() -> None:
                 sequence = silhouette_preset(name, width_px, height_px, lead_in,
                                              args.duration)
                 started = time.perf_counter()
+                if args.stand_in:
+                    scored = {s: np.array(v[SETTLE_FRAMES:]) for s, v in
+                              stand_in_ious(sequence, config).items()}
+                    print(f'{name:<12s} {method:<11s} {lead_in:7d} '
+                          f'{scored["left"].min():9.3f} {scored["left"].mean():6.3f} '
+                          f'{scored["right"].min():9.3f} {scored["right"].mean():6.3f}'
+                          f'   (stand-in, {time.perf_counter() - started:.0f} s)', flush=True)
+                    continue
                 run = track_rendered(sequence, config, init='clicks')
                 e = run.evaluation
                 mpjpe[lead_in] = e.mpjpe_mm
