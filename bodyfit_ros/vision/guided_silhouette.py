@@ -16,9 +16,12 @@ A per-pixel colour background (:class:`LearnedBackground`) learns only from pixe
 the dilated model projection and the dilated mask just found, so it fills in as the
 person moves and never learns the person. Before the first fit it learns outside the
 near region by a wider margin (``near_learn_margin_px``); with an empty lead-in the near
-region is empty and the whole frame is learned. A given background image starts it. A
-floor plane with points clearly below it is not the floor (it was fitted through the
-person) and is refused.
+region is empty and the whole frame is learned. With the model as the prior, the near
+region (dilated by ``near_blocks_learning_px``) is not learned either: a projection that
+lags the person would otherwise teach the background the person's uncovered side (with
+clothes like the wall, the silhouettes then shrank frame after frame). A given background
+image starts it. A floor plane with points clearly below it is not the floor (it was
+fitted through the person) and is refused.
 
 The mask is then decided around the prior's outline, in a band of ``band_px``
 (scaled with the image width from 320 px): ::
@@ -32,11 +35,13 @@ The mask is then decided around the prior's outline, in a band of ``band_px``
 where the background is unknown, colour histograms of the person (inside the prior, or
 differing from the known background) and of the background (a ring outside the band, and
 known background pixels) decide, with the prior's vote (:func:`appearance_log_odds`, log
-odds smoothed over ``smooth_px``). Then what differs from the known background and is
-connected to the mask within ``reach_px`` joins it (a limb that moved since the fit). The
-result is cleaned by :func:`~bodyfit_ros.vision.silhouette.clean_mask`. (A graph cut,
-OpenCV's GrabCut, seeded the same way was tried first: it cut the thin arms off, IoU
-0.82 against 0.95 with a known background on the ``plain`` preset.)
+odds smoothed over ``smooth_px``; optionally also the depth layers' vote,
+``depth_layer_log_odds``, :mod:`bodyfit_ros.vision.depth_layers`). Then what differs
+from the known background and is connected to the mask within ``reach_px`` joins it (a
+limb that moved since the fit). The result is cleaned by
+:func:`~bodyfit_ros.vision.silhouette.clean_mask`. (A graph cut, OpenCV's GrabCut, seeded
+the same way was tried first: it cut the thin arms off, IoU 0.82 against 0.95 with a known
+background on the ``plain`` preset.)
 
 Everything works on the RAW images (the silhouette topics' geometry); the disparity is the
 left rectified one of :class:`~bodyfit_ros.vision.stereo.StereoResult` (and of the
