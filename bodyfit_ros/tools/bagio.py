@@ -160,9 +160,9 @@ def resolve_bag_path(path: str | os.PathLike) -> Path:
         if len(inner) > 1:
             raise BagFormatError(f'{path} holds several bags: '
                                  f'{", ".join(d.name for d in inner)}; name one')
-        mcaps = sorted(path.glob('*.mcap'))
-        if len(mcaps) == 1:
-            return mcaps[0]
+        files = sorted(path.glob('*.mcap')) + sorted(path.glob('*.db3'))
+        if len(files) == 1:
+            return files[0]
         raise BagFormatError(f'cannot open bag {path}: no metadata.yaml (not a rosbag2 '
                              f'directory)')
     return path
@@ -227,9 +227,16 @@ class BagReader:
                 raise BagFormatError(f'topic(s) {", ".join(wrong)} are not {msgtype} in '
                                      f'{self.path}')
 
-    def raw_messages(self, topics: Sequence[str] | None = None,
+    def raw_messages(self, topics: Sequence[str] | None = None, start_ns: int | None = None,
                      ) -> Iterator[tuple[str, str, int, bytes]]:
         """Stored messages in log-time order.
+
+        Parameters
+        ----------
+        topics : sequence of str, optional
+            Only these topics (default all; topics the bag lacks give nothing).
+        start_ns : int, optional
+            Only messages logged at or after this time, ns.
 
         Yields
         ------
@@ -240,13 +247,31 @@ class BagReader:
             The CDR bytes as stored.
         """
         conns = [c for c in self._reader.connections if topics is None or c.topic in topics]
+        if not conns:  # (rosbags reads every connection when given none)
+            return
         try:
-            for conn, timestamp, data in self._reader.messages(connections=conns):
+            for conn, timestamp, data in self._reader.messages(connections=conns,
+                                                               start=start_ns):
                 yield conn.topic, conn.msgtype, int(timestamp), bytes(data)
         except BodyfitError:
             raise
         except Exception as err:
             raise BagFormatError(f'cannot read messages of {self.path}: {err}') from err
+
+    def first_log_time(self, topics: Sequence[str] | None = None) -> int | None:
+        """Log time of the first message on ``topics`` (default all), ns; None if none."""
+        return next((stamp for _, _, stamp, _ in self.raw_messages(topics)), None)
+
+    def count_messages(self, topics: Sequence[str] | None = None,
+                       start_ns: int | None = None) -> int:
+        """Messages on ``topics`` (default all) logged at or after ``start_ns``.
+
+        Without ``start_ns`` the metadata's counts; with it the messages are read.
+        """
+        if start_ns is None:
+            return sum(t.count for t in self.topics.values()
+                       if topics is None or t.name in topics)
+        return sum(1 for _ in self.raw_messages(topics, start_ns))
 
     def deserialize(self, data: bytes, msgtype: str):
         """CDR bytes → a rosbags message object."""

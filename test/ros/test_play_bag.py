@@ -1,4 +1,10 @@
-"""play_bag over loopback: a separate player process, a subscriber in the test process."""
+"""play_bag over loopback: a separate player process, a subscriber in the test process.
+
+Bags are written in the test: by :class:`BagWriter`, then copied into every layout other
+tools write (:mod:`bag_variants`: rosbags' sqlite3 and MCAP directories, uncompressed and
+zstd per file, per message and per chunk; single ``.mcap`` files of the ``mcap`` writer
+with lz4, zstd and no chunk compression).
+"""
 
 import os
 import signal
@@ -9,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bag_variants import VARIANTS, write_variant
 
 from bodyfit_ros.synth import MotionSegment, SequenceConfig, StereoRenderer, StereoRigConfig
 from bodyfit_ros.tools.bagio import BagWriter
@@ -42,11 +49,20 @@ def _player(*args):
 
 
 class Subscriber:
-    def __init__(self, topics):
+    """A node in the test process gathering what arrives on ``topics``.
+
+    Types by name: ``*camera_info`` CameraInfo, ``/clock`` Clock, ``*joint_states``
+    JointState, else Image. With ``sim_time_node`` a second node with ``use_sim_time``
+    runs in the same executor (:attr:`sim_node`).
+    """
+
+    def __init__(self, topics, sim_time_node=False):
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
+        from rclpy.parameter import Parameter
         from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from sensor_msgs.msg import CameraInfo, Image
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import CameraInfo, Image, JointState
 
         self.rclpy = rclpy
         self.context = rclpy.Context()
@@ -54,10 +70,17 @@ class Subscriber:
         self.node = rclpy.create_node('play_bag_test', context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        self.sim_node = None
+        if sim_time_node:
+            self.sim_node = rclpy.create_node(
+                'sim_time_user', context=self.context,
+                parameter_overrides=[Parameter('use_sim_time', Parameter.Type.BOOL, True)])
+            self.executor.add_node(self.sim_node)
         self.received = {t: [] for t in topics}
         qos = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
         for topic in topics:
-            cls = CameraInfo if topic.endswith('camera_info') else Image
+            cls = (CameraInfo if topic.endswith('camera_info') else Clock if topic == '/clock'
+                   else JointState if topic.endswith('joint_states') else Image)
             self.node.create_subscription(
                 cls, topic, lambda m, t=topic: self.received[t].append(m), qos)
 
@@ -69,6 +92,8 @@ class Subscriber:
 
     def close(self):
         self.executor.shutdown()
+        if self.sim_node is not None:
+            self.sim_node.destroy_node()
         self.node.destroy_node()
         self.rclpy.try_shutdown(context=self.context)
 
@@ -154,3 +179,105 @@ def test_bad_arguments_exit_2_with_one_line(bag, tmp_path):
         assert result.returncode == 2
         lines = result.stderr.strip().splitlines()
         assert len(lines) == 1 and message in lines[0], result.stderr
+
+
+LEFT = '/stereo/left/image_raw'
+RIGHT = '/stereo/right/image_raw'
+
+
+def _play_and_collect(args, topics, until, sim_time_node=False, timeout_s=40.0):
+    """Run play_bag with ``args`` while a subscriber gathers ``topics``.
+
+    Returns ``(subscriber.received, player output, sim-time node's last now() in ns)``.
+    """
+    sub = Subscriber(topics, sim_time_node=sim_time_node)
+    player = _player(*args)
+    sim_now = None
+    try:
+        sub.spin_until(lambda: until(sub.received), timeout_s)
+        out, _ = player.communicate(timeout=30)
+        sub.spin_until(lambda: False, timeout_s=0.3)
+        if sub.sim_node is not None:
+            sim_now = sub.sim_node.get_clock().now().nanoseconds
+    finally:
+        if player.poll() is None:
+            player.send_signal(signal.SIGINT)
+            player.wait(15)
+        sub.close()
+    assert player.returncode == 0, out.decode(errors='replace')
+    return sub.received, out.decode(errors='replace'), sim_now
+
+
+@pytest.mark.parametrize('variant', VARIANTS)
+def test_plays_bags_other_tools_wrote(bag, tmp_path, variant):
+    path, frames = bag
+    copy = write_variant(path, variant, tmp_path)
+    received, out, _ = _play_and_collect(
+        [copy, '--rate', '10', '--wait-subscribers', '30', '--delay', '0.3',
+         '--topics', LEFT, RIGHT], [LEFT, RIGHT],
+        lambda r: len(r[LEFT]) == len(r[RIGHT]) == len(frames))
+    assert [_stamp(m) for m in received[LEFT]] == [f.stamp_ns for f in frames]
+    for msg, frame in zip(received[RIGHT], frames, strict=True):
+        assert np.array_equal(np.frombuffer(bytes(msg.data), np.uint8),
+                              frame.right_raw.ravel())
+    assert f'published {2 * len(frames)} messages' in out
+
+
+def test_clock_carries_the_bag_time_from_the_start_offset(bag):
+    """``--clock 20 --rate 2 --start-offset``: the bag's time from the offset on.
+
+    Ticks every 0.1 s of bag time from the offset to the last message; a use_sim_time
+    node's clock ends at the last message.
+    """
+    path, frames = bag
+    stamps = [f.stamp_ns for f in frames]
+    offset_s = (stamps[2] - stamps[0]) / 1e9          # start at the third frame
+    begin = stamps[0] + round(offset_s * 1e9)
+    step = round(1e9 * 2 / 20)
+    expected_ticks = [begin + k * step for k in range((stamps[-1] - begin) // step + 1)]
+    expected_ticks.append(stamps[-1])
+    received, out, sim_now = _play_and_collect(
+        [path, '--clock', '20', '--rate', '2', '--start-offset', offset_s,
+         '--wait-subscribers', '30', '--delay', '0.3', '--topics', LEFT],
+        [LEFT, '/clock'], lambda r: len(r[LEFT]) == len(frames) - 2, sim_time_node=True)
+    assert [_stamp(m) for m in received[LEFT]] == stamps[2:]   # none before the offset
+    ticks = [m.clock.sec * 1_000_000_000 + m.clock.nanosec for m in received['/clock']]
+    assert f'and {len(expected_ticks)} clock ticks' in out
+    assert ticks[0] == begin and ticks[-1] == stamps[-1]
+    assert set(ticks) <= set(expected_ticks) and ticks == sorted(ticks)
+    assert len(ticks) >= len(expected_ticks) - 2    # reliable over loopback: all, or nearly
+    assert sim_now == stamps[-1]
+
+
+def test_remap_option_renames_topics_alongside_ros_remaps(bag):
+    path, frames = bag
+    n = len(frames)
+    received, out, _ = _play_and_collect(
+        [path, '--rate', '10', '--wait-subscribers', '30', '--delay', '0.3',
+         '--topics', LEFT, RIGHT, '--remap', 'stereo/left/image_raw:=/cam/left',
+         '--ros-args', '-r', f'{RIGHT}:=/cam/right'],
+        ['/cam/left', '/cam/right', LEFT, RIGHT],
+        lambda r: len(r['/cam/left']) == len(r['/cam/right']) == n)
+    assert [_stamp(m) for m in received['/cam/left']] == [f.stamp_ns for f in frames]
+    assert len(received['/cam/right']) == n
+    assert received[LEFT] == received[RIGHT] == []
+    assert f'{LEFT} as /cam/left' in out
+
+
+def test_bad_play_options_exit_2_with_one_line(bag, tmp_path):
+    path, _ = bag
+    for args, message in (([path, '--remap', 'nothing'], 'expected FROM:=TO'),
+                          ([path, '--remap', '/nope:=/x'], '/nope is not a played topic'),
+                          ([path, '--remap', f'{LEFT}:=/bad name'], 'Invalid topic name'),
+                          ([path, '--clock', '0'], '--clock must be a positive'),
+                          ([path, '--clock', 'inf'], '--clock must be a positive'),
+                          ([path, '--start-offset', '-1'], '--start-offset must be >= 0'),
+                          ([path, '--start-offset', '1000'], 'no messages on'),
+                          ([path, '--rate', 'nan'], '--rate must be positive')):
+        result = subprocess.run([sys.executable, '-m', 'bodyfit_ros.tools.play_bag',
+                                 *map(str, args)], capture_output=True, text=True,
+                                env={**os.environ, 'PYTHONPATH': str(REPO)}, cwd=REPO,
+                                timeout=60)
+        lines = result.stderr.strip().splitlines()
+        assert result.returncode == 2, (args, result.stderr)
+        assert len(lines) == 1 and message in lines[0], (args, result.stderr)
