@@ -375,7 +375,8 @@ def camera_info_to_calibration(msg) -> CameraCalibration:
     ------
     CalibrationError
         Binning above 1 or a region of interest other than the full image (not
-        supported); an R that is neither empty nor 9 entries; and what
+        supported); a side above :data:`MAX_IMAGE_SIDE` (nothing sized by it is ever
+        allocated); an R that is neither empty nor 9 entries; and what
         :class:`CameraCalibration` rejects: K or P all zero (uncalibrated), NaN or inf
         entries, an unsupported distortion model, a non-positive size.
     """
@@ -383,6 +384,9 @@ def camera_info_to_calibration(msg) -> CameraCalibration:
     if bx > 1 or by > 1:
         raise CalibrationError(f'camera_info binning {bx}x{by} is not supported')
     width, height = int(msg.width), int(msg.height)
+    if width > MAX_IMAGE_SIDE or height > MAX_IMAGE_SIDE:
+        raise CalibrationError(f'camera_info size {width}x{height} is larger than '
+                               f'{MAX_IMAGE_SIDE} pixels per side')
     roi = msg.roi
     box = (int(roi.x_offset), int(roi.y_offset), int(roi.width), int(roi.height))
     if box not in ((0, 0, 0, 0), (0, 0, width, height)):
@@ -503,8 +507,9 @@ def pointcloud2_to_arrays(msg, organized: bool = False, remove_invalid: bool = F
     ------
     InputError
         A missing coordinate field, an unknown datatype, fields beyond ``point_step``, a
-        ``row_step`` below ``point_step * width``, a payload above
-        :data:`MAX_PAYLOAD_BYTES` or ``data`` shorter than ``row_step * height``.
+        ``point_step`` above :data:`MAX_PAYLOAD_BYTES`, a ``row_step`` below
+        ``point_step * width``, a payload above :data:`MAX_PAYLOAD_BYTES` or ``data``
+        shorter than ``row_step * height``.
     """
     fields = {f.name: f for f in msg.fields}
     missing = [n for n in 'xyz' if n not in fields]
@@ -523,6 +528,9 @@ def pointcloud2_to_arrays(msg, organized: bool = False, remove_invalid: bool = F
     end = max(o + np.dtype(t).itemsize for o, t in zip(offsets, formats, strict=True))
     if point_step <= 0 or end > point_step:
         raise InputError(f'point_step {point_step} does not hold the fields (need {end})')
+    if point_step > MAX_PAYLOAD_BYTES:
+        raise InputError(f'point_step {point_step} is larger than the {MAX_PAYLOAD_BYTES} '
+                         f'bytes accepted')
     row_step = int(msg.row_step) or point_step * width
     rows = _payload_rows(msg.data, height, row_step, point_step * width,
                          f'point cloud {width}x{height}', InputError, 'row_step',
