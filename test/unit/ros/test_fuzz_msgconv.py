@@ -9,16 +9,33 @@ numpy ValueError) is a crash. Builders get arbitrary arrays and values and must 
 message that reads back, or raise the project's error.
 
 Hypothesis runs derandomized (the same examples on every run, CI included) with bounded
-example counts; ``pytest --hypothesis-show-statistics`` prints how many were tried.
+example counts (test/fuzz_messages.py); the run ends with the number of distinct cases
+tried (test/conftest.py), ``--hypothesis-show-statistics`` gives them per test.
 """
 
 import tracemalloc
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from fuzz_messages import (
+    ENCODINGS,
+    FLOATS,
+    FRAME_IDS,
+    UINT32,
+    camera_info_fields,
+    cloud_fields,
+    counted,
+    fuzz_settings,
+    image_fields,
+    rclpy_camera_info,
+    rclpy_cloud,
+    rclpy_image,
+    record_case,
+    rosbags_cloud,
+    rosbags_image,
+)
+from hypothesis import given
 from hypothesis import strategies as st
-from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField, RegionOfInterest
 from stereo_msgs.msg import DisparityImage
 
 from bodyfit_ros.errors import BodyfitError
@@ -26,62 +43,15 @@ from bodyfit_ros.ros import conversions as conv
 from bodyfit_ros.ros import msgconv
 from bodyfit_ros.tools.bagio import message_types
 
-FUZZ = settings(max_examples=150, deadline=None, derandomize=True, database=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-
-UINT32 = 2**32 - 1
-#: Sizes a header may claim: small, at the limits, and absurd.
-SIDES = st.one_of(st.integers(0, 40), st.sampled_from(
-    [2**15, 2**15 + 1, 46341, 100_000, 2**31 - 1, UINT32]))
-ENCODINGS = st.one_of(st.sampled_from([*msgconv.IMAGE_ENCODINGS, '', 'MONO8', 'mono8 ',
-                                       'yuv422', 'bayer_rggb8', '16UC3', '32FC3', '64FC1',
-                                       '8SC1', 'rgb16']),
-                      st.text(max_size=12))
-FLOATS = st.floats(allow_nan=True, allow_infinity=True, width=64)
-FRAME_IDS = st.one_of(st.just(''), st.text(max_size=20))
+FUZZ = fuzz_settings(100)
 
 
 def _rosbags(name: str, **fields):
-    """A rosbags message of ``name`` (its ``uint8[]`` fields as numpy arrays, as read)."""
     return getattr(message_types(), name)(**fields)
 
 
 def _header(types, frame_id=''):
     return types.Header(stamp=types.Time(sec=1, nanosec=2), frame_id=frame_id)
-
-
-@st.composite
-def image_fields(draw):
-    """Header fields and payload of an Image, consistent or not."""
-    encoding = draw(ENCODINGS)
-    height, width = draw(SIDES), draw(SIDES)
-    enc = msgconv.IMAGE_ENCODINGS.get(encoding)
-    bpp = enc.channels * enc.dtype.itemsize if enc else draw(st.integers(1, 8))
-    natural = min(width * bpp, UINT32)
-    step = draw(st.one_of(st.just(natural), st.integers(0, 300),
-                          st.just(min(natural + draw(st.integers(1, 9)), UINT32)),
-                          st.sampled_from([UINT32, 2**31])))
-    exact = height * step if height * step <= 4000 else None
-    size = draw(st.one_of(st.integers(0, 600), *([st.just(exact)] if exact else []),
-                          *([st.just(max(exact - 1, 0))] if exact else [])))
-    data = draw(st.binary(min_size=size, max_size=size)) if size < 64 else bytes(
-        np.random.default_rng(size).integers(0, 256, size, dtype=np.uint8))
-    return dict(height=height, width=width, encoding=encoding,
-                is_bigendian=draw(st.integers(0, 1)), step=step, data=data)
-
-
-def rclpy_image(fields, frame_id=''):
-    msg = Image(height=fields['height'], width=fields['width'], encoding=fields['encoding'],
-                is_bigendian=fields['is_bigendian'], step=fields['step'])
-    msg.header.frame_id = frame_id
-    msg.data = fields['data']
-    return msg
-
-
-def rosbags_image(fields, frame_id=''):
-    types = message_types()
-    return _rosbags('Image', header=_header(types, frame_id),
-                    **{**fields, 'data': np.frombuffer(fields['data'], np.uint8)})
 
 
 def _check_image_array(fields, pixels):
@@ -95,6 +65,7 @@ def _check_image_array(fields, pixels):
 
 @FUZZ
 @given(image_fields(), st.sampled_from(['rclpy', 'rosbags']))
+@counted
 def test_image_to_array_returns_the_header_size_or_refuses(fields, kind):
     msg = (rclpy_image if kind == 'rclpy' else rosbags_image)(fields)
     try:
@@ -111,6 +82,7 @@ def test_image_to_array_returns_the_header_size_or_refuses(fields, kind):
 
 @FUZZ
 @given(image_fields())
+@counted
 def test_mask_to_numpy_accepts_only_mono8(fields):
     msg = rclpy_image(fields)
     try:
@@ -145,6 +117,7 @@ STAMPS = st.one_of(st.integers(-10, 10), st.integers(0, 2**63 - 1),
 
 @FUZZ
 @given(arrays(), ENCODINGS, STAMPS, FRAME_IDS, st.sampled_from(['rclpy', 'rosbags']))
+@counted
 def test_image_msg_builds_a_readable_message_or_refuses(pixels, encoding, stamp, frame_id,
                                                         kind):
     types = conv.RCLPY_TYPES if kind == 'rclpy' else message_types()
@@ -162,6 +135,7 @@ def test_image_msg_builds_a_readable_message_or_refuses(pixels, encoding, stamp,
 
 @FUZZ
 @given(STAMPS)
+@counted
 def test_stamps_convert_or_refuse(stamp):
     for make in (conv.ns_to_stamp, lambda ns: conv.make_header(ns, 'f')):
         try:
@@ -173,56 +147,11 @@ def test_stamps_convert_or_refuse(stamp):
 
 
 # -- point clouds -------------------------------------------------------------------------
-FIELD_NAMES = st.sampled_from(['x', 'y', 'z', 'rgb', 'rgba', 'intensity', '', 'X'])
-
-
-@st.composite
-def cloud_fields(draw):
-    fields = draw(st.lists(st.tuples(FIELD_NAMES, st.integers(0, 40),
-                                     st.one_of(st.integers(0, 9), st.just(255)),
-                                     st.integers(0, 3)), max_size=6))
-    if draw(st.booleans()):  # mostly the usual x y z float32 first
-        fields = [('x', 0, 7, 1), ('y', 4, 7, 1), ('z', 8, 7, 1)] + fields
-    height, width = draw(SIDES), draw(SIDES)
-    point_step = draw(st.one_of(st.integers(0, 48), st.sampled_from([UINT32, 2**31])))
-    row_step = draw(st.one_of(st.just(min(point_step * width, UINT32)), st.just(0),
-                              st.integers(0, 400), st.just(UINT32)))
-    size = draw(st.one_of(st.integers(0, 700), st.just(min(height * row_step, 5000))))
-    data = bytes(np.random.default_rng(size).integers(0, 256, size, dtype=np.uint8))
-    if draw(st.booleans()):  # some NaN and inf coordinates in a plausible payload
-        floats = np.frombuffer(data[:size - size % 4], np.float32).copy()
-        floats[::3] = draw(st.sampled_from([np.nan, np.inf, -np.inf, 0.0]))
-        data = floats.tobytes() + data[size - size % 4:]
-    return dict(fields=fields, height=height, width=width, point_step=point_step,
-                row_step=row_step, data=data, is_bigendian=draw(st.booleans()),
-                is_dense=draw(st.booleans()))
-
-
-def rclpy_cloud(spec, frame_id=''):
-    msg = PointCloud2(height=spec['height'], width=spec['width'],
-                      is_bigendian=spec['is_bigendian'], point_step=spec['point_step'],
-                      row_step=spec['row_step'], is_dense=spec['is_dense'])
-    msg.header.frame_id = frame_id
-    msg.fields = [PointField(name=n, offset=o, datatype=d, count=c)
-                  for n, o, d, c in spec['fields']]
-    msg.data = spec['data']
-    return msg
-
-
-def rosbags_cloud(spec, frame_id=''):
-    types = message_types()
-    return _rosbags(
-        'PointCloud2', header=_header(types, frame_id), height=spec['height'],
-        width=spec['width'],
-        fields=[types.PointField(name=n, offset=o, datatype=d, count=c)
-                for n, o, d, c in spec['fields']],
-        is_bigendian=spec['is_bigendian'], point_step=spec['point_step'],
-        row_step=spec['row_step'], data=np.frombuffer(spec['data'], np.uint8),
-        is_dense=spec['is_dense'])
 
 
 @FUZZ
 @given(cloud_fields(), st.sampled_from(['rclpy', 'rosbags']), st.booleans(), st.booleans())
+@counted
 def test_pointcloud2_to_arrays_returns_the_header_size_or_refuses(spec, kind, organized,
                                                                   remove_invalid):
     msg = (rclpy_cloud if kind == 'rclpy' else rosbags_cloud)(spec)
@@ -247,6 +176,7 @@ def test_pointcloud2_to_arrays_returns_the_header_size_or_refuses(spec, kind, or
 @FUZZ
 @given(arrays(max_dims=3, max_side=5), st.one_of(st.none(), arrays(max_dims=3, max_side=5)),
        st.one_of(st.none(), arrays(max_dims=2, max_side=5)), STAMPS, FRAME_IDS)
+@counted
 def test_points_to_pointcloud2_builds_a_readable_cloud_or_refuses(xyz, rgb, valid, stamp,
                                                                   frame_id):
     try:
@@ -266,6 +196,7 @@ def test_points_to_pointcloud2_builds_a_readable_cloud_or_refuses(xyz, rgb, vali
 # -- disparity ----------------------------------------------------------------------------
 @FUZZ
 @given(image_fields(), FLOATS, st.sampled_from(['rclpy', 'rosbags']))
+@counted
 def test_disparity_msg_to_array_refuses_or_marks_invalid_as_nan(fields, min_disparity, kind):
     image = (rclpy_image if kind == 'rclpy' else rosbags_image)(fields)
     if kind == 'rclpy':
@@ -292,6 +223,7 @@ def test_disparity_msg_to_array_refuses_or_marks_invalid_as_nan(fields, min_disp
 @FUZZ
 @given(arrays(max_dims=3, max_side=6), FLOATS, FLOATS, FLOATS, FLOATS, FLOATS,
        st.tuples(*[st.integers(-5, 2**33)] * 4), STAMPS)
+@counted
 def test_disparity_to_msg_builds_or_refuses(disparity, f_px, baseline_m, low, high, delta,
                                             window, stamp):
     try:
@@ -305,41 +237,11 @@ def test_disparity_to_msg_builds_or_refuses(disparity, f_px, baseline_m, low, hi
 
 
 # -- camera info --------------------------------------------------------------------------
-MATRIX_VALUES = st.one_of(FLOATS, st.sampled_from([0.0, 1.0, 500.0, -500.0, 320.0]))
-
-
-@st.composite
-def camera_info_fields(draw):
-    k = draw(st.one_of(st.just([500.0, 0, 32, 0, 500.0, 24, 0, 0, 1]),
-                       st.lists(MATRIX_VALUES, min_size=9, max_size=9)))
-    p = draw(st.one_of(st.just([500.0, 0, 32, 0, 0, 500.0, 24, 0, 0, 0, 1, 0]),
-                       st.lists(MATRIX_VALUES, min_size=12, max_size=12)))
-    r = draw(st.one_of(st.just([1.0, 0, 0, 0, 1, 0, 0, 0, 1]), st.just([0.0] * 9),
-                       st.lists(MATRIX_VALUES, min_size=9, max_size=9)))
-    d = draw(st.lists(MATRIX_VALUES, max_size=16))
-    return dict(width=draw(SIDES), height=draw(SIDES),
-                distortion_model=draw(st.one_of(st.sampled_from(
-                    ['plumb_bob', 'rational_polynomial', 'equidistant', '', 'fisheye']),
-                    st.text(max_size=8))),
-                d=d, k=k, r=r, p=p, binning_x=draw(st.sampled_from([0, 1, 2, UINT32])),
-                binning_y=draw(st.sampled_from([0, 1, 4])),
-                roi=draw(st.one_of(st.just((0, 0, 0, 0)),
-                                   st.tuples(*[st.sampled_from([0, 1, 24, 64, UINT32])] * 4))))
-
-
-def rclpy_camera_info(spec, frame_id=''):
-    msg = CameraInfo(width=spec['width'], height=spec['height'],
-                     distortion_model=spec['distortion_model'], d=spec['d'], k=spec['k'],
-                     r=spec['r'], p=spec['p'], binning_x=spec['binning_x'],
-                     binning_y=spec['binning_y'])
-    x, y, w, h = spec['roi']
-    msg.roi = RegionOfInterest(x_offset=x, y_offset=y, width=w, height=h)
-    msg.header.frame_id = frame_id
-    return msg
 
 
 @FUZZ
 @given(camera_info_fields(), FRAME_IDS)
+@counted
 def test_camera_info_to_calibration_accepts_only_a_usable_camera(spec, frame_id):
     msg = rclpy_camera_info(spec, frame_id)
     cache = conv.CameraInfoCache()
@@ -361,6 +263,7 @@ def test_camera_info_to_calibration_accepts_only_a_usable_camera(spec, frame_id)
 @given(st.lists(st.text(max_size=6), max_size=5), st.lists(FLOATS, max_size=6),
        st.lists(FLOATS, max_size=6), st.lists(FLOATS, max_size=6), STAMPS,
        st.sampled_from(['rclpy', 'rosbags']))
+@counted
 def test_joint_state_msg_builds_or_refuses(names, positions, velocities, efforts, stamp,
                                            kind):
     types = conv.RCLPY_TYPES if kind == 'rclpy' else message_types()
@@ -391,6 +294,7 @@ HUGE_CLAIMS = [
 @pytest.mark.parametrize('kind, claim', HUGE_CLAIMS)
 @pytest.mark.parametrize('backend', ['rclpy', 'rosbags'])
 def test_huge_claims_are_refused_before_anything_is_allocated(kind, claim, backend):
+    record_case('huge_claims', kind, claim, backend)
     payload = bytes(10)
     if kind == 'cloud':
         spec = dict(fields=[('x', 0, 7, 1), ('y', 4, 7, 1), ('z', 8, 7, 1)],
