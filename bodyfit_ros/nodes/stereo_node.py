@@ -235,16 +235,16 @@ def make_node():
                 left = conv.image_to_numpy(left_msg)
                 right = conv.image_to_numpy(right_msg)
                 self._check_images(left_msg, right_msg, left, right, stereo)
+                # (an image too small for the matcher is an ImageError too)
+                result = self.stage.process(stereo, left, right,
+                                            rectified=self.values['use_rectified_input'],
+                                            color_order='rgb')  # image_to_numpy gives RGB
             except (ImageError, CalibrationError) as err:
                 key = 'encoding' if 'encoding' in str(err) else (
                     'calibration' if isinstance(err, CalibrationError) else 'image')
                 self.diagnostics.problem(key, f'frame at {stamp / 1e9:.6f} s skipped: {err}',
                                          ERROR)
                 return
-            v = self.values
-            result = self.stage.process(stereo, left, right,
-                                            rectified=v['use_rectified_input'],
-                                            color_order='rgb')  # image_to_numpy gives RGB
             self.publisher.submit((result, stereo, left_msg))
 
         def _publish(self, item) -> None:

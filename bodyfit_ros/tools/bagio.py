@@ -245,18 +245,32 @@ class BagReader:
         log_time_ns : int
         data : bytes
             The CDR bytes as stored.
+
+        Raises
+        ------
+        BagFormatError
+            The storage cannot be read, or (a pass from the start read to its end) it
+            holds fewer messages than the bag's index lists: rosbags ends a damaged MCAP
+            chunk or a truncated file silently, which would otherwise read as a shorter bag.
         """
         conns = [c for c in self._reader.connections if topics is None or c.topic in topics]
         if not conns:  # (rosbags reads every connection when given none)
             return
+        read = 0
         try:
             for conn, timestamp, data in self._reader.messages(connections=conns,
                                                                start=start_ns):
+                read += 1
                 yield conn.topic, conn.msgtype, int(timestamp), bytes(data)
         except BodyfitError:
             raise
         except Exception as err:
-            raise BagFormatError(f'cannot read messages of {self.path}: {err}') from err
+            raise BagFormatError(f'cannot read messages of {self.path} (damaged or '
+                                 f'truncated?): {type(err).__name__}: {err}') from err
+        listed = sum(max(int(c.msgcount or 0), 0) for c in conns)
+        if start_ns is None and read < listed:
+            raise BagFormatError(f'{self.path} is damaged or truncated: {read} of the '
+                                 f'{listed} messages its index lists could be read')
 
     def first_log_time(self, topics: Sequence[str] | None = None) -> int | None:
         """Log time of the first message on ``topics`` (default all), ns; None if none."""

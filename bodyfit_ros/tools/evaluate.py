@@ -108,7 +108,16 @@ def read_keypoints_csv(path: str | os.PathLike) -> KeypointTable:
     path = Path(path)
     if not path.is_file():
         raise EvaluationError(f'no such file: {path}')
-    with path.open(newline='') as handle:
+    try:
+        return _read_keypoints_csv(path)
+    except UnicodeDecodeError:
+        raise EvaluationError(f'{path} is not a UTF-8 text file') from None
+    except csv.Error as err:
+        raise EvaluationError(f'{path}: not a CSV file ({err})') from None
+
+
+def _read_keypoints_csv(path: Path) -> KeypointTable:
+    with path.open(newline='', encoding='utf-8') as handle:
         reader = csv.DictReader(handle)
         header = [h.strip() for h in (reader.fieldnames or [])]
         missing = [c for c in CSV_COLUMNS if c not in header]
@@ -125,6 +134,9 @@ def read_keypoints_csv(path: str | os.PathLike) -> KeypointTable:
                 xyz = [float(row[c]) for c in 'xyz']
             except (TypeError, ValueError) as err:
                 raise EvaluationError(f'{path}:{line}: cannot parse row {row}') from err
+            if not (0 <= stamp < 2**63 and 0 <= frame < 2**63):
+                raise EvaluationError(f'{path}:{line}: stamp_ns and frame must be in '
+                                      f'[0, 2^63), got {stamp} and {frame}')
             name = (row['name'] or '').strip()
             if name not in KEYPOINT_INDEX:
                 raise EvaluationError(f'{path}:{line}: unknown keypoint name {name!r}')

@@ -273,7 +273,9 @@ def _play(args, ros_args, classes, remaps, begin_ns, count) -> int:
         while rclpy.ok():
             t0 = time.monotonic()
             for offset, kind, payload in playback_events(
-                    _records(args.bag, list(classes), begin_ns), begin_ns, args.rate,
+                    # from the start: None, so a damaged bag is told (bagio counts)
+                    _records(args.bag, list(classes),
+                             begin_ns if args.start_offset else None), begin_ns, args.rate,
                     args.clock):
                 wait = t0 + offset - time.monotonic()
                 if wait > 0:
