@@ -50,5 +50,8 @@ def pytest_terminal_summary(terminalreporter):
     for name, count in _local_fuzz_counts().items():
         counts[name] = counts.get(name, 0) + count
     if counts:
+        if terminalreporter.config.getoption('verbose') > 0:
+            for name, count in sorted(counts.items()):
+                terminalreporter.write_line(f'fuzz: {count:6d} {name}')
         terminalreporter.write_line(f'fuzz: {sum(counts.values())} distinct cases tried by '
                                     f'{len(counts)} fuzz tests')

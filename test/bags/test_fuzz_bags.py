@@ -56,7 +56,8 @@ CONFIG = SequenceConfig(motion=(MotionSegment('stand', 0.2),), empty_frames=1, f
 #: Largest Python allocation a tool may make on a malformed 50 kB bag, bytes.
 PEAK_BYTES = 64 * 2**20
 
-FUZZ = fuzz_settings(30)
+FUZZ = fuzz_settings(12)       # each bag runs three tools
+FUZZ_FILES = fuzz_settings(30)  # evaluate alone: cheap
 
 
 @pytest.fixture(scope='module')
@@ -374,7 +375,7 @@ def _edit_text(path, edit) -> None:
         path.write_text('\n'.join(lines) + '\n')
 
 
-@FUZZ
+@FUZZ_FILES
 @given(which=st.sampled_from(['truth.csv', 'pred', 'shape.yaml']), edit=TEXT_EDITS)
 @counted
 def test_malformed_truth_and_predictions_give_one_clear_error(sequence, tmp_path_factory,
