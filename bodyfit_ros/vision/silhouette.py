@@ -38,6 +38,12 @@ from bodyfit_ros.settings import check_settings, setting
 from bodyfit_ros.vision.camera import CameraModel, Rays
 
 
+def _describe(shape) -> str:
+    """``'96x72, 3 channels'`` for an image shape (H, W) or (H, W, C)."""
+    channels = shape[2] if len(shape) > 2 else 1
+    return f'{shape[1]}x{shape[0]}, {channels} channel{"s" if channels != 1 else ""}'
+
+
 def _image(image, name: str = 'image') -> np.ndarray:
     array = np.asarray(image)
     if array.ndim == 2:
@@ -265,8 +271,10 @@ class ColorBackground:
         """
         image = _image(frame, 'background frame').astype(np.float64)
         if self._mean is not None and image.shape != self._mean.shape:
-            raise ImageError(f'background frame has shape {image.shape[:2]}, the model '
-                             f'{self._mean.shape[:2]}')
+            # (H, W, C) both: a change of size or of channels (a mono frame after colour)
+            raise ImageError(f'background frame is {_describe(image.shape)}, the model '
+                             f'learned {_describe(self._mean.shape)} (size or channels '
+                             'changed)')
         self._count += 1
         if self._mean is None:
             self._mean = image.copy()
