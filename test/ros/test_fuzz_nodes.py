@@ -40,22 +40,31 @@ from bodyfit_ros.synth import SequenceConfig, StereoRenderer, StereoRigConfig
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(300)]
 
 WIDTH, HEIGHT = 96, 72
-FUZZ = fuzz_settings(150)
+FUZZ = fuzz_settings(80)   # per node set: 240 in all
 STAMPS = itertools.count(10**9, 10**8)
 
 
-@pytest.fixture(scope='module')
-def nodes():
+@pytest.fixture(scope='module', params=['default', 'guided', 'disparity'])
+def nodes(request):
+    """The three nodes with their defaults, then silhouette_node alone per method.
+
+    The disparity-based methods have other subscriptions: model masks, the disparity, the
+    camera infos.
+    """
     import rclpy
 
     from bodyfit_ros.nodes import silhouette_node, stereo_node, tracker_node
 
-    rclpy.init()
+    method = request.param
+    args = None if method == 'default' else [
+        'fuzz', '--ros-args', '-p', f'silhouette_node:method:={method}']
+    modules = (('stereo_node', stereo_node), ('silhouette_node', silhouette_node),
+               ('tracker_node', tracker_node)) if method == 'default' else (
+        ('silhouette_node', silhouette_node),)
+    rclpy.init(args=args)
     made = {}
     try:
-        for name, module in (('stereo_node', stereo_node),
-                             ('silhouette_node', silhouette_node),
-                             ('tracker_node', tracker_node)):
+        for name, module in modules:
             made[name] = module.make_node()
         calibration = StereoRenderer(SequenceConfig(
             rig=StereoRigConfig(width_px=WIDTH, height_px=HEIGHT))).calibration
@@ -92,6 +101,19 @@ def camera_sized_image(draw):
                 data=data.tobytes())
 
 
+@st.composite
+def body_like_cloud(draw, frame_id):
+    """A well-formed cloud of points 1.5-3 m in front of the camera, some NaN or inf."""
+    rng = np.random.default_rng(draw(st.integers(0, 2**16)))
+    n = draw(st.sampled_from([0, 1, 50, 2000]))
+    xyz = np.column_stack([rng.uniform(-0.4, 0.4, n), rng.uniform(-0.9, 0.9, n),
+                           rng.uniform(1.5, 3.0, n)]).astype(np.float32)
+    bad = rng.random(n) < draw(st.sampled_from([0.0, 0.1, 1.0]))
+    xyz[bad, rng.integers(0, 3, int(bad.sum()))] = draw(st.sampled_from(
+        [np.nan, np.inf, -np.inf, 1e30]))
+    return conv.points_to_pointcloud2(xyz, None, 0, frame_id)
+
+
 IMAGES = st.one_of(image_fields(), camera_sized_image(), camera_sized_image())
 
 
@@ -107,7 +129,8 @@ def message_for(draw, msg_type, frame_id, stamp_ns):
             spec.update(width=WIDTH, height=HEIGHT)
         msg = rclpy_camera_info(spec, frame_id)
     elif name == 'PointCloud2':
-        msg = rclpy_cloud(draw(cloud_fields()), frame_id)
+        msg = draw(st.one_of(st.builds(rclpy_cloud, cloud_fields(), st.just(frame_id)),
+                             body_like_cloud(frame_id)))
     elif name == 'DisparityImage':
         msg = msg_type(image=rclpy_image(draw(IMAGES), frame_id),
                        min_disparity=draw(FLOATS), max_disparity=draw(FLOATS),
@@ -125,13 +148,13 @@ def message_for(draw, msg_type, frame_id, stamp_ns):
 
 
 @FUZZ
-@given(data=st.data(), node_name=st.sampled_from(['stereo_node', 'silhouette_node',
-                                                  'tracker_node']),
+@given(data=st.data(),
        frame_id=st.one_of(st.just('stereo_left_optical_frame'),  # the left camera's
                           st.sampled_from(['left', 'right', 'stereo_left_optical']),
                           FRAME_IDS))
-def test_node_callbacks_survive_malformed_messages(nodes, data, node_name, frame_id):
+def test_node_callbacks_survive_malformed_messages(nodes, data, frame_id):
     made, calibration = nodes
+    node_name = data.draw(st.sampled_from(sorted(made)), label='node')
     node = made[node_name]
     stamp_ns = next(STAMPS)  # increasing: every example is a new frame for the synchronizers
     _feed_calibration(node, calibration, stamp_ns)
@@ -149,6 +172,13 @@ def test_node_callbacks_survive_malformed_messages(nodes, data, node_name, frame
         if partner is not None:
             partner.callback(data.draw(st.one_of(st.just(msg), message_for(
                 partner.msg_type, frame_id, stamp_ns)), label='partner'))
+    if sub.topic_name.endswith('/disparity'):
+        # the raw images of the disparity's stamp (guided, refine_edges)
+        for side in ('left', 'right'):
+            for s in node.subs:
+                if s.topic_name.endswith(f'{side}/image_raw'):
+                    s.callback(data.draw(message_for(s.msg_type, frame_id, stamp_ns),
+                                         label=f'{side} image'))
     if sub.topic_name.endswith('points2'):
         # silhouettes of the cloud's stamp, so the tracker's set is complete
         mask = np.zeros((HEIGHT, WIDTH), np.uint8)
@@ -161,3 +191,37 @@ def test_node_callbacks_survive_malformed_messages(nodes, data, node_name, frame
         assert worker.wait_idle(60.0), f'{node_name} worker did not finish'
     internal = node.diagnostics.problem_counts.get('internal', 0)
     assert internal == 0, node.diagnostics.status().message
+
+
+@fuzz_settings(30)
+@given(data=st.data(), frame_id=st.one_of(st.just('stereo_left_optical_frame'), FRAME_IDS),
+       silhouettes=st.sampled_from(['both', 'none', 'fuzzed']))
+def test_tracker_survives_malformed_clouds_and_silhouettes(nodes, data, frame_id,
+                                                           silhouettes):
+    """A cloud and its silhouettes per example, so the fit itself gets the inputs."""
+    from rclpy.serialization import serialize_message
+
+    made, calibration = nodes
+    if 'tracker_node' not in made:
+        pytest.skip('the tracker runs in the default node set only')
+    node = made['tracker_node']
+    stamp_ns = next(STAMPS)
+    _feed_calibration(node, calibration, stamp_ns)
+    subs = {s.topic_name.rsplit('/', 2)[-2] + '/' + s.topic_name.rsplit('/', 1)[-1]
+            if 'silhouette' in s.topic_name else s.topic_name.rsplit('/', 1)[-1]: s
+            for s in node.subs}
+    cloud = data.draw(message_for(subs['points2'].msg_type, frame_id, stamp_ns), label='cloud')
+    record_case('tracker_clouds', silhouettes, serialize_message(cloud))
+    subs['points2'].callback(cloud)
+    mask = np.zeros((HEIGHT, WIDTH), np.uint8)
+    mask[15:65, 38:58] = 255
+    for side in ('left', 'right'):
+        if silhouettes == 'none':
+            continue
+        msg = (conv.numpy_to_image(mask, 'mono8', stamp_ns, frame_id) if silhouettes == 'both'
+               else data.draw(message_for(subs[f'{side}/silhouette'].msg_type, frame_id,
+                                          stamp_ns), label=f'{side} silhouette'))
+        subs[f'{side}/silhouette'].callback(msg)
+    assert node.worker.wait_idle(60.0), 'tracker worker did not finish'
+    assert node.diagnostics.problem_counts.get('internal', 0) == 0, \
+        node.diagnostics.status().message
