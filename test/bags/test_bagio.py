@@ -319,3 +319,17 @@ def test_camera_infos_get_the_nodes_checks(tmp_path, small_frames):
     assert np.array_equal(pair.left_info.R, np.eye(3))
     with pytest.raises(CalibrationError, match='binning 2x0 is not supported'):
         _pairs(write(tmp_path / 'binned', binning_x=2))
+
+
+def test_a_bag_holding_fewer_messages_than_its_index_is_refused(tmp_path, stereo_bag):
+    """A damaged chunk's read ends silently in rosbags; the count against the index tells."""
+    listed = yaml.safe_load((stereo_bag / 'metadata.yaml').read_text())
+    info = listed['rosbag2_bagfile_information']
+    info['topics_with_message_count'][0]['message_count'] += 1
+    total = sum(t['message_count'] for t in info['topics_with_message_count'])
+    (stereo_bag / 'metadata.yaml').write_text(yaml.safe_dump(listed))
+    with open_bag(stereo_bag) as bag:
+        assert next(bag.raw_messages()) is not None   # an early stop is no error
+        with pytest.raises(BagFormatError, match=f'damaged or truncated: {total - 1} of '
+                                                 f'the {total} messages'):
+            list(bag.raw_messages())

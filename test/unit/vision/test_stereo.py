@@ -149,3 +149,21 @@ def test_config_and_image_errors():
         proc.process(rig, np.zeros((40, 64), np.uint8), np.zeros((48, 64), np.uint8))
     with pytest.raises(ImageError, match='differ in size'):
         proc.match(np.zeros((48, 64), np.uint8), np.zeros((48, 60), np.uint8))
+
+
+@pytest.mark.parametrize('algorithm, block, low, search', [('sgbm', 5, 0, 64), ('sgbm', 3, 16, 32),
+                                                           ('bm', 9, 0, 64), ('bm', 15, -8, 16)])
+def test_images_too_small_for_the_matcher_are_refused_before_opencv(algorithm, block, low,
+                                                                     search):
+    """OpenCV's SGBM segfaults on images no wider than its search; the bound is checked."""
+    config = StereoConfig(algorithm=algorithm, block_size=block, min_disparity=low,
+                          disparity_range=search)
+    width, height = config.min_image_size
+    assert width == search + max(low, 0) + block + 2 and height == block + 1
+    processor = StereoProcessor(config)
+    ok = np.zeros((height, width), np.uint8)
+    assert processor.match(ok, ok).shape == (height, width)
+    for w, h in ((width - 1, height), (width, height - 1), (search, 48), (1, 1)):
+        small = np.zeros((h, w), np.uint8)
+        with pytest.raises(ImageError, match='too small for the stereo matcher'):
+            processor.match(small, small)
