@@ -82,6 +82,12 @@ def _workers(node):
     return [w for w in found if w is not None and hasattr(w, 'wait_idle')]
 
 
+def _assert_no_internal_error(node):
+    # the count is reset, so a later example is not blamed for an earlier one's error
+    if node.diagnostics.problem_counts.pop('internal', 0):
+        raise AssertionError(node.diagnostics.status().message)
+
+
 def _feed_calibration(node, calibration, stamp_ns):
     for sub in node.subs:
         if sub.topic_name.endswith('camera_info'):
@@ -189,8 +195,7 @@ def test_node_callbacks_survive_malformed_messages(nodes, data, frame_id):
                     s.callback(conv.numpy_to_image(mask, 'mono8', stamp_ns, frame_id))
     for worker in _workers(node):
         assert worker.wait_idle(60.0), f'{node_name} worker did not finish'
-    internal = node.diagnostics.problem_counts.get('internal', 0)
-    assert internal == 0, node.diagnostics.status().message
+    _assert_no_internal_error(node)
 
 
 @fuzz_settings(30)
@@ -223,5 +228,4 @@ def test_tracker_survives_malformed_clouds_and_silhouettes(nodes, data, frame_id
                                           stamp_ns), label=f'{side} silhouette'))
         subs[f'{side}/silhouette'].callback(msg)
     assert node.worker.wait_idle(60.0), 'tracker worker did not finish'
-    assert node.diagnostics.problem_counts.get('internal', 0) == 0, \
-        node.diagnostics.status().message
+    _assert_no_internal_error(node)
