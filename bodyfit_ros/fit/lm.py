@@ -39,6 +39,25 @@ PINNED_DAMPING = 1e12
 COST_FLOOR = 1e-300
 
 
+def damping_shrink(gain: float) -> float:
+    """Nielsen's damping factor after an accepted step, ``max(1/3, 1 - (2 gain - 1)^3)``.
+
+    Parameters
+    ----------
+    gain : float
+        Actual over predicted cost reduction of the step.
+
+    Returns
+    -------
+    float
+        The factor (at least :data:`MIN_DAMPING_SHRINK`). A gain of 1 or more always gives
+        the minimum, so the gain is capped at 1 first: a huge gain (a tiny predicted
+        reduction against a large actual one, e.g. with points at 1e30 m) would overflow
+        the Python float cube (``OverflowError``) instead.
+    """
+    return max(MIN_DAMPING_SHRINK, 1.0 - (2.0 * min(gain, 1.0) - 1.0) ** 3)
+
+
 class NormalMatrix(Protocol):
     """What the solver needs of ``H``: its diagonal and a damped solve."""
 
@@ -257,7 +276,7 @@ def levenberg_marquardt(linearize: Callable[[np.ndarray], Linearization], x0: np
             actual = current.cost - trial.cost
             if np.isfinite(trial.cost) and actual > 0:
                 gain = actual / predicted if predicted > 0 else 1.0
-                damping *= max(MIN_DAMPING_SHRINK, 1.0 - (2.0 * gain - 1.0) ** 3)
+                damping *= damping_shrink(gain)
                 growth = DAMPING_GROWTH
                 relative = actual / max(current.cost, COST_FLOOR)
                 x, current = candidate, trial

@@ -3,7 +3,14 @@ import pytest
 import scipy.optimize
 
 from bodyfit_ros.errors import InputError
-from bodyfit_ros.fit.lm import Linearization, LMOptions, LMStatus, levenberg_marquardt
+from bodyfit_ros.fit.lm import (
+    MIN_DAMPING_SHRINK,
+    Linearization,
+    LMOptions,
+    LMStatus,
+    damping_shrink,
+    levenberg_marquardt,
+)
 from bodyfit_ros.fit.losses import evaluate_loss
 
 
@@ -115,3 +122,15 @@ def test_a_given_initial_linearisation_is_used_instead_of_evaluating_the_start()
     assert given.evaluations == plain.evaluations
     assert len(calls) == first_calls - 1
     assert not any(np.array_equal(x, x0) for x in calls)
+
+
+def test_the_damping_shrink_is_nielsens_and_never_overflows():
+    """Known values of max(1/3, 1 - (2g - 1)^3); a huge gain gives the minimum.
+
+    A gain of 1e120 (the fuzz's points at 1e30 m) raised OverflowError before.
+    """
+    assert damping_shrink(0.5) == 1.0
+    assert damping_shrink(0.75) == pytest.approx(1.0 - 0.5 ** 3)
+    assert damping_shrink(0.25) == pytest.approx(1.0 + 0.5 ** 3)
+    for gain in (1.0, 2.0, 1e120, float('inf')):
+        assert damping_shrink(gain) == MIN_DAMPING_SHRINK
