@@ -578,6 +578,42 @@ class BodyModel:
                            jac_pose if want_jac_pose else None,
                            jac_shape if want_jac_shape else None)
 
+    def evaluate_second(self, points, pose, shape) -> tuple[np.ndarray, np.ndarray]:
+        """Second derivatives of the field F at world points: in x, and of ∇F in the shape.
+
+        What the metric scale ``1/|∇D|`` of the fit's point and ray residuals needs to
+        follow the shape (:mod:`bodyfit_ros.fit.observations`); see
+        :func:`bodyfit_ros.model.field_kernel.gradient_shape_points`.
+
+        Parameters
+        ----------
+        points : ndarray, shape (N, 3)
+            Fixed world points, metres.
+        pose : ndarray, shape (n_dof,)
+        shape : ndarray, shape (n_shape,)
+
+        Returns
+        -------
+        hessian : ndarray, shape (N, 3, 3)
+            ``∂²F/∂x²``, 1/m².
+        grad_shape : ndarray, shape (N, n_shape, 3)
+            ``∂(∂F/∂x)/∂shape_c``, 1/m.
+        """
+        x = np.ascontiguousarray(_finite('points', points, (-1, 3)))
+        q = self.check_pose(pose)
+        scales = self.part_scales(shape)
+        D = self.layout
+        R, t = self._fk(q, scales)
+        plan = self._field_plan(q, scales, R, t)
+        hessian = np.empty((x.shape[0], 3, 3))
+        grad_shape = np.empty((x.shape[0], self.n_shape, 3))
+        field_kernel.gradient_shape_points(
+            x, plan.part_boxes, plan.ball_rows, D.ball_start, D.parent_part,
+            D.parts_bottom_up, scales, D.across, D.segment_axis, D.ball_centre_over_radius,
+            D.scaled_offset_part, D.scaled_offset_head, plan.offset_width_dir,
+            plan.offset_length_dir, self.cutoff_d, hessian, grad_shape)
+        return hessian, grad_shape
+
     def field(self, points, pose, shape) -> np.ndarray:
         """Field value only, shape (N,) (see :meth:`evaluate`)."""
         return self.evaluate(points, pose, shape, False, False, False).F

@@ -312,3 +312,124 @@ def field_plan(R, t, part_scales, cutoff_d, part_joint, ball_start, ball_centres
             offset_length_dir[k, r] = (R[p, r, 0] * offsets[j, 0] * along[P, 0]
                                        + R[p, r, 1] * offsets[j, 1] * along[P, 1]
                                        + R[p, r, 2] * offsets[j, 2] * along[P, 2])
+
+
+_OUT_F8_3 = _array(_types.float64, 3, False)
+
+#: The one signature of :func:`gradient_shape_points` (compiled at import).
+GRADIENT_SHAPE_SIGNATURE = _types.void(
+    _IN_F8_2,                                   # points (N, 3)
+    _IN_F8_2, _IN_F8_2,                         # part_boxes, ball_rows
+    _IN_I8_1, _IN_I8_1, _IN_I8_1,               # ball_start, parent, bottom_up
+    _IN_F8_2, _IN_F8_2, _IN_I8_1, _IN_F8_2,     # scales, across, segment_axis, c_over_l
+    _IN_I8_1, _IN_I8_1, _IN_F8_2, _IN_F8_2,     # offset part, head, width / length dirs
+    _types.float64,                             # cutoff_d
+    _OUT_F8_3, _OUT_F8_3)                       # hessian (N, 3, 3), grad_shape (N, 2B, 3)
+
+
+@kernel(GRADIENT_SHAPE_SIGNATURE)
+def gradient_shape_points(points, part_boxes, ball_rows, ball_start, parent_part,
+                          parts_bottom_up, part_scales, across, segment_axis,
+                          centre_over_radius, offset_part, offset_head, offset_width_dir,
+                          offset_length_dir, cutoff_d, hessian,
+                          grad_shape):  # pragma: no cover  (compiled; tested through body)
+    """Second derivatives of the field: ``∂²F/∂x²`` and ``∂(∇ₓF)/∂shape`` (eq. 5, 6', 14).
+
+    What the metric scale ``1/|∇D|`` of :mod:`bodyfit_ros.fit.observations` needs to
+    follow the shape. Per metaball, with ``z = A [x; 1]`` (eq. 5, rows ``A_a``),
+    ``v = Aᵀ z``, ``e = exp(-2|z|²)`` and ``w_a = z_a + c_a/l_a``::
+
+        ∇f        = -4 e v
+        ∇²f       = 16 e v vᵀ - 4 e AᵀA
+        ∂∇f/∂s_a  = (16 e z_a w_a v - 4 e A_aᵀ (z_a + w_a)) / (-s_a)
+
+    summed per part (own scale ``s`` of the part, mapped to its width and length
+    coefficients as in :func:`evaluate_points`); a scaled joint offset translates the
+    subtree below it, so it adds ``-H_h · dir`` with ``H_h`` the subtree's Hessian.
+
+    Parameters
+    ----------
+    points ... cutoff_d
+        As :func:`evaluate_points` (the same field plan).
+    hessian : ndarray, shape (N, 3, 3)
+        Out: ``∂²F/∂x²``, 1/m².
+    grad_shape : ndarray, shape (N, 2 B, 3)
+        Out: ``∂(∂F/∂x)/∂shape_c`` for every coefficient c (widths, then lengths), 1/m.
+    """
+    n_points = points.shape[0]
+    n_parts = parent_part.shape[0]
+    n_offsets = offset_part.shape[0]
+    subtree_hess = np.zeros((n_parts, 3, 3))
+    own = np.zeros((n_parts, 3, 3))                    # own[b, a] = ∂g_b/∂s_a (world)
+    inside = np.zeros(n_parts, dtype=np.bool_)
+    v = np.empty(3)
+    for n in range(n_points):
+        x0, x1, x2 = points[n, 0], points[n, 1], points[n, 2]
+        for b in range(n_parts):
+            subtree_hess[b, :, :] = 0.0
+            own[b, :, :] = 0.0
+            u0 = (part_boxes[0, b] * x0 + part_boxes[1, b] * x1 + part_boxes[2, b] * x2
+                  + part_boxes[3, b])
+            u1 = (part_boxes[4, b] * x0 + part_boxes[5, b] * x1 + part_boxes[6, b] * x2
+                  + part_boxes[7, b])
+            u2 = (part_boxes[8, b] * x0 + part_boxes[9, b] * x1 + part_boxes[10, b] * x2
+                  + part_boxes[11, b])
+            inside[b] = max(abs(u0), max(abs(u1), abs(u2))) <= 1.0
+            if not inside[b]:
+                continue
+            for i in range(ball_start[b], ball_start[b + 1]):
+                k = 3 * i
+                z0 = (ball_rows[k, 0] * x0 + ball_rows[k, 1] * x1 + ball_rows[k, 2] * x2
+                      + ball_rows[k, 3])
+                z1 = (ball_rows[k + 1, 0] * x0 + ball_rows[k + 1, 1] * x1
+                      + ball_rows[k + 1, 2] * x2 + ball_rows[k + 1, 3])
+                z2 = (ball_rows[k + 2, 0] * x0 + ball_rows[k + 2, 1] * x1
+                      + ball_rows[k + 2, 2] * x2 + ball_rows[k + 2, 3])
+                d = z0 * z0 + z1 * z1 + z2 * z2
+                if not d < cutoff_d:
+                    continue
+                e = np.exp(-2.0 * d)
+                for c in range(3):
+                    v[c] = (ball_rows[k, c] * z0 + ball_rows[k + 1, c] * z1
+                            + ball_rows[k + 2, c] * z2)
+                for r in range(3):
+                    for c in range(3):
+                        ata = (ball_rows[k, r] * ball_rows[k, c]
+                               + ball_rows[k + 1, r] * ball_rows[k + 1, c]
+                               + ball_rows[k + 2, r] * ball_rows[k + 2, c])
+                        subtree_hess[b, r, c] += 16.0 * e * v[r] * v[c] - 4.0 * e * ata
+                for a in range(3):
+                    za = z0 if a == 0 else (z1 if a == 1 else z2)
+                    wa = za + centre_over_radius[i, a]
+                    for c in range(3):
+                        own[b, a, c] += ((16.0 * e * za * wa * v[c]
+                                          - 4.0 * e * ball_rows[k + a, c] * (za + wa))
+                                         / -part_scales[b, a])
+        grad_shape[n, :, :] = 0.0
+        for b in range(n_parts):
+            if not inside[b]:
+                continue
+            for c in range(3):
+                grad_shape[n, b, c] = (across[b, 0] * own[b, 0, c] + across[b, 1] * own[b, 1, c]
+                                       + across[b, 2] * own[b, 2, c])
+                grad_shape[n, n_parts + b, c] = own[b, segment_axis[b], c]
+        # Subtree sums of the Hessians, children before parents.
+        for k in range(n_parts - 1):
+            b = parts_bottom_up[k]
+            p = parent_part[b]
+            for r in range(3):
+                for c in range(3):
+                    subtree_hess[p, r, c] += subtree_hess[b, r, c]
+        root = parts_bottom_up[n_parts - 1]
+        hessian[n, :, :] = subtree_hess[root]
+        for k in range(n_offsets):
+            h = offset_head[k]
+            P = offset_part[k]
+            for r in range(3):
+                grad_shape[n, P, r] -= (subtree_hess[h, r, 0] * offset_width_dir[k, 0]
+                                        + subtree_hess[h, r, 1] * offset_width_dir[k, 1]
+                                        + subtree_hess[h, r, 2] * offset_width_dir[k, 2])
+                grad_shape[n, n_parts + P, r] -= (
+                    subtree_hess[h, r, 0] * offset_length_dir[k, 0]
+                    + subtree_hess[h, r, 1] * offset_length_dir[k, 1]
+                    + subtree_hess[h, r, 2] * offset_length_dir[k, 2])

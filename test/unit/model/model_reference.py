@@ -480,3 +480,49 @@ def reference_forward(skeleton, q, offset_scale=None):
             R[:, j] = Rpj @ Rloc[:, j]
             t[:, j] = t[:, p] + (Rpj @ tloc[:, j, :, None])[..., 0]
     return R, t
+
+
+def reference_second(body, points, pose, shape):
+    """``(∂²F/∂x², ∂(∇F)/∂shape)`` in numpy, metaball by metaball without culling.
+
+    The oracle of :meth:`BodyModel.evaluate_second`: every metaball's terms over all
+    points at once (those beyond the cut-off masked to zero), the parts' subtrees from the
+    part tree. Returns arrays of shapes (N, 3, 3) and (N, n_shape, 3).
+    """
+    x = np.asarray(points, dtype=float)
+    N = len(x)
+    D = body.layout
+    B = D.n_parts
+    R, _, scales, _, A_all, _, _ = field_plan(body, pose, shape)
+    xh = np.hstack([x, np.ones((N, 1))])
+    part_hess = np.zeros((B, N, 3, 3))
+    own = np.zeros((B, N, 3, 3))                    # ∂g_b/∂s_a, world axes
+    for i, b in enumerate(D.ball_part.tolist()):
+        A = A_all[3 * i:3 * i + 3]
+        z = xh @ A.T                                # (N, 3)
+        d = np.sum(z * z, axis=1)
+        e = np.where(d < body.cutoff_d, np.exp(-2.0 * d), 0.0)
+        v = z @ A[:, :3]                            # Aᵀ z, (N, 3)
+        part_hess[b] += (16.0 * e[:, None, None] * v[:, :, None] * v[:, None, :]
+                         - 4.0 * e[:, None, None] * (A[:, :3].T @ A[:, :3])[None])
+        w = z + D.ball_centre_over_radius[i]
+        for a in range(3):
+            own[b, :, a] += (-(16.0 * e * z[:, a] * w[:, a])[:, None] * v
+                             + (4.0 * e * (z[:, a] + w[:, a]))[:, None] * A[a, :3]
+                             ) / scales[b, a]
+    below = [{b} for b in range(B)]                 # every part's subtree
+    for b in D.parts_bottom_up.tolist():
+        p = int(D.parent_part[b])
+        if p >= 0:
+            below[p] |= below[b]
+    subtree = np.array([part_hess[sorted(s)].sum(axis=0) for s in below])
+    grad_shape = np.zeros((N, 2 * B, 3))
+    for b in range(B):
+        grad_shape[:, b] = np.einsum('a,nac->nc', D.across[b], own[b])
+        grad_shape[:, B + b] = own[b, :, D.segment_axis[b]]
+    for k in range(D.scaled_offset_joint.size):
+        j, P, h = D.scaled_offset_joint[k], D.scaled_offset_part[k], D.scaled_offset_head[k]
+        Rpar, off = R[body.skeleton.parents[j]], body.skeleton.offsets[j]
+        grad_shape[:, P] -= subtree[h] @ (Rpar @ (off * D.across[P]))
+        grad_shape[:, B + P] -= subtree[h] @ (Rpar @ (off * D.along[P]))
+    return subtree[D.parts_bottom_up[-1]], grad_shape

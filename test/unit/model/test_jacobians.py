@@ -1,5 +1,6 @@
 """Every derivative block of the body model against central differences (eq. 12-14)."""
 
+import model_reference
 import numpy as np
 import pytest
 from model_helpers import (
@@ -132,3 +133,34 @@ def test_jacobians_of_other_models():
                                atol=1e-14)
     _close(res.dF_dpose, central_difference(lambda q: body.field(points, q, shape), pose))
     _close(res.dF_dshape, central_difference(lambda s: body.field(points, pose, s), shape))
+
+
+@pytest.mark.parametrize('seed', CASES)
+def test_second_derivatives_agree_with_the_numpy_reference(body, seed):
+    pose, shape, points = _case(body, seed)
+    hessian, grad_shape = body.evaluate_second(points, pose, shape)
+    ref_hessian, ref_grad_shape = model_reference.reference_second(body, points, pose, shape)
+    np.testing.assert_allclose(hessian, ref_hessian, rtol=1e-10, atol=1e-9)
+    np.testing.assert_allclose(grad_shape, ref_grad_shape, rtol=1e-10, atol=1e-9)
+
+
+@pytest.mark.parametrize('seed', CASES)
+def test_hessian_in_x(body, seed):
+    pose, shape, points = _case(body, seed)
+    hessian, _ = body.evaluate_second(points, pose, shape)
+    numeric = np.stack([central_difference(
+        lambda v: body.evaluate(v.reshape(1, 3), pose, shape, True, False, False).dF_dx[0], p)
+        for p in points])
+    assert np.abs(numeric).max() > 10.0
+    _close(hessian, numeric)
+
+
+@pytest.mark.parametrize('seed', CASES)
+def test_shape_jacobian_of_the_gradient(body, seed):
+    """∂(∇F)/∂shape, what the metric scale's shape derivative needs, against ∇F's changes."""
+    pose, shape, points = _case(body, seed)
+    _, grad_shape = body.evaluate_second(points, pose, shape)
+    numeric = central_difference(
+        lambda s: body.evaluate(points, pose, s, True, False, False).dF_dx, shape)
+    assert np.all(np.abs(numeric).max(axis=(0, 1)) > 0)   # every coefficient matters
+    _close(grad_shape, numeric.transpose(0, 2, 1))
