@@ -22,7 +22,11 @@ The scale ``s = 1 / |∇D|`` turns D into metres; it is evaluated once per fit, 
 starting state (:meth:`PointObservations.prepare`), and held during the LM iterations so
 that the residual the solver minimises is one fixed function with an exact Jacobian
 (re-evaluating it at every step would make the Gauss–Newton model inconsistent with the
-cost). Deep inside the body, where ``G`` approaches 0 (F → 1), D is clamped at
+cost). The shape Jacobian is the exception: it is the derivative of the residual whose
+scale is re-frozen at the state, ``s ∂D/∂θ + (D − D_T) ∂s/∂θ``
+(:func:`_metric_shape_jacobian`), because a shape fit compares its states by their
+re-frozen costs and a width's change moves ``|∇D|`` as much as ``D`` (with the scale held,
+the shape gradient can point against the re-frozen cost's). Deep inside the body, where ``G`` approaches 0 (F → 1), D is clamped at
 ``sqrt(G_MIN)``. Points the model's field does not reach at all (F = 0 beyond every
 metaball's cut-off) carry no information on the pose; they get a zero residual and
 Jacobian and count as outliers.
@@ -96,7 +100,7 @@ class FieldSample(NamedTuple):
         result = self.result
         if result.dF_dx is None or result.dF_dpose is None:
             return False
-        if want_shape and result.dF_dshape is None:
+        if want_shape and (result.dF_dshape is None or result.dgrad_dshape is None):
             return False
         return self.points is points or (self.points.shape == points.shape
                                           and np.array_equal(self.points, points))
@@ -231,12 +235,17 @@ def evaluate_fields(body, pose, shape, point_sets, want_shape: bool) -> list:
     stacked = np.concatenate(point_sets) if len(point_sets) > 1 else point_sets[0]
     result = body.evaluate(stacked, pose, shape, want_grad_x=True, want_jac_pose=True,
                            want_jac_shape=want_shape)
+    hessian = dgrad_dshape = None
+    if want_shape:          # the metric scale's change with the shape needs them
+        hessian, dgrad_dshape = body.evaluate_second(stacked, pose, shape)
     bounds = np.cumsum([0] + [len(points) for points in point_sets])
     samples = []
     for points, a, b in zip(point_sets, bounds[:-1], bounds[1:], strict=True):
         samples.append(FieldSample(points, FieldResult(
             result.F[a:b], result.dF_dx[a:b], result.dF_dpose[a:b],
-            None if result.dF_dshape is None else result.dF_dshape[a:b])))
+            None if result.dF_dshape is None else result.dF_dshape[a:b],
+            None if hessian is None else hessian[a:b],
+            None if dgrad_dshape is None else dgrad_dshape[a:b])))
     return samples
 
 
@@ -274,11 +283,14 @@ def _scale_of_field(result) -> np.ndarray:
 
 
 def _residual_of_field(body, sample: FieldSample, kind: str,
-                       scale: np.ndarray | None, jacobians: bool = True) -> TermResiduals:
+                       scale: np.ndarray | None, jacobians: bool = True,
+                       directions: np.ndarray | None = None) -> TermResiduals:
     """The point-to-skin residual of ``kind`` from the field at the points (module doc).
 
     ``scale`` None (metric kind): the scale at these points, from ``dF_dx``. Without
-    ``jacobians`` the Jacobians are None (for the cost alone).
+    ``jacobians`` the Jacobians are None (for the cost alone). ``directions`` (N, 3): the
+    points are the closest points of rays of these unit directions, which move along
+    their rays with the shape (:func:`_metric_shape_jacobian`).
     """
     result = sample.result
     F = result.F
@@ -296,8 +308,74 @@ def _residual_of_field(body, sample: FieldSample, kind: str,
     # dD/dθ = −(dF/dθ) / (4 F D); zero where D is clamped.
     factor = np.where(valid & ~clamped, -scale / np.maximum(4.0 * F * D, MIN_FIELD), 0.0)
     jac_pose = result.dF_dpose * factor[:, None]
-    jac_shape = None if result.dF_dshape is None else result.dF_dshape * factor[:, None]
+    jac_shape = None
+    if result.dF_dshape is not None:
+        jac_shape = _metric_shape_jacobian(body, result, scale, directions)
     return TermResiduals(r, jac_pose, jac_shape, valid, sample)
+
+
+def _metric_shape_jacobian(body, result, scale: np.ndarray,
+                           directions: np.ndarray | None) -> np.ndarray:
+    """``∂r/∂θ`` of the metric residual ``r = s (D − D_T)`` with ``s = 1/|∇D|`` re-frozen.
+
+    The metric scale is frozen at the state the residual is taken at; a fit that
+    re-freezes it at every state (:class:`bodyfit_ros.fit.refine.BatchProblem`) minimises
+    ``s(θ) (D(θ) − D_T)``, whose shape derivative has the scale's change too::
+
+        ∂r/∂θ = s ∂D/∂θ + (D − D_T) ∂s/∂θ
+        ∂s/∂θ = −s β(∂∇F/∂θ, ∂F/∂θ),   β(g, f) = n·g / |∇F| − f (1/F − 1/(4 F D²))
+
+    (``n = ∇F/|∇F|``; from ``|∇D| = |∇F| / (4 F D)``, ``∂D/∂F = −1/(4 F D)``; the
+    ``1/(4 F D²)`` part is absent where D is clamped, and ``∂s/∂θ = 0`` where the scale
+    is capped at :data:`MAX_SCALE_M`). For a ray's closest point ``x* = o + t* u``, which
+    moves along its ray with the shape (``∂t*/∂θ = −(u·∂∇F/∂θ) / (uᵀ∇²F u)``, from
+    ``u·∇F(x*) = 0``), the same terms of ``x`` are added: ``β(∇²F u, u·∇F) ∂t*/∂θ`` in the
+    scale and ``(u·∇F) ∂t*/∂θ`` in F.
+
+    Parameters
+    ----------
+    result : FieldResult
+        With ``dF_dx``, ``dF_dshape`` and ``dgrad_dshape`` (and ``d2F_dx2`` for rays).
+    scale : ndarray, shape (N,)
+        The scale the residual holds.
+    directions : ndarray, shape (N, 3) or None
+        Unit ray directions when the points are rays' closest points.
+
+    Returns
+    -------
+    ndarray, shape (N, n_shape)
+    """
+    F, grad, dF = result.F, result.dF_dx, result.dF_dshape
+    dgrad = result.dgrad_dshape
+    if dgrad is None:
+        raise FitError('the metric shape Jacobian needs the field\'s second derivatives')
+    D, valid, clamped = _field_distance(F)
+    valid &= scale > 0
+    D_T = np.sqrt(-0.5 * np.log(body.threshold))
+    safe_F = np.where(valid, F, 1.0)
+    norm = np.linalg.norm(grad, axis=1)
+    safe_norm = np.where(norm > 0, norm, 1.0)
+    normal = grad / safe_norm[:, None]
+    value_weight = 1.0 / safe_F - np.where(clamped, 0.0, 1.0 / (4.0 * safe_F * D * D))
+    total_dF = dF
+    total_dgrad_n = np.einsum('ncx,nx->nc', dgrad, normal)
+    if directions is not None and result.d2F_dx2 is not None:
+        u = directions
+        curvature = np.einsum('nx,nxy,ny->n', u, result.d2F_dx2, u)
+        along = np.where(curvature < 0, -1.0 / np.where(curvature < 0, curvature, -1.0), 0.0)
+        dt = np.einsum('ncx,nx->nc', dgrad, u) * along[:, None]          # ∂t*/∂θ
+        slope = np.einsum('nx,nx->n', u, grad)                           # u·∇F
+        hu_n = np.einsum('nx,nxy,ny->n', normal, result.d2F_dx2, u)
+        total_dF = dF + slope[:, None] * dt
+        total_dgrad_n = total_dgrad_n + hu_n[:, None] * dt
+    dD = np.where(valid & ~clamped, -1.0 / np.maximum(4.0 * safe_F * D, MIN_FIELD), 0.0)
+    dD = dD[:, None] * total_dF
+    current = _scale_of_field(result)
+    follows = valid & (current > 0) & (current < MAX_SCALE_M) & (norm > 0)
+    beta = total_dgrad_n / safe_norm[:, None] - total_dF * value_weight[:, None]
+    d_scale = np.where(follows[:, None], -current[:, None] * beta, 0.0)
+    offset = np.where(valid, D - D_T, 0.0)
+    return np.where(valid[:, None], scale[:, None] * dD + offset[:, None] * d_scale, 0.0)
 
 
 def _metric_residual(body, F: np.ndarray, scale: np.ndarray):
@@ -576,7 +654,7 @@ class SilhouetteObservations(_FieldScaled):
         Without ``jacobians`` the Jacobians are None (for the cost alone).
         """
         return self._one_sided(_residual_of_field(body, sample, self.kind, self.scale,
-                                                  jacobians))
+                                                  jacobians, self.rays.directions))
 
     def cost_residuals(self, body, pose, shape) -> TermResiduals | None:
         """The residuals of :meth:`evaluate` without Jacobians, and without evaluating the body.

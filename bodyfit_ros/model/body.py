@@ -153,12 +153,18 @@ class FieldResult:
         Derivative with respect to every pose DoF (1/rad or 1/m).
     dF_dshape : ndarray, shape (N, n_shape) or None
         Derivative with respect to every shape coefficient.
+    d2F_dx2 : ndarray, shape (N, 3, 3) or None
+        Hessian in the world point, 1/m² (:meth:`BodyModel.evaluate_second`).
+    dgrad_dshape : ndarray, shape (N, n_shape, 3) or None
+        Derivative of ``dF_dx`` with respect to every shape coefficient, 1/m.
     """
 
     F: np.ndarray
     dF_dx: np.ndarray | None = None  # noqa: N815
     dF_dpose: np.ndarray | None = None  # noqa: N815
     dF_dshape: np.ndarray | None = None  # noqa: N815
+    d2F_dx2: np.ndarray | None = None  # noqa: N815
+    dgrad_dshape: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

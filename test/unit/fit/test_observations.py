@@ -54,11 +54,15 @@ def test_point_jacobians_match_central_differences(body, kind):
         grad = body.evaluate(points, pose, shape, True, False, False).dF_dx
         np.testing.assert_allclose(res.jac_pose, -dF / np.linalg.norm(grad, axis=1)[:, None],
                                    atol=1e-6, rtol=1e-4)
+    # The shape Jacobian is that of the residual whose metric scale is re-frozen at every
+    # state (term.scale None: evaluated anew), the scale's own change included.
     numeric_shape = central_difference(
-        lambda s: body.evaluate(points, pose, s, False, False, False).F, shape)
-    scale = 1.0 if kind == 'algebraic' else -1.0 / np.linalg.norm(
-        body.evaluate(points, pose, shape, True, False, False).dF_dx, axis=1)[:, None]
-    np.testing.assert_allclose(res.jac_shape, numeric_shape * scale, atol=1e-6, rtol=1e-4)
+        lambda s: term.evaluate(body, pose, s, False).residuals, shape)
+    assert np.abs(numeric_shape).max() > 0.1
+    np.testing.assert_allclose(res.jac_shape, numeric_shape, atol=1e-7, rtol=1e-5)
+    if kind == 'metric':
+        frozen = term.prepare(body, pose, shape).evaluate(body, pose, shape, want_shape=True)
+        np.testing.assert_allclose(frozen.jac_shape, res.jac_shape, atol=1e-12)
 
 
 def test_metric_residual_is_the_distance_to_the_skin(body):
@@ -257,6 +261,25 @@ def test_silhouette_jacobian_matches_finite_differences_of_the_moving_point(body
     numeric_shape = central_difference(
         lambda s: term.evaluate(body, pose, s, False).residuals, shape, step=1e-5)
     assert np.abs(res.jac_shape - numeric_shape).max() < 0.05 * np.abs(res.jac_shape).max()
+
+
+def test_metric_silhouette_shape_jacobian_follows_the_re_frozen_scale_and_point(body):
+    """Shape columns of the metric ray residual: the scale 1/|∇D| at x* and x* itself move."""
+    rng = np.random.default_rng(4)
+    pose = facing_pose(body, rng=rng, spread=0.1)
+    shape = body.default_shape() * rng.uniform(0.9, 1.1, body.n_shape)
+    for graze in (0.0, 0.01, 0.03):                 # on the skin, and outside it
+        term = SilhouetteObservations(silhouette_rays(body, pose, shape,
+                                                      np.random.default_rng(4),
+                                                      graze_offset_m=graze),
+                                      refine_steps=8)
+        assert len(term) >= 10
+        res = term.prepare(body, pose, shape).evaluate(body, pose, shape, want_shape=True)
+        numeric = central_difference(
+            lambda s, t=term: t.prepare(body, pose, s).evaluate(body, pose, s, False)
+            .residuals, shape)
+        assert np.abs(numeric).max() > 0.05
+        np.testing.assert_allclose(res.jac_shape, numeric, atol=1e-7, rtol=1e-5)
 
 
 def test_pose_is_recovered_from_points_and_silhouettes(body):
