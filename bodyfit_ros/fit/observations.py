@@ -27,9 +27,9 @@ scale is re-frozen at the state, ``s ∂D/∂θ + (D − D_T) ∂s/∂θ``
 (:func:`_metric_shape_jacobian`), because a shape fit compares its states by their
 re-frozen costs and a width's change moves ``|∇D|`` as much as ``D`` (with the scale held,
 the shape gradient can point against the re-frozen cost's). Deep inside the body, where
-``G`` approaches 0 (F → 1), D is clamped at ``sqrt(G_MIN)``. Points the model's field does not reach at all (F = 0 beyond every
-metaball's cut-off) carry no information on the pose; they get a zero residual and
-Jacobian and count as outliers.
+``G`` approaches 0 (F → 1), D is clamped at ``sqrt(G_MIN)``. Points the model's field
+does not reach at all (F = 0 beyond every metaball's cut-off) carry no information on the
+pose; they get a zero residual and Jacobian and count as outliers.
 """
 
 from dataclasses import dataclass, field, replace
