@@ -12,7 +12,9 @@ projection to the silhouette::
 
 with DT the Euclidean distance transform of the mask's complement (bilinear), π the
 rectified pinhole projection ``P`` and ``∂X/∂θ_j = a_j × (X − o_j)`` down the kinematic
-chain (eq. 13; for a point that moves with the model, no sign change).
+chain (eq. 13; for a point that moves with the model, no sign change). The shape moves
+the points too (scaled joint offsets above them and their part's own scale, eq. 14):
+``∂r/∂shape = ∇DT_c · ∂π_c/∂X · ∂X/∂shape`` (:func:`attached_shape_jacobian`).
 """
 
 import weakref
@@ -150,6 +152,29 @@ def attached_points(body, pose, shape):
     world[:, 2::2] = ell.centres[:, None, :] + step
     joints = np.repeat(part_joints(body)[ell.part], 5)
     return world.reshape(-1, 3), joints
+
+
+def attached_shape_jacobian(body, pose, shape) -> np.ndarray:
+    """``∂X/∂shape`` of :func:`attached_points`, shape (5 M, 3, n_shape), metres.
+
+    Each point is ``t_j + R_j (p ∘ s_b)`` with ``p`` its position at unit shape: the
+    metaball's centre ``c``, or ``c ∓ ACROSS_FRACTION k l_a e_a`` across it (``k l`` the
+    iso-T radius at unit shape, along the same two axes as :func:`attached_points`).
+    """
+    ell = body.metaball_ellipsoids(pose, shape)
+    layout = body.layout
+    count = len(ell.centres)
+    across = _OTHER_AXES[np.argsort(ell.radii, axis=1)[:, 0]]                # (M, 2)
+    balls = np.arange(count)[:, None]
+    unit_radii = layout.ball_radii * np.sqrt(-0.5 * np.log(body.threshold))
+    local = np.repeat(layout.ball_centres[:, None, :], 5, axis=1)            # (M, 5, 3)
+    reach = ACROSS_FRACTION * unit_radii[balls, across]                     # (M, 2)
+    for n, axis in enumerate((0, 1)):
+        local[balls[:, 0], 1 + 2 * n, across[:, axis]] -= reach[:, axis]
+        local[balls[:, 0], 2 + 2 * n, across[:, axis]] += reach[:, axis]
+    joints = np.repeat(part_joints(body)[ell.part], 5)
+    return body.attached_shape_jacobian(pose, shape, joints, np.repeat(ell.part, 5),
+                                        local.reshape(-1, 3))
 
 
 #: Joint index of every part, per body model (by identity; dropped with the body).
@@ -311,8 +336,13 @@ class InsideSilhouette(TermDefaults):
                                np.ascontiguousarray(body.chain_mask(), dtype=np.bool_),
                                np.ascontiguousarray(skeleton.revolute, dtype=np.bool_),
                                count, jac_pose)
-        # The shape moves these points too, but the term is about the pose: its shape
-        # columns are left at zero (the outline rays constrain the widths).
-        jac_shape = np.zeros((count * views, body.n_shape)) if want_shape else None
+        jac_shape = None
+        if want_shape:                      # ∂r/∂θ = ∂r/∂X · ∂X/∂θ on the sloped rows
+            jac_shape = np.zeros((count * views, body.n_shape))
+            if rows.size:
+                moves = attached_shape_jacobian(body, pose, shape)[rows]   # (k, 3, n_shape)
+                for v in range(views):
+                    jac_shape[v * count + rows] = np.einsum(
+                        'ka,kas->ks', slopes[v * count + rows], moves)
         active = np.concatenate([v * count + rows for v in range(views)])
         return TermResiduals(residuals, jac_pose, jac_shape, valid, active=active)

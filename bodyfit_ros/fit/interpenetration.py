@@ -17,6 +17,9 @@ joint ``k`` that moves ``j`` (its frame turns with it)::
 
     ∂a/∂θ_k = A_j (J_i,k − J_j,k − [k moves j] w_k × (c_i − c_j))
     ∂r/∂θ_k = −ρ_j (a / |a|) · ∂a/∂θ_k
+
+The shape moves both centres and scales j's radii, hence ``A_j`` and ``ρ_j``
+(:func:`_shape_jacobian`).
 """
 
 from dataclasses import dataclass
@@ -98,9 +101,51 @@ class Interpenetration(TermDefaults):
             np.ascontiguousarray(body.chain_mask(), dtype=np.bool_),
             np.ascontiguousarray(skeleton.revolute, dtype=np.bool_),
             residuals, jac_pose, rows)
-        jac_shape = np.zeros((count, body.n_shape)) if want_shape else None
+        jac_shape = None
+        if want_shape:
+            jac_shape = np.zeros((count, body.n_shape))
+            active = rows[:inside]
+            jac_shape[active] = _shape_jacobian(body, pose, shape, ell, self.pairs[active])
         return TermResiduals(residuals, jac_pose, jac_shape, np.ones(count, bool),
                              active=rows[:inside])
+
+
+def _shape_jacobian(body, pose, shape, ell, pairs: np.ndarray) -> np.ndarray:
+    """``∂r/∂shape`` of pairs inside (``|a| < κ``), shape (P, n_shape) (module doc).
+
+    The shape moves both centres (:meth:`BodyModel.attached_shape_jacobian`) and scales
+    j's radii ``r_j = k l_j ∘ s_b`` (``k l`` the iso-T radius at unit shape), hence ``A_j``
+    and ``ρ_j``::
+
+        ∂a/∂θ = A_j (∂c_i/∂θ − ∂c_j/∂θ) − a ∘ (∂r_j/∂θ) / r_j
+        ∂r/∂θ = (κ − |a|) ∂ρ_j/∂θ − ρ_j (a / |a|) · ∂a/∂θ
+    """
+    layout = body.layout
+    if not len(pairs):
+        return np.zeros((0, body.n_shape))
+    B = layout.n_parts
+    balls = np.unique(pairs)
+    moves = np.zeros((len(ell.centres), 3, body.n_shape))
+    moves[balls] = body.attached_shape_jacobian(pose, shape, part_joints(body)[ell.part[balls]],
+                                                ell.part[balls], layout.ball_centres[balls])
+    i, j = pairs[:, 0], pairs[:, 1]
+    R, radii = ell.rotations[j], ell.radii[j]                               # (P, 3, 3), (P, 3)
+    a = np.einsum('pba,pb->pa', R, ell.centres[i] - ell.centres[j]) / radii
+    length = np.linalg.norm(a, axis=1)
+    unit_radii = layout.ball_radii[j] * np.sqrt(-0.5 * np.log(body.threshold))
+    part = ell.part[j]
+    d_radii = np.zeros((len(pairs), 3, body.n_shape))                       # ∂r_j/∂θ
+    rows = np.arange(len(pairs))
+    d_radii[rows, :, part] = unit_radii * layout.across[part]
+    d_radii[rows, :, B + part] = unit_radii * layout.along[part]
+    d_a = (np.einsum('pba,pbs->pas', R, moves[i] - moves[j])
+           - a[:, :, None] * d_radii) / radii[:, :, None]
+    smallest = np.argmin(radii, axis=1)
+    rho = radii[rows, smallest]
+    d_rho = d_radii[rows, smallest]                                         # (P, n_shape)
+    direction = a / np.maximum(length, MIN_LENGTH)[:, None]
+    return ((REACH - length)[:, None] * d_rho
+            - rho[:, None] * np.einsum('pa,pas->ps', direction, d_a))
 
 
 @kernel(I8(IN_I2, IN_F2, IN_F3, IN_F2, IN_I1, IN_F2, IN_F2, IN_B2, IN_B1, OUT_F1, OUT_F2,

@@ -679,6 +679,50 @@ class BodyModel:
         d_shape = np.einsum('ks,sab->kab', S.weights, d_src)
         return KeypointResult(pos, d_pose, d_shape)
 
+    def attached_shape_jacobian(self, pose, shape, joints, parts, unit_local) -> np.ndarray:
+        """Shape Jacobian of points rigid with the parts whose scale they take (eq. 14).
+
+        A point ``X = t_j + R_j (p ∘ s_b)`` of joint frame j, with ``p`` its position at
+        unit shape in that frame and ``s_b`` the per-axis scale of part b, moves with the
+        shape through every scaled joint offset above j (which translates the frame) and
+        through its own part's scale.
+
+        Parameters
+        ----------
+        pose : ndarray, shape (n_dof,)
+        shape : ndarray, shape (n_shape,)
+        joints : ndarray of int, shape (K,)
+            Joint frame of every point.
+        parts : ndarray of int, shape (K,)
+            Part whose scale every point's local position takes.
+        unit_local : ndarray, shape (K, 3)
+            ``p``, metres at unit shape.
+
+        Returns
+        -------
+        ndarray, shape (K, 3, n_shape)
+            ``∂X/∂shape``, metres.
+        """
+        q = self.check_pose(pose)
+        R, _ = self._fk(q, self.part_scales(shape))
+        D, sk = self.layout, self.skeleton
+        B = D.n_parts
+        joints, parts = np.asarray(joints, dtype=int), np.asarray(parts, dtype=int)
+        unit_local = np.asarray(unit_local, dtype=float)
+        op = D.offset_part
+        par = np.maximum(sk.parents, 0)
+        onehot = np.zeros((self.n_dof, B))
+        onehot[op >= 0, op[op >= 0]] = 1.0
+        chain = self.chain_mask()[joints].astype(float)                       # (K, n)
+        out = np.empty((len(joints), 3, 2 * B))
+        for block, mask in ((0, D.across), (B, D.along)):
+            offset_dir = np.einsum('jab,jb->ja', R[par], sk.offsets * mask[op])  # (n, 3)
+            out[:, :, block:block + B] = np.einsum('kj,ja,jb->kab', chain, offset_dir,
+                                                   onehot)
+            own = np.einsum('kab,kb->ka', R[joints], unit_local * mask[parts])
+            out[np.arange(len(joints)), :, block + parts] += own
+        return out
+
     def keypoints_batch(self, poses, shape) -> np.ndarray:
         """Keypoints for F poses, shape (F, 15, 3) (no Jacobians)."""
         q = self.check_poses(poses)

@@ -5,7 +5,12 @@ from fit_helpers import facing_pose
 from fit_reference import point_jacobian
 
 from bodyfit_ros.errors import InputError
-from bodyfit_ros.fit.inside import InsideSilhouette, SilhouetteView, attached_points
+from bodyfit_ros.fit.inside import (
+    InsideSilhouette,
+    SilhouetteView,
+    attached_points,
+    attached_shape_jacobian,
+)
 from bodyfit_ros.fit.problem import GaussianPrior, fit_pose_and_shape
 
 P_LEFT = np.array([[300.0, 0, 160, 0], [0, 300.0, 120, 0], [0, 0, 1, 0]])
@@ -55,6 +60,39 @@ def test_inside_jacobian_matches_central_differences_on_a_smooth_distance(body):
     numeric = central_difference(lambda p: term.evaluate(body, p, shape, False).residuals,
                                  pose, step=1e-5)
     np.testing.assert_allclose(res.jac_pose, numeric, rtol=0.02, atol=0.5)
+
+
+def test_attached_point_shape_jacobian_matches_central_differences(body):
+    rng = np.random.default_rng(2)
+    pose = facing_pose(body, rng=rng, spread=0.15)
+    shape = body.default_shape() * rng.uniform(0.9, 1.1, body.n_shape)
+    numeric = central_difference(lambda s: attached_points(body, pose, s)[0], shape)
+    assert np.all(np.abs(numeric).max(axis=(0, 1)) > 0)     # every coefficient moves some
+    np.testing.assert_allclose(attached_shape_jacobian(body, pose, shape), numeric,
+                               atol=1e-8)
+
+
+def test_inside_shape_jacobian_matches_central_differences(body):
+    """Shape columns on a smooth distance (every point outside), and where part is inside."""
+    rng = np.random.default_rng(3)
+    pose = facing_pose(body, rng=rng, spread=0.1)
+    shape = body.default_shape() * rng.uniform(0.9, 1.1, body.n_shape)
+    far_disc = np.zeros((240, 320), np.uint8)
+    far_disc[5:9, 5:9] = 255
+    left, right = np.zeros((240, 320), np.uint8), np.zeros((240, 320), np.uint8)
+    left[:, :160] = 255
+    right[:, 150:] = 255
+    for views, clear in (((SilhouetteView.from_mask(P_LEFT, far_disc),), 20.0),
+                         ((SilhouetteView.from_mask(P_LEFT, left),
+                           SilhouetteView.from_mask(P_RIGHT, right)), 3.0)):
+        term = InsideSilhouette(views)
+        res = term.evaluate(body, pose, shape, want_shape=True)
+        numeric = central_difference(
+            lambda s, t=term: t.evaluate(body, pose, s, False).residuals, shape, step=1e-5)
+        far = res.residuals > clear          # clear of the border, where DT is smooth
+        assert far.sum() > 10 and np.abs(numeric[far]).max() > 10.0
+        np.testing.assert_allclose(res.jac_shape[far], numeric[far], rtol=0.02, atol=0.5)
+        assert np.all(res.jac_shape[res.residuals == 0] == 0)
 
 
 def test_model_inside_its_own_silhouette_has_no_residual_and_a_shift_is_pulled_back(body):

@@ -30,3 +30,17 @@ def test_jacobian_matches_central_differences(body):
                         for e in eye], axis=1)
     assert np.count_nonzero(res.residuals) > 5
     np.testing.assert_allclose(res.jac_pose, numeric, atol=1e-6)
+
+
+def test_shape_jacobian_matches_central_differences(body):
+    term = Interpenetration.for_body(body)
+    rng = np.random.default_rng(5)
+    pose = folded_pose(body)
+    shape = body.default_shape() * rng.uniform(0.9, 1.1, body.n_shape)
+    res = term.evaluate(body, pose, shape, True)
+    eye = np.eye(body.n_shape) * 1e-6
+    numeric = np.stack([(term.evaluate(body, pose, shape + e, False).residuals
+                         - term.evaluate(body, pose, shape - e, False).residuals) / 2e-6
+                        for e in eye], axis=1)
+    assert np.count_nonzero(res.residuals) > 5 and np.abs(numeric).max() > 0.01
+    np.testing.assert_allclose(res.jac_shape, numeric, atol=1e-6)
