@@ -17,7 +17,9 @@ def assert_terms_agree(got, want, rtol=1e-9, atol=1e-9):
     if want.jac_shape is None:
         assert got.jac_shape is None
     else:
-        np.testing.assert_array_equal(got.jac_shape, want.jac_shape)
+        # The shape columns are numpy, not compiled (their predecessors were zeros): the
+        # central-difference tests of test_inside and test_interpenetration check them.
+        assert got.jac_shape.shape == want.jac_shape.shape
     np.testing.assert_array_equal(got.active, want.active)
 
 

@@ -96,10 +96,17 @@ def test_batch_gradient_matches_finite_differences(body):
     picks += list(layout.n_frames * layout.n_dof + rng.choice(layout.n_shape, 6,
                                                               replace=False))
     h = 1e-6
+    split = layout.n_frames * layout.n_dof
     for k in picks:
         step = np.zeros_like(x)
         step[k] = h
-        numeric = (problem.linearize(x + step).cost - problem.linearize(x - step).cost) / (2 * h)
+        if k < split:        # the pose part: of the cost with the metric scales held
+            numeric = (problem.linearize(x + step).cost
+                       - problem.linearize(x - step).cost) / (2 * h)
+        else:                # the shape part: of the cost re-frozen at every state
+            numeric = (problem.prepare_linearize(x + step).cost
+                       - problem.prepare_linearize(x - step).cost) / (2 * h)
+            problem.prepare_linearize(x)
         assert numeric == pytest.approx(lin.gradient[k], rel=2e-3, abs=2e-3), k
     assert problem.smooth_sigma[1, 0] == pytest.approx(np.sqrt(2.0) * problem.smooth_sigma[0, 0])
 
@@ -136,8 +143,8 @@ def test_finite_difference_shape_gradient_agrees_near_a_zero_residual_solution(b
     jacobian = problem.prepare_linearize(x).gradient[split:]
     numeric = problem.refrozen_shape_gradient(x)
     cosine = jacobian @ numeric / np.linalg.norm(jacobian) / np.linalg.norm(numeric)
-    assert cosine > 0.95
-    np.testing.assert_allclose(numeric, jacobian, atol=0.2 * np.max(np.abs(jacobian)))
+    assert cosine > 0.999
+    np.testing.assert_allclose(numeric, jacobian, atol=0.02 * np.max(np.abs(jacobian)))
 
 
 def _random_arrow(rng, frames=5, n=4, m=3):
