@@ -26,8 +26,10 @@ pose blocks, block-tridiagonal coupling of neighbours by the smoothness prior, s
 shape columns); the damped steps are solved by its Schur complement with a block-Cholesky
 elimination of the poses, inside the bounded LM of :mod:`bodyfit_ros.fit.lm`. The LM
 judges every trial state by its *re-frozen* cost (:meth:`BatchProblem.solve`), so the cost
-falls monotonically, and takes the shape part of the gradient from forward differences of
-that cost (:meth:`BatchProblem.refrozen_shape_gradient`).
+falls monotonically. The shape columns of every term's Jacobian are those of that
+re-frozen cost: the metric residuals' include the change of their metric scale (and of a
+ray's closest point) with the shape (:func:`bodyfit_ros.fit.observations._metric_shape_jacobian`),
+the inside and interpenetration terms' the points and radii the shape moves.
 """
 
 from collections.abc import Sequence
@@ -40,11 +42,6 @@ from bodyfit_ros.fit.block_normal import ArrowNormalMatrix
 from bodyfit_ros.fit.lm import LMOptions, LMStatus, levenberg_marquardt
 from bodyfit_ros.fit.problem import SHAPE_LOWER, SHAPE_UPPER, FitProblem, LazyLinearization
 from bodyfit_ros.settings import check_settings, setting
-
-#: How the shape part of the batch gradient is computed (:attr:`RefineConfig.shape_gradient`).
-SHAPE_GRADIENTS = ('jacobian', 'finite_differences')
-#: Step of the forward differences of :meth:`BatchProblem.refrozen_shape_gradient`.
-FD_SHAPE_STEP = 1e-3
 
 
 @dataclass(frozen=True)
@@ -76,14 +73,6 @@ class RefineConfig:
         1.0, 'LM damping at the start, relative to the normal matrix diagonal (large: '
         'short first steps, which keep the frozen metric scales and ray closest points '
         'valid).', min=1e-12, max=1e6)
-    shape_gradient: str = setting(
-        'finite_differences', "Shape part of the gradient: the terms' Jacobians "
-        '(their frozen metric scales) or forward differences of the re-frozen cost '
-        '(BatchProblem.refrozen_shape_gradient).', choices=SHAPE_GRADIENTS)
-    gradient_frames: int = setting(
-        8, 'Frames (evenly spread) whose re-frozen cost the shape gradient\'s forward '
-        'differences evaluate, scaled to stand for all; every trial step is still judged on '
-        'all frames.', min=1, max=100000)
     width_sigma: float = setting(
         0.10, 'Pull of the width coefficients toward the tracked shape (relative sigma).',
         min=1e-5, max=100.0)
@@ -299,66 +288,11 @@ class BatchProblem:
         gradient = np.concatenate([grad_pose.reshape(-1), grad_shape])
         return gradient, ArrowNormalMatrix(blocks, coupling, border, corner)
 
-    def _combine(self, x: np.ndarray, frame_lins, refrozen: bool = False) -> _BatchLinearization:
+    def _combine(self, x: np.ndarray, frame_lins) -> _BatchLinearization:
         x = np.array(x, dtype=float)
         frame_costs = np.array([lin.cost for lin in frame_lins])
         cost = float(frame_costs.sum()) + self._prior_cost(x)
-
-        def finish():
-            gradient, normal = self._assemble(x, frame_lins)
-            if refrozen and self.config.shape_gradient == 'finite_differences':
-                gradient[self.layout.n_frames * self.layout.n_dof:] = \
-                    self.refrozen_shape_gradient(x)
-            return gradient, normal
-
-        return _BatchLinearization(cost, frame_costs, finish)
-
-    def refrozen_cost(self, x: np.ndarray, frames=None) -> float:
-        """The frames' observation cost at ``x`` with their terms re-frozen at ``x``.
-
-        Parameters
-        ----------
-        x : ndarray, shape (F n_dof + n_shape,)
-        frames : sequence of int, optional
-            Only these frames (default all); their terms are left frozen at ``x``. Cost
-            only: no Jacobian is evaluated; the priors are not included.
-        """
-        total = 0.0
-        for f in range(self.layout.n_frames) if frames is None else frames:
-            problem = self.frames[f]
-            v = self.layout.frame_vector(x, f)
-            problem.prepare(v)
-            total += problem.linearize(v).cost
-        return float(total)
-
-    def refrozen_shape_gradient(self, x: np.ndarray) -> np.ndarray:
-        """``∂cost/∂θ`` of the re-frozen cost by forward differences, shape (n_shape,).
-
-        The terms' shape Jacobians hold their metric scales fixed; the scales' own change
-        with the shape is missing, and on the demo bag that turns the shape gradient
-        against the re-frozen cost's (cosine −0.5 on its first frames). This differentiates
-        the cost itself: one re-frozen evaluation per coefficient of ``gradient_frames``
-        frames spread over the sequence, scaled to stand for all (the priors' share is
-        exact). The frames' terms are left frozen at ``x`` as they were.
-        """
-        saved = [problem.terms for problem in self.frames]
-        F = self.layout.n_frames
-        split = F * self.layout.n_dof
-        picks = np.unique(np.round(np.linspace(0, F - 1, min(F, self.config.gradient_frames)))
-                          .astype(int))
-        weight = F / len(picks)
-        base = self.refrozen_cost(x, picks)
-        gradient = np.empty(self.layout.n_shape)
-        for c in range(self.layout.n_shape):
-            shifted = x.copy()
-            step = FD_SHAPE_STEP if x[split + c] + FD_SHAPE_STEP <= self.upper[split + c] \
-                else -FD_SHAPE_STEP
-            shifted[split + c] += step
-            data = weight * (self.refrozen_cost(shifted, picks) - base) / step
-            gradient[c] = data + (x[split + c] - self.shape0[c]) / self.shape_sigma[c] ** 2
-        for problem, terms in zip(self.frames, saved, strict=True):
-            problem.terms = terms
-        return gradient
+        return _BatchLinearization(cost, frame_costs, lambda: self._assemble(x, frame_lins))
 
     # -- what the solver calls -----------------------------------------------------------
     def linearize(self, x: np.ndarray) -> _BatchLinearization:
@@ -369,7 +303,7 @@ class BatchProblem:
     def prepare_linearize(self, x: np.ndarray) -> _BatchLinearization:
         """Re-freeze every frame's per-fit constants at ``x``, then :meth:`linearize`."""
         return self._combine(x, [problem.prepare_linearize(self.layout.frame_vector(x, f))
-                                 for f, problem in enumerate(self.frames)], refrozen=True)
+                                 for f, problem in enumerate(self.frames)])
 
     def frame_statistics(self, x: np.ndarray) -> list[dict]:
         """Per frame, the per-type :class:`~bodyfit_ros.fit.problem.TermStats` at ``x``."""
@@ -381,13 +315,14 @@ class BatchProblem:
 
         The cost a state is judged by is the one with the terms' per-fit constants (metric
         scales, ray closest points) frozen at that state — what :meth:`FitProblem.solve`
-        compares its rounds by. Here every trial goes through :meth:`prepare_linearize`, so a step
-        is accepted only when it lowers that cost: the fit decreases the re-frozen cost
-        monotonically. (Freezing once and iterating on the frozen function, or re-freezing
-        between rounds and keeping the last state, was measured on the demo bag: the frozen
-        scales' shape gradient misses the scales' own change and points the widths of
-        shins and feet the wrong way — they inflated by 0.2–0.6 and MPJPE rose from 45 to
-        63–73 mm on its first 12 frames.)
+        compares its rounds by. Here every trial goes through :meth:`prepare_linearize`, so a
+        step is accepted only when it lowers that cost: the fit decreases the re-frozen cost
+        monotonically, and the terms' shape Jacobians are that cost's. (Freezing once and
+        iterating on the frozen function, or re-freezing between rounds and keeping the
+        last state, was measured on the demo bag with shape Jacobians that held the scales:
+        they missed the scales' own change and pointed the widths of shins and feet the
+        wrong way — they inflated by 0.2–0.6 and MPJPE rose from 45 to 63–73 mm on its
+        first 12 frames.)
 
         Parameters
         ----------

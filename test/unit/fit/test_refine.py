@@ -16,11 +16,8 @@ from bodyfit_ros.fit.refine import (
 )
 
 #: Smoothness loose enough not to bias the known poses; a shape pull that barely pulls.
-#: The shape gradient from the terms' Jacobians (exact for points on the skin; the forward
-#: differences are checked against it below).
 LOOSE = RefineConfig(smooth_sigma_m=1.0, smooth_sigma_root_rad=1.0, smooth_sigma_joint_rad=1.0,
-                     width_sigma=10.0, length_sigma=10.0, max_iterations=25, cost_tol=1e-6,
-                     shape_gradient='jacobian')
+                     width_sigma=10.0, length_sigma=10.0, max_iterations=25, cost_tol=1e-6)
 
 
 def _true_shape(body, rng):
@@ -135,16 +132,25 @@ def test_batch_normal_matrix_is_the_hessian_at_a_zero_residual_solution(body):
     assert np.any(dense[0:n, n:2 * n]) and np.any(dense[0:n, F * n:])
 
 
-def test_finite_difference_shape_gradient_agrees_near_a_zero_residual_solution(body):
+def test_shape_gradient_is_the_refrozen_costs_away_from_the_solution(body):
+    # Every shape coefficient, off the known shape: residuals far from zero, where a shape
+    # gradient that held the metric scales pointed the wrong way.
     problem = _tiny_problem(body, at_truth=True)
     x = problem.x0.copy()
     split = problem.layout.n_frames * problem.layout.n_dof
-    x[split:] += np.random.default_rng(2).normal(0.0, 0.01, body.n_shape)
-    jacobian = problem.prepare_linearize(x).gradient[split:]
-    numeric = problem.refrozen_shape_gradient(x)
-    cosine = jacobian @ numeric / np.linalg.norm(jacobian) / np.linalg.norm(numeric)
+    x[split:] += np.random.default_rng(2).normal(0.0, 0.04, body.n_shape)
+    analytic = problem.prepare_linearize(x).gradient[split:]
+    h = 1e-6
+    numeric = np.empty(body.n_shape)
+    for c in range(body.n_shape):
+        step = np.zeros_like(x)
+        step[split + c] = h
+        numeric[c] = (problem.prepare_linearize(x + step).cost
+                      - problem.prepare_linearize(x - step).cost) / (2 * h)
+    cosine = analytic @ numeric / np.linalg.norm(analytic) / np.linalg.norm(numeric)
     assert cosine > 0.999
-    np.testing.assert_allclose(numeric, jacobian, atol=0.02 * np.max(np.abs(jacobian)))
+    np.testing.assert_allclose(analytic, numeric, rtol=2e-3,
+                               atol=2e-3 * np.max(np.abs(numeric)))
 
 
 def _random_arrow(rng, frames=5, n=4, m=3):
