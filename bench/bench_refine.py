@@ -1,0 +1,171 @@
+"""Cost of ``refine_shape`` on a bag: total, per stage and frame, batch LM step, memory.
+
+Runs the tool itself (in this process, so every stage can be clocked) on a bag with its
+clicks, and reports
+
+- the total wall and process time of the run, and per frame of each stage: reading the
+  bag (what is left of the track loop), stereo, silhouettes, building the observations,
+  the tracker's fit, the batch fit, and writing the outputs and the report;
+- the batch fit's LM steps, and where its time goes (re-frozen evaluations of all frames'
+  terms, the Jacobian products and arrow-matrix assembly, the Schur solves);
+- the peak resident memory of the process (``ru_maxrss``);
+- with ``--steps 30,60,120``: the time of one batch LM step on the first F batch frames
+  of the same bag (tracked once more, with the observations kept): the re-frozen
+  evaluation of all F frames' terms with their Jacobians (what every trial state costs,
+  :meth:`BatchProblem.prepare_linearize`), the Jacobian products and the arrow normal
+  matrix (an accepted state's), and the damped Schur solve. It should grow about
+  linearly with F.
+
+Run: ``OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_refine.py BAG --clicks CLICKS
+[--truth DIR] [--stop N] [--steps 30,60,120] [--repeats 2]``; BAG and ``--stop`` as for
+``refine_shape`` (``--stop`` before that left-image index).
+"""
+
+import os
+
+for _var in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS'):
+    os.environ[_var] = '1'
+
+import argparse  # noqa: E402
+import contextlib  # noqa: E402
+import resource  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+from bench_tracker import _StageClock  # noqa: E402
+
+import bodyfit_ros.driver.tracking as tracking_module  # noqa: E402
+import bodyfit_ros.tools.refine_shape as tool  # noqa: E402
+from bodyfit_ros.driver.stages import CameraSilhouette, StereoStage  # noqa: E402
+from bodyfit_ros.fit.block_normal import ArrowNormalMatrix  # noqa: E402
+from bodyfit_ros.fit.refine import BatchProblem, RefineConfig  # noqa: E402
+from bodyfit_ros.fit.tracker import Tracker  # noqa: E402
+from bodyfit_ros.tools.bag_track import track_bag_pairs  # noqa: E402
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def run_refine(bag: Path, clicks: Path, truth: Path | None, stop: int | None) -> None:
+    """``refine_shape`` on the bag with every stage clocked; prints the table."""
+    clocks = [
+        _StageClock(StereoStage, ('process',)),
+        _StageClock(CameraSilhouette, ('mask',)),
+        _StageClock(tracking_module, ('build_frame_observations',)),
+        _StageClock(Tracker, ('step', 'start_from_keypoints')),
+        _StageClock(tool, ('track_bag_pairs', 'refine_sequence')),
+        _StageClock(BatchProblem, ('prepare_linearize', '_assemble')),
+        _StageClock(ArrowNormalMatrix, ('solve',)),
+    ]
+    results = []
+    with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
+        for clock in clocks:
+            stack.enter_context(clock)
+        clocked = tool.refine_sequence
+
+        def keep(*args, **kwargs):
+            results.append(clocked(*args, **kwargs))
+            return results[-1]
+
+        tool.refine_sequence = keep            # the clocks restore the original
+        argv = [str(bag), '--init-clicks', str(clicks), '--output', str(Path(tmp) / 'out'),
+                '--quiet']
+        argv += ['--truth', str(truth)] if truth else []
+        argv += ['--stop', str(stop)] if stop is not None else []
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        status = tool._main(argv)
+        wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    if status:
+        sys.exit(f'refine_shape exited {status}')
+    seconds = {}
+    for clock in clocks:
+        seconds.update(clock.seconds)
+    frames = clocks[0].calls['process'] or 1
+    batch = results[0]
+    batch_frames = len(batch.indices)
+    track = seconds['track_bag_pairs']
+    staged = {
+        'stereo': seconds['process'],
+        'silhouettes': seconds['mask'],
+        'observations': seconds['build_frame_observations'],
+        'tracker fit': seconds['step'] + seconds['start_from_keypoints'],
+    }
+    staged['bag reading, driver rest'] = track - sum(staged.values())
+    staged['batch fit'] = seconds['refine_sequence']
+    staged['write, report, checks'] = wall - track - seconds['refine_sequence']
+    print(f'{bag}: {frames} stereo pairs tracked, {batch_frames} in the batch')
+    print(f'total: {wall:.1f} s wall, {cpu:.1f} s process time; peak RSS '
+          f'{_peak_rss_mb():.0f} MB')
+    print(f'{"stage":<28s} {"total s":>8s} {"ms/frame":>9s}')
+    for name, value in staged.items():
+        per = batch_frames if name == 'batch fit' else frames
+        print(f'{name:<28s} {value:8.1f} {1e3 * value / per:9.0f}')
+    print(f'batch fit: {batch.message}')
+    steps = max(batch.iterations, 1)
+    print(f'  per accepted step ({batch.iterations}): {seconds["refine_sequence"] / steps:.2f} s;'
+          f' re-frozen evaluations {seconds["prepare_linearize"]:.1f} s '
+          f'({clocks[5].calls["prepare_linearize"]} calls), Jacobian products and '
+          f'assembly {seconds["_assemble"]:.1f} s, Schur solves {seconds["solve"]:.2f} s '
+          f'({clocks[6].calls["solve"]})')
+
+
+def step_times(bag: Path, clicks: Path, sizes: list, repeats: int) -> None:
+    """One batch LM step's parts on the first F batch frames of the bag."""
+    args = tool.build_parser().parse_args([str(bag), '--init-clicks', str(clicks),
+                                           '--output', '/nonexistent'])
+    track = track_bag_pairs(args, keep_observations=True, progress=None)
+    batch, _ = tool._batch_frames(track)
+    frames = [frame for _, frame in batch]
+    shape0 = np.median([record.result.estimate.shape for record, _ in batch], axis=0)
+    print(f'batch LM step, first F of {len(frames)} tracked frames (best of {repeats}):')
+    print(f'{"F":>4s} {"re-freeze s":>11s} {"normal s":>9s} {"solve s":>8s} {"step s":>7s} '
+          f'{"ms/frame":>9s}')
+    for size in sizes:
+        if size > len(frames):
+            print(f'{size:4d}  (only {len(frames)} frames tracked)')
+            continue
+        problem = BatchProblem(track.body, frames[:size], shape0, RefineConfig())
+        problem.prepare_linearize(problem.x0)
+        best = None
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            lin = problem.prepare_linearize(problem.x0)
+            t1 = time.perf_counter()
+            gradient, normal = lin.gradient, lin.normal
+            t2 = time.perf_counter()
+            step = normal.solve(normal.diagonal() + 1e-9, -gradient)
+            t3 = time.perf_counter()
+            times = (t1 - t0, t2 - t1, t3 - t2)
+            best = times if best is None or sum(times) < sum(best) else best
+        assert np.all(np.isfinite(step))
+        total = sum(best)
+        print(f'{size:4d} {best[0]:11.2f} {best[1]:9.2f} {best[2]:8.3f} {total:7.2f} '
+              f'{1e3 * total / size:9.0f}')
+    print(f'peak RSS {_peak_rss_mb():.0f} MB')
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('bag', type=Path)
+    parser.add_argument('--clicks', type=Path, required=True)
+    parser.add_argument('--truth', type=Path, default=None)
+    parser.add_argument('--stop', type=int, default=None,
+                        help='refine_shape --stop: before this left-image index')
+    parser.add_argument('--steps', default='',
+                        help='comma list of batch sizes F for the LM step timing')
+    parser.add_argument('--repeats', type=int, default=2)
+    parser.add_argument('--no-run', action='store_true', help='only the step timing')
+    args = parser.parse_args()
+    if not args.no_run:
+        run_refine(args.bag, args.clicks, args.truth, args.stop)
+    if args.steps:
+        step_times(args.bag, args.clicks, [int(v) for v in args.steps.split(',')],
+                   args.repeats)
+
+
+if __name__ == '__main__':
+    main()
