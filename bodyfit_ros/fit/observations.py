@@ -361,11 +361,12 @@ def _metric_shape_jacobian(body, result, scale: np.ndarray,
     total_dgrad_n = np.einsum('ncx,nx->nc', dgrad, normal)
     if directions is not None and result.d2F_dx2 is not None:
         u = directions
-        curvature = np.einsum('nx,nxy,ny->n', u, result.d2F_dx2, u)
+        hessian_u = np.einsum('nxy,ny->nx', result.d2F_dx2, u)              # ∇²F u
+        curvature = np.einsum('nx,nx->n', u, hessian_u)
         along = np.where(curvature < 0, -1.0 / np.where(curvature < 0, curvature, -1.0), 0.0)
         dt = np.einsum('ncx,nx->nc', dgrad, u) * along[:, None]          # ∂t*/∂θ
         slope = np.einsum('nx,nx->n', u, grad)                           # u·∇F
-        hu_n = np.einsum('nx,nxy,ny->n', normal, result.d2F_dx2, u)
+        hu_n = np.einsum('nx,nx->n', normal, hessian_u)
         total_dF = dF + slope[:, None] * dt
         total_dgrad_n = total_dgrad_n + hu_n[:, None] * dt
     dD = np.where(valid & ~clamped, -1.0 / np.maximum(4.0 * safe_F * D, MIN_FIELD), 0.0)

@@ -717,8 +717,9 @@ class BodyModel:
         out = np.empty((len(joints), 3, 2 * B))
         for block, mask in ((0, D.across), (B, D.along)):
             offset_dir = np.einsum('jab,jb->ja', R[par], sk.offsets * mask[op])  # (n, 3)
-            out[:, :, block:block + B] = np.einsum('kj,ja,jb->kab', chain, offset_dir,
-                                                   onehot)
+            # Σ_j chain[k, j] offset_dir[j, a] onehot[j, b], as one matrix product.
+            per_joint = (offset_dir[:, :, None] * onehot[:, None, :]).reshape(len(op), 3 * B)
+            out[:, :, block:block + B] = (chain @ per_joint).reshape(-1, 3, B)
             own = np.einsum('kab,kb->ka', R[joints], unit_local * mask[parts])
             out[np.arange(len(joints)), :, block + parts] += own
         return out
