@@ -17,7 +17,9 @@ Each frame's observation terms are the ones the tracker builds for it
 (:meth:`bodyfit_ros.fit.tracker.Tracker.terms`), held in one
 :class:`~bodyfit_ros.fit.problem.FitProblem` per frame with the shape free, so a frame's
 whitening, robust loss and per-round re-freezing of metric scales and ray closest points
-are exactly the tracker's. ``Δ_f`` is the number of sequence steps between neighbouring
+are exactly the tracker's, on an even subsample of its stereo points and outline rays
+(:attr:`RefineConfig.max_points`, :attr:`RefineConfig.max_rays`; each kept one weighted to
+stand for those it replaces). ``Δ_f`` is the number of sequence steps between neighbouring
 batch frames (a lost frame left out doubles the gap: the prior is a random walk, so its
 variance grows with the gap).
 
@@ -40,6 +42,7 @@ import numpy as np
 from bodyfit_ros.errors import FitError, InputError
 from bodyfit_ros.fit.block_normal import ArrowNormalMatrix
 from bodyfit_ros.fit.lm import LMOptions, LMStatus, levenberg_marquardt
+from bodyfit_ros.fit.observations import PointObservations, SilhouetteObservations
 from bodyfit_ros.fit.problem import SHAPE_LOWER, SHAPE_UPPER, FitProblem, LazyLinearization
 from bodyfit_ros.settings import check_settings, setting
 
@@ -73,6 +76,13 @@ class RefineConfig:
         1.0, 'LM damping at the start, relative to the normal matrix diagonal (large: '
         'short first steps, which keep the frozen metric scales and ray closest points '
         'valid).', min=1e-12, max=1e6)
+    max_points: int = setting(
+        1000, "Stereo points per frame in the batch fit: an even subsample of the frame's, "
+        'each weighted to stand for those it replaces (the cost keeps its scale).', min=1,
+        max=1000000)
+    max_rays: int = setting(
+        150, 'Outline rays per silhouette term and frame in the batch fit (an even, '
+        'weighted subsample as for the points).', min=1, max=1000000)
     width_sigma: float = setting(
         0.10, 'Pull of the width coefficients toward the tracked shape (relative sigma).',
         min=1e-5, max=100.0)
@@ -221,8 +231,8 @@ class BatchProblem:
         self.indices = indices
         self.shape0 = body.check_shape(shape0).copy()
         self.layout = BatchLayout(len(frames), body.n_dof, body.n_shape)
-        self.frames = [FitProblem(body, f.terms, self.shape0, free_shape=True)
-                       for f in frames]
+        self.frames = [FitProblem(body, [_batch_term(t, config) for t in f.terms],
+                                  self.shape0, free_shape=True) for f in frames]
         step_sigma = np.full(body.n_dof, config.smooth_sigma_joint_rad)
         step_sigma[:3] = config.smooth_sigma_m
         step_sigma[3:6] = config.smooth_sigma_root_rad
@@ -377,6 +387,19 @@ def refine_sequence(body, frames: Sequence[TrackedFrame], shape0,
                         problem.shape0.copy(), first.cost, best.cost, first.frame_costs,
                         best.frame_costs, _inlier_ratios(first_stats), _inlier_ratios(stats),
                         lm.iterations, lm.status, stats)
+
+
+def _batch_term(term, config: RefineConfig):
+    """A frame's term as the batch fits it: stereo points and rays evenly subsampled.
+
+    Each kept observation stands for those it replaces (:meth:`ObservationTerm.subsample`),
+    so a frame's cost keeps its scale against the priors; the other types are kept whole.
+    """
+    if isinstance(term, PointObservations):
+        return term.subsample(config.max_points)
+    if isinstance(term, SilhouetteObservations):
+        return term.subsample(config.max_rays)
+    return term
 
 
 def _inlier_ratios(stats: list[dict]) -> np.ndarray:
