@@ -16,9 +16,16 @@ clicks, and reports
   matrix (an accepted state's), and the damped Schur solve. It should grow about
   linearly with F.
 
-Run: ``OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_refine.py BAG --clicks CLICKS
-[--truth DIR] [--stop N] [--steps 30,60,120] [--repeats 2]``; BAG and ``--stop`` as for
-``refine_shape`` (``--stop`` before that left-image index).
+With ``--accuracy`` instead (no BAG): the rendered sequences of ``bench_accuracy.py``
+(``--size``, ``--seed``, ``--only``), each tracked once in memory by the driver, then
+refined by every ``--refine`` configuration (:class:`RefineConfig` changes as JSON; the
+defaults when none is given); MPJPE, PA-MPJPE and limb-length error of the track and of
+every refinement, with the batch fit's process time per frame.
+
+Run: ``.venv/bin/python bench/bench_refine.py BAG --clicks CLICKS [--truth DIR]
+[--stop N] [--steps 30,60,120] [--repeats 2]``; BAG and ``--stop`` as for ``refine_shape``
+(``--stop`` before that left-image index). ``.venv/bin/python bench/bench_refine.py
+--accuracy [--size 640x480] [--seed 0] [--refine JSON ...]``.
 """
 
 import os
@@ -28,22 +35,29 @@ for _var in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS'):
 
 import argparse  # noqa: E402
 import contextlib  # noqa: E402
+import json  # noqa: E402
 import resource  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from bench_accuracy import sequences  # noqa: E402
 from bench_tracker import _StageClock  # noqa: E402
 
 import bodyfit_ros.driver.tracking as tracking_module  # noqa: E402
 import bodyfit_ros.tools.refine_shape as tool  # noqa: E402
 from bodyfit_ros.driver.stages import CameraSilhouette, StereoStage  # noqa: E402
 from bodyfit_ros.fit.block_normal import ArrowNormalMatrix  # noqa: E402
-from bodyfit_ros.fit.refine import BatchProblem, RefineConfig  # noqa: E402
+from bodyfit_ros.fit.refine import BatchProblem, RefineConfig, refine_sequence  # noqa: E402
 from bodyfit_ros.fit.tracker import Tracker  # noqa: E402
+from bodyfit_ros.model.default_body import default_body  # noqa: E402
+from bodyfit_ros.synth import StereoRenderer, segment_lengths  # noqa: E402
 from bodyfit_ros.tools.bag_track import track_bag_pairs  # noqa: E402
+from bodyfit_ros.tools.evaluate import KeypointTable, evaluate_keypoints  # noqa: E402
+from bodyfit_ros.tools.synthetic_eval import simulated_clicks  # noqa: E402
 
 
 def _peak_rss_mb() -> float:
@@ -148,10 +162,75 @@ def step_times(bag: Path, clicks: Path, sizes: list, repeats: int) -> None:
     print(f'peak RSS {_peak_rss_mb():.0f} MB')
 
 
+def _track_in_memory(sequence, seed: int):
+    """Track a rendered sequence with the driver; ``(track, truth table)``.
+
+    ``track`` has what :func:`refine_shape._batch_frames` reads (records with their
+    results, the driver).
+    """
+    from types import SimpleNamespace
+
+    from bodyfit_ros.driver import DriverConfig, StereoFrameDriver
+    config = DriverConfig()
+    config = replace(config, silhouettes=replace(config.silhouettes, background=replace(
+        config.silhouettes.background, learn_frames=max(1, sequence.empty_frames))))
+    renderer = StereoRenderer(sequence)
+    clicks = simulated_clicks(renderer, sequence.empty_frames, 2.0, seed)
+    driver = StereoFrameDriver(default_body(), *renderer.calibration, config, clicks=clicks)
+    truth, records = {}, []
+    for index in range(sequence.frame_count):
+        frame = renderer.render_frame(index)
+        if frame.keypoints is not None:
+            truth[frame.stamp_ns] = frame.keypoints
+        result = driver.process(frame.left_raw, frame.right_raw, frame.stamp_ns).frame
+        records.append(SimpleNamespace(index=index, stamp_ns=frame.stamp_ns, result=result))
+    return (SimpleNamespace(records=records, driver=driver),
+            KeypointTable.from_mapping(truth, source='rendered truth'))
+
+
+def accuracy(size: str, seed: int, only: str, configs: list) -> None:
+    """Track and refine the rendered sequences; one line per sequence and configuration."""
+    width, height = (int(v) for v in size.lower().split('x'))
+    print(f'rendered {width}x{height}, click seed {seed}; refine configurations: '
+          + '; '.join(f'{k}: {c}' for k, c in enumerate(configs)))
+    print(f'{"sequence":<34s} {"variant":<10s} {"MPJPE":>7s} {"PA-MPJPE":>9s} {"limb %":>7s} '
+          f'{"steps":>6s} {"s/frame":>8s}')
+    scores = {}
+    body = default_body()
+    for name, sequence in sequences(False, width, height):
+        if only not in name:
+            continue
+        track, truth = _track_in_memory(sequence, seed)
+        segments = segment_lengths(sequence.body)
+        batch, _ = tool._batch_frames(track)
+        frames = [frame for _, frame in batch]
+        stamps = [record.stamp_ns for record, _ in batch]
+        shape0 = np.median([record.result.estimate.shape for record, _ in batch], axis=0)
+        tracked = KeypointTable.from_arrays(
+            stamps, np.array([record.result.keypoints for record, _ in batch]), source='track')
+        rows = [('track', evaluate_keypoints(truth, tracked, segments), 0, 0.0)]
+        for k, changes in enumerate(configs):
+            cpu = time.process_time()
+            result = refine_sequence(body, frames, shape0, RefineConfig(**changes))
+            cpu = (time.process_time() - cpu) / len(frames)
+            table = KeypointTable.from_arrays(
+                stamps, body.keypoints_batch(result.poses, result.shape), source='refined')
+            rows.append((f'refine {k}', evaluate_keypoints(truth, table, segments),
+                         result.iterations, cpu))
+        for variant, e, steps, cpu in rows:
+            scores.setdefault(variant, []).append(
+                (e.mpjpe_mm, e.pa_mpjpe_mm, e.limb_length_error_pct))
+            print(f'{name:<34s} {variant:<10s} {e.mpjpe_mm:7.1f} {e.pa_mpjpe_mm:9.1f} '
+                  f'{e.limb_length_error_pct:7.2f} {steps:6d} {cpu:8.2f}', flush=True)
+    for variant, values in scores.items():
+        mean = np.mean(values, axis=0)
+        print(f'{"mean":<34s} {variant:<10s} {mean[0]:7.1f} {mean[1]:9.1f} {mean[2]:7.2f}')
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('bag', type=Path)
-    parser.add_argument('--clicks', type=Path, required=True)
+    parser.add_argument('bag', type=Path, nargs='?')
+    parser.add_argument('--clicks', type=Path)
     parser.add_argument('--truth', type=Path, default=None)
     parser.add_argument('--stop', type=int, default=None,
                         help='refine_shape --stop: before this left-image index')
@@ -159,7 +238,19 @@ def main() -> None:
                         help='comma list of batch sizes F for the LM step timing')
     parser.add_argument('--repeats', type=int, default=2)
     parser.add_argument('--no-run', action='store_true', help='only the step timing')
+    parser.add_argument('--accuracy', action='store_true',
+                        help='track and refine the rendered sequences instead of a bag')
+    parser.add_argument('--size', default='640x480')
+    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--only', default='')
+    parser.add_argument('--refine', nargs='*', default=['{}'],
+                        help='RefineConfig changes as JSON objects, one refinement each')
     args = parser.parse_args()
+    if args.accuracy:
+        accuracy(args.size, args.seed, args.only, [json.loads(c) for c in args.refine])
+        return
+    if args.bag is None or args.clicks is None:
+        parser.error('BAG and --clicks are required (or --accuracy)')
     if not args.no_run:
         run_refine(args.bag, args.clicks, args.truth, args.stop)
     if args.steps:
