@@ -96,15 +96,31 @@ def _check_output(path: Path, overwrite: bool) -> None:
 
 
 def _check_inputs(args) -> None:
-    """Fail before the long run on bad clicks, settings or topics (one line, no output)."""
-    if args.init_clicks:
-        load_clicks(args.init_clicks)
+    """Fail before the long run on bad clicks, settings or topics (one line, no output).
+
+    The clicks must name known keypoints inside the images and be for a stereo pair of
+    the bag in the range (their ``stamp_ns`` within the sync tolerance of its stamp):
+    the live tracker falls back to an automatic start instead, here they are the user's
+    explicit start.
+    """
+    clicks = load_clicks(args.init_clicks) if args.init_clicks else None
     driver_config(args)
+    tolerance_ns = int(args.sync_tolerance_ms * 1e6)
     with open_bag(args.bag) as bag:
-        pairs = bag.stereo_pairs(StereoTopics.under(args.namespace),
-                                 int(args.sync_tolerance_ms * 1e6), args.start, args.stop)
-        if next(iter(pairs), None) is None:
+        pairs = iter(bag.stereo_pairs(StereoTopics.under(args.namespace), tolerance_ns,
+                                      args.start, args.stop))
+        first = next(pairs, None)
+        if first is None:
             raise InputError(f'{args.bag}: no stereo pairs in the range')
+        if clicks is None:
+            return
+        clicks.validate(first.left_info.width, first.left_info.height)
+        pair = first
+        while pair is not None and pair.stamp_ns < clicks.stamp_ns - tolerance_ns:
+            pair = next(pairs, None)
+        if pair is None or abs(pair.stamp_ns - clicks.stamp_ns) > tolerance_ns:
+            raise InputError(f'clicks: no stereo pair of {args.bag} in the range has the '
+                             f'clicked stamp {clicks.stamp_ns} (frame {clicks.frame})')
 
 
 def _batch_frames(track):

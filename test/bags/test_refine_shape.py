@@ -139,3 +139,79 @@ def test_bad_input_exits_2_with_one_line_and_no_output(small_bag, tmp_path):
     for name in ('o1', 'o2', 'o3', 'o4'):
         assert not (tmp_path / name).exists()
     assert not list(tmp_path.glob('.o*'))
+
+
+def _copy_bag(source, target, keep=lambda topic: True):
+    """A copy of ``source`` with only the topics ``keep`` accepts (wire bytes as stored)."""
+    with open_bag(source) as bag, BagWriter(target, compress=False) as out:
+        for topic, msgtype, stamp, data in bag.raw_messages():
+            if keep(topic):
+                out.write_raw(topic, msgtype, stamp, data)
+    return target
+
+
+def _clicks_file(path, small_bag, **changes):
+    doc = yaml.safe_load((small_bag / 'clicks.yaml').read_text())
+    for key, value in changes.items():
+        if key == 'rename':
+            old, new = value
+            doc['left'][new] = doc['left'].pop(old)
+        else:
+            doc[key] = value
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def test_bad_bags_and_clicks_exit_2_with_one_line_and_no_output(small_bag, tmp_path):
+    # The issue's list: empty bag, missing topic, corrupt MCAP, missing camera_info,
+    # unsupported encoding, clicks for a frame not in the bag or naming unknown keypoints.
+    stereo = small_bag / 'stereo'
+    cases = {}
+    empty = tmp_path / 'empty'
+    with BagWriter(empty):
+        pass
+    cases['empty'] = ([empty], 'it has no topics')
+    no_right = _copy_bag(stereo, tmp_path / 'no_right',
+                         lambda t: not t.startswith('/stereo/right'))
+    # Names the missing topic and the topics the bag has.
+    cases['missing topic'] = ([no_right], 'lacks topic(s) /stereo/right/image_raw; it has '
+                              '/stereo/left/camera_info, /stereo/left/image_raw')
+    no_info = _copy_bag(stereo, tmp_path / 'no_info', lambda t: not t.endswith('camera_info'))
+    cases['no camera_info'] = ([no_info], 'camera_info')
+    mcap = next(stereo.glob('*.mcap'))
+    cut = tmp_path / 'cut.mcap'
+    cut.write_bytes(mcap.read_bytes()[:mcap.stat().st_size // 2])
+    cases['truncated mcap'] = ([cut], 'cut.mcap')
+    corrupt = tmp_path / 'corrupt.mcap'
+    data = bytearray(mcap.read_bytes())
+    data[len(data) // 3:len(data) // 3 + 4096] = b'\xff' * 4096
+    corrupt.write_bytes(bytes(data))
+    cases['corrupt mcap'] = ([corrupt], 'corrupt.mcap')
+    yuv = tmp_path / 'yuv'
+    with open_bag(stereo) as bag, BagWriter(yuv, compress=False) as out:
+        for topic, stamp, msg in bag.messages():
+            msgtype = 'sensor_msgs/msg/CameraInfo'
+            if topic.endswith('image_raw'):
+                msgtype = 'sensor_msgs/msg/Image'
+                msg.encoding, msg.step = 'yuv422', 2 * msg.width
+                msg.data = msg.data[:2 * msg.width * msg.height]
+            out.write_message(topic, msgtype, stamp, msg)
+    cases['unsupported encoding'] = ([yuv], 'yuv422')
+    late = _clicks_file(tmp_path / 'late.yaml', small_bag, frame=999,
+                        stamp_ns=1_900_000_000_000_000_000)
+    cases['clicks for a frame not in the bag'] = (
+        [stereo, '--init-clicks', late], 'no stereo pair')
+    unknown = _clicks_file(tmp_path / 'unknown.yaml', small_bag, rename=('l_wrist', 'nose'))
+    cases['clicks naming unknown keypoints'] = (
+        [stereo, '--init-clicks', unknown], 'unknown keypoint names in left: nose')
+    wrong = []
+    for k, (name, (args, text)) in enumerate(cases.items()):
+        out = tmp_path / f'out{k}'
+        result = run(*args, '--output', out, '--quiet')
+        lines = result.stderr.strip().splitlines()
+        if not (result.returncode == 2 and len(lines) == 1 and text in lines[0]
+                and 'Traceback' not in result.stderr and result.stdout == ''
+                and not out.exists()):
+            wrong.append((name, result.returncode, result.stderr[-600:], out.exists()))
+    assert not wrong
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith('.out')]
