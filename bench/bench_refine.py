@@ -45,7 +45,6 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 from bench_accuracy import sequences  # noqa: E402
-from bench_tracker import _StageClock  # noqa: E402
 
 import bodyfit_ros.driver.tracking as tracking_module  # noqa: E402
 import bodyfit_ros.tools.refine_shape as tool  # noqa: E402
@@ -58,6 +57,39 @@ from bodyfit_ros.synth import StereoRenderer, segment_lengths  # noqa: E402
 from bodyfit_ros.tools.bag_track import track_bag_pairs  # noqa: E402
 from bodyfit_ros.tools.evaluate import KeypointTable, evaluate_keypoints  # noqa: E402
 from bodyfit_ros.tools.synthetic_eval import simulated_clicks  # noqa: E402
+
+
+class _StageClock:
+    """Process seconds spent in some methods of an object, while installed.
+
+    CPU of this process (all threads): on a shared machine a stage's wall time measures
+    the other jobs too.
+    """
+
+    def __init__(self, owner, names):
+        self.owner, self.names = owner, names
+        self.seconds = dict.fromkeys(names, 0.0)
+        self.calls = dict.fromkeys(names, 0)
+        self._originals = {}
+
+    def __enter__(self):
+        for name in self.names:
+            original = getattr(self.owner, name)
+            self._originals[name] = original
+
+            def timed(*args, _original=original, _name=name, **kwargs):
+                t0 = time.process_time()
+                try:
+                    return _original(*args, **kwargs)
+                finally:
+                    self.seconds[_name] += time.process_time() - t0
+                    self.calls[_name] += 1
+            setattr(self.owner, name, timed)
+        return self
+
+    def __exit__(self, *exc):
+        for name, original in self._originals.items():
+            setattr(self.owner, name, original)
 
 
 def _peak_rss_mb() -> float:
@@ -110,11 +142,11 @@ def run_refine(bag: Path, clicks: Path, truth: Path | None, stop: int | None) ->
     }
     staged['bag reading, driver rest'] = track - sum(staged.values())
     staged['batch fit'] = seconds['refine_sequence']
-    staged['write, report, checks'] = wall - track - seconds['refine_sequence']
+    staged['write, report, checks'] = cpu - track - seconds['refine_sequence']
     print(f'{bag}: {frames} stereo pairs tracked, {batch_frames} in the batch')
     print(f'total: {wall:.1f} s wall, {cpu:.1f} s process time; peak RSS '
           f'{_peak_rss_mb():.0f} MB')
-    print(f'{"stage":<28s} {"total s":>8s} {"ms/frame":>9s}')
+    print(f'{"stage (process time)":<28s} {"total s":>8s} {"ms/frame":>9s}')
     for name, value in staged.items():
         per = batch_frames if name == 'batch fit' else frames
         print(f'{name:<28s} {value:8.1f} {1e3 * value / per:9.0f}')
@@ -135,7 +167,8 @@ def step_times(bag: Path, clicks: Path, sizes: list, repeats: int) -> None:
     batch, _ = tool._batch_frames(track)
     frames = [frame for _, frame in batch]
     shape0 = np.median([record.result.estimate.shape for record, _ in batch], axis=0)
-    print(f'batch LM step, first F of {len(frames)} tracked frames (best of {repeats}):')
+    print(f'batch LM step, first F of {len(frames)} tracked frames (process time, best of '
+          f'{repeats}):')
     print(f'{"F":>4s} {"re-freeze s":>11s} {"normal s":>9s} {"solve s":>8s} {"step s":>7s} '
           f'{"ms/frame":>9s}')
     for size in sizes:
@@ -146,13 +179,13 @@ def step_times(bag: Path, clicks: Path, sizes: list, repeats: int) -> None:
         problem.prepare_linearize(problem.x0)
         best = None
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             lin = problem.prepare_linearize(problem.x0)
-            t1 = time.perf_counter()
+            t1 = time.process_time()
             gradient, normal = lin.gradient, lin.normal
-            t2 = time.perf_counter()
+            t2 = time.process_time()
             step = normal.solve(normal.diagonal() + 1e-9, -gradient)
-            t3 = time.perf_counter()
+            t3 = time.process_time()
             times = (t1 - t0, t2 - t1, t3 - t2)
             best = times if best is None or sum(times) < sum(best) else best
         assert np.all(np.isfinite(step))
