@@ -176,11 +176,14 @@ def step_times(bag: Path, clicks: Path, sizes: list, repeats: int) -> None:
             print(f'{size:4d}  (only {len(frames)} frames tracked)')
             continue
         problem = BatchProblem(track.body, frames[:size], shape0, RefineConfig())
-        problem.prepare_linearize(problem.x0)
+        rng = np.random.default_rng(0)
         best = None
         for _ in range(repeats):
+            # A new state each time, as a trial is (the same state reuses its evaluation).
+            x = np.clip(problem.x0 + rng.normal(0.0, 1e-3, problem.x0.size), problem.lower,
+                        problem.upper)
             t0 = time.process_time()
-            lin = problem.prepare_linearize(problem.x0)
+            lin = problem.prepare_linearize(x)
             t1 = time.process_time()
             gradient, normal = lin.gradient, lin.normal
             t2 = time.process_time()
