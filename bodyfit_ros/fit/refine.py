@@ -77,12 +77,14 @@ class RefineConfig:
         'short first steps, which keep the frozen metric scales and ray closest points '
         'valid).', min=1e-12, max=1e6)
     max_points: int = setting(
-        1000, "Stereo points per frame in the batch fit: an even subsample of the frame's, "
-        'each weighted to stand for those it replaces (the cost keeps its scale).', min=1,
-        max=1000000)
+        4000, "Stereo points per frame in the batch fit: an even subsample of the frame's, "
+        'each weighted to stand for those it replaces (the cost keeps its scale). The '
+        "default keeps the tracker's 4000: 1000 made the fit 2-3x faster and less "
+        'accurate (BENCHMARKS.md).', min=1, max=1000000)
     max_rays: int = setting(
-        150, 'Outline rays per silhouette term and frame in the batch fit (an even, '
-        'weighted subsample as for the points).', min=1, max=1000000)
+        300, 'Outline rays per silhouette term and frame in the batch fit (an even, '
+        "weighted subsample as for the points; the default keeps the tracker's 300).",
+        min=1, max=1000000)
     width_sigma: float = setting(
         0.10, 'Pull of the width coefficients toward the tracked shape (relative sigma).',
         min=1e-5, max=100.0)
