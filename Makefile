@@ -17,15 +17,15 @@ $(STAMP): requirements.txt constraints.txt setup.py setup.cfg package.xml
 	$(PIP) install --no-deps --no-build-isolation -e .
 	touch $@
 
-# The main job: track the bundled demo bag offline and score it against its truth.
+# The main job: track the bundled demo bag offline, refine shape and motion in one batch
+# fit, write the model, motion and report into out/demo, and score the track alone and the
+# refinement against the bag's truth.
 demo: $(STAMP)
-	OPENBLAS_NUM_THREADS=1 $(BIN)/track_bag bags/demo --init-clicks bags/demo/clicks.yaml \
+	OPENBLAS_NUM_THREADS=1 $(BIN)/refine_shape bags/demo --init-clicks bags/demo/clicks.yaml \
 		--output out/demo --overwrite --truth bags/demo
 
-# Track the demo bag, refine shape and motion in one batch fit, write the model and report.
-refine-demo: $(STAMP)
-	$(BIN)/refine_shape bags/demo --init-clicks bags/demo/clicks.yaml \
-		--output out/refine-demo --overwrite --truth bags/demo
+# The same (the demo runs refine_shape since the batch fit takes seconds, not minutes).
+refine-demo: demo
 
 # Regenerate the bundled demo bag (deterministic: the same bytes every time).
 demo-bag: $(STAMP)
