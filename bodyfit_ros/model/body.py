@@ -153,12 +153,18 @@ class FieldResult:
         Derivative with respect to every pose DoF (1/rad or 1/m).
     dF_dshape : ndarray, shape (N, n_shape) or None
         Derivative with respect to every shape coefficient.
+    d2F_dx2 : ndarray, shape (N, 3, 3) or None
+        Hessian in the world point, 1/m² (:meth:`BodyModel.evaluate_second`).
+    dgrad_dshape : ndarray, shape (N, n_shape, 3) or None
+        Derivative of ``dF_dx`` with respect to every shape coefficient, 1/m.
     """
 
     F: np.ndarray
     dF_dx: np.ndarray | None = None  # noqa: N815
     dF_dpose: np.ndarray | None = None  # noqa: N815
     dF_dshape: np.ndarray | None = None  # noqa: N815
+    d2F_dx2: np.ndarray | None = None  # noqa: N815
+    dgrad_dshape: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -578,6 +584,42 @@ class BodyModel:
                            jac_pose if want_jac_pose else None,
                            jac_shape if want_jac_shape else None)
 
+    def evaluate_second(self, points, pose, shape) -> tuple[np.ndarray, np.ndarray]:
+        """Second derivatives of the field F at world points: in x, and of ∇F in the shape.
+
+        What the metric scale ``1/|∇D|`` of the fit's point and ray residuals needs to
+        follow the shape (:mod:`bodyfit_ros.fit.observations`); see
+        :func:`bodyfit_ros.model.field_kernel.gradient_shape_points`.
+
+        Parameters
+        ----------
+        points : ndarray, shape (N, 3)
+            Fixed world points, metres.
+        pose : ndarray, shape (n_dof,)
+        shape : ndarray, shape (n_shape,)
+
+        Returns
+        -------
+        hessian : ndarray, shape (N, 3, 3)
+            ``∂²F/∂x²``, 1/m².
+        grad_shape : ndarray, shape (N, n_shape, 3)
+            ``∂(∂F/∂x)/∂shape_c``, 1/m.
+        """
+        x = np.ascontiguousarray(_finite('points', points, (-1, 3)))
+        q = self.check_pose(pose)
+        scales = self.part_scales(shape)
+        D = self.layout
+        R, t = self._fk(q, scales)
+        plan = self._field_plan(q, scales, R, t)
+        hessian = np.empty((x.shape[0], 3, 3))
+        grad_shape = np.empty((x.shape[0], self.n_shape, 3))
+        field_kernel.gradient_shape_points(
+            x, plan.part_boxes, plan.ball_rows, D.ball_start, D.parent_part,
+            D.parts_bottom_up, scales, D.across, D.segment_axis, D.ball_centre_over_radius,
+            D.scaled_offset_part, D.scaled_offset_head, plan.offset_width_dir,
+            plan.offset_length_dir, self.cutoff_d, hessian, grad_shape)
+        return hessian, grad_shape
+
     def field(self, points, pose, shape) -> np.ndarray:
         """Field value only, shape (N,) (see :meth:`evaluate`)."""
         return self.evaluate(points, pose, shape, False, False, False).F
@@ -636,6 +678,51 @@ class BodyModel:
         d_src[rows, :, B + sp] += np.einsum('sab,sb->sa', Rs, pt * D.along[sp])
         d_shape = np.einsum('ks,sab->kab', S.weights, d_src)
         return KeypointResult(pos, d_pose, d_shape)
+
+    def attached_shape_jacobian(self, pose, shape, joints, parts, unit_local) -> np.ndarray:
+        """Shape Jacobian of points rigid with the parts whose scale they take (eq. 14).
+
+        A point ``X = t_j + R_j (p ∘ s_b)`` of joint frame j, with ``p`` its position at
+        unit shape in that frame and ``s_b`` the per-axis scale of part b, moves with the
+        shape through every scaled joint offset above j (which translates the frame) and
+        through its own part's scale.
+
+        Parameters
+        ----------
+        pose : ndarray, shape (n_dof,)
+        shape : ndarray, shape (n_shape,)
+        joints : ndarray of int, shape (K,)
+            Joint frame of every point.
+        parts : ndarray of int, shape (K,)
+            Part whose scale every point's local position takes.
+        unit_local : ndarray, shape (K, 3)
+            ``p``, metres at unit shape.
+
+        Returns
+        -------
+        ndarray, shape (K, 3, n_shape)
+            ``∂X/∂shape``, metres.
+        """
+        q = self.check_pose(pose)
+        R, _ = self._fk(q, self.part_scales(shape))
+        D, sk = self.layout, self.skeleton
+        B = D.n_parts
+        joints, parts = np.asarray(joints, dtype=int), np.asarray(parts, dtype=int)
+        unit_local = np.asarray(unit_local, dtype=float)
+        op = D.offset_part
+        par = np.maximum(sk.parents, 0)
+        onehot = np.zeros((self.n_dof, B))
+        onehot[op >= 0, op[op >= 0]] = 1.0
+        chain = self.chain_mask()[joints].astype(float)                       # (K, n)
+        out = np.empty((len(joints), 3, 2 * B))
+        for block, mask in ((0, D.across), (B, D.along)):
+            offset_dir = np.einsum('jab,jb->ja', R[par], sk.offsets * mask[op])  # (n, 3)
+            # Σ_j chain[k, j] offset_dir[j, a] onehot[j, b], as one matrix product.
+            per_joint = (offset_dir[:, :, None] * onehot[:, None, :]).reshape(len(op), 3 * B)
+            out[:, :, block:block + B] = (chain @ per_joint).reshape(-1, 3, B)
+            own = np.einsum('kab,kb->ka', R[joints], unit_local * mask[parts])
+            out[np.arange(len(joints)), :, block + parts] += own
+        return out
 
     def keypoints_batch(self, poses, shape) -> np.ndarray:
         """Keypoints for F poses, shape (F, 15, 3) (no Jacobians)."""
