@@ -263,6 +263,10 @@
     tracker.arm_retry_cost: 40.0
     # LM steps from every start of a re-try (hinges, arms) before the best goes on.
     tracker.retry_probe_iterations: 3
+    # LM steps from every start of a re-try before the clearly worse starts are dropped (retry_screen_keep go on to retry_probe_iterations); 0 = no screening.
+    tracker.retry_screen_iterations: 1
+    # Starts of a re-try (the lowest cost after retry_screen_iterations) that go on probing.
+    tracker.retry_screen_keep: 3
     # Re-try probes (the lowest first) that go on for the rest of max_iterations.
     tracker.retry_continued: 1
     # Widening of the re-started arm joints' temporal sigma (joint_sigma_rad) while probing.

@@ -179,6 +179,13 @@ class TrackerConfig:
     retry_probe_iterations: int = setting(
         3, 'LM steps from every start of a re-try (hinges, arms) before the best goes on.',
         min=1, max=10000)
+    retry_screen_iterations: int = setting(
+        1, 'LM steps from every start of a re-try before the clearly worse starts are '
+        'dropped (retry_screen_keep go on to retry_probe_iterations); 0 = no screening.',
+        min=0, max=10000)
+    retry_screen_keep: int = setting(
+        3, 'Starts of a re-try (the lowest cost after retry_screen_iterations) that go on '
+        'probing.', min=1, max=1000)
     retry_continued: int = setting(
         1, 'Re-try probes (the lowest first) that go on for the rest of max_iterations.',
         min=1, max=1000)
@@ -493,27 +500,26 @@ class Tracker:
                       checked, loose=()):
         """The better of ``result`` and a fit from the most promising of ``starts``.
 
-        Every start is probed with ``retry_probe_iterations`` LM steps on the coarse
-        subsample of the data (:meth:`_coarse`: a probe only ranks), the temporal prior
-        of the re-started DoF ``loose`` widened by ``retry_prior_scale`` (their previous
-        values are what is in doubt); only the lowest ``retry_continued`` probes go on for
-        the rest of ``max_iterations``, so a re-try costs a few steps per start, and not
-        those whose re-started DoF ``checked`` came back within ``retry_same_basin_rad``
-        of ``result``'s (the same minimum). The winner is chosen by the frame's own cost
-        (the widened prior's share put back).
+        Every start is probed on the coarse subsample of the data (:meth:`_coarse`: a
+        probe only ranks), the temporal prior of the re-started DoF ``loose`` widened by
+        ``retry_prior_scale`` (their previous values are what is in doubt): first
+        ``retry_screen_iterations`` LM steps from every start, then only the lowest
+        ``retry_screen_keep`` go on to ``retry_probe_iterations`` (:meth:`_probe`). Only
+        the lowest ``retry_continued`` probes go on for the rest of ``max_iterations``,
+        so a re-try costs a few steps per start, and not those whose re-started DoF
+        ``checked`` came back within ``retry_same_basin_rad`` of ``result``'s (the same
+        minimum). A start whose ``checked`` DoF already lie that close to ``result``'s
+        is not probed at all (the frame's fit started there). The winner is chosen by
+        the frame's own cost (the widened prior's share put back).
         """
         c = self.config
-        iterations = 0
-        probes = []
-        coarse = self._coarse(terms)
-        for start in starts:
-            if self._over_budget():
-                break
-            start = np.clip(start, self.body.lower, self.body.upper)
-            probe = self._fit(coarse, start, result.shape, prediction, free_shape,
-                              max_iterations=c.retry_probe_iterations, loose=loose)
-            iterations += probe.lm.iterations
-            probes.append(probe)
+        checked = list(checked)
+        starts = [np.clip(start, self.body.lower, self.body.upper) for start in starts]
+        starts = [start for start in starts
+                  if np.max(np.abs(start[checked] - result.pose[checked]))
+                  >= c.retry_same_basin_rad]
+        probes, iterations = self._probe(self._coarse(terms), starts, result.shape,
+                                         prediction, free_shape, loose)
         for probe in sorted(probes, key=lambda r: r.lm.cost)[:c.retry_continued]:
             if np.max(np.abs(probe.pose[checked] - result.pose[checked])) \
                     < c.retry_same_basin_rad:
@@ -526,6 +532,39 @@ class Tracker:
             if final.lm.cost < result.lm.cost:
                 result = final
         return result, iterations
+
+    def _probe(self, coarse, starts, shape, prediction, free_shape, loose):
+        """Probe fits of ``starts`` on the ``coarse`` terms; returns them and their steps.
+
+        With ``retry_screen_iterations`` below ``retry_probe_iterations`` and more starts
+        than ``retry_screen_keep``, every start first takes the screening steps and only
+        the lowest ``retry_screen_keep`` go on from where they got to; the others are
+        returned as screened (their higher cost ranks them last).
+        """
+        c = self.config
+        iterations = 0
+        screen = c.retry_screen_iterations
+        screening = 0 < screen < c.retry_probe_iterations and len(starts) > c.retry_screen_keep
+        probes = []
+        for start in starts:
+            if self._over_budget():
+                break
+            probe = self._fit(coarse, start, shape, prediction, free_shape,
+                              max_iterations=screen if screening else c.retry_probe_iterations,
+                              loose=loose)
+            iterations += probe.lm.iterations
+            probes.append(probe)
+        if not screening:
+            return probes, iterations
+        probes.sort(key=lambda r: r.lm.cost)
+        for k, probe in enumerate(probes[:c.retry_screen_keep]):
+            if self._over_budget():
+                break
+            probes[k] = self._fit(coarse, probe.pose, shape, prediction, free_shape,
+                                  max_iterations=c.retry_probe_iterations - screen,
+                                  loose=loose)
+            iterations += probes[k].lm.iterations
+        return probes, iterations
 
     def _over_budget(self) -> bool:
         """Whether this frame has used up ``retry_budget_s`` (re-tries then stop)."""

@@ -185,6 +185,23 @@ def test_coarse_probes_rank_the_arm_starts_like_the_full_data():
     assert full[np.argmin(cheap)] <= 1.01 * full.min(), (full, cheap)
     assert full.max() > 1.05 * full.min(), full              # the starts do differ
     np.testing.assert_allclose(cheap, full, rtol=0.15)      # it estimates the full cost
+    # Screening (one step from every start, the lowest retry_screen_keep go on) picks a
+    # start as good, for fewer steps than probing every start whole.
+    c = tracker.config
+    assert 0 < c.retry_screen_iterations < c.retry_probe_iterations
+    assert c.retry_screen_keep < len(ARM_HYPOTHESES)
+    starts = []
+    for angles in ARM_HYPOTHESES:
+        start = prediction.copy()
+        start[index] = angles
+        starts.append(np.clip(start, tracker.body.lower, tracker.body.upper))
+    probes, steps = tracker._probe(coarse, starts, tracker.shape, prediction, False, index)
+    assert len(probes) == len(starts)
+    assert steps < len(starts) * c.retry_probe_iterations
+    picked = min(probes, key=lambda r: r.lm.cost)
+    again = tracker._fit(terms, picked.pose, tracker.shape, prediction, False,
+                         max_iterations=1, loose=index)
+    assert again.lm.cost <= 1.01 * full.min(), (again.lm.cost, full)
 
 
 def test_a_re_try_whose_probe_returns_to_the_fits_basin_stops_there(body):
@@ -204,11 +221,16 @@ def test_a_re_try_whose_probe_returns_to_the_fits_basin_stops_there(body):
     fit = tracker._fit(terms, truth, shape, truth, False)
     elbow = list(body.dof_names).index('l_elbow')
     start = fit.pose.copy()
-    start[elbow] += 0.1                    # the probe walks back to the fit's elbow
+    start[elbow] += 0.3                    # the probe walks back to the fit's elbow
     kept, iterations = tracker._best_restart(terms, fit, [start], truth, False,
                                              checked=[elbow])
     assert kept is fit
     assert 0 < iterations <= config.retry_probe_iterations
+    # A start already that close to the fit's own value is not probed at all.
+    near = fit.pose.copy()
+    near[elbow] += 0.5 * config.retry_same_basin_rad
+    kept, none = tracker._best_restart(terms, fit, [near], truth, False, checked=[elbow])
+    assert kept is fit and none == 0
     # Without the check the same probe goes on with all the data, for nothing new.
     always = Tracker(body, replace(config, retry_same_basin_rad=0.0))
     _, more = always._best_restart(terms, fit, [start], truth, False, checked=[elbow])
