@@ -260,16 +260,19 @@ class FieldPlan:
 
 def _finite(name: str, value, shape: tuple) -> np.ndarray:
     """``value`` as a float array of ``shape`` (``-1`` = any), or InputError."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as err:
-        raise InputError(f'{name} must be numeric: {err}') from None
-    if arr.ndim != len(shape) or any(s not in (-1, a) for s, a in zip(shape, arr.shape,
-                                                                     strict=False)):
+    if type(value) is np.ndarray and value.dtype == np.float64:
+        arr = value                       # the fitter's own arrays: no conversion
+    else:
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError) as err:
+            raise InputError(f'{name} must be numeric: {err}') from None
+    if arr.shape != shape and (arr.ndim != len(shape) or any(
+            s not in (-1, a) for s, a in zip(shape, arr.shape, strict=False))):
         dims = ['N' if s == -1 else str(s) for s in shape]
         want = f'({dims[0]},)' if len(dims) == 1 else '(' + ', '.join(dims) + ')'
         raise InputError(f'{name} must have shape {want}, got {arr.shape}')
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise InputError(f'{name} contains NaN or inf')
     return arr
 
@@ -420,11 +423,26 @@ class BodyModel:
 
     # ------------------------------------------------------------------ kinematics
     def part_scales(self, shape) -> np.ndarray:
-        """Per-axis scale ``s_b`` of every part, shape (B, 3)."""
+        """Per-axis scale ``s_b`` of every part, shape (B, 3), read-only.
+
+        The latest few shapes' are cached (a fit asks for the same shape's at every
+        evaluation).
+        """
+        key = None
+        if type(shape) is np.ndarray and shape.dtype == np.float64 \
+                and shape.shape == (self.n_shape,):
+            key = shape.tobytes()
+            found = self._states.find('scale_cache', key)
+            if found is not None:
+                return found[0]
         shape = self.check_shape(shape)
         layout = self.layout
         B = layout.n_parts
-        return shape[:B, None] * layout.across + shape[B:, None] * layout.along
+        scales = shape[:B, None] * layout.across + shape[B:, None] * layout.along
+        scales.setflags(write=False)
+        if key is not None:
+            self._states.store('scale_cache', key, (scales,))
+        return scales
 
     def _offset_scale(self, scales: np.ndarray) -> np.ndarray:
         op = self.layout.offset_part
