@@ -51,6 +51,14 @@
     subpixel.max_step_px: 0.5
     # Smallest sum of squared gradients in the window for a correction, grey levels squared per pixel squared.
     subpixel.min_texture: 1.0
+    # Match only the bounding box (with margin_px) of the body's latest projection into the left camera (tracker_node's left/model_mask; offline the previous fit's); the whole frame while there is none, when it is older than max_age_s, and every full_frame_every pairs.
+    region.enabled: false
+    # Margin around the projection's bounding box, left rectified pixels at 640 px image width (scaled with the width), pixels.
+    region.margin_px: 32
+    # Every n-th pair is matched whole even with a model mask (0 = never), pairs.
+    region.full_frame_every: 15
+    # A model mask older than this (than the images) is not used, seconds.
+    region.max_age_s: 0.5
     # Publish points2 organized (height x width, NaN invalid) instead of valid points only (height 1).
     points.organized: false
     # Add the packed rgb field from the rectified left image.

@@ -23,6 +23,29 @@ SILHOUETTE_METHODS = ('guided', 'background', 'median')
 
 
 @dataclass(frozen=True)
+class StereoRegionConfig:
+    """Stereo where the person is: match only around the body's latest projection."""
+
+    enabled: bool = setting(
+        False, 'Match only the bounding box (with margin_px) of the body\'s latest '
+        'projection into the left camera (tracker_node\'s left/model_mask; offline the '
+        'previous fit\'s); the whole frame while there is none, when it is older than '
+        'max_age_s, and every full_frame_every pairs.', runtime=False)
+    margin_px: int = setting(
+        32, 'Margin around the projection\'s bounding box, left rectified pixels at '
+        '640 px image width (scaled with the width).', unit='pixels', min=0, max=10000)
+    full_frame_every: int = setting(
+        15, 'Every n-th pair is matched whole even with a model mask (0 = never).',
+        unit='pairs', min=0, max=100000)
+    max_age_s: float = setting(
+        0.5, 'A model mask older than this (than the images) is not used.',
+        unit='seconds', min=0.0, max=60.0)
+
+    def __post_init__(self):
+        check_settings(self)
+
+
+@dataclass(frozen=True)
 class StereoStageConfig:
     """The stereo stage: matcher, then sub-pixel refinement of its disparity."""
 
@@ -31,6 +54,7 @@ class StereoStageConfig:
         True, 'Refine the matcher\'s disparity to sub-pixel by one local registration step '
         '(removes SGBM\'s pixel locking, ~5 cm of depth at 320x240).')
     subpixel: SubpixelConfig = field(default_factory=SubpixelConfig)
+    region: StereoRegionConfig = field(default_factory=StereoRegionConfig)
 
     def __post_init__(self):
         check_settings(self)

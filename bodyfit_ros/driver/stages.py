@@ -22,7 +22,7 @@ from bodyfit_ros.fit.inside import model_silhouette
 from bodyfit_ros.vision.camera import StereoCameraModel
 from bodyfit_ros.vision.guided_silhouette import GuidedMasks, GuidedSilhouettes
 from bodyfit_ros.vision.silhouette import ColorBackground, clean_mask, median_background
-from bodyfit_ros.vision.stereo import StereoProcessor, StereoResult, to_gray
+from bodyfit_ros.vision.stereo import StereoProcessor, StereoResult, matching_crop, to_gray
 from bodyfit_ros.vision.subpixel import refine_disparity
 
 #: Projections of a point this close to the camera plane are not laid on the grid, metres.
@@ -32,6 +32,10 @@ MIN_GRID_DEPTH_M = 1e-9
 class StereoStage:
     """Rectify, match and (optionally) refine to sub-pixel; points in the left rectified frame.
 
+    With ``config.region.enabled`` a pair is matched only around the body's latest
+    projection (:meth:`set_model_mask`: tracker_node's ``left/model_mask`` live, the
+    previous fit's offline), see :meth:`region_for`.
+
     Parameters
     ----------
     config : StereoStageConfig
@@ -40,19 +44,94 @@ class StereoStage:
     def __init__(self, config: StereoStageConfig = StereoStageConfig()):
         self.config = config
         self.processor = StereoProcessor(config.matcher)
+        self._model_mask = None            # (stamp_ns, raw left mask)
+        self._model_box = None             # (stamp_ns, box in left rectified pixels)
+        self._pairs_since_full = 0
+
+    def set_model_mask(self, stamp_ns: int, left_mask: np.ndarray) -> None:
+        """The body's projection into the RAW left image at the fit of frame ``stamp_ns``.
+
+        The latest one (by arrival) is kept; a node may call this from another thread
+        than :meth:`process` (the pair is replaced as a whole).
+        """
+        self._model_mask = (int(stamp_ns), np.asarray(left_mask))
+
+    def clear_model_mask(self) -> None:
+        """Forget the model mask (the next pairs are matched whole)."""
+        self._model_mask = None
+
+    def region_for(self, stereo: StereoCameraModel, stamp_ns: int | None):
+        """The left rectified pixels to match in the pair ``stamp_ns``, or None (all).
+
+        The bounding box of the latest model mask, rectified, grown by ``margin_px``
+        (scaled by the image width / 640), when the region is enabled and the mask is
+        at most ``max_age_s`` older than the pair and not empty; None on every
+        ``full_frame_every``-th pair that would have had a region. Counts the pair.
+        """
+        c = self.config.region
+        latest = self._model_mask
+        if not c.enabled or stamp_ns is None or latest is None:
+            return None
+        mask_stamp, mask = latest
+        age_s = (int(stamp_ns) - mask_stamp) * 1e-9
+        if not 0.0 <= age_s <= c.max_age_s:
+            return None
+        if c.full_frame_every and self._pairs_since_full + 1 >= c.full_frame_every:
+            self._pairs_since_full = 0
+            return None
+        box = self._box_of(stereo, mask_stamp, mask)
+        if box is None:
+            return None
+        self._pairs_since_full += 1
+        return box
+
+    def _box_of(self, stereo: StereoCameraModel, mask_stamp: int, mask: np.ndarray):
+        """The grown bounding box of a raw left mask in the rectified image (cached)."""
+        cached = self._model_box
+        if cached is not None and cached[0] == mask_stamp and cached[1] is mask:
+            return cached[2]
+        camera = stereo.left
+        box = None
+        if mask.shape[:2] == (camera.height, camera.width):
+            rectified = camera.rectify(mask.astype(np.uint8), cv2.INTER_NEAREST)
+            rows, cols = np.nonzero(rectified)
+            if len(rows):
+                margin = int(round(self.config.region.margin_px * camera.width / 640.0))
+                box = (max(int(cols.min()) - margin, 0), max(int(rows.min()) - margin, 0),
+                       min(int(cols.max()) + 1 + margin, camera.width),
+                       min(int(rows.max()) + 1 + margin, camera.height))
+        self._model_box = (mask_stamp, mask, box)
+        return box
 
     def process(self, stereo: StereoCameraModel, left: np.ndarray, right: np.ndarray,
-                rectified: bool = False, color_order: str = 'rgb') -> StereoResult:
-        """Disparity and points of one pair (see :meth:`StereoProcessor.process`)."""
+                rectified: bool = False, color_order: str = 'rgb',
+                stamp_ns: int | None = None) -> StereoResult:
+        """Disparity and points of one pair (see :meth:`StereoProcessor.process`).
+
+        ``stamp_ns`` (the pair's stamp) lets the region option match only around the
+        person (:meth:`region_for`); without it the whole pair is matched.
+        """
+        region = self.region_for(stereo, stamp_ns)
         result = self.processor.process(stereo, left, right, rectified=rectified,
-                                        color_order=color_order)
+                                        color_order=color_order, region=region)
         if not self.config.refine_subpixel:
             return result
         offset = np.float32(stereo.delta_cx)
         matcher_disparity = result.disparity + offset
-        refined = refine_disparity(to_gray(result.left_rect, color_order),
-                                   to_gray(result.right_rect, color_order),
-                                   matcher_disparity, self.config.subpixel) - offset
+        left_gray = to_gray(result.left_rect, color_order)
+        right_gray = to_gray(result.right_rect, color_order)
+        if region is None:
+            refined = refine_disparity(left_gray, right_gray, matcher_disparity,
+                                       self.config.subpixel) - offset
+        else:
+            # The registration of the matched crop only (the same columns of both images:
+            # a right pixel it samples lies at most the largest disparity to the left).
+            width, height = stereo.size
+            rows, cols, _ = matching_crop(self.config.matcher, width, height, region)
+            refined = np.full_like(matcher_disparity, np.nan)
+            refined[rows, cols] = refine_disparity(
+                left_gray[rows, cols], right_gray[rows, cols], matcher_disparity[rows, cols],
+                self.config.subpixel) - offset
         points = stereo.points_from_disparity(refined)
         return replace(result, disparity=refined, points=points,
                        valid=np.isfinite(points[..., 2]))

@@ -12,6 +12,10 @@ thing only the one-process driver can do: a clicked pair that comes before all
 background frames were learned ends the learning with the frames seen so far (the
 clicked pair shows the person; silhouette_node does not know the clicks).
 
+With ``stereo.region.enabled`` the body's projection into the left camera at each fit is
+handed to the stereo stage for the following pairs, as tracker_node's ``left/model_mask``
+reaches stereo_node live (:meth:`~bodyfit_ros.driver.stages.StereoStage.region_for`).
+
 With the ``guided`` silhouettes the stereo stage runs first on every pair (the
 silhouettes need its disparity) and the body's projection at each fit is handed to the
 silhouette stage for the following pairs, as tracker_node's ``*/model_mask`` reach
@@ -159,9 +163,13 @@ class StereoFrameDriver:
             return PairResult(self.tracking.waiting_result(stamp_ns), None, left_mask,
                               right_mask)
         stereo = self.stereo.process(self.stereo_model, left_raw, right_raw,
-                                     color_order=color_order)
+                                     color_order=color_order, stamp_ns=int(stamp_ns))
         frame = self.tracking.track(self.stereo_model, self._cloud(stereo, left_mask),
                                     left_mask, right_mask, stamp_ns, frame_id)
+        if frame.has_pose and self.config.stereo.region.enabled:
+            self.stereo.set_model_mask(int(stamp_ns), model_masks(
+                self.tracking.body, frame.estimate.pose, frame.estimate.shape,
+                self.stereo_model)[0])
         return PairResult(frame, stereo, left_mask, right_mask)
 
     def _cloud(self, stereo, left_mask) -> np.ndarray:
@@ -179,7 +187,7 @@ class StereoFrameDriver:
                         color_order: str) -> PairResult:
         """One pair with the ``guided`` silhouettes: stereo, silhouettes, tracking."""
         stereo = self.stereo.process(self.stereo_model, left_raw, right_raw,
-                                     color_order=color_order)
+                                     color_order=color_order, stamp_ns=stamp_ns)
         masks, use = self.guided.masks(left_raw, right_raw, stereo.disparity, stamp_ns)
         notes = tuple(Problem('silhouette', note, Severity.WARN) for note in masks.notes)
         if self.tracking.waiting_for_clicks(stamp_ns):
@@ -189,8 +197,10 @@ class StereoFrameDriver:
         frame = self.tracking.track(self.stereo_model, self._cloud(stereo, masks.left),
                                     masks.left, masks.right, stamp_ns, frame_id)
         if frame.has_pose:
-            self.guided.set_model_masks(stamp_ns, *model_masks(
-                self.tracking.body, frame.estimate.pose, frame.estimate.shape,
-                self.stereo_model))
+            projections = model_masks(self.tracking.body, frame.estimate.pose,
+                                      frame.estimate.shape, self.stereo_model)
+            self.guided.set_model_masks(stamp_ns, *projections)
+            if self.config.stereo.region.enabled:
+                self.stereo.set_model_mask(stamp_ns, projections[0])
         return PairResult(replace(frame, problems=notes + frame.problems), stereo,
                           masks.left, masks.right, use)

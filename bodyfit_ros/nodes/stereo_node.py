@@ -11,6 +11,9 @@ Topics (relative; start with ``--ros-args -r __ns:=/stereo`` to match ``/stereo/
   the left image's stamp and ``frame_id``. As in ``stereo_image_proc``, the points are in
   the left RECTIFIED optical frame (the raw frame rotated by the left ``R``) although
   they carry the left image's frame id;
+- with ``region.enabled:=true`` subscribes ``left/model_mask`` (tracker_node's, mono8,
+  the body's projection into the raw left image) and matches only around it
+  (:meth:`bodyfit_ros.driver.stages.StereoStage.region_for`);
 - publishes ``/diagnostics``.
 
 Messages nobody subscribes to are not built. Slow frames are dropped, not queued
@@ -24,7 +27,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from bodyfit_ros.driver.config import StereoStageConfig
+from bodyfit_ros.driver.config import StereoRegionConfig, StereoStageConfig
 from bodyfit_ros.errors import BodyfitError, CalibrationError, ImageError
 from bodyfit_ros.ros.params import Param
 from bodyfit_ros.ros.qos import QOS_PARAMS
@@ -80,6 +83,7 @@ PARAMS = (
     replace(next(p for p in params_of(StereoStageConfig, 'subpixel')
                  if p.name == 'subpixel.refine_subpixel'), name='subpixel.enabled'),
     *params_of(SubpixelConfig, 'subpixel'),
+    *params_of(StereoRegionConfig, 'region'),
     Param('points.organized', False,
           'Publish points2 organized (height x width, NaN invalid) instead of valid points '
           'only (height 1).'),
@@ -122,7 +126,8 @@ def stereo_stage_config_from(values: dict) -> StereoStageConfig:
                 if k.startswith('subpixel.') and k != 'subpixel.enabled'}
     return StereoStageConfig(matcher=stereo_config_from(values),
                              refine_subpixel=values['subpixel.enabled'],
-                             subpixel=config_from(SubpixelConfig, subpixel, 'subpixel'))
+                             subpixel=config_from(SubpixelConfig, subpixel, 'subpixel'),
+                             region=config_from(StereoRegionConfig, values, 'region'))
 
 
 def make_node():
@@ -180,6 +185,9 @@ def make_node():
                 create_subscription(self, CameraInfo, 'right/camera_info',
                                     guard(lambda m: self._on_info('right', m)), sub_qos),
             ]
+            if v['region.enabled']:
+                self.subs.append(create_subscription(
+                    self, Image, 'left/model_mask', guard(self._on_model_mask), sub_qos))
             self.add_on_set_parameters_callback(self._on_params)
             self.get_logger().info(
                 f'stereo_node: {kind} → {self.resolve_topic_name("disparity")}, '
@@ -201,6 +209,8 @@ def make_node():
             self.values = merged
             if stereo_names & set(changed) or any(n.startswith('subpixel.') for n in changed):
                 self.stage = StereoStage(config)
+            elif any(n.startswith('region.') for n in changed):
+                self.stage.config = config
             if 'sync.tolerance_ms' in changed:
                 self.sync.tolerance_ns = int(round(changed['sync.tolerance_ms'] * 1e6))
             return SetParametersResult(successful=True)
@@ -215,6 +225,14 @@ def make_node():
         def _on_sync_drop(self, event) -> None:
             self.diagnostics.problem('sync', event.describe(['left image', 'right image']),
                                      WARN)
+
+        def _on_model_mask(self, msg) -> None:
+            try:
+                mask = conv.mask_to_numpy(msg, 'model mask')
+            except ImageError as err:
+                self.diagnostics.problem('model_mask', f'left/model_mask ignored: {err}', ERROR)
+                return
+            self.stage.set_model_mask(conv.stamp_to_ns(msg), mask)
 
         def _on_pair(self, pair) -> None:
             self.worker.submit(pair)
@@ -243,8 +261,9 @@ def make_node():
                 return
             v = self.values
             result = self.stage.process(stereo, left, right,
-                                            rectified=v['use_rectified_input'],
-                                            color_order='rgb')  # image_to_numpy gives RGB
+                                        rectified=v['use_rectified_input'],
+                                        color_order='rgb',  # image_to_numpy gives RGB
+                                        stamp_ns=stamp)
             self.publisher.submit((result, stereo, left_msg))
 
         def _publish(self, item) -> None:

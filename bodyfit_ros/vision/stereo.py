@@ -201,6 +201,43 @@ def valid_window(config: StereoConfig, width: int, height: int) -> tuple[int, in
     return x0, 0, x1 - x0, height
 
 
+def matching_crop(config: StereoConfig, width: int, height: int,
+                  region: tuple[int, int, int, int]) -> tuple[slice, slice, int]:
+    """Rows and columns of a rectified pair that match a region of the left image.
+
+    The left pixels ``region`` need the right image from ``x0 - d_max`` on (a match
+    ``u_r = u_l - d`` can lie up to the largest disparity to the left), so the crop of both
+    images starts that far left of the region (or at the image border) and the matcher's
+    own invalid margin (:func:`valid_window`) falls into those extra columns. Inside the
+    region the disparities equal the whole image's up to the semi-global paths cut at
+    the crop's borders (a margin around the person keeps them away from it).
+
+    Parameters
+    ----------
+    config : StereoConfig
+    width, height : int
+        Image size, pixels.
+    region : (x0, y0, x1, y1)
+        Left rectified pixels to match, ``x0 <= u < x1``, ``y0 <= v < y1`` (clipped to the
+        image).
+
+    Returns
+    -------
+    rows, cols : slice
+        The crop of both images.
+    offset : int
+        Columns of the crop left of ``x0`` (they only serve the search).
+    """
+    x0, y0, x1, y1 = (int(v) for v in region)
+    x0, x1 = min(max(x0, 0), width), min(max(x1, 0), width)
+    y0, y1 = min(max(y0, 0), height), min(max(y1, 0), height)
+    reach = valid_window(config, width, height)[0]       # SGBM/BM's left invalid margin
+    if config.algorithm == 'bm':
+        reach += config.block_size // 2
+    start = max(0, x0 - reach)
+    return slice(y0, max(y0, y1)), slice(start, max(x0, x1)), x0 - start
+
+
 def to_gray(image: np.ndarray, color_order: str = 'rgb') -> np.ndarray:
     """An 8-bit single-channel version of an image for matching.
 
@@ -270,6 +307,9 @@ class StereoResult:
         The searched range in the convention of ``disparity`` (the message's fields).
     delta_d : float, pixels
         Smallest disparity increment.
+    region : tuple of int or None
+        ``(x0, y0, x1, y1)``: the left rectified pixels that were matched (every other
+        disparity is NaN; :func:`matching_crop`), or None for the whole image.
     """
 
     disparity: np.ndarray
@@ -281,6 +321,7 @@ class StereoResult:
     min_disparity: float
     max_disparity: float
     delta_d: float = DISPARITY_STEP_PX
+    region: tuple[int, int, int, int] | None = None
 
     @property
     def density(self) -> float:
@@ -344,8 +385,29 @@ class StereoProcessor:
         d[:, x + w:] = np.nan
         return d
 
+    def match_region(self, left_gray: np.ndarray, right_gray: np.ndarray,
+                     region: tuple[int, int, int, int] | None) -> np.ndarray:
+        """:meth:`match` of the left pixels ``region`` only (None: the whole image).
+
+        Returns
+        -------
+        ndarray, shape (H, W), float32, pixels
+            ``u_l - u_r`` inside ``region`` (:func:`matching_crop`), NaN elsewhere.
+        """
+        if region is None:
+            return self.match(left_gray, right_gray)
+        height, width = np.shape(left_gray)[:2]
+        rows, cols, offset = matching_crop(self.config, width, height, region)
+        disparity = np.full((height, width), np.nan, np.float32)
+        if rows.stop > rows.start and cols.stop - cols.start > offset:
+            crop = self.match(np.ascontiguousarray(left_gray[rows, cols]),
+                              np.ascontiguousarray(right_gray[rows, cols]))
+            disparity[rows, cols.start + offset:cols.stop] = crop[:, offset:]
+        return disparity
+
     def process(self, model: StereoCameraModel, left: np.ndarray, right: np.ndarray,
-                rectified: bool = False, color_order: str = 'rgb') -> StereoResult:
+                rectified: bool = False, color_order: str = 'rgb',
+                region: tuple[int, int, int, int] | None = None) -> StereoResult:
         """Disparity and points of one stereo pair.
 
         Parameters
@@ -358,6 +420,9 @@ class StereoProcessor:
             Skip rectification.
         color_order : {'rgb', 'bgr'}
             Channel order of colour images.
+        region : (x0, y0, x1, y1), optional
+            Match only these left rectified pixels (:meth:`match_region`); the images are
+            still rectified whole.
 
         Returns
         -------
@@ -374,7 +439,8 @@ class StereoProcessor:
         else:
             left_rect = model.left.rectify(left)
             right_rect = model.right.rectify(right)
-        raw_d = self.match(to_gray(left_rect, color_order), to_gray(right_rect, color_order))
+        raw_d = self.match_region(to_gray(left_rect, color_order),
+                                  to_gray(right_rect, color_order), region)
         c = self.config
         disparity = raw_d
         if model.delta_cx:
@@ -385,7 +451,8 @@ class StereoProcessor:
             disparity=disparity, points=points, left_rect=left_rect, right_rect=right_rect,
             valid=valid, valid_window=valid_window(c, width, height),
             min_disparity=float(c.min_disparity - model.delta_cx),
-            max_disparity=float(c.max_disparity - model.delta_cx))
+            max_disparity=float(c.max_disparity - model.delta_cx),
+            region=None if region is None else tuple(int(v) for v in region))
 
 
 def bad_pixel_rate(disparity: np.ndarray, truth: np.ndarray,

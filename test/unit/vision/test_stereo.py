@@ -149,3 +149,85 @@ def test_config_and_image_errors():
         proc.process(rig, np.zeros((40, 64), np.uint8), np.zeros((48, 64), np.uint8))
     with pytest.raises(ImageError, match='differ in size'):
         proc.match(np.zeros((48, 64), np.uint8), np.zeros((48, 60), np.uint8))
+
+
+def test_a_region_is_matched_as_in_the_whole_image(motorcycle):
+    """Matching a region of the left image: NaN outside, the whole image's values inside.
+
+    The crop starts the largest disparity left of the region (the right image's matches
+    lie there), so inside the region only the semi-global paths cut at the crop's top,
+    bottom and right borders can differ.
+    """
+    left, right, truth = motorcycle
+    config = StereoConfig(algorithm='sgbm', disparity_range=64, block_size=5)
+    processor = StereoProcessor(config)
+    gl, gr = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY), cv2.cvtColor(right, cv2.COLOR_RGB2GRAY)
+    whole = processor.match(gl, gr)
+    height, width = gl.shape
+    region = (width // 3, height // 4, 2 * width // 3, 3 * height // 4)
+    part = processor.match_region(gl, gr, region)
+    x0, y0, x1, y1 = region
+    inside = np.zeros((height, width), bool)
+    inside[y0:y1, x0:x1] = True
+    assert np.all(np.isnan(part[~inside]))
+    both = inside & np.isfinite(whole) & np.isfinite(part)
+    assert both.sum() > 0.8 * np.isfinite(whole[inside]).sum()
+    close = np.abs(part[both] - whole[both]) <= 1.0
+    assert close.mean() > 0.95, close.mean()
+    # The same quality as the whole image's on the region's pixels.
+    masked_truth = np.where(inside, truth, np.inf)
+    bad_part = bad_pixel_rate(part, masked_truth)[0]
+    bad_whole = bad_pixel_rate(np.where(inside, whole, np.nan), masked_truth)[0]
+    assert abs(bad_part - bad_whole) < 0.02, (bad_part, bad_whole)
+    # None is the whole image; an empty region matches nothing.
+    np.testing.assert_array_equal(processor.match_region(gl, gr, None), whole)
+    assert np.all(np.isnan(processor.match_region(gl, gr, (10, 10, 10, 50))))
+
+
+def test_the_stereo_stage_matches_around_the_latest_model_mask():
+    from dataclasses import replace
+
+    from bodyfit_ros.driver.config import StereoRegionConfig, StereoStageConfig
+    from bodyfit_ros.driver.stages import StereoStage
+
+    width, height = 320, 240
+    rig = identity_rig(width, height)
+    mask = np.zeros((height, width), np.uint8)
+    mask[100:150, 140:180] = 255
+    region = StereoRegionConfig(enabled=True, margin_px=20, full_frame_every=3,
+                                max_age_s=0.5)
+    stage = StereoStage(StereoStageConfig(region=region))
+    assert stage.region_for(rig, 10**9) is None                  # no mask yet
+    stage.set_model_mask(10**9, mask)
+    margin = 10                                                  # 20 px at 640 px width
+    box = (140 - margin, 100 - margin, 180 + margin, 150 + margin)
+    assert stage.region_for(rig, 10**9 + 10**8) == box
+    assert stage.region_for(rig, 10**9 + 2 * 10**8) == box
+    assert stage.region_for(rig, 10**9 + 3 * 10**8) is None       # every 3rd pair whole
+    assert stage.region_for(rig, 10**9 + 4 * 10**8) == box
+    assert stage.region_for(rig, 10**9 + 6 * 10**8) is None       # the mask is too old
+    assert stage.region_for(rig, None) is None                    # no stamp: whole
+    stage.set_model_mask(2 * 10**9, np.zeros_like(mask))
+    assert stage.region_for(rig, 2 * 10**9) is None               # an empty projection
+    stage.set_model_mask(3 * 10**9, mask[:100])
+    assert stage.region_for(rig, 3 * 10**9) is None               # another image size
+    stage.set_model_mask(4 * 10**9, mask)
+    stage.clear_model_mask()
+    assert stage.region_for(rig, 4 * 10**9) is None
+    off = StereoStage(StereoStageConfig(region=replace(region, enabled=False)))
+    off.set_model_mask(10**9, mask)
+    assert off.region_for(rig, 10**9) is None
+    # The processed pair: disparity and points only in the box (sub-pixel refined there).
+    scene = render_pair(StereoCameraModel(*make_rig(width, height)), noise_sigma=2.0)
+    stage.set_model_mask(5 * 10**9, mask)
+    model = StereoCameraModel(*make_rig(width, height))
+    result = stage.process(model, scene['left'], scene['right'], stamp_ns=5 * 10**9)
+    assert result.region is not None
+    x0, y0, x1, y1 = result.region
+    outside = np.ones((height, width), bool)
+    outside[y0:y1, x0:x1] = False
+    assert np.all(~result.valid[outside]) and result.valid[~outside].any()
+    whole = StereoStage().process(model, scene['left'], scene['right'])
+    both = result.valid & whole.valid
+    assert both.sum() > 0.8 * whole.valid[~outside].sum()
+    assert np.median(np.abs(result.disparity[both] - whole.disparity[both])) < 0.05
