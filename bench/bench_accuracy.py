@@ -8,10 +8,11 @@ same sequences without silhouettes (points only: the paper's Figure 1 set-up) an
 the paper's algebraic point residual instead of the metric one.
 
 Run: ``.venv/bin/python bench/bench_accuracy.py [--quick] [--ablations] [--size 320x240]
-[--seed N] [--tracker JSON] [--frame JSON]`` (``--seed``: another draw of the click
-noise; the tracked sequences are chaotic, so a second draw shows how much of a difference
-is luck; ``--tracker`` and ``--frame``: :class:`TrackerConfig` and :class:`FrameConfig`
-changes, e.g. ``'{"cost_tol": 0.01}'``).
+[--seed N] [--tracker JSON] [--frame JSON] [--region JSON]`` (``--seed``: another draw of
+the click noise; the tracked sequences are chaotic, so a second draw shows how much of a
+difference is luck; ``--tracker``, ``--frame`` and ``--region``: :class:`TrackerConfig`,
+:class:`FrameConfig` and :class:`StereoRegionConfig` changes, e.g. ``'{"cost_tol":
+0.01}'`` or ``'{"enabled": true}'`` for stereo only around the previous fit).
 """
 
 import os
@@ -57,8 +58,11 @@ def sequences(quick: bool, width_px: int, height_px: int):
                               fps=15, empty_frames=3, rig=rig))
 
 
-def variants(ablations: bool, tracker_changes: dict, frame_changes: dict):
+def variants(ablations: bool, tracker_changes: dict, frame_changes: dict,
+             region_changes: dict | None = None):
     base = DriverConfig()
+    base = replace(base, stereo=replace(base.stereo, region=replace(base.stereo.region,
+                                                                    **(region_changes or {}))))
 
     def with_tracker(config, **changes):
         tracking = config.tracking
@@ -94,14 +98,20 @@ def main() -> None:
     parser.add_argument('--frame', default='{}',
                         help='FrameConfig fields to change (observations per frame), as a '
                         'JSON object (e.g. \'{"max_rays_per_camera": 200}\')')
+    parser.add_argument('--region', default='{}',
+                        help='StereoRegionConfig fields to change (stereo only around the '
+                        'previous fit), as a JSON object (e.g. \'{"enabled": true}\')')
     args = parser.parse_args()
     width_px, height_px = (int(v) for v in args.size.lower().split('x'))
     tracker_changes, frame_changes = json.loads(args.tracker), json.loads(args.frame)
+    region_changes = json.loads(args.region)
     print(f'rendered {width_px}x{height_px}, 15 fps, click noise seed {args.seed}, '
-          f'tracker changes {tracker_changes}, frame changes {frame_changes}')
+          f'tracker changes {tracker_changes}, frame changes {frame_changes}, '
+          f'stereo region changes {region_changes}')
     print(f'{"sequence":<34s} {"variant":<28s} {"MPJPE":>7s} {"PA-MPJPE":>9s} '
           f'{"limb %":>7s} {"cover %":>8s} {"lost":>5s} {"ms/frame":>9s} {"width":>6s}')
-    for variant, config in variants(args.ablations, tracker_changes, frame_changes):
+    for variant, config in variants(args.ablations, tracker_changes, frame_changes,
+                                    region_changes):
         scores = []
         for name, sequence in sequences(args.quick, width_px, height_px):
             if args.only not in name:

@@ -186,6 +186,9 @@ class TrackerConfig:
     retry_screen_keep: int = setting(
         3, 'Starts of a re-try (the lowest cost after retry_screen_iterations) that go on '
         'probing.', min=1, max=1000)
+    retry_until_explained: bool = setting(
+        True, 'Arm re-tries stop once the fit explains the silhouettes (their cost at most '
+        'arm_retry_cost); off = both arms are always re-tried.')
     retry_continued: int = setting(
         1, 'Re-try probes (the lowest first) that go on for the rest of max_iterations.',
         min=1, max=1000)
@@ -718,6 +721,10 @@ class Tracker:
     def _retry_arms(self, terms, result: FitResult, prediction, free_shape):
         """Re-start each arm from canonical configurations when the silhouettes disagree.
 
+        The left arm, then the right, then the left once more if the cost went down; with
+        ``retry_until_explained`` the next arm is not re-tried once the fit passes the
+        check that started the re-tries (its disagreement at most ``arm_retry_cost``).
+
         Returns the best fit (lowest cost) and the LM iterations spent.
         """
         c = self.config
@@ -730,6 +737,9 @@ class Tracker:
         for attempt, side in enumerate(('l', 'r', 'l')):
             if attempt == 2 and result.lm.cost >= first_cost:
                 break                      # the second pass only when something changed
+            if attempt and c.retry_until_explained \
+                    and self._silhouette_disagreement(result) <= c.arm_retry_cost:
+                break                      # the re-tried arm explains the silhouettes now
             names = [n.format(side=side) for n in ARM_JOINTS]
             if not all(n in self._dof_index for n in names):
                 continue
