@@ -281,3 +281,25 @@ def test_re_tries_stop_when_the_frames_time_budget_is_spent(body):
                                                 checked=[elbow])[1]
     assert results[0.0] > 0           # without a budget the start is probed and continued
     assert results[1e-9] == 0         # the budget is spent: no re-try
+
+
+@pytest.mark.parametrize('until_explained, arms', [(True, 1), (False, 2)])
+def test_arm_re_tries_stop_once_the_fit_explains_the_silhouettes(body, until_explained, arms):
+    """After the left arm's re-try the fit passes the check: the right arm is not re-tried."""
+    from types import SimpleNamespace
+
+    config = TrackerConfig(arm_retry_cost=40.0, retry_until_explained=until_explained)
+    tracker = Tracker(body, config)
+    disagreement = iter([100.0, 10.0, 10.0])    # fails the check, then passes it
+    tracker._silhouette_disagreement = lambda result: next(disagreement)
+    tried = []
+
+    def best_restart(terms, result, starts, prediction, free_shape, checked, loose):
+        tried.append(tuple(checked))
+        return result, 1                        # the same cost: no second left pass
+
+    tracker._best_restart = best_restart
+    fit = SimpleNamespace(pose=np.zeros(body.n_dof), lm=SimpleNamespace(cost=1.0))
+    result, iterations = tracker._retry_arms([], fit, np.zeros(body.n_dof), False)
+    assert result is fit and iterations == arms == len(tried)
+    assert len(set(tried)) == arms              # distinct arms
