@@ -23,6 +23,7 @@ Messages nobody subscribes to are not built. Slow frames are dropped, not queued
 from __future__ import annotations
 
 import sys
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -260,15 +261,16 @@ def make_node():
                                          ERROR)
                 return
             v = self.values
+            started = time.perf_counter()
             result = self.stage.process(stereo, left, right,
                                         rectified=v['use_rectified_input'],
                                         color_order='rgb',  # image_to_numpy gives RGB
                                         stamp_ns=stamp)
-            self.publisher.submit((result, stereo, left_msg))
+            self.publisher.submit((result, stereo, left_msg, time.perf_counter() - started))
 
         def _publish(self, item) -> None:
             """Second pipeline stage: messages of frame k while frame k+1 is matched."""
-            result, stereo, left_msg = item
+            result, stereo, left_msg, stereo_s = item
             header_stamp = left_msg.header.stamp
             frame_id = left_msg.header.frame_id
             # lazy: a message nobody subscribes to is not built (as image_pipeline does)
@@ -283,14 +285,16 @@ def make_node():
             self.pace.frame_done()
             dropped = (sum(self.sync.dropped.values()) + self.worker.dropped
                        + self.publisher.dropped)
-            self.pace.check_dropped(dropped)
+            self.pace.check_dropped(dropped, f'last pair {stereo_s * 1e3:.0f} ms')
             self.diagnostics.ok(f'serving: {self.frames} frames, density '
                                 f'{result.density:.2f}')
+            region = 'whole' if result.region is None else ' '.join(map(str, result.region))
             self.diagnostics.set_values(
                 frames=self.frames, sync_matched=self.sync.matched,
                 sync_dropped=sum(self.sync.dropped.values()),
                 worker_dropped=self.worker.dropped + self.publisher.dropped,
-                density=f'{result.density:.3f}', **self.pace.values(dropped))
+                density=f'{result.density:.3f}', stereo_ms=f'{stereo_s * 1e3:.1f}',
+                region=region, **self.pace.values(dropped))
 
         def _check_calibration(self):
             for side in ('left', 'right'):

@@ -281,6 +281,8 @@ def test_diagnostics_return_to_ok_once_good_frames_flow(ros, scene):
     assert wait_until(ok_status, 10)
     values = {kv.key: kv.value for kv in ok_status().values}
     assert int(values['frames']) > 0 and 'sync_dropped' in values
+    assert float(values['stereo_ms']) > 0 and values['region'] == 'whole'
+    assert 'rate_hz' in values and 'frames_dropped' in values
 
 
 def test_incompatible_qos_is_logged(ros):
@@ -358,3 +360,42 @@ def test_bad_start_up_parameter_is_one_line_and_exit_2():
     assert 'stereo_node: error: disparity_range must be a positive multiple of 16' in \
         proc.output()
     assert 'Traceback' not in proc.output()
+
+
+def test_region_matches_only_around_the_trackers_model_mask(scene):
+    """With region.enabled the pair after a left/model_mask is matched around it only."""
+    with NodeProcess('stereo_node', ['-r', '__ns:=/roi', '-p', 'region.enabled:=true',
+                                     '-p', 'region.margin_px:=0']) as proc, \
+            TestNode('roi_test') as test:
+        pubs = {t: test.publisher(CameraInfo if 'info' in t else Image, f'/roi/{t}')
+                for t in (*TOPICS, 'left/model_mask')}
+        disparities = test.collect(DisparityImage, '/roi/disparity')
+        assert test.wait_for_subscribers(pubs.values(), 60), proc.output()
+        assert wait_until(lambda: test.node.count_publishers('/roi/disparity'), 20)
+        roi = {'pubs': pubs, 'disparity': disparities, 'points2': [], 'stamps': Stamps()}
+
+        def match(stamp):
+            for _ in range(20):               # the first pairs may precede discovery
+                send(roi, scene, stamp)
+                if wait_until(lambda s=stamp: any(conv.stamp_to_ns(m) == s
+                                                  for m in disparities), 2.0):
+                    break
+                stamp += 1_000_000
+            found = [m for m in disparities if conv.stamp_to_ns(m) == stamp]
+            assert found, proc.output()[-3000:]
+            return np.isfinite(conv.msg_to_disparity(found[0]))
+
+        stamp = roi['stamps'].next()
+        whole = match(stamp)
+        mask = np.zeros((H, W), np.uint8)
+        mask[80:160, 120:200] = 255
+        pubs['left/model_mask'].publish(conv.numpy_to_image(mask, 'mono8', stamp=stamp,
+                                                            frame_id='left_optical'))
+        time.sleep(0.5)
+        part = match(stamp + 33_333_333)
+        rows, cols = np.nonzero(part)
+        # The box of the mask, rectified (distortion and a 0.01 rad rotation: a few px).
+        assert rows.min() >= 70 and rows.max() < 170 and cols.min() >= 110 \
+            and cols.max() < 210, (rows.min(), rows.max(), cols.min(), cols.max())
+        assert part.sum() > 0.8 * whole[85:155, 125:195].sum()
+        assert whole.sum() > 2 * part.sum()
