@@ -283,7 +283,7 @@
     tracker.retry_prior_scale: 3.0
     # A re-try's probe whose re-started joints came back within this of the fit's own values (largest difference) found the same minimum and does not go on; 0 = every probe goes on, radians.
     tracker.retry_same_basin_rad: 0.175
-    # Re-tries (folded hinges, arms) start only while the frame has taken less than this; 0 = no limit (the default: a budget makes the result depend on the machine's speed), seconds.
+    # Re-tries (folded hinges, arms) start, and their probes go on, only while the frame has taken less than this; 0 = no limit (the default: a budget makes the result depend on the machine's speed), seconds.
     tracker.retry_budget_s: 0.0
     # Stereo points (an even subsample, weighted to stand for all) in the probes of the re-tries; the continued fits use all the data.
     tracker.coarse_points: 1000

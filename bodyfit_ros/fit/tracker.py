@@ -200,9 +200,9 @@ class TrackerConfig:
         "fit's own values (largest difference) found the same minimum and does not go "
         'on; 0 = every probe goes on.', unit='radians', min=0.0, max=10.0)
     retry_budget_s: float = setting(
-        0.0, 'Re-tries (folded hinges, arms) start only while the frame has taken less '
-        'than this; 0 = no limit (the default: a budget makes the result depend on the '
-        "machine's speed).", unit='seconds', min=0.0, max=3600.0)
+        0.0, 'Re-tries (folded hinges, arms) start, and their probes go on, only while '
+        'the frame has taken less than this; 0 = no limit (the default: a budget makes '
+        "the result depend on the machine's speed).", unit='seconds', min=0.0, max=3600.0)
     coarse_points: int = setting(
         1000, 'Stereo points (an even subsample, weighted to stand for all) in the probes '
         'of the re-tries; the continued fits use all the data.', min=1, max=10000000)
@@ -527,6 +527,8 @@ class Tracker:
             if np.max(np.abs(probe.pose[checked] - result.pose[checked])) \
                     < c.retry_same_basin_rad:
                 continue                   # back in the fit's own basin: nothing new
+            if self._over_budget():
+                break
             final = self._fit(terms, probe.pose, result.shape, prediction, free_shape,
                               max_iterations=max(c.max_iterations - c.retry_probe_iterations,
                                                  1), loose=loose)

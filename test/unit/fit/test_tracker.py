@@ -281,6 +281,16 @@ def test_re_tries_stop_when_the_frames_time_budget_is_spent(body):
                                                 checked=[elbow])[1]
     assert results[0.0] > 0           # without a budget the start is probed and continued
     assert results[1e-9] == 0         # the budget is spent: no re-try
+    # Spent after the probe: the probe is not continued.
+    tracker = Tracker(body, replace(config, retry_budget_s=1.0))
+    calls = iter([False])
+    tracker._over_budget = lambda: next(calls, True)
+    terms = tracker.terms(frame)
+    fit = tracker._fit(terms, truth, shape, truth, False)
+    start = fit.pose.copy()
+    start[elbow] += 0.5
+    probed = tracker._best_restart(terms, fit, [start], truth, False, checked=[elbow])[1]
+    assert 0 < probed <= config.retry_probe_iterations < results[0.0]
 
 
 @pytest.mark.parametrize('until_explained, arms', [(True, 1), (False, 2)])
