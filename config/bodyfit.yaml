@@ -271,8 +271,8 @@
     tracker.arm_retry_cost: 40.0
     # LM steps from every start of a re-try (hinges, arms) before the best goes on.
     tracker.retry_probe_iterations: 3
-    # LM steps from every start of a re-try before the clearly worse starts are dropped (retry_screen_keep go on to retry_probe_iterations); 0 = no screening.
-    tracker.retry_screen_iterations: 1
+    # LM steps from every start of a re-try before the clearly worse starts are dropped (retry_screen_keep go on to retry_probe_iterations); 0 = no screening (the default: one step kept a worse start on a 640x480 sequence, +1.7 mm).
+    tracker.retry_screen_iterations: 0
     # Starts of a re-try (the lowest cost after retry_screen_iterations) that go on probing.
     tracker.retry_screen_keep: 3
     # Arm re-tries stop once the fit explains the silhouettes (their cost at most arm_retry_cost); off = both arms are always re-tried.

@@ -180,8 +180,9 @@ class TrackerConfig:
         3, 'LM steps from every start of a re-try (hinges, arms) before the best goes on.',
         min=1, max=10000)
     retry_screen_iterations: int = setting(
-        1, 'LM steps from every start of a re-try before the clearly worse starts are '
-        'dropped (retry_screen_keep go on to retry_probe_iterations); 0 = no screening.',
+        0, 'LM steps from every start of a re-try before the clearly worse starts are '
+        'dropped (retry_screen_keep go on to retry_probe_iterations); 0 = no screening '
+        '(the default: one step kept a worse start on a 640x480 sequence, +1.7 mm).',
         min=0, max=10000)
     retry_screen_keep: int = setting(
         3, 'Starts of a re-try (the lowest cost after retry_screen_iterations) that go on '

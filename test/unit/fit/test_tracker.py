@@ -187,6 +187,7 @@ def test_coarse_probes_rank_the_arm_starts_like_the_full_data():
     np.testing.assert_allclose(cheap, full, rtol=0.15)      # it estimates the full cost
     # Screening (one step from every start, the lowest retry_screen_keep go on) picks a
     # start as good, for fewer steps than probing every start whole.
+    tracker.config = replace(tracker.config, retry_screen_iterations=1)
     c = tracker.config
     assert 0 < c.retry_screen_iterations < c.retry_probe_iterations
     assert c.retry_screen_keep < len(ARM_HYPOTHESES)
