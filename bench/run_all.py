@@ -16,6 +16,7 @@ BENCHES = (
     ['bench_tracker.py'],
     ['bench_accuracy.py', '--ablations'],
     ['bench_silhouettes.py'],
+    ['bench_rate.py'],
 )
 
 

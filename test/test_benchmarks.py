@@ -12,6 +12,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -76,3 +78,16 @@ def test_bench_silhouettes_prints_iou_and_mpjpe():
     assert lead_in == 0
     assert 0.0 < iou_left_min <= iou_left_mean <= 1.0
     assert 0.0 < iou_right_min <= iou_right_mean <= 1.0
+
+
+def test_bench_rate_prints_the_ratio_to_a_bare_sgbm_call():
+    output = run_bench('bench_rate.py', '--sizes', '320x240', '--frames', '6',
+                       '--variants', 'full,region')
+    bare = numbers(line_with(output, '320x240:'))
+    assert bare[2] == 6 and bare[3] > 0                 # 6 pairs, the bare call's ms
+    for variant in ('full', 'region'):
+        frames, median, p95, cpu, x_compute, _, x_cpu, mpjpe, pa = numbers(
+            line_with(output, variant))[:9]
+        assert frames == 2 and 0 < median <= p95 and cpu > 0
+        assert x_compute == pytest.approx(median / bare[3], rel=0.01)   # printed rounded
+        assert 0 < pa <= mpjpe < 500.0 and x_cpu > 0
