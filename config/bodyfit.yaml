@@ -275,8 +275,8 @@
     tracker.retry_screen_iterations: 0
     # Starts of a re-try (the lowest cost after retry_screen_iterations) that go on probing.
     tracker.retry_screen_keep: 3
-    # Arm re-tries stop once the fit explains the silhouettes (their cost at most arm_retry_cost); off = both arms are always re-tried.
-    tracker.retry_until_explained: true
+    # Arm re-tries stop once the fit explains the silhouettes (their cost at most arm_retry_cost); off = both arms are always re-tried (the default: on cost 4.9 mm on a 320x240 sequence).
+    tracker.retry_until_explained: false
     # Re-try probes (the lowest first) that go on for the rest of max_iterations.
     tracker.retry_continued: 1
     # Widening of the re-started arm joints' temporal sigma (joint_sigma_rad) while probing.

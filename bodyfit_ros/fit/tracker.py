@@ -188,8 +188,9 @@ class TrackerConfig:
         3, 'Starts of a re-try (the lowest cost after retry_screen_iterations) that go on '
         'probing.', min=1, max=1000)
     retry_until_explained: bool = setting(
-        True, 'Arm re-tries stop once the fit explains the silhouettes (their cost at most '
-        'arm_retry_cost); off = both arms are always re-tried.')
+        False, 'Arm re-tries stop once the fit explains the silhouettes (their cost at most '
+        'arm_retry_cost); off = both arms are always re-tried (the default: on cost 4.9 mm '
+        'on a 320x240 sequence).')
     retry_continued: int = setting(
         1, 'Re-try probes (the lowest first) that go on for the rest of max_iterations.',
         min=1, max=1000)
