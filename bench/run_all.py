@@ -17,6 +17,7 @@ BENCHES = (
     ['bench_accuracy.py', '--ablations'],
     ['bench_silhouettes.py'],
     ['bench_load.py', '--seconds', '300'],
+    ['bench_rate.py'],
 )
 
 

@@ -55,6 +55,14 @@
     subpixel.max_step_px: 0.5
     # Smallest sum of squared gradients in the window for a correction, grey levels squared per pixel squared.
     subpixel.min_texture: 1.0
+    # Match only the bounding box (with margin_px) of the body's latest projection into the left camera (tracker_node's left/model_mask; offline the previous fit's); the whole frame while there is none, when it is older than max_age_s, and every full_frame_every pairs.
+    region.enabled: false
+    # Margin around the projection's bounding box, left rectified pixels at 640 px image width (scaled with the width), pixels.
+    region.margin_px: 32
+    # Every n-th pair is matched whole even with a model mask (0 = never), pairs.
+    region.full_frame_every: 15
+    # A model mask older than this (than the images) is not used, seconds.
+    region.max_age_s: 0.5
     # Publish points2 organized (height x width, NaN invalid) instead of valid points only (height 1).
     points.organized: false
     # Add the packed rgb field from the rectified left image.
@@ -281,13 +289,19 @@
     tracker.arm_retry_cost: 40.0
     # LM steps from every start of a re-try (hinges, arms) before the best goes on.
     tracker.retry_probe_iterations: 3
+    # LM steps from every start of a re-try before the clearly worse starts are dropped (retry_screen_keep go on to retry_probe_iterations); 0 = no screening (the default: one step kept a worse start on a 640x480 sequence, +1.7 mm).
+    tracker.retry_screen_iterations: 0
+    # Starts of a re-try (the lowest cost after retry_screen_iterations) that go on probing.
+    tracker.retry_screen_keep: 3
+    # Arm re-tries stop once the fit explains the silhouettes (their cost at most arm_retry_cost); off = both arms are always re-tried (the default: on cost 4.9 mm on a 320x240 sequence).
+    tracker.retry_until_explained: false
     # Re-try probes (the lowest first) that go on for the rest of max_iterations.
     tracker.retry_continued: 1
     # Widening of the re-started arm joints' temporal sigma (joint_sigma_rad) while probing.
     tracker.retry_prior_scale: 3.0
     # A re-try's probe whose re-started joints came back within this of the fit's own values (largest difference) found the same minimum and does not go on; 0 = every probe goes on, radians.
     tracker.retry_same_basin_rad: 0.175
-    # Re-tries (folded hinges, arms) start only while the frame has taken less than this; 0 = no limit (the default: a budget makes the result depend on the machine's speed), seconds.
+    # Re-tries (folded hinges, arms) start, and their probes go on, only while the frame has taken less than this; 0 = no limit (the default: a budget makes the result depend on the machine's speed), seconds.
     tracker.retry_budget_s: 0.0
     # Stereo points (an even subsample, weighted to stand for all) in the probes of the re-tries; the continued fits use all the data.
     tracker.coarse_points: 1000

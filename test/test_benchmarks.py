@@ -12,6 +12,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -92,3 +94,16 @@ def test_bench_load_prints_memory_latency_and_drops():
     assert 'growth' in line_with(output, 'RSS tracker_node')
     assert 'dropped_worker' in line_with(output, '/diagnostics counters')
     assert line_with(output, 'node alive at the end') == 'node alive at the end: True'
+
+
+def test_bench_rate_prints_the_ratio_to_a_bare_sgbm_call():
+    output = run_bench('bench_rate.py', '--sizes', '320x240', '--frames', '6',
+                       '--variants', 'full,region')
+    bare = numbers(line_with(output, '320x240:'))
+    assert bare[2] == 6 and bare[3] > 0                 # 6 pairs, the bare call's ms
+    for variant in ('full', 'region'):
+        frames, median, p95, cpu, x_compute, _, x_cpu, mpjpe, pa = numbers(
+            line_with(output, variant))[:9]
+        assert frames == 2 and 0 < median <= p95 and cpu > 0
+        assert x_compute == pytest.approx(median / bare[3], rel=0.01)   # printed rounded
+        assert 0 < pa <= mpjpe < 500.0 and x_cpu > 0

@@ -179,6 +179,18 @@ class TrackerConfig:
     retry_probe_iterations: int = setting(
         3, 'LM steps from every start of a re-try (hinges, arms) before the best goes on.',
         min=1, max=10000)
+    retry_screen_iterations: int = setting(
+        0, 'LM steps from every start of a re-try before the clearly worse starts are '
+        'dropped (retry_screen_keep go on to retry_probe_iterations); 0 = no screening '
+        '(the default: one step kept a worse start on a 640x480 sequence, +1.7 mm).',
+        min=0, max=10000)
+    retry_screen_keep: int = setting(
+        3, 'Starts of a re-try (the lowest cost after retry_screen_iterations) that go on '
+        'probing.', min=1, max=1000)
+    retry_until_explained: bool = setting(
+        False, 'Arm re-tries stop once the fit explains the silhouettes (their cost at most '
+        'arm_retry_cost); off = both arms are always re-tried (the default: on cost 4.9 mm '
+        'on a 320x240 sequence).')
     retry_continued: int = setting(
         1, 'Re-try probes (the lowest first) that go on for the rest of max_iterations.',
         min=1, max=1000)
@@ -190,9 +202,9 @@ class TrackerConfig:
         "fit's own values (largest difference) found the same minimum and does not go "
         'on; 0 = every probe goes on.', unit='radians', min=0.0, max=10.0)
     retry_budget_s: float = setting(
-        0.0, 'Re-tries (folded hinges, arms) start only while the frame has taken less '
-        'than this; 0 = no limit (the default: a budget makes the result depend on the '
-        "machine's speed).", unit='seconds', min=0.0, max=3600.0)
+        0.0, 'Re-tries (folded hinges, arms) start, and their probes go on, only while '
+        'the frame has taken less than this; 0 = no limit (the default: a budget makes '
+        "the result depend on the machine's speed).", unit='seconds', min=0.0, max=3600.0)
     coarse_points: int = setting(
         1000, 'Stereo points (an even subsample, weighted to stand for all) in the probes '
         'of the re-tries; the continued fits use all the data.', min=1, max=10000000)
@@ -493,31 +505,32 @@ class Tracker:
                       checked, loose=()):
         """The better of ``result`` and a fit from the most promising of ``starts``.
 
-        Every start is probed with ``retry_probe_iterations`` LM steps on the coarse
-        subsample of the data (:meth:`_coarse`: a probe only ranks), the temporal prior
-        of the re-started DoF ``loose`` widened by ``retry_prior_scale`` (their previous
-        values are what is in doubt); only the lowest ``retry_continued`` probes go on for
-        the rest of ``max_iterations``, so a re-try costs a few steps per start, and not
-        those whose re-started DoF ``checked`` came back within ``retry_same_basin_rad``
-        of ``result``'s (the same minimum). The winner is chosen by the frame's own cost
-        (the widened prior's share put back).
+        Every start is probed on the coarse subsample of the data (:meth:`_coarse`: a
+        probe only ranks), the temporal prior of the re-started DoF ``loose`` widened by
+        ``retry_prior_scale`` (their previous values are what is in doubt): first
+        ``retry_screen_iterations`` LM steps from every start, then only the lowest
+        ``retry_screen_keep`` go on to ``retry_probe_iterations`` (:meth:`_probe`). Only
+        the lowest ``retry_continued`` probes go on for the rest of ``max_iterations``,
+        so a re-try costs a few steps per start, and not those whose re-started DoF
+        ``checked`` came back within ``retry_same_basin_rad`` of ``result``'s (the same
+        minimum). A start whose ``checked`` DoF already lie that close to ``result``'s
+        is not probed at all (the frame's fit started there). The winner is chosen by
+        the frame's own cost (the widened prior's share put back).
         """
         c = self.config
-        iterations = 0
-        probes = []
-        coarse = self._coarse(terms)
-        for start in starts:
-            if self._over_budget():
-                break
-            start = np.clip(start, self.body.lower, self.body.upper)
-            probe = self._fit(coarse, start, result.shape, prediction, free_shape,
-                              max_iterations=c.retry_probe_iterations, loose=loose)
-            iterations += probe.lm.iterations
-            probes.append(probe)
+        checked = list(checked)
+        starts = [np.clip(start, self.body.lower, self.body.upper) for start in starts]
+        starts = [start for start in starts
+                  if np.max(np.abs(start[checked] - result.pose[checked]))
+                  >= c.retry_same_basin_rad]
+        probes, iterations = self._probe(self._coarse(terms), starts, result.shape,
+                                         prediction, free_shape, loose)
         for probe in sorted(probes, key=lambda r: r.lm.cost)[:c.retry_continued]:
             if np.max(np.abs(probe.pose[checked] - result.pose[checked])) \
                     < c.retry_same_basin_rad:
                 continue                   # back in the fit's own basin: nothing new
+            if self._over_budget():
+                break
             final = self._fit(terms, probe.pose, result.shape, prediction, free_shape,
                               max_iterations=max(c.max_iterations - c.retry_probe_iterations,
                                                  1), loose=loose)
@@ -526,6 +539,39 @@ class Tracker:
             if final.lm.cost < result.lm.cost:
                 result = final
         return result, iterations
+
+    def _probe(self, coarse, starts, shape, prediction, free_shape, loose):
+        """Probe fits of ``starts`` on the ``coarse`` terms; returns them and their steps.
+
+        With ``retry_screen_iterations`` below ``retry_probe_iterations`` and more starts
+        than ``retry_screen_keep``, every start first takes the screening steps and only
+        the lowest ``retry_screen_keep`` go on from where they got to; the others are
+        returned as screened (their higher cost ranks them last).
+        """
+        c = self.config
+        iterations = 0
+        screen = c.retry_screen_iterations
+        screening = 0 < screen < c.retry_probe_iterations and len(starts) > c.retry_screen_keep
+        probes = []
+        for start in starts:
+            if self._over_budget():
+                break
+            probe = self._fit(coarse, start, shape, prediction, free_shape,
+                              max_iterations=screen if screening else c.retry_probe_iterations,
+                              loose=loose)
+            iterations += probe.lm.iterations
+            probes.append(probe)
+        if not screening:
+            return probes, iterations
+        probes.sort(key=lambda r: r.lm.cost)
+        for k, probe in enumerate(probes[:c.retry_screen_keep]):
+            if self._over_budget():
+                break
+            probes[k] = self._fit(coarse, probe.pose, shape, prediction, free_shape,
+                                  max_iterations=c.retry_probe_iterations - screen,
+                                  loose=loose)
+            iterations += probes[k].lm.iterations
+        return probes, iterations
 
     def _over_budget(self) -> bool:
         """Whether this frame has used up ``retry_budget_s`` (re-tries then stop)."""
@@ -679,6 +725,10 @@ class Tracker:
     def _retry_arms(self, terms, result: FitResult, prediction, free_shape):
         """Re-start each arm from canonical configurations when the silhouettes disagree.
 
+        The left arm, then the right, then the left once more if the cost went down; with
+        ``retry_until_explained`` the next arm is not re-tried once the fit passes the
+        check that started the re-tries (its disagreement at most ``arm_retry_cost``).
+
         Returns the best fit (lowest cost) and the LM iterations spent.
         """
         c = self.config
@@ -691,6 +741,9 @@ class Tracker:
         for attempt, side in enumerate(('l', 'r', 'l')):
             if attempt == 2 and result.lm.cost >= first_cost:
                 break                      # the second pass only when something changed
+            if attempt and c.retry_until_explained \
+                    and self._silhouette_disagreement(result) <= c.arm_retry_cost:
+                break                      # the re-tried arm explains the silhouettes now
             names = [n.format(side=side) for n in ARM_JOINTS]
             if not all(n in self._dof_index for n in names):
                 continue

@@ -11,6 +11,9 @@ Topics (relative; start with ``--ros-args -r __ns:=/stereo`` to match ``/stereo/
   the left image's stamp and ``frame_id``. As in ``stereo_image_proc``, the points are in
   the left RECTIFIED optical frame (the raw frame rotated by the left ``R``) although
   they carry the left image's frame id;
+- with ``region.enabled:=true`` subscribes ``left/model_mask`` (tracker_node's, mono8,
+  the body's projection into the raw left image) and matches only around it
+  (:meth:`bodyfit_ros.driver.stages.StereoStage.region_for`);
 - publishes ``/diagnostics``.
 
 Messages nobody subscribes to are not built. Slow frames are dropped, not queued
@@ -28,11 +31,12 @@ one line says what changed.
 from __future__ import annotations
 
 import sys
+import time
 from dataclasses import replace
 
 import numpy as np
 
-from bodyfit_ros.driver.config import StereoStageConfig
+from bodyfit_ros.driver.config import StereoRegionConfig, StereoStageConfig
 from bodyfit_ros.errors import BodyfitError, CalibrationError, ImageError
 from bodyfit_ros.ros.params import Param
 from bodyfit_ros.ros.qos import QOS_PARAMS
@@ -96,6 +100,7 @@ PARAMS = (
     replace(next(p for p in params_of(StereoStageConfig, 'subpixel')
                  if p.name == 'subpixel.refine_subpixel'), name='subpixel.enabled'),
     *params_of(SubpixelConfig, 'subpixel'),
+    *params_of(StereoRegionConfig, 'region'),
     Param('points.organized', False,
           'Publish points2 organized (height x width, NaN invalid) instead of valid points '
           'only (height 1).'),
@@ -138,7 +143,8 @@ def stereo_stage_config_from(values: dict) -> StereoStageConfig:
                 if k.startswith('subpixel.') and k != 'subpixel.enabled'}
     return StereoStageConfig(matcher=stereo_config_from(values),
                              refine_subpixel=values['subpixel.enabled'],
-                             subpixel=config_from(SubpixelConfig, subpixel, 'subpixel'))
+                             subpixel=config_from(SubpixelConfig, subpixel, 'subpixel'),
+                             region=config_from(StereoRegionConfig, values, 'region'))
 
 
 def make_node():
@@ -204,6 +210,9 @@ def make_node():
             if v['sync.camera_timeout_s'] > 0:
                 self._camera_timer = self.create_timer(
                     min(0.5, v['sync.camera_timeout_s'] / 2), self._check_cameras)
+            if v['region.enabled']:
+                self.subs.append(create_subscription(
+                    self, Image, 'left/model_mask', guard(self._on_model_mask), sub_qos))
             self.add_on_set_parameters_callback(self._on_params)
             self.get_logger().info(
                 f'stereo_node: {kind} → {self.resolve_topic_name("disparity")}, '
@@ -225,6 +234,8 @@ def make_node():
             self.values = merged
             if stereo_names & set(changed) or any(n.startswith('subpixel.') for n in changed):
                 self.stage = StereoStage(config)
+            elif any(n.startswith('region.') for n in changed):
+                self.stage.config = config
             if 'sync.tolerance_ms' in changed:
                 self.sync.tolerance_ns = int(round(changed['sync.tolerance_ms'] * 1e6))
             return SetParametersResult(successful=True)
@@ -271,6 +282,14 @@ def make_node():
             self.diagnostics.problem('sync', event.describe(['left image', 'right image']),
                                      WARN)
 
+        def _on_model_mask(self, msg) -> None:
+            try:
+                mask = conv.mask_to_numpy(msg, 'model mask')
+            except ImageError as err:
+                self.diagnostics.problem('model_mask', f'left/model_mask ignored: {err}', ERROR)
+                return
+            self.stage.set_model_mask(conv.stamp_to_ns(msg), mask)
+
         def _on_pair(self, pair) -> None:
             self.worker.submit(pair)
 
@@ -288,20 +307,23 @@ def make_node():
                 right = conv.image_to_numpy(right_msg)
                 self._check_images(left_msg, right_msg, left, right, stereo)
                 # (an image too small for the matcher is an ImageError too)
+                started = time.perf_counter()
                 result = self.stage.process(stereo, left, right,
                                             rectified=self.values['use_rectified_input'],
-                                            color_order='rgb')  # image_to_numpy gives RGB
+                                            color_order='rgb',  # image_to_numpy gives RGB
+                                            stamp_ns=stamp)
+                stereo_s = time.perf_counter() - started
             except (ImageError, CalibrationError) as err:
                 key = 'encoding' if 'encoding' in str(err) else (
                     'calibration' if isinstance(err, CalibrationError) else 'image')
                 self.diagnostics.problem(key, f'frame at {stamp / 1e9:.6f} s skipped: {err}',
                                          ERROR)
                 return
-            self.publisher.submit((result, stereo, left_msg))
+            self.publisher.submit((result, stereo, left_msg, stereo_s))
 
         def _publish(self, item) -> None:
             """Second pipeline stage: messages of frame k while frame k+1 is matched."""
-            result, stereo, left_msg = item
+            result, stereo, left_msg, stereo_s = item
             header_stamp = left_msg.header.stamp
             frame_id = left_msg.header.frame_id
             # lazy: a message nobody subscribes to is not built (as image_pipeline does)
@@ -316,14 +338,16 @@ def make_node():
             self.pace.frame_done()
             dropped = (sum(self.sync.dropped.values()) + self.worker.dropped
                        + self.publisher.dropped)
-            self.pace.check_dropped(dropped)
+            self.pace.check_dropped(dropped, f'last pair {stereo_s * 1e3:.0f} ms')
             self.diagnostics.ok(f'serving: {self.frames} frames, density '
                                 f'{result.density:.2f}')
+            region = 'whole' if result.region is None else ' '.join(map(str, result.region))
             self.diagnostics.set_values(
                 frames=self.frames, sync_matched=self.sync.matched,
                 sync_dropped=sum(self.sync.dropped.values()),
                 worker_dropped=self.worker.dropped + self.publisher.dropped,
-                density=f'{result.density:.3f}', **self.pace.values(dropped))
+                density=f'{result.density:.3f}', stereo_ms=f'{stereo_s * 1e3:.1f}',
+                region=region, **self.pace.values(dropped))
 
         def _check_images(self, left_msg, right_msg, left, right, stereo) -> None:
             if left_msg.encoding != right_msg.encoding:
