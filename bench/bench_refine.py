@@ -45,6 +45,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 from bench_accuracy import sequences  # noqa: E402
+from stage_clock import StageClock  # noqa: E402
 
 import bodyfit_ros.driver.tracking as tracking_module  # noqa: E402
 import bodyfit_ros.tools.refine_shape as tool  # noqa: E402
@@ -59,39 +60,6 @@ from bodyfit_ros.tools.evaluate import KeypointTable, evaluate_keypoints  # noqa
 from bodyfit_ros.tools.synthetic_eval import simulated_clicks  # noqa: E402
 
 
-class _StageClock:
-    """Process seconds spent in some methods of an object, while installed.
-
-    CPU of this process (all threads): on a shared machine a stage's wall time measures
-    the other jobs too.
-    """
-
-    def __init__(self, owner, names):
-        self.owner, self.names = owner, names
-        self.seconds = dict.fromkeys(names, 0.0)
-        self.calls = dict.fromkeys(names, 0)
-        self._originals = {}
-
-    def __enter__(self):
-        for name in self.names:
-            original = getattr(self.owner, name)
-            self._originals[name] = original
-
-            def timed(*args, _original=original, _name=name, **kwargs):
-                t0 = time.process_time()
-                try:
-                    return _original(*args, **kwargs)
-                finally:
-                    self.seconds[_name] += time.process_time() - t0
-                    self.calls[_name] += 1
-            setattr(self.owner, name, timed)
-        return self
-
-    def __exit__(self, *exc):
-        for name, original in self._originals.items():
-            setattr(self.owner, name, original)
-
-
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
@@ -99,13 +67,13 @@ def _peak_rss_mb() -> float:
 def run_refine(bag: Path, clicks: Path, truth: Path | None, stop: int | None) -> None:
     """``refine_shape`` on the bag with every stage clocked; prints the table."""
     clocks = [
-        _StageClock(StereoStage, ('process',)),
-        _StageClock(CameraSilhouette, ('mask',)),
-        _StageClock(tracking_module, ('build_frame_observations',)),
-        _StageClock(Tracker, ('step', 'start_from_keypoints')),
-        _StageClock(tool, ('track_bag_pairs', 'refine_sequence')),
-        _StageClock(BatchProblem, ('prepare_linearize', '_assemble')),
-        _StageClock(ArrowNormalMatrix, ('solve',)),
+        StageClock(StereoStage, ('process',), clock=time.process_time),
+        StageClock(CameraSilhouette, ('mask',), clock=time.process_time),
+        StageClock(tracking_module, ('build_frame_observations',), clock=time.process_time),
+        StageClock(Tracker, ('step', 'start_from_keypoints'), clock=time.process_time),
+        StageClock(tool, ('track_bag_pairs', 'refine_sequence'), clock=time.process_time),
+        StageClock(BatchProblem, ('prepare_linearize', '_assemble'), clock=time.process_time),
+        StageClock(ArrowNormalMatrix, ('solve',), clock=time.process_time),
     ]
     results = []
     with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:

@@ -26,30 +26,19 @@ import json  # noqa: E402
 import time  # noqa: E402
 from dataclasses import replace  # noqa: E402
 
-import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bodyfit_ros.driver import DriverConfig  # noqa: E402
 from bodyfit_ros.driver.stages import GuidedSilhouetteStage, StereoStage  # noqa: E402
 from bodyfit_ros.synth import StereoRenderer  # noqa: E402
 from bodyfit_ros.synth.presets import PRESET_NAMES, silhouette_preset  # noqa: E402
+from bodyfit_ros.synth.stand_in import model_mask_stand_in  # noqa: E402
 from bodyfit_ros.tools.synthetic_eval import track_rendered  # noqa: E402
 from bodyfit_ros.vision.camera import StereoCameraModel  # noqa: E402
 from bodyfit_ros.vision.silhouette import iou  # noqa: E402
 
 #: Frames after the first person frame left out of the IoU (the silhouettes settle).
 SETTLE_FRAMES = 5
-
-
-def model_stand_in(mask: np.ndarray, seed: int) -> np.ndarray:
-    """A fit's projection stand-in: the true mask shifted (up to 2 px), grown or shrunk."""
-    rng = np.random.default_rng(seed)
-    shift = np.float32([[1, 0, rng.integers(-2, 3)], [0, 1, rng.integers(-2, 3)]])
-    moved = cv2.warpAffine(mask.astype(np.uint8), shift, mask.shape[::-1],
-                           flags=cv2.INTER_NEAREST)
-    kernel = np.ones((3, 3), np.uint8)
-    grown = cv2.dilate(moved, kernel) if rng.random() < 0.5 else cv2.erode(moved, kernel)
-    return grown.astype(bool)
 
 
 def stand_in_ious(sequence, config: DriverConfig) -> dict:
@@ -67,8 +56,8 @@ def stand_in_ious(sequence, config: DriverConfig) -> dict:
             continue
         ious['left'].append(iou(masks.left, frame.left_mask))
         ious['right'].append(iou(masks.right, frame.right_mask))
-        stage.set_model_masks(frame.stamp_ns, model_stand_in(frame.left_mask, index),
-                              model_stand_in(frame.right_mask, index + 100))
+        stage.set_model_masks(frame.stamp_ns, model_mask_stand_in(frame.left_mask, index),
+                              model_mask_stand_in(frame.right_mask, index + 100))
     return ious
 
 

@@ -32,45 +32,17 @@ from dataclasses import replace  # noqa: E402
 
 import numpy as np  # noqa: E402
 from arms_track import start_arms_track  # noqa: E402
+from stage_clock import StageClock  # noqa: E402
 
 from bodyfit_ros.driver import DriverConfig, cloud_as_published  # noqa: E402
 from bodyfit_ros.fit.problem import FitProblem  # noqa: E402
 from bodyfit_ros.fit.tracker import Tracker  # noqa: E402
 
 
-class _StageClock:
-    """Wall-clock seconds spent in some methods of a class, while installed."""
-
-    def __init__(self, owner, names):
-        self.owner, self.names = owner, names
-        self.seconds = dict.fromkeys(names, 0.0)
-        self.calls = dict.fromkeys(names, 0)
-        self._originals = {}
-
-    def __enter__(self):
-        for name in self.names:
-            original = getattr(self.owner, name)
-            self._originals[name] = original
-
-            def timed(*args, _original=original, _name=name, **kwargs):
-                t0 = time.perf_counter()
-                try:
-                    return _original(*args, **kwargs)
-                finally:
-                    self.seconds[_name] += time.perf_counter() - t0
-                    self.calls[_name] += 1
-            setattr(self.owner, name, timed)
-        return self
-
-    def __exit__(self, *exc):
-        for name, original in self._originals.items():
-            setattr(self.owner, name, original)
-
-
 def _fit_clocks():
     """Clocks of the solver's evaluations (trials, re-freezes) and of the re-tries."""
-    return (_StageClock(FitProblem, ('linearize', 'prepare_linearize')),
-            _StageClock(Tracker, ('_unfold_hinges', '_retry_arms')))
+    return (StageClock(FitProblem, ('linearize', 'prepare_linearize')),
+            StageClock(Tracker, ('_unfold_hinges', '_retry_arms')))
 
 
 def main() -> None:

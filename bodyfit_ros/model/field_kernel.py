@@ -42,6 +42,34 @@ _IN_I8_1 = _array(_types.int64, 1, True)
 _OUT_F8_1 = _array(_types.float64, 1, False)
 _OUT_F8_2 = _array(_types.float64, 2, False)
 
+
+@numba.njit(inline='always', cache=True, error_model='numpy')
+def _box_reach(part_boxes, b, x0, x1, x2):
+    """Largest box coordinate ``max |u|`` of the point x in part b's box (> 1: outside).
+
+    ``u = B_b x + c_b`` with part b's 3×4 box matrix in column b of ``part_boxes`` (rows
+    0-11, row-major); inlined into the kernels (no call per part).
+    """
+    u0 = (part_boxes[0, b] * x0 + part_boxes[1, b] * x1 + part_boxes[2, b] * x2
+          + part_boxes[3, b])
+    u1 = (part_boxes[4, b] * x0 + part_boxes[5, b] * x1 + part_boxes[6, b] * x2
+          + part_boxes[7, b])
+    u2 = (part_boxes[8, b] * x0 + part_boxes[9, b] * x1 + part_boxes[10, b] * x2
+          + part_boxes[11, b])
+    return max(abs(u0), max(abs(u1), abs(u2)))
+
+
+@numba.njit(inline='always', cache=True, error_model='numpy')
+def _ball_coordinates(ball_rows, k, x0, x1, x2):
+    """``z_i = A_i x + b_i`` (eq. 5) of metaball i, whose 3×4 matrix is rows k..k+2."""
+    z0 = (ball_rows[k, 0] * x0 + ball_rows[k, 1] * x1 + ball_rows[k, 2] * x2
+          + ball_rows[k, 3])
+    z1 = (ball_rows[k + 1, 0] * x0 + ball_rows[k + 1, 1] * x1
+          + ball_rows[k + 1, 2] * x2 + ball_rows[k + 1, 3])
+    z2 = (ball_rows[k + 2, 0] * x0 + ball_rows[k + 2, 1] * x1
+          + ball_rows[k + 2, 2] * x2 + ball_rows[k + 2, 3])
+    return z0, z1, z2
+
 #: The one signature of :func:`evaluate_points` (compiled at import).
 EVALUATE_POINTS_SIGNATURE = _types.void(
     _IN_F8_2,                                   # points (N, 3)
@@ -120,13 +148,7 @@ def evaluate_points(points, part_boxes, ball_rows, dof_screws, ball_start, paren
         x0, x1, x2 = points[n, 0], points[n, 1], points[n, 2]
         total = 0.0
         for b in range(n_parts):                      # no branch: SIMD over the parts
-            u0 = (part_boxes[0, b] * x0 + part_boxes[1, b] * x1 + part_boxes[2, b] * x2
-                  + part_boxes[3, b])
-            u1 = (part_boxes[4, b] * x0 + part_boxes[5, b] * x1 + part_boxes[6, b] * x2
-                  + part_boxes[7, b])
-            u2 = (part_boxes[8, b] * x0 + part_boxes[9, b] * x1 + part_boxes[10, b] * x2
-                  + part_boxes[11, b])
-            reach[b] = max(abs(u0), max(abs(u1), abs(u2)))
+            reach[b] = _box_reach(part_boxes, b, x0, x1, x2)
         for b in range(n_parts):
             if reach[b] > 1.0:                        # out of reach: exactly 0
                 if want_grad:
@@ -139,12 +161,7 @@ def evaluate_points(points, part_boxes, ball_rows, dof_screws, ball_start, paren
             h0 = h1 = h2 = 0.0
             for i in range(ball_start[b], ball_start[b + 1]):
                 k = 3 * i
-                z0 = (ball_rows[k, 0] * x0 + ball_rows[k, 1] * x1 + ball_rows[k, 2] * x2
-                      + ball_rows[k, 3])
-                z1 = (ball_rows[k + 1, 0] * x0 + ball_rows[k + 1, 1] * x1
-                      + ball_rows[k + 1, 2] * x2 + ball_rows[k + 1, 3])
-                z2 = (ball_rows[k + 2, 0] * x0 + ball_rows[k + 2, 1] * x1
-                      + ball_rows[k + 2, 2] * x2 + ball_rows[k + 2, 3])
+                z0, z1, z2 = _ball_coordinates(ball_rows, k, x0, x1, x2)
                 d = z0 * z0 + z1 * z1 + z2 * z2                      # eq. 5
                 if not d < cutoff_d:
                     continue
@@ -368,23 +385,12 @@ def gradient_shape_points(points, part_boxes, ball_rows, ball_start, parent_part
         for b in range(n_parts):
             subtree_hess[b, :, :] = 0.0
             own[b, :, :] = 0.0
-            u0 = (part_boxes[0, b] * x0 + part_boxes[1, b] * x1 + part_boxes[2, b] * x2
-                  + part_boxes[3, b])
-            u1 = (part_boxes[4, b] * x0 + part_boxes[5, b] * x1 + part_boxes[6, b] * x2
-                  + part_boxes[7, b])
-            u2 = (part_boxes[8, b] * x0 + part_boxes[9, b] * x1 + part_boxes[10, b] * x2
-                  + part_boxes[11, b])
-            inside[b] = max(abs(u0), max(abs(u1), abs(u2))) <= 1.0
+            inside[b] = _box_reach(part_boxes, b, x0, x1, x2) <= 1.0
             if not inside[b]:
                 continue
             for i in range(ball_start[b], ball_start[b + 1]):
                 k = 3 * i
-                z0 = (ball_rows[k, 0] * x0 + ball_rows[k, 1] * x1 + ball_rows[k, 2] * x2
-                      + ball_rows[k, 3])
-                z1 = (ball_rows[k + 1, 0] * x0 + ball_rows[k + 1, 1] * x1
-                      + ball_rows[k + 1, 2] * x2 + ball_rows[k + 1, 3])
-                z2 = (ball_rows[k + 2, 0] * x0 + ball_rows[k + 2, 1] * x1
-                      + ball_rows[k + 2, 2] * x2 + ball_rows[k + 2, 3])
+                z0, z1, z2 = _ball_coordinates(ball_rows, k, x0, x1, x2)
                 d = z0 * z0 + z1 * z1 + z2 * z2
                 if not d < cutoff_d:
                     continue

@@ -156,8 +156,10 @@ def test_camera_info_changing_mid_stream_is_used_from_the_next_pair(stereo, scen
     out = proc.output()
     assert (f'{SNS}/left/camera_info changed mid-stream (size {W}x{H} -> {W // 2}x{H // 2}'
             in out), out[-3000:]
-    assert f'{SNS}/right/camera_info changed mid-stream (size {W // 2}x{H // 2} -> {W}x{H}' \
-        in out
+    # the change back comes within the log's throttle period: /diagnostics says it at once
+    assert stereo_diagnosed(
+        stereo, f'{SNS}/right/camera_info changed mid-stream (size {W // 2}x{H // 2} -> {W}x{H}'
+    ), out[-3000:]
     assert stereo_diagnosed(stereo, 'changed mid-stream')
 
 

@@ -1,6 +1,5 @@
 """Guided silhouettes (issue 13): no empty scene, the background learned outside the model."""
 
-import cv2
 import numpy as np
 import pytest
 
@@ -9,6 +8,7 @@ from bodyfit_ros.driver.stages import GuidedSilhouetteStage
 from bodyfit_ros.errors import ImageError
 from bodyfit_ros.synth import StereoRenderer
 from bodyfit_ros.synth.presets import silhouette_preset
+from bodyfit_ros.synth.stand_in import model_mask_stand_in
 from bodyfit_ros.vision.camera import StereoCameraModel
 from bodyfit_ros.vision.guided_silhouette import (
     GuidedSilhouetteConfig,
@@ -35,17 +35,6 @@ def clip():
     return rig, frames
 
 
-def model_like(mask: np.ndarray, seed: int) -> np.ndarray:
-    """A stand-in for the model's projection: the true mask, shifted and eroded/dilated."""
-    rng = np.random.default_rng(seed)
-    shift = np.float32([[1, 0, rng.integers(-2, 3)], [0, 1, rng.integers(-2, 3)]])
-    moved = cv2.warpAffine(mask.astype(np.uint8), shift, mask.shape[::-1],
-                           flags=cv2.INTER_NEAREST)
-    kernel = np.ones((3, 3), np.uint8)
-    grown = cv2.dilate(moved, kernel) if rng.random() < 0.5 else cv2.erode(moved, kernel)
-    return grown.astype(bool)
-
-
 def test_iou_without_an_empty_lead_in_with_the_previous_frames_model(clip):
     rig, frames = clip
     stage = GuidedSilhouetteStage(rig)
@@ -55,8 +44,8 @@ def test_iou_without_an_empty_lead_in_with_the_previous_frames_model(clip):
         assert use.used == (index > 0)
         ious.append((iou(masks.left, frame.left_mask), iou(masks.right, frame.right_mask)))
         # the previous frame's "fit": its true masks, perturbed like a model's projection
-        stage.set_model_masks(frame.stamp_ns, model_like(frame.left_mask, index),
-                              model_like(frame.right_mask, index + 100))
+        stage.set_model_masks(frame.stamp_ns, model_mask_stand_in(frame.left_mask, index),
+                              model_mask_stand_in(frame.right_mask, index + 100))
     ious = np.array(ious)
     assert ious[0].min() > 0.6                    # from the disparity alone, frame 0
     # measured 0.77 min, 0.84 mean (the issue's goal, 0.92 on every frame, is not met)
@@ -172,8 +161,8 @@ def test_person_leaving_the_view_gives_empty_masks_and_a_clean_background(clip):
         # measured 0.94-0.96 on every frame
         assert iou(masks.left, frame.left_mask) > 0.9, index
         assert iou(masks.right, frame.right_mask) > 0.9, index
-        stage.set_model_masks(stamp, model_like(frame.left_mask, index),
-                              model_like(frame.right_mask, index + 100))
+        stage.set_model_masks(stamp, model_mask_stand_in(frame.left_mask, index),
+                              model_mask_stand_in(frame.right_mask, index + 100))
         stamp += FRAME_NS
 
 
