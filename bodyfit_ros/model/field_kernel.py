@@ -43,7 +43,9 @@ _OUT_F8_1 = _array(_types.float64, 1, False)
 _OUT_F8_2 = _array(_types.float64, 2, False)
 
 
-@numba.njit(inline='always', cache=True, error_model='numpy')
+@numba.njit(_types.float64(_IN_F8_2, _types.int64, _types.float64, _types.float64,
+                           _types.float64),
+            inline='always', cache=True, error_model='numpy')
 def _box_reach(part_boxes, b, x0, x1, x2):
     """Largest box coordinate ``max |u|`` of the point x in part b's box (> 1: outside).
 
@@ -59,7 +61,9 @@ def _box_reach(part_boxes, b, x0, x1, x2):
     return max(abs(u0), max(abs(u1), abs(u2)))
 
 
-@numba.njit(inline='always', cache=True, error_model='numpy')
+@numba.njit(_types.UniTuple(_types.float64, 3)(_IN_F8_2, _types.int64, _types.float64,
+                                              _types.float64, _types.float64),
+            inline='always', cache=True, error_model='numpy')
 def _ball_coordinates(ball_rows, k, x0, x1, x2):
     """``z_i = A_i x + b_i`` (eq. 5) of metaball i, whose 3×4 matrix is rows k..k+2."""
     z0 = (ball_rows[k, 0] * x0 + ball_rows[k, 1] * x1 + ball_rows[k, 2] * x2
