@@ -19,6 +19,7 @@ an unusable image or camera info) with one line naming what is wrong.
 import os
 import shutil
 import tempfile
+from binascii import crc32
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -211,8 +212,13 @@ class BagReader:
     @property
     def topics(self) -> dict[str, TopicInfo]:
         """Topics of the bag by name."""
-        return {name: TopicInfo(name, info.msgtype or '', int(info.msgcount))
-                for name, info in self._reader.topics.items()}
+        try:
+            return {str(name): TopicInfo(str(name), str(info.msgtype or ''),
+                                         int(info.msgcount))
+                    for name, info in self._reader.topics.items()}
+        except Exception as err:  # metadata values of the wrong type (a name that is a number)
+            raise BagFormatError(f'cannot list the topics of {self.path} (malformed '
+                                 f'metadata?): {type(err).__name__}: {err}') from err
 
     def require_topics(self, names: Iterable[str], msgtype: str | None = None) -> None:
         """Raise :class:`BagFormatError` naming the topics that are missing (or mistyped)."""
@@ -430,6 +436,7 @@ class BagWriter:
         self._writer.open()
         if compress and compression_level != 3:
             _set_chunk_compression_level(self._writer, compression_level)
+        self._chunk_crcs = _record_chunk_crcs(self._writer)
         self._connections: dict[str, object] = {}
         self._msgtypes: dict[str, str] = {}
 
@@ -509,6 +516,8 @@ class BagWriter:
             return self.path
         self._writer.close()
         self._writer = None
+        _write_chunk_crcs(self._tmp / self.path.name / f'{self.path.name}.mcap',
+                          self._chunk_crcs)
         os.replace(self._tmp / self.path.name, self.path)
         shutil.rmtree(self._tmp, ignore_errors=True)
         return self.path
@@ -533,6 +542,56 @@ def _set_chunk_compression_level(writer, level: int) -> None:
     from rosbags.rosbag2.storage_mcap import zstd
 
     storage.compressor = lambda data: zstd.compress(data, level=int(level))
+
+
+def _record_chunk_crcs(writer) -> list:
+    """CRC-32 of every chunk's uncompressed records, in the order the writer closes them.
+
+    rosbags' MCAP writer leaves each chunk's ``uncompressed_crc`` 0 ("not computed"), so a
+    damaged chunk of stored images decodes to other pixels without a word (zstd stores
+    noisy images as raw blocks). Its compressor sees each chunk's records: their CRC is
+    taken there and written into the file by :func:`_write_chunk_crcs`.
+    """
+    storage = getattr(writer, 'storage', None)
+    if storage is None or not hasattr(storage, 'compressor'):
+        raise BagFormatError('this rosbags version does not allow chunk checksums')
+    crcs: list[int] = []
+    compress = storage.compressor
+
+    def checksummed(data: bytes) -> bytes:
+        crcs.append(crc32(data))
+        return compress(data)
+
+    storage.compressor = checksummed
+    return crcs
+
+
+#: MCAP: the file's magic, the chunk record's opcode, and where a chunk record's
+#: ``uncompressed_crc`` lies after its opcode (1 byte) and length (8): start and end
+#: time and uncompressed size (3 × 8 bytes).
+_MCAP_MAGIC = b'\x89MCAP0\r\n'
+_MCAP_CHUNK = 0x06
+_CHUNK_CRC_OFFSET = 9 + 24
+
+
+def _write_chunk_crcs(path: Path, crcs: Sequence[int]) -> None:
+    """Write ``crcs`` into the chunk records of the MCAP file ``path``, in file order."""
+    with open(path, 'r+b') as f:
+        if f.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+            raise BagFormatError(f'{path} is not an MCAP file')
+        pos, chunk = len(_MCAP_MAGIC), 0
+        while chunk < len(crcs):
+            f.seek(pos)
+            header = f.read(9)
+            if len(header) < 9:
+                break
+            if header[0] == _MCAP_CHUNK:
+                f.seek(pos + _CHUNK_CRC_OFFSET)
+                f.write(int(crcs[chunk]).to_bytes(4, 'little'))
+                chunk += 1
+            pos += 9 + int.from_bytes(header[1:], 'little')
+        if chunk != len(crcs):
+            raise BagFormatError(f'{path}: {chunk} chunk records for {len(crcs)} chunks')
 
 
 def write_joint_states(path: str | os.PathLike,

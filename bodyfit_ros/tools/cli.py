@@ -13,6 +13,15 @@ from bodyfit_ros.errors import BodyfitError
 EXIT_ERROR = 2
 
 
+def one_line(message: str) -> str:
+    """``message`` with its line breaks and runs of white space made single spaces.
+
+    Messages of other libraries quoted in an error (a YAML parser's, with the offending
+    line under it) would otherwise break the one-line rule.
+    """
+    return ' '.join(message.split())
+
+
 def run_tool(name: str, main: Callable[[Sequence[str] | None], int | None],
              argv: Sequence[str] | None = None) -> int:
     """Run a tool's ``main(argv)`` and turn expected failures into one-line errors.
@@ -35,7 +44,7 @@ def run_tool(name: str, main: Callable[[Sequence[str] | None], int | None],
     try:
         status = main(argv)
     except BodyfitError as err:
-        print(f'{name}: error: {err}', file=sys.stderr)
+        print(f'{name}: error: {one_line(str(err))}', file=sys.stderr)
         return EXIT_ERROR
     except OSError as err:
         where = f' {err.filename}' if getattr(err, 'filename', None) else ''

@@ -1,11 +1,15 @@
 """Bag round trips: written with rosbags, read back with rosbags, mcap and rclpy."""
 
 import hashlib
+from binascii import crc32
 
 import numpy as np
 import pytest
 import yaml
+import zstandard
 from mcap.reader import make_reader
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
 
 from bodyfit_ros.errors import BagFormatError, ImageError
@@ -333,3 +337,26 @@ def test_a_bag_holding_fewer_messages_than_its_index_is_refused(tmp_path, stereo
         with pytest.raises(BagFormatError, match=f'damaged or truncated: {total - 1} of '
                                                  f'the {total} messages'):
             list(bag.raw_messages())
+
+
+def test_chunks_carry_checksums_that_catch_damaged_pixels(tmp_path, stereo_bag):
+    """Every chunk's CRC-32 is written (rosbags leaves 0) and checked by both readers."""
+    path = stereo_bag / 'bag.mcap'
+    with open(path, 'rb') as handle:
+        chunks = [r for r in StreamReader(handle, emit_chunks=True).records
+                  if isinstance(r, Chunk)]
+    assert chunks
+    for chunk in chunks:
+        raw = zstandard.ZstdDecompressor().decompress(chunk.data,
+                                                      max_output_size=chunk.uncompressed_size)
+        assert chunk.uncompressed_crc == crc32(raw) != 0
+    with open(path, 'rb') as handle:                 # the mcap reader accepts them
+        assert sum(1 for _ in make_reader(handle).iter_messages()) > 0
+    # one image's pixels overwritten inside a chunk: zstd alone decodes the damage
+    data = bytearray(path.read_bytes())
+    middle = len(data) // 2
+    data[middle:middle + 64] = bytes(255 - b for b in data[middle:middle + 64])
+    damaged = tmp_path / 'damaged.mcap'
+    damaged.write_bytes(bytes(data))
+    with open_bag(damaged) as bag, pytest.raises(BagFormatError, match='damaged or truncated'):
+        list(bag.raw_messages())
