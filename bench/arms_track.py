@@ -27,8 +27,8 @@ def start_arms_track(frames: int, driver_config: DriverConfig = DriverConfig()):
     frames : int
         Frames to track after the clicked one.
     driver_config : DriverConfig
-        Its silhouettes' ``background.learn_frames`` is set to the empty frames rendered
-        first.
+        Its silhouettes are set to the colour ``background`` learned from the empty frames
+        rendered first (``background.learn_frames`` = those frames).
 
     Returns
     -------
@@ -41,8 +41,11 @@ def start_arms_track(frames: int, driver_config: DriverConfig = DriverConfig()):
                             empty_frames=EMPTY_FRAMES)
     renderer = StereoRenderer(config)
     silhouettes = driver_config.silhouettes
-    driver_config = replace(driver_config, silhouettes=replace(silhouettes, background=replace(
-        silhouettes.background, learn_frames=EMPTY_FRAMES)))
+    # the colour background of the empty frames (what ``auto`` settles on here), so that
+    # the benchmarks can call its per-camera stages themselves
+    driver_config = replace(driver_config, silhouettes=replace(
+        silhouettes, method='background',
+        background=replace(silhouettes.background, learn_frames=EMPTY_FRAMES)))
     driver = StereoFrameDriver(default_body(), *renderer.calibration, driver_config,
                                clicks=simulated_clicks(renderer, EMPTY_FRAMES, 2.0, 0))
     rendered = [renderer.render_frame(i) for i in range(config.frame_count)]

@@ -1,14 +1,15 @@
 """Tracking accuracy on rendered sequences with exact truth (DESIGN.md §7).
 
 The renderer's body (capsules and ellipsoids on its own skeleton) is not the metaball
-model. Each sequence starts with empty frames (background), then the tracker starts from
-simulated clicks (2 px noise) on the first person frame and tracks every frame; the
-evaluator reports MPJPE, PA-MPJPE, limb-length error and coverage. Ablations re-run the
-same sequences without silhouettes (points only: the paper's Figure 1 set-up) and with
-the paper's algebraic point residual instead of the metric one.
+model. Each sequence starts with empty frames (``--empty-frames``, default 3), then the
+tracker starts from simulated clicks (2 px noise) on the first person frame and tracks
+every frame; the evaluator reports MPJPE, PA-MPJPE, limb-length error and coverage.
+Ablations re-run the same sequences without silhouettes (points only: the paper's
+Figure 1 set-up) and with the paper's algebraic point residual instead of the metric one.
 
 Run: ``.venv/bin/python bench/bench_accuracy.py [--quick] [--ablations] [--size 320x240]
-[--seed N] [--tracker JSON] [--frame JSON] [--region JSON] [--method background,guided]``
+[--seed N] [--empty-frames N] [--tracker JSON] [--frame JSON] [--region JSON]
+[--method auto,background,guided]``
 (``--seed``: another draw of the click noise; the tracked sequences are chaotic, so a
 second draw shows how much of a difference is luck; ``--tracker``, ``--frame`` and
 ``--region``: :class:`TrackerConfig`, :class:`FrameConfig` and :class:`StereoRegionConfig`
@@ -47,17 +48,17 @@ BODIES = {
 MOTIONS = ('arms', 'walk_turn', 'bend_squat')
 
 
-def sequences(quick: bool, width_px: int, height_px: int):
+def sequences(quick: bool, width_px: int, height_px: int, empty_frames: int = 3):
     duration = 1.5 if quick else 2.5
     rig = StereoRigConfig(width_px=width_px, height_px=height_px)
     for motion in MOTIONS:
         yield (f'{motion}, default 1.75 m',
                SequenceConfig(motion=(MotionSegment(motion, duration),), fps=15,
-                              empty_frames=3, rig=rig))
+                              empty_frames=empty_frames, rig=rig))
     for name, body in list(BODIES.items())[1:]:
         yield (f'walk_turn, {name}',
                SequenceConfig(body=body, motion=(MotionSegment('walk_turn', duration),),
-                              fps=15, empty_frames=3, rig=rig))
+                              fps=15, empty_frames=empty_frames, rig=rig))
 
 
 def variants(ablations: bool, tracker_changes: dict, frame_changes: dict,
@@ -96,6 +97,9 @@ def main() -> None:
                         '640x480; the focal length scales with the width)')
     parser.add_argument('--seed', type=int, default=0,
                         help='seed of the simulated click noise (default 0)')
+    parser.add_argument('--empty-frames', type=int, default=3,
+                        help='frames with nobody in view before the person (default 3; 0 = '
+                        'the person is in view from the first frame, which is clicked)')
     parser.add_argument('--only', default='',
                         help='run only the sequences whose name contains this text')
     parser.add_argument('--tracker', default='{}',
@@ -114,7 +118,8 @@ def main() -> None:
     width_px, height_px = (int(v) for v in args.size.lower().split('x'))
     tracker_changes, frame_changes = json.loads(args.tracker), json.loads(args.frame)
     region_changes = json.loads(args.region)
-    print(f'rendered {width_px}x{height_px}, 15 fps, click noise seed {args.seed}, '
+    print(f'rendered {width_px}x{height_px}, 15 fps, {args.empty_frames} empty frames, '
+          f'click noise seed {args.seed}, '
           f'tracker changes {tracker_changes}, frame changes {frame_changes}, '
           f'stereo region changes {region_changes}')
     print(f'{"sequence":<34s} {"variant":<38s} {"MPJPE":>7s} {"PA-MPJPE":>9s} '
@@ -124,7 +129,7 @@ def main() -> None:
                             variants(args.ablations, tracker_changes, frame_changes,
                                      region_changes, method)):
         scores = []
-        for name, sequence in sequences(args.quick, width_px, height_px):
+        for name, sequence in sequences(args.quick, width_px, height_px, args.empty_frames):
             if args.only not in name:
                 continue
             started = time.perf_counter()

@@ -18,8 +18,9 @@ from bodyfit_ros.vision.stereo import StereoConfig
 from bodyfit_ros.vision.subpixel import SubpixelConfig
 
 #: Silhouette methods shared by the node and the offline driver (silhouette_node also has
-#: ``'disparity'``); ``'guided'`` needs the disparity and uses the tracker's model masks.
-SILHOUETTE_METHODS = ('guided', 'background', 'median')
+#: ``'disparity'``); ``'guided'`` and ``'auto'`` need the disparity and use the tracker's
+#: model masks.
+SILHOUETTE_METHODS = ('auto', 'guided', 'background', 'median')
 
 
 @dataclass(frozen=True)
@@ -96,10 +97,13 @@ class SilhouetteStageConfig:
     """The silhouette stage of one camera."""
 
     method: str = setting(
-        'background', 'How the person is found: guided = from the disparity at start, then '
-        'around the fitted model\'s projection against a background learned outside it '
-        '(no empty scene needed); background = colour model of an empty scene seen first; '
-        'median = running temporal median.', choices=SILHOUETTE_METHODS, runtime=False)
+        'auto', 'How the person is found: auto = background when the first '
+        'background.learn_frames pairs are empty (nothing person-sized in front of the '
+        'scene in their disparity, and no clicked pair among them), else guided; guided = '
+        'from the disparity at start, then around the fitted model\'s projection against a '
+        'background learned outside it (no empty scene needed); background = colour model '
+        'of an empty scene seen first; median = running temporal median.',
+        choices=SILHOUETTE_METHODS, runtime=False)
     model_mask_max_age_s: float = setting(
         0.5, 'guided: the latest model mask is used when it is at most this much older than '
         'the images (else the silhouettes come without the model, from the disparity).',

@@ -28,6 +28,9 @@ from bodyfit_ros.vision.subpixel import refine_disparity
 #: Projections of a point this close to the camera plane are not laid on the grid, metres.
 MIN_GRID_DEPTH_M = 1e-9
 
+#: The ``prior`` of :class:`AutoSilhouetteStage`'s masks settled on the colour background.
+PRIOR_BACKGROUND = 'background'
+
 
 class StereoStage:
     """Rectify, match and (optionally) refine to sub-pixel; points in the left rectified frame.
@@ -261,6 +264,14 @@ class CameraSilhouette:
         return self._model is not None and self._model.ready
 
     @property
+    def learning(self) -> bool:
+        """Whether the next image is learned as the empty scene (``background`` only)."""
+        if self.config.method == 'median' or self._given is not None or self._learning_ended:
+            return False
+        learned = 0 if self._model is None else self._model.frames_learned
+        return learned < self.config.background.learn_frames
+
+    @property
     def image_shape(self) -> tuple | None:
         """Shape of the images learned so far (None: nothing learned yet)."""
         if self._model is not None and self._model.ready:
@@ -434,3 +445,119 @@ class GuidedSilhouetteStage:
             use = replace(use, used=False, message=f'{use.message}, not usable: '
                           + '; '.join(result.notes))
         return result, use
+
+
+#: What :class:`AutoSilhouetteStage` resolved to (its ``method``; None while undecided).
+AUTO_BACKGROUND, AUTO_GUIDED = 'background', 'guided'
+
+
+class AutoSilhouetteStage:
+    """``method:=auto``: the empty scene's colour background when there is one, else guided.
+
+    Most recordings start with the person already in view, and a background learned from
+    those frames learns the person (issue 13). This stage looks at every pair while the
+    background is being learned: a pair whose disparity has a near region (something
+    person-sized clearly in front of the scene, :func:`~bodyfit_ros.vision.
+    guided_silhouette.near_region`, cleaned of blobs under ``guided.near.
+    min_area_fraction``), or a pair known to show the person (the clicked one) before
+    ``background.learn_frames`` pairs were learned, settles it on the ``guided`` method
+    (:class:`GuidedSilhouetteStage`, which has learned the empty pairs seen so far, outside
+    their near regions); ``background.learn_frames`` empty pairs settle it on the colour
+    background (:class:`CameraSilhouette`, as ``method:=background``). The clicked pair
+    after at least one empty pair ends the learning there, as ``background`` does. Given
+    background images settle it on ``background`` at once. Once settled, the choice holds
+    until :meth:`reset` (a time jump, a new calibration).
+
+    Parameters
+    ----------
+    stereo : StereoCameraModel
+    config : SilhouetteStageConfig
+    backgrounds : (ndarray or None, ndarray or None), optional
+        Empty-scene images (raw) per camera.
+    """
+
+    def __init__(self, stereo: StereoCameraModel,
+                 config: SilhouetteStageConfig = SilhouetteStageConfig(),
+                 backgrounds=(None, None)):
+        self.config = config
+        self._backgrounds = tuple(backgrounds)
+        self.guided = GuidedSilhouetteStage(stereo, config, backgrounds)
+        self.colour = {side: CameraSilhouette(config, image)
+                       for side, image in zip(('left', 'right'), backgrounds, strict=True)}
+        self.method: str | None = None
+        self.reason = 'undecided: learning the background'
+        self._empty_pairs = 0
+        if all(image is not None for image in self._backgrounds):
+            self._settle(AUTO_BACKGROUND, 'background images given')
+
+    @property
+    def stereo(self) -> StereoCameraModel:
+        """The stereo pair."""
+        return self.guided.stereo
+
+    def reconfigure(self, config: SilhouetteStageConfig) -> None:
+        """Use new settings from the next pair on (what was learned is kept)."""
+        self.config = config
+        self.guided.reconfigure(config)
+        for extractor in self.colour.values():
+            extractor.config = config
+
+    def set_model_masks(self, stamp_ns: int, left: np.ndarray, right: np.ndarray) -> None:
+        """The body's projection at a fit (used once settled on ``guided``)."""
+        self.guided.set_model_masks(stamp_ns, left, right)
+
+    def clear_model_masks(self) -> None:
+        """Forget the model masks (the track was lost)."""
+        self.guided.clear_model_masks()
+
+    def _settle(self, method: str, reason: str) -> None:
+        self.method, self.reason = method, reason
+
+    def masks(self, left_raw: np.ndarray, right_raw: np.ndarray, disparity: np.ndarray,
+              stamp_ns: int, person_in_view: bool = False):
+        """The silhouettes of one raw pair, or None while the background is learned.
+
+        Parameters
+        ----------
+        left_raw, right_raw : ndarray, shape (H, W) or (H, W, 3)
+        disparity : ndarray, shape (H, W), float32, pixels
+            The pair's left rectified disparity.
+        stamp_ns : int
+        person_in_view : bool
+            The pair is known to show the person (the clicked pair or a later one).
+
+        Returns
+        -------
+        (GuidedMasks, ModelMaskUse) or None
+            None while the empty scene is learned (the colour background's lead-in).
+            Settled on ``background``, the masks' ``prior`` is ``'background'``.
+        """
+        if self.method is None:
+            # the guided stage learns every undecided pair (outside its near region), so
+            # that it knows the empty pairs seen so far if it is chosen
+            masks, use = self.guided.masks(left_raw, right_raw, disparity, stamp_ns)
+            if person_in_view:
+                if self._empty_pairs == 0 or not all(
+                        extractor.end_learning() for extractor in self.colour.values()):
+                    self._settle(AUTO_GUIDED, 'the clicked pair came before any empty pair: '
+                                 'guided silhouettes')
+                    return masks, use
+                self._settle(AUTO_BACKGROUND, f'background learned from {self._empty_pairs} '
+                             'empty pair(s) before the clicked one')
+            elif masks.left_near is not None and masks.left_near.any():
+                self._settle(AUTO_GUIDED, f'person in view after {self._empty_pairs} empty '
+                             f'pair(s): guided silhouettes')
+                return masks, use
+            else:
+                self._empty_pairs += 1
+        if self.method == AUTO_GUIDED:
+            return self.guided.masks(left_raw, right_raw, disparity, stamp_ns)
+        left = self.colour['left'].mask(left_raw)
+        right = self.colour['right'].mask(right_raw)
+        if self.method is None and not any(e.learning for e in self.colour.values()):
+            self._settle(AUTO_BACKGROUND, f'background learned from {self._empty_pairs} '
+                         'empty pair(s)')
+        if left is None or right is None:
+            return None
+        use = ModelMaskUse(False, None, 'background of the empty scene: no model mask needed')
+        return GuidedMasks(left, right, PRIOR_BACKGROUND, known_fraction=1.0), use

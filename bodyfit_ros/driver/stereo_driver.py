@@ -20,7 +20,10 @@ With the ``guided`` silhouettes the stereo stage runs first on every pair (the
 silhouettes need its disparity) and the body's projection at each fit is handed to the
 silhouette stage for the following pairs, as tracker_node's ``*/model_mask`` reach
 silhouette_node live (:class:`~bodyfit_ros.driver.stages.GuidedSilhouetteStage` picks the
-same model mask by stamp in both).
+same model mask by stamp in both). The default ``auto`` silhouettes
+(:class:`~bodyfit_ros.driver.stages.AutoSilhouetteStage`) take the same path: while the
+background is learned they wait as ``background`` does, then give the colour background's
+masks (the scene started empty) or the guided ones (the person was in view first).
 """
 
 from dataclasses import dataclass, replace
@@ -28,6 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from bodyfit_ros.driver.stages import (
+    AutoSilhouetteStage,
     CameraSilhouette,
     GuidedSilhouetteStage,
     ModelMaskUse,
@@ -117,6 +121,8 @@ class StereoFrameDriver:
         self.silhouettes = {}
         if config.silhouettes.method == 'guided':
             self.guided = GuidedSilhouetteStage(self.stereo_model, config.silhouettes, images)
+        elif config.silhouettes.method == 'auto':
+            self.guided = AutoSilhouetteStage(self.stereo_model, config.silhouettes, images)
         else:
             self.silhouettes = {side: CameraSilhouette(config.silhouettes, image)
                                 for side, image in zip(SIDES, images, strict=True)}
@@ -185,10 +191,20 @@ class StereoFrameDriver:
 
     def _process_guided(self, left_raw, right_raw, stamp_ns: int, frame_id: str,
                         color_order: str) -> PairResult:
-        """One pair with the ``guided`` silhouettes: stereo, silhouettes, tracking."""
+        """One pair with the ``guided`` or ``auto`` silhouettes: stereo, silhouettes, tracking."""
         stereo = self.stereo.process(self.stereo_model, left_raw, right_raw,
                                      color_order=color_order, stamp_ns=stamp_ns)
-        masks, use = self.guided.masks(left_raw, right_raw, stereo.disparity, stamp_ns)
+        if isinstance(self.guided, AutoSilhouetteStage):
+            clicks = self.tracking.clicks
+            out = self.guided.masks(left_raw, right_raw, stereo.disparity, stamp_ns,
+                                    person_in_view=clicks is not None
+                                    and stamp_ns >= clicks.stamp_ns)
+            if out is None:
+                return PairResult(FrameResult(stamp_ns, TrackState.WAITING,
+                                              message='learning the background'))
+            masks, use = out
+        else:
+            masks, use = self.guided.masks(left_raw, right_raw, stereo.disparity, stamp_ns)
         notes = tuple(Problem('silhouette', note, Severity.WARN) for note in masks.notes)
         if self.tracking.waiting_for_clicks(stamp_ns):
             frame = self.tracking.waiting_result(stamp_ns)

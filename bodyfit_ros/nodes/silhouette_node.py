@@ -2,8 +2,15 @@
 
 Topics (relative, so ``--ros-args -r __ns:=/stereo`` places them):
 
-- ``method:=guided`` (opt-in until it is measured on the standard sequences,
-  :class:`~bodyfit_ros.driver.stages.GuidedSilhouetteStage`, no empty scene needed):
+- ``method:=auto`` (default, :class:`~bodyfit_ros.driver.stages.AutoSilhouetteStage`):
+  subscribes what ``guided`` does (below). While the first ``background.learn_frames``
+  pairs are learned nothing is published; when they are empty (nothing person-sized in
+  front of the scene in their disparity) it goes on as ``background``, else — the person
+  was in view first — as ``guided``; one log line and ``silhouette_method`` in
+  ``/diagnostics`` say which.
+- ``method:=guided`` (:class:`~bodyfit_ros.driver.stages.GuidedSilhouetteStage`, no
+  empty scene needed; where the scene does start empty it costs a few mm against
+  ``background``, hence ``auto``):
   subscribes ``disparity``, both camera infos, ``left/image_raw`` and
   ``right/image_raw`` (paired with each disparity by stamp, as for ``disparity``), and
   tracker_node's ``left/model_mask`` / ``right/model_mask`` (mono8, the body's projection
@@ -12,7 +19,7 @@ Topics (relative, so ``--ros-args -r __ns:=/stereo`` places them):
   yet, too old, the wrong size) they come from the disparity alone and the diagnostics
   say so. A per-pixel background is learned outside the person's dilated projection.
   Stamps = the disparity's, frames = the camera infos'.
-- ``method:=background`` (default) or ``median``: subscribes ``left/image_raw`` and
+- ``method:=background`` or ``median``: subscribes ``left/image_raw`` and
   ``right/image_raw``; each image gives a silhouette with the image's stamp and
   ``frame_id`` on ``left/silhouette`` / ``right/silhouette``, in raw image pixels.
   ``background`` learns the empty scene from the first ``background.learn_frames`` images
@@ -157,6 +164,7 @@ def make_node():
     from stereo_msgs.msg import DisparityImage
 
     from bodyfit_ros.driver.stages import (
+        AutoSilhouetteStage,
         CameraSilhouette,
         GuidedSilhouetteStage,
         read_background_image,
@@ -193,7 +201,7 @@ def make_node():
             self._reset_lock = threading.Lock()
             self._resets = set()                    # workers to restart: 'left', 'right', ...
             self.subs = []
-            if self.method in ('disparity', 'guided'):
+            if self.method in ('disparity', 'guided', 'auto'):
                 self.calibration = StereoCalibration(
                     lambda side: self.resolve_topic_name(f'{side}/camera_info'))
                 self.disp_model = None
@@ -206,12 +214,12 @@ def make_node():
                                            name='silhouette-disparity',
                                            depth=v['worker.queue_depth'])
                 guard = self.diagnostics.guard
-                if self.method == 'guided':
+                if self.method in ('guided', 'auto'):
                     for s in SIDES:
                         self.subs.append(create_subscription(
                             self, Image, f'{s}/model_mask',
                             guard(lambda m, s=s: self._on_model_mask(s, m)), sub_qos))
-                if self.method == 'guided' or v['disparity.refine_edges']:
+                if self.method in ('guided', 'auto') or v['disparity.refine_edges']:
                     self.sync = Synchronizer(
                         3, self.worker.submit,
                         tolerance_ns=int(round(v['disparity.sync_tolerance_ms'] * 1e6)),
@@ -282,7 +290,7 @@ def make_node():
                 self.sync.reset()
             with self._reset_lock:
                 self._resets.update(SIDES + ('stereo',))
-            if self.method == 'guided':
+            if self.method in ('guided', 'auto'):
                 with self._model_lock:
                     self._model_masks = dict.fromkeys(SIDES)
             self.diagnostics.problem('time', describe_jump(
@@ -384,7 +392,7 @@ def make_node():
                 self.diagnostics.problem(key, f'disparity at {stamp_s:.6f} s skipped: {err}',
                                          ERROR)
                 return
-            if self.method == 'guided':
+            if self.method in ('guided', 'auto'):
                 self._process_guided(stereo, disparity, images, msg.header.stamp)
                 return
             if self.disp_model is None or self.disp_model.stereo is not stereo:
@@ -433,18 +441,30 @@ def make_node():
                 for s in SIDES:
                     path = self.values[f'background.{s}_image']
                     backgrounds.append(read_background_image(path) if path else None)
-                self.guided = GuidedSilhouetteStage(stereo, self.stage_config, backgrounds)
+                stage_type = (AutoSilhouetteStage if self.method == 'auto'
+                              else GuidedSilhouetteStage)
+                self.guided = stage_type(stereo, self.stage_config, backgrounds)
             stage = self.guided
             stage.reconfigure(self.stage_config)
             latest = self._latest_model_masks()
             if latest is not None:
                 stage.set_model_masks(*latest)
+            undecided = getattr(stage, 'method', '') is None
             try:
-                masks, use = stage.masks(images[0], images[1], disparity, stamp_ns)
+                out = stage.masks(images[0], images[1], disparity, stamp_ns)
             except ImageError as err:
                 self.diagnostics.problem('image', f'images at {stamp_s:.6f} s skipped: '
                                          f'{err}', ERROR)
                 return
+            if undecided and stage.method is not None:
+                self.get_logger().info(f'silhouette_node: method auto → {stage.method} '
+                                       f'({stage.reason})')
+                self.diagnostics.set_values(silhouette_method=stage.method)
+            if out is None:                 # auto, learning the empty scene
+                self.diagnostics.set_values(silhouette_method='undecided: learning the '
+                                            'background')
+                return
+            masks, use = out
             for note in masks.notes:
                 self.diagnostics.problem('model_mask' if 'model mask' in note
                                          else 'background', f'images at {stamp_s:.6f} s: '
@@ -469,7 +489,7 @@ def make_node():
             return image
 
         def close(self) -> None:
-            if self.method in ('disparity', 'guided'):
+            if self.method in ('disparity', 'guided', 'auto'):
                 self.worker.stop()
             else:
                 for w in self.workers.values():

@@ -14,8 +14,9 @@ it and breaks the copy in one way hypothesis draws:
 ``track_bag``, ``refine_shape`` and ``play_bag`` then run in this process on the copy.
 Each must exit 0 or exit 2 with exactly one ``<tool>: error: ...`` line on stderr (no
 traceback); on exit 2 no output exists; the input is never modified; Python allocations
-stay below :data:`PEAK_BYTES` (sizes are checked against the payload before anything is
-allocated). A hang fails the test through pytest-timeout. ``evaluate`` gets malformed
+of a refused bag stay below :data:`PEAK_BYTES` (sizes are checked against the payload
+before anything is allocated), of a bag read through below :data:`PEAK_BYTES_RUN`. A
+hang fails the test through pytest-timeout. ``evaluate`` gets malformed
 truth and prediction files the same way.
 """
 
@@ -53,8 +54,12 @@ pytestmark = pytest.mark.timeout(300)
 
 CONFIG = SequenceConfig(motion=(MotionSegment('stand', 0.2),), empty_frames=1, fps=10.0,
                         rig=StereoRigConfig(width_px=96, height_px=72), seed=3)
-#: Largest Python allocation a tool may make on a malformed 50 kB bag, bytes.
+#: Largest Python allocation a tool may make on a malformed 50 kB bag it refuses, bytes.
 PEAK_BYTES = 64 * 2**20
+#: ... and on one it reads through (a break that leaves the bag valid, or damage the tool
+#: survives): the tracker's, batch fit's and report's working set, 181 MB measured for
+#: refine_shape on the intact bag.
+PEAK_BYTES_RUN = 512 * 2**20
 
 FUZZ = fuzz_settings(12)       # each bag runs three tools
 FUZZ_FILES = fuzz_settings(30)  # evaluate alone: cheap
@@ -324,7 +329,8 @@ def check_outcome(name, status, stderr, peak, output=None):
     """Exit 0, or exit 2 with one line and no output; bounded allocation."""
     assert status in (0, 2), f'{name} exited {status}: {stderr}'
     assert 'Traceback' not in stderr, stderr
-    assert peak < PEAK_BYTES, f'{name} allocated {peak} bytes'
+    limit = PEAK_BYTES if status == 2 else PEAK_BYTES_RUN
+    assert peak < limit, f'{name} allocated {peak} bytes (exit {status})'
     if status == 2:
         lines = [line for line in stderr.splitlines()
                  if line.startswith(f'{name}: error:')]

@@ -203,80 +203,132 @@ def test_disparity_method(rig, frames, refine):
     assert config.max_disparity == 63
 
 
+class DisparityFeed:
+    """What stereo_node and tracker_node send a guided or auto silhouette_node, by hand."""
+
+    def __init__(self, test, ns: str, rig):
+        from stereo_msgs.msg import DisparityImage
+
+        self.ns, self.rig = ns, rig
+        self.matcher = StereoProcessor(StereoConfig())
+        self.disparity = test.publisher(DisparityImage, f'{ns}/disparity',
+                                        make_qos('reliable', 20))
+        self.images = {s: test.publisher(Image, f'{ns}/{s}/image_raw', make_qos('reliable', 20))
+                       for s in ('left', 'right')}
+        self.model = {s: test.publisher(Image, f'{ns}/{s}/model_mask', make_qos('reliable', 20))
+                      for s in ('left', 'right')}
+        self.infos = {s: test.publisher(CameraInfo, f'{ns}/{s}/camera_info') for s in
+                      ('left', 'right')}
+        self.got = {s: test.collect(Image, f'{ns}/{s}/silhouette') for s in ('left', 'right')}
+        self.publishers = [self.disparity, *self.images.values(), *self.model.values(),
+                           *self.infos.values()]
+
+    def publish(self, stamp, pair):
+        """Camera infos, then the raw pair and its disparity, all with ``stamp``."""
+        rig = self.rig
+        for side, cal in (('left', rig.left.calibration), ('right', rig.right.calibration)):
+            self.infos[side].publish(conv.calibration_to_camera_info(cal))
+        time.sleep(0.05)
+        result = self.matcher.process(rig, *pair)
+        publish_pair(self.images, *pair, stamp)
+        self.disparity.publish(conv.disparity_to_msg(
+            result.disparity, rig.f_px, rig.baseline_m, result.min_disparity,
+            result.max_disparity, result.delta_d, result.valid_window, stamp=stamp,
+            frame_id='left_optical'))
+
+    def publish_model(self, stamp, masks):
+        for side, mask in zip(('left', 'right'), masks, strict=True):
+            self.model[side].publish(conv.numpy_to_image(
+                np.where(mask, 255, 0).astype(np.uint8), 'mono8', stamp=stamp,
+                frame_id=f'{side}_optical'))
+
+    def served(self, stamp, timeout_s=15.0):
+        return wait_until(lambda: all(any(conv.stamp_to_ns(m) == stamp for m in self.got[s])
+                                      for s in ('left', 'right')), timeout_s)
+
+    def silhouette(self, side, stamp):
+        msg = next(m for m in self.got[side] if conv.stamp_to_ns(m) == stamp)
+        assert msg.header.frame_id == f'{side}_optical' and msg.encoding == 'mono8'
+        return conv.image_to_numpy(msg) == 255
+
+    def first_served(self, pair, stamp):
+        """Publish ``pair`` until discovery has settled (infos may be lost first)."""
+        for _ in range(10):
+            stamp += 1000
+            self.publish(stamp, pair)
+            if self.served(stamp, 3.0):
+                break
+        return stamp
+
+
 def test_guided_method_uses_the_model_masks_and_reports_bad_ones(rig, frames):
     """The guided method: no empty scene, model masks by stamp, bad ones reported."""
-    from stereo_msgs.msg import DisparityImage
-
-    matcher = StereoProcessor(StereoConfig())
     person = frames['person']
-    result = matcher.process(rig, *person)
     ns = '/guided'
     with NodeProcess('silhouette_node', ['-r', f'__ns:={ns}', '-p', 'method:=guided', '-p',
                                          'log.throttle_s:=0.1']) \
             as proc, TestNode('sil_guided_test') as test:
-        pub = test.publisher(DisparityImage, f'{ns}/disparity', make_qos('reliable', 20))
-        images = {s: test.publisher(Image, f'{ns}/{s}/image_raw', make_qos('reliable', 20))
-                  for s in ('left', 'right')}
-        model = {s: test.publisher(Image, f'{ns}/{s}/model_mask', make_qos('reliable', 20))
-                 for s in ('left', 'right')}
-        infos = {s: test.publisher(CameraInfo, f'{ns}/{s}/camera_info') for s in
-                 ('left', 'right')}
-        got = {s: test.collect(Image, f'{ns}/{s}/silhouette') for s in ('left', 'right')}
-        assert test.wait_for_subscribers([pub, *images.values(), *model.values(),
-                                          *infos.values()]), proc.output()
+        feed = DisparityFeed(test, ns, rig)
+        assert test.wait_for_subscribers(feed.publishers), proc.output()
         assert wait_until(lambda: test.node.count_publishers(f'{ns}/right/silhouette'), 20)
-
-        def publish(stamp):
-            for side, cal in (('left', rig.left.calibration),
-                              ('right', rig.right.calibration)):
-                infos[side].publish(conv.calibration_to_camera_info(cal))
-            time.sleep(0.05)
-            publish_pair(images, *person, stamp)
-            pub.publish(conv.disparity_to_msg(
-                result.disparity, rig.f_px, rig.baseline_m, result.min_disparity,
-                result.max_disparity, result.delta_d, result.valid_window, stamp=stamp,
-                frame_id='left_optical'))
-
-        def publish_model(stamp, masks):
-            for side, mask in zip(('left', 'right'), masks, strict=True):
-                model[side].publish(conv.numpy_to_image(
-                    np.where(mask, 255, 0).astype(np.uint8), 'mono8', stamp=stamp,
-                    frame_id=f'{side}_optical'))
-
-        def served(stamp, timeout_s=15.0):
-            return wait_until(lambda: all(any(conv.stamp_to_ns(m) == stamp for m in got[s])
-                                          for s in ('left', 'right')), timeout_s)
-
-        stamp = START
-        for _ in range(10):        # (until discovery has settled: infos may be lost first)
-            stamp += 1000
-            publish(stamp)         # the person in view at once: from the disparity
-            if served(stamp, 3.0):
-                break
-        assert served(stamp), proc.output()
-        publish_model(stamp, frames['masks'])        # the tracker's fit of that frame
+        stamp = feed.first_served(person, START)   # the person in view at once: disparity
+        assert feed.served(stamp), proc.output()
+        feed.publish_model(stamp, frames['masks'])        # the tracker's fit of that frame
         time.sleep(0.3)
         for _ in range(3):
             stamp += 66_666_667
-            publish(stamp)
-            assert served(stamp), proc.output()
+            feed.publish(stamp, person)
+            assert feed.served(stamp), proc.output()
         for side, truth in zip(('left', 'right'), frames['masks'], strict=True):
-            msg = next(m for m in got[side] if conv.stamp_to_ns(m) == stamp)
-            assert msg.header.frame_id == f'{side}_optical' and msg.encoding == 'mono8'
-            assert sil.iou(conv.image_to_numpy(msg) == 255, truth) >= 0.85
+            assert sil.iou(feed.silhouette(side, stamp), truth) >= 0.85
         # a model mask of the wrong size: reported, ignored, the silhouettes still come
-        publish_model(stamp, [np.ones((10, 12), bool)] * 2)
+        feed.publish_model(stamp, [np.ones((10, 12), bool)] * 2)
         time.sleep(0.3)
         stamp += 66_666_667
-        publish(stamp)
-        assert served(stamp), proc.output()
+        feed.publish(stamp, person)
+        assert feed.served(stamp), proc.output()
         assert proc.wait_output('model mask ignored: size 12x10 differs'), proc.output()
         # model masks that stop coming: too old after model_mask_max_age_s, reported
         stamp += 2_000_000_000
-        publish(stamp)
-        assert served(stamp), proc.output()
+        feed.publish(stamp, person)
+        assert feed.served(stamp), proc.output()
         assert proc.wait_output('s old (> 0.5 s): silhouettes from the disparity'), \
             proc.output()
+
+
+@pytest.mark.parametrize('lead_in', [0, 3])
+def test_the_default_method_learns_an_empty_scene_or_goes_guided(rig, frames, lead_in):
+    """``auto``: three empty pairs learned as the background; the person first: guided."""
+    ns = f'/auto{lead_in}'
+    person = frames['person']
+    with NodeProcess('silhouette_node', ['-r', f'__ns:={ns}', '-p',
+                                         'background.learn_frames:=3']) \
+            as proc, TestNode(f'sil_auto{lead_in}_test') as test:
+        feed = DisparityFeed(test, ns, rig)
+        assert test.wait_for_subscribers(feed.publishers), proc.output()
+        assert wait_until(lambda: test.node.count_publishers(f'{ns}/right/silhouette'), 20)
+        stamp = START
+        if lead_in:
+            # nothing comes while the empty scene is learned (each pair waited for: the
+            # node's worker keeps only the latest; the first may come before the camera
+            # infos and be skipped, so empty pairs go on until three were learned)
+            learned = 'method auto → background (background learned from 3 empty pair(s))'
+            for k in range(8):
+                stamp += 66_666_667
+                feed.publish(stamp, frames['empty'][k % len(frames['empty'])])
+                assert not feed.served(stamp, 1.5)
+                if learned in proc.output():
+                    break
+            assert proc.wait_output(learned), proc.output()
+            stamp += 66_666_667
+            feed.publish(stamp, person)
+        else:
+            stamp = feed.first_served(person, stamp)
+            assert proc.wait_output('method auto → guided (person in view after 0 empty '
+                                    'pair(s)'), proc.output()
+        assert feed.served(stamp), proc.output()
+        for side, truth in zip(('left', 'right'), frames['masks'], strict=True):
+            assert sil.iou(feed.silhouette(side, stamp), truth) >= (0.9 if lead_in else 0.75)
 
 
 def test_large_images_at_30_hz_arrive_without_loss():
