@@ -91,7 +91,7 @@
     worker.queue_depth: 1
 /**/silhouette_node:
   ros__parameters:
-    # How the person is found: auto = background when the first background.learn_frames pairs are empty (nothing person-sized in front of the scene in their disparity, and no clicked pair among them), else guided; guided = from the disparity at start, then around the fitted model's projection against a background learned outside it (no empty scene needed); background = colour model of an empty scene seen first; median = running temporal median. disparity = in front of the background disparity of an empty scene seen first.
+    # How the person is found: auto = background learned from the empty pairs seen before the person (nothing person-sized in front of the scene in their disparity, the clicked pair not among them; at most background.learn_frames), guided when the first pair shows the person; guided = from the disparity at start, then around the fitted model's projection against a background learned outside it (no empty scene needed); background = colour model of an empty scene seen first; median = running temporal median. disparity = in front of the background disparity of an empty scene seen first.
     method: 'auto'
     # guided: the latest model mask is used when it is at most this much older than the images (else the silhouettes come without the model, from the disparity), seconds.
     model_mask_max_age_s: 0.5

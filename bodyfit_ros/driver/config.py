@@ -97,9 +97,10 @@ class SilhouetteStageConfig:
     """The silhouette stage of one camera."""
 
     method: str = setting(
-        'auto', 'How the person is found: auto = background when the first '
-        'background.learn_frames pairs are empty (nothing person-sized in front of the '
-        'scene in their disparity, and no clicked pair among them), else guided; guided = '
+        'auto', 'How the person is found: auto = background learned from the empty pairs '
+        'seen before the person (nothing person-sized in front of the scene in their '
+        'disparity, the clicked pair not among them; at most background.learn_frames), '
+        'guided when the first pair shows the person; guided = '
         'from the disparity at start, then around the fitted model\'s projection against a '
         'background learned outside it (no empty scene needed); background = colour model '
         'of an empty scene seen first; median = running temporal median.',

@@ -460,11 +460,12 @@ class AutoSilhouetteStage:
     person-sized clearly in front of the scene, :func:`~bodyfit_ros.vision.
     guided_silhouette.near_region`, cleaned of blobs under ``guided.near.
     min_area_fraction``), or a pair known to show the person (the clicked one) before
-    ``background.learn_frames`` pairs were learned, settles it on the ``guided`` method
-    (:class:`GuidedSilhouetteStage`, which has learned the empty pairs seen so far, outside
-    their near regions); ``background.learn_frames`` empty pairs settle it on the colour
-    background (:class:`CameraSilhouette`, as ``method:=background``). The clicked pair
-    after at least one empty pair ends the learning there, as ``background`` does. Given
+    ``background.learn_frames`` pairs were learned ends the lead-in: on the first pair it
+    settles the stage on the ``guided`` method (:class:`GuidedSilhouetteStage`), after at
+    least one empty pair on the colour background learned from those (a short lead-in, or
+    one whose first pairs were lost on the way, still beats no empty scene: 42 against
+    62 mm on the demo bag's motions). ``background.learn_frames`` empty pairs settle it on
+    the colour background (:class:`CameraSilhouette`, as ``method:=background``). Given
     background images settle it on ``background`` at once. Once settled, the choice holds
     until :meth:`reset` (a time jump, a new calibration).
 
@@ -536,18 +537,18 @@ class AutoSilhouetteStage:
             # the guided stage learns every undecided pair (outside its near region), so
             # that it knows the empty pairs seen so far if it is chosen
             masks, use = self.guided.masks(left_raw, right_raw, disparity, stamp_ns)
-            if person_in_view:
+            seen = masks.left_near is not None and masks.left_near.any()
+            if person_in_view or seen:
+                which = 'the clicked one' if person_in_view else 'the person came into view'
                 if self._empty_pairs == 0 or not all(
                         extractor.end_learning() for extractor in self.colour.values()):
-                    self._settle(AUTO_GUIDED, 'the clicked pair came before any empty pair: '
-                                 'guided silhouettes')
+                    self._settle(AUTO_GUIDED, f'person in view after {self._empty_pairs} '
+                                 'empty pair(s): guided silhouettes')
                     return masks, use
+                # a shorter lead-in than learn_frames (or pairs lost on the way) still
+                # beats no empty scene at all
                 self._settle(AUTO_BACKGROUND, f'background learned from {self._empty_pairs} '
-                             'empty pair(s) before the clicked one')
-            elif masks.left_near is not None and masks.left_near.any():
-                self._settle(AUTO_GUIDED, f'person in view after {self._empty_pairs} empty '
-                             f'pair(s): guided silhouettes')
-                return masks, use
+                             f'empty pair(s) before {which}')
             else:
                 self._empty_pairs += 1
         if self.method == AUTO_GUIDED:

@@ -78,22 +78,22 @@ def test_a_person_in_view_from_the_first_pair_gives_the_guided_silhouettes(witho
         np.testing.assert_array_equal(masks.right, expected.right)
         # the colour background would have learned the person; these find them
         assert iou(masks.left, frame.left_mask) > 0.5
-    assert 'after 0 empty pair' in auto.reason
+    assert 'after 0 empty pair' in auto.reason, auto.reason
 
 
-def test_a_person_who_enters_during_the_lead_in_switches_to_guided(with_lead_in,
-                                                                   without_lead_in):
+def test_a_person_who_enters_during_the_lead_in_ends_it(with_lead_in):
     rig, empty = with_lead_in
-    _, person = without_lead_in
     auto = AutoSilhouetteStage(rig, _config())
     frame, disparity = empty[0]
     assert auto.masks(frame.left_raw, frame.right_raw, disparity, frame.stamp_ns) is None
     assert auto.method is None
-    frame, disparity = person[1]
-    masks, _ = auto.masks(frame.left_raw, frame.right_raw, disparity, frame.stamp_ns)
-    assert auto.method == 'guided' and 'after 1 empty pair' in auto.reason
-    # the guided background learned the empty pair whole: known almost everywhere
-    assert masks.known_fraction > 0.8
+    # the person in front of the scene after one empty pair of three: that pair's colour
+    # background, as for a clicked pair (a lead-in whose first pairs were lost, live)
+    frame, disparity = empty[LEARN_FRAMES]           # the first pair with the person
+    out = auto.masks(frame.left_raw, frame.right_raw, disparity, frame.stamp_ns)
+    assert auto.method == 'background', auto.reason
+    assert 'from 1 empty pair(s) before the person came into view' in auto.reason
+    assert out is not None and iou(out[0].left, frame.left_mask) > 0.8
 
 
 def test_the_clicked_pair_ends_the_lead_in_or_starts_guided(with_lead_in, without_lead_in):
