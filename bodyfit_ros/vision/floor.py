@@ -3,7 +3,10 @@
 Stereo points of the floor around a person's feet fall inside the (dilated) silhouette
 and would pull the model's feet into the ground. The floor is found once, in frames with
 nobody in view, by RANSAC over planes roughly perpendicular to the camera's up direction,
-refined by least squares on the inliers.
+refined by least squares on the inliers. The floor is the lowest surface in view, so the
+candidate planes are drawn through the lowest points: where the floor is a small share of
+the cloud (a person and a wall fill most of the image) three points drawn from all of
+them would rarely all lie on it.
 """
 
 from dataclasses import dataclass
@@ -36,7 +39,7 @@ class Plane:
 
 def fit_floor(points, up=(0.0, -1.0, 0.0), max_tilt_rad: float = 0.35,
               tolerance_m: float = 0.02, iterations: int = 200, min_inliers: int = 500,
-              seed: int = 0) -> Plane | None:
+              seed: int = 0, low_fraction: float = 0.25) -> Plane | None:
     """The dominant plane whose normal is within ``max_tilt_rad`` of ``up``.
 
     Parameters
@@ -53,6 +56,9 @@ def fit_floor(points, up=(0.0, -1.0, 0.0), max_tilt_rad: float = 0.35,
         Fewer supporting points: no floor (None).
     seed : int
         RANSAC's random seed (the result is deterministic).
+    low_fraction : float
+        Candidate planes go through three of this lowest share of the points (along
+        ``up``); every point counts as support.
 
     Returns
     -------
@@ -67,10 +73,16 @@ def fit_floor(points, up=(0.0, -1.0, 0.0), max_tilt_rad: float = 0.35,
     if len(cloud) < max(3, min_inliers):
         return None
     rng = np.random.default_rng(seed)
+    if not 0.0 < low_fraction <= 1.0:
+        raise InputError(f'low_fraction must be in (0, 1], got {low_fraction}')
     sample = cloud if len(cloud) <= 20000 else cloud[rng.choice(len(cloud), 20000, False)]
+    heights = sample @ up
+    low = sample[heights <= np.quantile(heights, low_fraction)]
+    if len(low) < 3:
+        low = sample
     best, best_count = None, 0
     for _ in range(iterations):
-        a, b, c = sample[rng.choice(len(sample), 3, replace=False)]
+        a, b, c = low[rng.choice(len(low), 3, replace=False)]
         normal = np.cross(b - a, c - a)
         norm = np.linalg.norm(normal)
         if norm < 1e-9:

@@ -63,6 +63,29 @@ def test_floor_plane_is_found_among_clutter():
                                                                          abs=0.02)
 
 
+def test_a_floor_that_is_a_small_share_of_the_points_is_found():
+    # a person and a wall fill the view; the floor is 4 % of the points (the tall
+    # person's clicked pair at 640x480: three points drawn from all of them were on the
+    # floor too rarely, and a plane through the feet and the wall's foot won)
+    rng = np.random.default_rng(4)
+    x, z = rng.uniform(-2, 2, 400), rng.uniform(3, 4.5, 400)
+    floor = np.column_stack([x, 1.17 + rng.normal(0, 0.005, 400), z])
+    wall = np.column_stack([rng.uniform(-2, 2, 7000), rng.uniform(-1.5, 1.17, 7000),
+                            np.full(7000, 4.6)])
+    person = np.column_stack([rng.normal(0, 0.15, 2600), rng.uniform(-0.7, 1.17, 2600),
+                              rng.normal(2.7, 0.1, 2600)])
+    cloud = np.vstack([floor, wall, person])
+    plane = fit_floor(cloud, min_inliers=300)
+    assert plane is not None
+    assert np.degrees(np.arccos(plane.normal @ [0.0, -1.0, 0.0])) < 1.0
+    assert np.abs(plane.height(floor)).max() < 0.03
+    # candidates drawn from all the points (the former sampling) miss it
+    drawn_from_all = fit_floor(cloud, min_inliers=300, low_fraction=1.0)
+    assert drawn_from_all is None or np.abs(drawn_from_all.height(floor)).mean() > 0.03
+    with pytest.raises(InputError, match='low_fraction'):
+        fit_floor(cloud, low_fraction=0.0)
+
+
 def test_no_floor_in_a_scene_without_one():
     rng = np.random.default_rng(3)
     wall = np.column_stack([rng.uniform(-2, 2, 3000), rng.uniform(-1, 1, 3000),
