@@ -9,13 +9,13 @@ Figure 1 set-up) and with the paper's algebraic point residual instead of the me
 
 Run: ``.venv/bin/python bench/bench_accuracy.py [--quick] [--ablations] [--size 320x240]
 [--seed N] [--empty-frames N] [--tracker JSON] [--frame JSON] [--region JSON]
-[--method auto,background,guided]``
+[--guided JSON] [--method auto,background,guided]``
 (``--seed``: another draw of the click noise; the tracked sequences are chaotic, so a
 second draw shows how much of a difference is luck; ``--tracker``, ``--frame`` and
 ``--region``: :class:`TrackerConfig`, :class:`FrameConfig` and :class:`StereoRegionConfig`
 changes, e.g. ``'{"cost_tol": 0.01}'`` or ``'{"enabled": true}'`` for stereo only around
-the previous fit; ``--method``: the silhouette methods compared, each run on every
-sequence).
+the previous fit; ``--guided``: :class:`GuidedSilhouetteConfig` changes; ``--method``:
+the silhouette methods compared, each run on every sequence).
 """
 
 import os
@@ -62,8 +62,11 @@ def sequences(quick: bool, width_px: int, height_px: int, empty_frames: int = 3)
 
 
 def variants(ablations: bool, tracker_changes: dict, frame_changes: dict,
-             region_changes: dict | None = None, method: str | None = None):
+             region_changes: dict | None = None, method: str | None = None,
+             guided_changes: dict | None = None):
     base = DriverConfig()
+    base = replace(base, silhouettes=replace(base.silhouettes, guided=replace(
+        base.silhouettes.guided, **(guided_changes or {}))))
     base = replace(base, stereo=replace(base.stereo, region=replace(base.stereo.region,
                                                                     **(region_changes or {}))))
     label = ''
@@ -111,6 +114,10 @@ def main() -> None:
     parser.add_argument('--region', default='{}',
                         help='StereoRegionConfig fields to change (stereo only around the '
                         'previous fit), as a JSON object (e.g. \'{"enabled": true}\')')
+    parser.add_argument('--guided', default='{}',
+                        help='GuidedSilhouetteConfig fields to change (the silhouettes '
+                        'without an empty lead-in), as a JSON object (e.g. '
+                        '\'{"near_log_odds": 2.0}\')')
     parser.add_argument('--method', default='',
                         help='comma-separated silhouette methods to compare (default: the '
                         'configured one)')
@@ -118,16 +125,17 @@ def main() -> None:
     width_px, height_px = (int(v) for v in args.size.lower().split('x'))
     tracker_changes, frame_changes = json.loads(args.tracker), json.loads(args.frame)
     region_changes = json.loads(args.region)
+    guided_changes = json.loads(args.guided)
     print(f'rendered {width_px}x{height_px}, 15 fps, {args.empty_frames} empty frames, '
           f'click noise seed {args.seed}, '
           f'tracker changes {tracker_changes}, frame changes {frame_changes}, '
-          f'stereo region changes {region_changes}')
+          f'stereo region changes {region_changes}, guided changes {guided_changes}')
     print(f'{"sequence":<34s} {"variant":<38s} {"MPJPE":>7s} {"PA-MPJPE":>9s} '
           f'{"limb %":>7s} {"cover %":>8s} {"lost":>5s} {"ms/frame":>9s} {"width":>6s}')
     methods = args.method.split(',') if args.method else [None]
     for variant, config in (v for method in methods for v in
                             variants(args.ablations, tracker_changes, frame_changes,
-                                     region_changes, method)):
+                                     region_changes, method, guided_changes)):
         scores = []
         for name, sequence in sequences(args.quick, width_px, height_px, args.empty_frames):
             if args.only not in name:

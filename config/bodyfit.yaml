@@ -133,8 +133,8 @@
     guided.prior_log_odds: 2.5
     # The same for the near region (before a fit: SGBM widens it, the colours must be able to overrule it).
     guided.near_prior_log_odds: 1.0
-    # Where the background is unknown: the near region's vote (disparity: in front of the scene or not), log odds.
-    guided.near_log_odds: 0.0
+    # Where the background is unknown: the near region's vote (disparity: in front of the scene or not), log odds; with the colours it can overrule the model prior where the person moved out of the previous fit's projection.
+    guided.near_log_odds: 2.0
     # Where the background is unknown: the largest vote of the depth layers (which of the person's and the scene's disparity matches the two images better near the near region, bodyfit_ros.vision.depth_layers), log odds (0 = not used).
     guided.depth_layer_log_odds: 0.0
     # How far from the near region the depth layers are tried, at 320 px, pixels.
@@ -345,6 +345,8 @@
     frame.doubtful_outline_px: 0
     # Depth step that counts as an edge for doubtful_outline_px, metres.
     frame.doubtful_depth_m: 0.3
+    # Use the silhouette pixels marked doubtful (mono8 128: the person only because the model's projection at the previous fit says so, the background there unknown) like the others; off = their outline pixels are left out and no coverage ray goes through them (they repeat the previous fit, they do not observe this frame).
+    frame.use_doubtful_labels: false
     # Keep only stereo points whose left pixel lies on the (dilated) silhouette.
     frame.mask_points: true
     # Dilation of the silhouette for mask_points, pixels.

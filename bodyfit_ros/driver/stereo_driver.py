@@ -46,6 +46,7 @@ from bodyfit_ros.fit.initialize import Clicks
 from bodyfit_ros.fit.tracker import TrackState
 from bodyfit_ros.vision.calibration import CameraCalibration
 from bodyfit_ros.vision.camera import StereoCameraModel
+from bodyfit_ros.vision.silhouette import to_mono8
 from bodyfit_ros.vision.stereo import StereoResult
 
 SIDES = ('left', 'right')
@@ -211,7 +212,9 @@ class StereoFrameDriver:
             return PairResult(replace(frame, problems=frame.problems + notes), None,
                               masks.left, masks.right, use)
         frame = self.tracking.track(self.stereo_model, self._cloud(stereo, masks.left),
-                                    masks.left, masks.right, stamp_ns, frame_id)
+                                    to_mono8(masks.left, masks.left_doubtful),
+                                    to_mono8(masks.right, masks.right_doubtful), stamp_ns,
+                                    frame_id)
         if frame.has_pose:
             projections = model_masks(self.tracking.body, frame.estimate.pose,
                                       frame.estimate.shape, self.stereo_model)

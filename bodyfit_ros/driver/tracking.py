@@ -25,6 +25,7 @@ from bodyfit_ros.fit.keypoint_fit import fit_to_keypoints
 from bodyfit_ros.fit.tracker import FrameEstimate, Tracker, TrackState
 from bodyfit_ros.vision.camera import StereoCameraModel
 from bodyfit_ros.vision.floor import Plane, fit_floor
+from bodyfit_ros.vision.silhouette import to_mono8
 
 
 class Severity(enum.Enum):
@@ -295,13 +296,14 @@ class TrackingDriver:
                                     f'{mask.shape[0] if mask.ndim else "?"} differs from '
                                     f'camera_info size {camera.width}x{camera.height}'))
             return None
-        mask = mask > 0
-        if mask.mean() > max_fraction:
+        person = mask > 0
+        if person.mean() > max_fraction:
             problems.append(Problem('silhouette', f'{side} silhouette ignored: it covers '
-                                    f'{mask.mean():.0%} of the image (more than '
+                                    f'{person.mean():.0%} of the image (more than '
                                     f'{max_fraction:.0%})', Severity.WARN))
             return None
-        return mask
+        # mono8 keeps its doubtful labels (bodyfit_ros.vision.silhouette.to_mono8)
+        return mask if mask.dtype == np.uint8 else to_mono8(person)
 
     def _predicted_region(self) -> BodyRegion | None:
         """The predicted body's metaballs, dilated by ``frame.body_gate_m`` (or None)."""

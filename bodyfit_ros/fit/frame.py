@@ -15,7 +15,7 @@ from bodyfit_ros.fit.inside import SilhouetteView
 from bodyfit_ros.fit.observations import even_subsample
 from bodyfit_ros.settings import check_settings, setting
 from bodyfit_ros.vision.camera import Rays, StereoCameraModel
-from bodyfit_ros.vision.silhouette import outline_pixels
+from bodyfit_ros.vision.silhouette import doubtful_pixels, outline_pixels
 
 
 @dataclass(frozen=True)
@@ -45,6 +45,12 @@ class FrameConfig:
     doubtful_depth_m: float = setting(
         0.3, 'Depth step that counts as an edge for doubtful_outline_px.', unit='metres',
         min=0.0, max=100.0)
+    use_doubtful_labels: bool = setting(
+        False, 'Use the silhouette pixels marked doubtful (mono8 128: the person only '
+        'because the model\'s projection at the previous fit says so, the background there '
+        'unknown) like the others; off = their outline pixels are left out and no coverage '
+        'ray goes through them (they repeat the previous fit, they do not observe this '
+        'frame).')
     mask_points: bool = setting(
         True, 'Keep only stereo points whose left pixel lies on the (dilated) silhouette.')
     mask_dilation_px: int = setting(3, 'Dilation of the silhouette for mask_points.',
@@ -126,8 +132,9 @@ def build_frame_observations(stereo: StereoCameraModel, points, left_mask=None,
         Stereo points in the left rectified optical frame (NaN = invalid); an organized
         cloud (H, W, 3) lets ``mask_points`` gate by pixel.
     left_mask, right_mask : ndarray, shape (H, W), optional
-        Silhouettes (nonzero = person) of the raw images, or of the rectified images when
-        ``masks_rectified``.
+        Silhouettes (nonzero = person; mono8 values between 0 and 255 = a doubtful person
+        pixel, :func:`~bodyfit_ros.vision.silhouette.to_mono8`) of the raw images, or of
+        the rectified images when ``masks_rectified``.
     config : FrameConfig
     masks_rectified : bool
     floor : Plane, optional
@@ -143,18 +150,23 @@ def build_frame_observations(stereo: StereoCameraModel, points, left_mask=None,
     cloud = np.asarray(points, dtype=float)
     if cloud.ndim not in (2, 3) or cloud.shape[-1] != 3:
         raise InputError(f'points must have shape (N, 3) or (H, W, 3), got {cloud.shape}')
-    masks = []
+    masks, doubtful = [], []
     for mask, camera in ((left_mask, stereo.left), (right_mask, stereo.right)):
         if mask is None:
             masks.append(None)
+            doubtful.append(None)
             continue
         mask = np.asarray(mask)
         if mask.shape != (camera.height, camera.width):
             raise InputError(f'silhouette is {mask.shape[1]}x{mask.shape[0]}, the camera '
                              f'{camera.width}x{camera.height}')
-        mask = mask.astype(bool)
-        masks.append(mask if masks_rectified else
-                     camera.rectify(mask.astype(np.uint8), cv2.INTER_NEAREST).astype(bool))
+        unsure = None if config.use_doubtful_labels else doubtful_pixels(mask)
+        if not masks_rectified:
+            mask = camera.rectify(mask.astype(np.uint8), cv2.INTER_NEAREST)
+            if unsure is not None:
+                unsure = camera.rectify(unsure.astype(np.uint8), cv2.INTER_NEAREST) > 0
+        masks.append(mask.astype(bool))
+        doubtful.append(unsure if unsure is not None and unsure.any() else None)
     organized = cloud.ndim == 3
     depths = (None, None)
     if organized and config.doubtful_outline_px > 0:
@@ -191,16 +203,19 @@ def build_frame_observations(stereo: StereoCameraModel, points, left_mask=None,
     cloud = cloud[even_subsample(len(cloud), config.max_points)]
 
     rays, views = [], []
-    for mask, camera, depth in zip(masks, (stereo.left, stereo.right), depths, strict=True):
+    for mask, unsure, camera, depth in zip(masks, doubtful, (stereo.left, stereo.right),
+                                           depths, strict=True):
         if mask is None or not mask.any():
             continue
         uv = outline_pixels(mask)
         if depth is not None:
             uv = uv[depth_edge_near(depth, uv, config.doubtful_outline_px,
                                     config.doubtful_depth_m)]
+        if unsure is not None:
+            uv = uv[~unsure[uv[:, 1].astype(int), uv[:, 0].astype(int)]]
         uv = uv[even_subsample(len(uv), config.max_rays_per_camera)]
         rays.append(camera.rays(uv, rectified=True))
-        views.append(SilhouetteView.from_mask(camera.calibration.P, mask))
+        views.append(SilhouetteView.from_mask(camera.calibration.P, mask, unsure))
     return FrameObservations(cloud, tuple(rays), tuple(views), stereo)
 
 

@@ -61,14 +61,17 @@ class SilhouetteView:
         Pixels to the nearest silhouette pixel (0 on the silhouette).
     mask : ndarray, shape (H, W), bool
         The rectified silhouette.
+    doubtful : ndarray, shape (H, W), bool, or None
+        Silhouette pixels whose label is doubtful (no coverage ray goes through them).
     """
 
     P: np.ndarray
     outside_distance: np.ndarray
     mask: np.ndarray
+    doubtful: np.ndarray | None = None
 
     @classmethod
-    def from_mask(cls, P, mask_rectified) -> 'SilhouetteView':
+    def from_mask(cls, P, mask_rectified, doubtful=None) -> 'SilhouetteView':
         """Build from a rectified boolean/mono8 mask (nonzero = person)."""
         mask = np.asarray(mask_rectified)
         if mask.ndim != 2:
@@ -81,7 +84,11 @@ class SilhouetteView:
             distance = cv2.distanceTransform(outside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         else:
             distance = np.full(mask.shape, float(max(mask.shape)), np.float32)
-        return cls(P, distance, mask != 0)
+        if doubtful is not None and np.shape(doubtful) != mask.shape:
+            raise InputError(f'doubtful pixels have shape {np.shape(doubtful)}, the mask '
+                             f'{mask.shape}')
+        return cls(P, distance, mask != 0,
+                   None if doubtful is None else np.asarray(doubtful, bool))
 
     def rays(self, uv) -> Rays:
         """Rays of rectified pixels ``uv`` (N, 2) of this camera, in the world frame."""

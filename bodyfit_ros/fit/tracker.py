@@ -470,6 +470,8 @@ class Tracker:
     def _coverage_rays(self, view, pose, shape):
         """Rays through silhouette pixels the model at ``pose`` leaves uncovered."""
         inner = cv2.erode(view.mask.astype(np.uint8), _square(COVERAGE_INNER_ERODE_PX)) > 0
+        if view.doubtful is not None:
+            inner &= ~view.doubtful
         if pose is not None:
             covered = model_silhouette(self.body, pose, shape, view.P, view.mask.shape)
             covered = cv2.dilate(covered.astype(np.uint8),

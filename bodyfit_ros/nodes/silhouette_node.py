@@ -1,5 +1,10 @@
 """silhouette_node: per-camera person silhouettes (mono8, 255 = person).
 
+With ``auto`` settled on ``guided``, and ``guided``, person pixels that are the person
+only because the tracker's model mask says so (their background never seen, the colours
+and the disparity undecided) are 128 (:func:`bodyfit_ros.vision.silhouette.to_mono8`):
+tracker_node fits no outline there (``frame.use_doubtful_labels``).
+
 Topics (relative, so ``--ros-args -r __ns:=/stereo`` places them):
 
 - ``method:=auto`` (default, :class:`~bodyfit_ros.driver.stages.AutoSilhouetteStage`):
@@ -308,8 +313,9 @@ def make_node():
             self.diagnostics.problem('internal', f'frame failed: {type(err).__name__}: {err}',
                                      ERROR)
 
-        def _publish(self, side: str, mask: np.ndarray, stamp, frame_id: str) -> None:
-            self.pubs[side].publish(conv.numpy_to_image(sil.to_mono8(mask), 'mono8',
+        def _publish(self, side: str, mask: np.ndarray, stamp, frame_id: str,
+                     doubtful: np.ndarray | None = None) -> None:
+            self.pubs[side].publish(conv.numpy_to_image(sil.to_mono8(mask, doubtful), 'mono8',
                                                         stamp=stamp, frame_id=frame_id))
             self.published[side] += 1
             self.pace.frame_done()
@@ -469,8 +475,11 @@ def make_node():
                 self.diagnostics.problem('model_mask' if 'model mask' in note
                                          else 'background', f'images at {stamp_s:.6f} s: '
                                          f'{note}', WARN)
-            for s, mask in zip(SIDES, (masks.left, masks.right), strict=True):
-                self._publish(s, mask, stamp, getattr(stereo, s).calibration.frame_id)
+            for s, mask, doubtful in zip(SIDES, (masks.left, masks.right),
+                                         (masks.left_doubtful, masks.right_doubtful),
+                                         strict=True):
+                self._publish(s, mask, stamp, getattr(stereo, s).calibration.frame_id,
+                              doubtful)
             self.diagnostics.set_values(prior=masks.prior, model_mask=use.message,
                                         background_known=f'{masks.known_fraction:.3f}')
             if not use.used and self._model_masks_seen:

@@ -149,8 +149,9 @@ class GuidedSilhouetteConfig:
         1.0, 'The same for the near region (before a fit: SGBM widens it, the colours must '
         'be able to overrule it).', min=0.0, max=20.0)
     near_log_odds: float = setting(
-        0.0, 'Where the background is unknown: the near region\'s vote (disparity: in front '
-        'of the scene or not), log odds.', min=0.0, max=20.0)
+        2.0, 'Where the background is unknown: the near region\'s vote (disparity: in front '
+        'of the scene or not), log odds; with the colours it can overrule the model prior '
+        'where the person moved out of the previous fit\'s projection.', min=0.0, max=20.0)
     depth_layer_log_odds: float = setting(
         0.0, 'Where the background is unknown: the largest vote of the depth layers '
         '(which of the person\'s and the scene\'s disparity matches the two images better '
@@ -260,6 +261,10 @@ class GuidedMasks:
         The near region in the raw images (None without a disparity).
     known_fraction : float
         Share of the pixels whose background is known (mean over both cameras).
+    left_doubtful, right_doubtful : ndarray, shape (H, W), bool, or None
+        Person pixels that are the person only because the prior says so: their
+        background is unknown and the colours (with the disparity's votes) were too weak
+        to decide (the outline there is the prior's, not an observation).
     """
 
     left: np.ndarray
@@ -269,6 +274,8 @@ class GuidedMasks:
     left_near: np.ndarray | None = None
     right_near: np.ndarray | None = None
     known_fraction: float = 0.0
+    left_doubtful: np.ndarray | None = None
+    right_doubtful: np.ndarray | None = None
 
 
 class GuidedSilhouettes:
@@ -334,13 +341,16 @@ class GuidedSilhouettes:
         if priors is None:
             kind = PRIOR_DISPARITY if near[0] is not None else PRIOR_NONE
             priors = near
-        out = []
+        masks, doubtful = [], []
         for side, image, prior, near_mask, layer in zip(SIDES, images, priors, near, layers,
                                                         strict=True):
-            out.append(self._camera_mask(side, image, prior, near_mask, notes,
-                                         kind == PRIOR_MODEL, layer))
+            mask, unsure = self._camera_mask(side, image, prior, near_mask, notes,
+                                             kind == PRIOR_MODEL, layer)
+            masks.append(mask)
+            doubtful.append(unsure)
         known = float(np.mean([self._backgrounds[s].known.mean() for s in SIDES]))
-        return GuidedMasks(out[0], out[1], kind, tuple(notes), near[0], near[1], known)
+        return GuidedMasks(masks[0], masks[1], kind, tuple(notes), near[0], near[1], known,
+                           doubtful[0], doubtful[1])
 
     def near_masks(self, disparity) -> tuple[np.ndarray, np.ndarray]:
         """The near region in both raw images (see :func:`near_region`)."""
@@ -425,9 +435,11 @@ class GuidedSilhouettes:
 
     def _camera_mask(self, side: str, image: np.ndarray, prior, near, notes: list,
                      model_prior: bool = False, layers=None):
+        """One camera's silhouette and its doubtful person pixels; learns the background."""
         c = self.config
         scale = image.shape[1] / REFERENCE_WIDTH_PX
         background = self._backgrounds[side]
+        doubtful = np.zeros(image.shape[:2], bool)
         if prior is None:
             mask = np.zeros(image.shape[:2], bool)
             if background.known.all():        # a given background image: the plain test
@@ -436,9 +448,9 @@ class GuidedSilhouettes:
             mask = np.zeros(image.shape[:2], bool)
         else:
             vote = c.prior_log_odds if model_prior else c.near_prior_log_odds
-            mask = self._refine(image, prior, near, background, scale, vote, layers)
+            mask, doubtful = self._refine(image, prior, near, background, scale, vote, layers)
         if prior is None and near is None:
-            return mask                       # nothing tells where the person is
+            return mask, doubtful             # nothing tells where the person is
         # learn what is surely background: far from the prior and the mask, and not in
         # front of the scene in the disparity (a prior or mask shifted off the person
         # would otherwise teach the background the person's uncovered side)
@@ -450,14 +462,14 @@ class GuidedSilhouettes:
         if occupied.mean() > c.max_person_fraction:
             notes.append(f'{side}: {occupied.mean():.0%} of the image looks like the person; '
                          'background not learned on this frame')
-            return mask
+            return mask, doubtful
         # the near region alone is less sure of what is NOT the person: a wider margin
         margin = c.learn_margin_px if model_prior else c.near_learn_margin_px
         learn = ~_dilate(occupied, margin * scale)
         if model_prior and near is not None and c.near_blocks_learning_px >= 0:
             learn &= ~_dilate(near, c.near_blocks_learning_px * scale)
         background.learn(image, learn)
-        return mask
+        return mask, doubtful
 
     def _refine(self, image: np.ndarray, prior: np.ndarray, near, background: LearnedBackground,
                 scale: float, vote: float, layers=None) -> np.ndarray:
@@ -472,17 +484,22 @@ class GuidedSilhouettes:
         ring = _dilate(outer, 2.0 * band) & ~outer
         person_samples = (_erode(prior, 0.5 * band) & ~same) | (outer & differs)
         background_samples = ring | (outer & same)
-        log_odds = np.clip(appearance_log_odds(image, person_samples, background_samples,
+        # the evidence: colours, and the disparity's votes
+        evidence = np.clip(appearance_log_odds(image, person_samples, background_samples,
                                                c.histogram_bits),
                            -c.colour_log_odds_clip, c.colour_log_odds_clip)
-        log_odds += np.where(prior, vote, -vote).astype(np.float32)
         if near is not None and c.near_log_odds > 0:
-            log_odds += np.where(near, c.near_log_odds, -c.near_log_odds).astype(np.float32)
+            evidence += np.where(near, c.near_log_odds, -c.near_log_odds).astype(np.float32)
         if layers is not None:
-            log_odds += layers
+            evidence += layers
+        log_odds = evidence + np.where(prior, vote, -vote).astype(np.float32)
         if c.smooth_px > 0:
             log_odds = cv2.GaussianBlur(log_odds, (0, 0), c.smooth_px * scale)
+            evidence = cv2.GaussianBlur(evidence, (0, 0), c.smooth_px * scale)
         by_colour = log_odds > 0
+        # where the background is unknown and the evidence is weaker than the prior's vote,
+        # the prior alone decided
+        undecided = ~known & (np.abs(evidence) < vote)
         mask = outer & np.where(known, differs, by_colour)
         mask |= inner & ~same
         mask = clean_mask(mask, self.cleanup)
@@ -504,7 +521,7 @@ class GuidedSilhouettes:
             # (connected to the mask through the bridges, so no single component)
             mask = clean_mask(mask | (keep[labels] & differs),
                               replace(self.cleanup, max_components=0))
-        return mask
+        return mask, mask & undecided
 
 
 def appearance_log_odds(image: np.ndarray, person: np.ndarray, background: np.ndarray,

@@ -540,6 +540,33 @@ def iou(a, b) -> float:
     return 1.0 if union == 0 else float(np.count_nonzero(a & b) / union)
 
 
-def to_mono8(mask) -> np.ndarray:
-    """A boolean mask as a mono8 image: 255 = person, 0 = background."""
-    return np.where(_mask(mask), np.uint8(255), np.uint8(0))
+#: mono8 silhouette values: the person; the person where only the model's projection says
+#: so (a doubtful label, :func:`doubtful_pixels`); not the person.
+PERSON, PERSON_DOUBTFUL, NOT_PERSON = 255, 128, 0
+
+
+def to_mono8(mask, doubtful=None) -> np.ndarray:
+    """A boolean mask as a mono8 image: 255 = person, 0 = background.
+
+    Parameters
+    ----------
+    mask : ndarray, shape (H, W), bool
+    doubtful : ndarray, shape (H, W), bool, optional
+        Person pixels whose label is doubtful: they become ``PERSON_DOUBTFUL`` (128).
+    """
+    mask = _mask(mask)
+    out = np.where(mask, np.uint8(PERSON), np.uint8(NOT_PERSON))
+    if doubtful is not None:
+        out[_mask(doubtful, 'doubtful') & mask] = PERSON_DOUBTFUL
+    return out
+
+
+def doubtful_pixels(mask) -> np.ndarray | None:
+    """The doubtful person pixels of a mono8 silhouette (``0 < value < 255``), or None.
+
+    A boolean mask has none (None).
+    """
+    array = np.asarray(mask)
+    if array.dtype == bool:
+        return None
+    return (array > NOT_PERSON) & (array < PERSON)

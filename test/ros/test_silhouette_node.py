@@ -249,7 +249,11 @@ class DisparityFeed:
     def silhouette(self, side, stamp):
         msg = next(m for m in self.got[side] if conv.stamp_to_ns(m) == stamp)
         assert msg.header.frame_id == f'{side}_optical' and msg.encoding == 'mono8'
-        return conv.image_to_numpy(msg) == 255
+        return conv.image_to_numpy(msg) > 0
+
+    def silhouette_values(self, side, stamp):
+        msg = next(m for m in self.got[side] if conv.stamp_to_ns(m) == stamp)
+        return set(np.unique(conv.image_to_numpy(msg)).tolist())
 
     def first_served(self, pair, stamp):
         """Publish ``pair`` until discovery has settled (infos may be lost first)."""
@@ -281,6 +285,10 @@ def test_guided_method_uses_the_model_masks_and_reports_bad_ones(rig, frames):
             assert feed.served(stamp), proc.output()
         for side, truth in zip(('left', 'right'), frames['masks'], strict=True):
             assert sil.iou(feed.silhouette(side, stamp), truth) >= 0.85
+            # the person never left this spot, so the background behind them is unknown:
+            # where only the model mask decides, the pixels say so (128)
+            values = feed.silhouette_values(side, stamp)
+            assert sil.PERSON_DOUBTFUL in values and values <= {0, sil.PERSON_DOUBTFUL, 255}
         # a model mask of the wrong size: reported, ignored, the silhouettes still come
         feed.publish_model(stamp, [np.ones((10, 12), bool)] * 2)
         time.sleep(0.3)

@@ -5,7 +5,7 @@ import numpy as np
 from bodyfit_ros.fit.frame import FrameConfig, build_frame_observations, depth_edge_near
 from bodyfit_ros.vision.calibration import CameraCalibration
 from bodyfit_ros.vision.camera import StereoCameraModel
-from bodyfit_ros.vision.silhouette import outline_pixels
+from bodyfit_ros.vision.silhouette import PERSON_DOUBTFUL, outline_pixels, to_mono8
 
 F_PX, BASELINE_M = 300.0, 0.12
 P_LEFT = np.array([[F_PX, 0, 160, 0], [0, F_PX, 120, 0], [0, 0, 1, 0]])
@@ -72,3 +72,32 @@ def test_a_silhouette_too_wide_on_one_side_loses_that_sides_rays():
                                      masks_rectified=True)
     assert len(exact.rays[0]) == len(outline_pixels(left))
     assert len(exact.rays[1]) == len(outline_pixels(right))
+
+
+def test_outline_pixels_labelled_doubtful_are_left_out_unless_asked_for():
+    stereo, cloud, left, right, _ = _scene()
+    # the left half of the box's left silhouette is the person only by the model's prior
+    doubtful = np.zeros_like(left)
+    doubtful[BOX[0], 140:160] = True
+    left_mono8 = to_mono8(left, doubtful)
+    assert set(np.unique(left_mono8)) == {0, PERSON_DOUBTFUL, 255}
+    config = FrameConfig(max_rays_per_camera=100000)
+    kept = build_frame_observations(stereo, cloud, left_mono8, right, config,
+                                    masks_rectified=True)
+    every = build_frame_observations(stereo, cloud, left_mono8, right,
+                                     FrameConfig(max_rays_per_camera=100000,
+                                                 use_doubtful_labels=True),
+                                     masks_rectified=True)
+    outline = outline_pixels(left)
+    assert len(every.rays[0]) == len(outline)
+    expected = outline[~doubtful[outline[:, 1].astype(int), outline[:, 0].astype(int)]]
+    assert 0 < len(kept.rays[0]) == len(expected) < len(outline)
+    uv = stereo.left.project(kept.rays[0].origins + 3.0 * kept.rays[0].directions,
+                             rectified=True)
+    assert uv[:, 0].min() > 159.5                # none from the doubtful half
+    # the silhouette itself is unchanged (the doubtful pixels are the person) and says
+    # which pixels no coverage ray may use; the right camera's has none
+    np.testing.assert_array_equal(kept.views[0].mask, left)
+    np.testing.assert_array_equal(kept.views[0].doubtful, doubtful)
+    assert kept.views[1].doubtful is None and every.views[0].doubtful is None
+    assert len(kept.rays[1]) == len(every.rays[1])

@@ -177,3 +177,23 @@ def test_appearance_log_odds_separates_two_colours():
     odds = appearance_log_odds(image, person, background)
     assert np.all(odds[:, 10:] > 0) and np.all(odds[:, :10] < 0)
     assert not appearance_log_odds(image, person, np.zeros_like(person)).any()
+
+
+def test_doubtful_pixels_are_the_persons_where_the_background_is_unknown(clip):
+    rig, frames = clip
+    stage = GuidedSilhouetteStage(rig)
+    for index, (frame, disparity) in enumerate(frames[:6]):
+        known = stage.silhouettes.background('left')
+        known = None if known is None else known.known.copy()
+        masks, _ = stage.masks(frame.left_raw, frame.right_raw, disparity, frame.stamp_ns)
+        for mask, doubtful in ((masks.left, masks.left_doubtful),
+                               (masks.right, masks.right_doubtful)):
+            assert doubtful.shape == mask.shape and not np.any(doubtful & ~mask)
+        if known is not None:
+            # only where the background was unknown before this pair can the prior decide
+            assert not np.any(masks.left_doubtful & known)
+        if index > 0:
+            # the model's projection decides part of the outline: some pixels are doubtful
+            assert masks.left_doubtful.any()
+        stage.set_model_masks(frame.stamp_ns, model_mask_stand_in(frame.left_mask, index),
+                              model_mask_stand_in(frame.right_mask, index + 100))
