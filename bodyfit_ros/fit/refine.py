@@ -11,7 +11,10 @@ with the pose of every frame, against all frames' observations at once::
       ⇒ min  over  q_0 … q_{F-1} ∈ [joint limits],  θ ∈ [shape bounds]
 
 (all halved). The anchor is wide (0.3 rad): it holds what the data does not fix (the
-head's twist) and the smoothness alone would let drift together over the sequence.
+head's twist) and the smoothness alone would let drift together over the sequence. The
+smoothness and shape-pull defaults are tight (:class:`RefineConfig`, notes): the batch
+smooths the track and nudges the shape, because the objective's minimum on a real body is
+not its truth.
 
 Each frame's observation terms are the ones the tracker builds for it
 (:meth:`bodyfit_ros.fit.tracker.Tracker.terms`), held in one
@@ -49,7 +52,26 @@ from bodyfit_ros.settings import check_settings, setting
 
 @dataclass(frozen=True)
 class RefineConfig:
-    """Settings of the batch refinement (each a :func:`~bodyfit_ros.settings.setting`)."""
+    """Settings of the batch refinement (each a :func:`~bodyfit_ros.settings.setting`).
+
+    Notes
+    -----
+    Why the priors are what they are (BENCHMARKS.md, "Session 8: why the batch moved
+    away from the truth"): the batch's objective is the tracker's, and on a body that is
+    not a metaball model its minimum is not at the truth. At poses fitted to the true
+    keypoints (5.5 mm) the observation terms cost more than at the track (points 32 101
+    against 29 912 on ``arms``), and with the lengths free (σ 0.05) the surface data move
+    the joints between parts (walking sequences: upper arms +5 … +20 %, thighs
+    +2 … +9 %, the neck up: spine +5 … +9 %, neck–head −3 … −13 %), limb error
+    2.64 → 5.26 % (640×480, 5 sequences). On the model's own data the
+    same fit recovers poses and shape
+    (``test_recovers_the_truth_from_the_trackers_terms_on_the_models_own_data``), so it
+    is the objective, not the solver. What the batch adds over the track is the
+    sequence: the smoothness σ are those of a smoother (0.05 rad a frame for the joints),
+    not the tracker's prediction σ (0.25 rad, which let each frame keep its jitter), and
+    the shape moves only a little from the clicked frame's (σ 0.01 / 0.002), the widths
+    that place joints (:func:`skeleton_coefficients`) as little as the lengths.
+    """
 
     max_iterations: int = setting(15, 'Accepted LM steps of the batch fit at most.', min=1,
                                   max=10000)
@@ -57,13 +79,15 @@ class RefineConfig:
         1e-4, 'The batch fit ends when a step lowers the cost by less than this fraction.',
         min=0.0, max=1.0)
     smooth_sigma_m: float = setting(
-        0.05, 'Temporal smoothness: root translation sigma between neighbouring frames.',
+        0.01, 'Temporal smoothness: root translation sigma between neighbouring frames '
+        "(a smoother's, tighter than the tracker's motion_sigma_m; see the notes).",
         unit='metres', min=1e-5, max=100.0)
     smooth_sigma_root_rad: float = setting(
-        0.15, 'Temporal smoothness: root rotation sigma between neighbouring frames.',
+        0.03, 'Temporal smoothness: root rotation sigma between neighbouring frames.',
         unit='radians', min=1e-5, max=100.0)
     smooth_sigma_joint_rad: float = setting(
-        0.25, 'Temporal smoothness: joint angle sigma between neighbouring frames.',
+        0.05, 'Temporal smoothness: joint angle sigma between neighbouring frames '
+        "(the tracker's 0.25 left each frame's jitter in; see the notes).",
         unit='radians', min=1e-5, max=100.0)
     anchor_sigma_m: float = setting(
         0.10, "Pull of every frame's root translation toward its tracked value (keeps DoF the "
@@ -86,11 +110,15 @@ class RefineConfig:
         "weighted subsample as for the points; the default keeps the tracker's 300).",
         min=1, max=1000000)
     width_sigma: float = setting(
-        0.10, 'Pull of the width coefficients toward the tracked shape (relative sigma).',
+        0.01, 'Pull of the width coefficients toward the tracked shape (relative sigma; '
+        "0.10 let the surface data trade widths against the poses, see the notes). The "
+        'widths that place joints (pelvis, torso, head) take length_sigma.',
         min=1e-5, max=100.0)
     length_sigma: float = setting(
-        0.05, 'Pull of the length coefficients toward the tracked shape (relative sigma).',
-        min=1e-5, max=100.0)
+        0.002, 'Pull of the length coefficients, and of the widths that place joints, '
+        'toward the tracked shape (relative sigma; the surface data alone lengthen parts '
+        "to make up for the metaballs' mismatch with the person's shape: 0.05 doubled "
+        'the limb-length error).', min=1e-5, max=100.0)
 
     def __post_init__(self):
         check_settings(self)
@@ -245,8 +273,10 @@ class BatchProblem:
         anchor[:3] = config.anchor_sigma_m
         #: Anchor σ of every DoF, shape (n_dof,).
         self.anchor_sigma = anchor
-        B = body.n_parts
-        self.shape_sigma = np.r_[np.full(B, config.width_sigma), np.full(B, config.length_sigma)]
+        #: Pull σ of every shape coefficient, shape (n_shape,): ``length_sigma`` for those
+        #: that place the joint centres (:func:`skeleton_coefficients`), else ``width_sigma``.
+        self.shape_sigma = np.where(skeleton_coefficients(body), config.length_sigma,
+                                    config.width_sigma)
         F = self.layout.n_frames
         self.lower = np.concatenate([np.tile(body.lower, F), np.full(body.n_shape, SHAPE_LOWER)])
         self.upper = np.concatenate([np.tile(body.upper, F), np.full(body.n_shape, SHAPE_UPPER)])
@@ -389,6 +419,37 @@ def refine_sequence(body, frames: Sequence[TrackedFrame], shape0,
                         problem.shape0.copy(), first.cost, best.cost, first.frame_costs,
                         best.frame_costs, _inlier_ratios(first_stats), _inlier_ratios(stats),
                         lm.iterations, lm.status, stats)
+
+
+def skeleton_coefficients(body, step: float = 1e-3) -> np.ndarray:
+    """The skeleton's shape coefficients: every length, and the widths that move joints.
+
+    Of the widths, those whose part carries joint centres across its segment (the pelvis
+    places the hips, the torso the shoulders, the head its own centre). The batch holds
+    all of these with ``length_sigma``: the surface data bias them as they bias the
+    lengths (on the tall, slim body a torso width held only by ``width_sigma`` pulled the
+    shoulders 2.4 cm together, shoulder-width error 3 → 9 %).
+
+    Parameters
+    ----------
+    body : BodyModel
+    step : float
+        Change of a coefficient for the test, relative.
+
+    Returns
+    -------
+    ndarray of bool, shape (n_shape,)
+        True for the lengths (the second half, :attr:`BodyModel.shape_names`) and for the
+        widths whose change moves a keypoint (at the rest pose and the default shape).
+    """
+    pose, shape = body.rest_pose(), body.default_shape()
+    base = body.keypoints(pose, shape).positions
+    moves = np.arange(body.n_shape) >= body.n_parts
+    for c in range(body.n_shape):
+        changed = shape.copy()
+        changed[c] += step
+        moves[c] |= np.max(np.abs(body.keypoints(pose, changed).positions - base)) > 1e-9
+    return moves
 
 
 def _batch_term(term, config: RefineConfig):

@@ -6,14 +6,19 @@ from fit_helpers import facing_pose, skin_samples
 
 from bodyfit_ros.errors import FitError
 from bodyfit_ros.fit.block_normal import ArrowNormalMatrix
-from bodyfit_ros.fit.observations import PointObservations
+from bodyfit_ros.fit.frame import FrameObservations
+from bodyfit_ros.fit.inside import SilhouetteView, model_silhouette
+from bodyfit_ros.fit.observations import PointObservations, SilhouetteObservations
 from bodyfit_ros.fit.refine import (
     BatchLayout,
     BatchProblem,
     RefineConfig,
     TrackedFrame,
     refine_sequence,
+    skeleton_coefficients,
 )
+from bodyfit_ros.fit.tracker import Tracker
+from bodyfit_ros.vision.camera import Rays
 
 #: Smoothness loose enough not to bias the known poses; a shape pull that barely pulls.
 LOOSE = RefineConfig(smooth_sigma_m=1.0, smooth_sigma_root_rad=1.0, smooth_sigma_joint_rad=1.0,
@@ -62,6 +67,87 @@ def test_recovers_a_known_shape_and_the_poses(body):
     assert np.all(result.inlier_ratio_after > 0.99)
     assert list(result.indices) == [0, 1, 2]
     assert result.frame_costs_after.sum() < result.frame_costs_before.sum()
+
+
+#: A rectified pair (f 500 px, 12 cm baseline, 640x480) in the left camera's frame.
+_K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
+_CAMERAS = ((np.hstack([_K, np.zeros((3, 1))]), np.zeros(3)),
+            (np.hstack([_K, _K @ np.array([[-0.12], [0.0], [0.0]])]), np.array([0.12, 0, 0])))
+
+
+def _tangent_rays(body, pose, shape, centre, rng, count):
+    """Rays from ``centre`` tangent to the skin: rim points pushed out until the ray grazes."""
+    surface = skin_samples(body, pose, shape, count * 6, rng, visible_from=centre)
+    normal = body.evaluate(surface, pose, shape, True, False, False).dF_dx
+    outward = -normal / np.linalg.norm(normal, axis=1, keepdims=True)
+    view = (surface - centre) / np.linalg.norm(surface - centre, axis=1, keepdims=True)
+    rim = np.abs(np.einsum('ij,ij->i', outward, view)) < 0.3
+    surface, outward = surface[rim], outward[rim]
+    origins = np.broadcast_to(centre, surface.shape).copy()
+
+    def rays(offset):
+        direction = surface + offset[:, None] * outward - centre
+        return Rays(origins, direction / np.linalg.norm(direction, axis=1, keepdims=True))
+
+    def peak(offset):               # the field's largest value along each ray
+        term = SilhouetteObservations(rays(offset))
+        return body.field(term.closest_points(body, pose, shape), pose, shape)
+
+    low, high = np.zeros(len(surface)), np.full(len(surface), 0.02)
+    for _ in range(30):             # bisection for the grazing offset, peak F = T
+        middle = 0.5 * (low + high)
+        inside = peak(middle) > body.threshold
+        low, high = np.where(inside, middle, low), np.where(inside, high, middle)
+    offset = 0.5 * (low + high)
+    graze = np.abs(peak(offset) - body.threshold) < 1e-6 * body.threshold
+    chosen = rays(offset)
+    return Rays(chosen.origins[graze][:count], chosen.directions[graze][:count])
+
+
+def _model_observations(body, pose, shape, rng):
+    """A stereo frame rendered from the model itself: skin points, grazing rays, masks."""
+    points = skin_samples(body, pose, shape, 600, rng, visible_from=np.zeros(3))
+    rays = tuple(_tangent_rays(body, pose, shape, centre, rng, 60) for _, centre in _CAMERAS)
+    views = tuple(SilhouetteView.from_mask(P, model_silhouette(body, pose, shape, P, (480, 640)))
+                  for P, _ in _CAMERAS)
+    return FrameObservations(points, rays, views)
+
+
+def test_recovers_the_truth_from_the_trackers_terms_on_the_models_own_data(body):
+    # Every term the tracker builds (points, outline rays, coverage, inside,
+    # interpenetration) on noise-free data from the model itself: from perturbed poses and
+    # shape the batch must find the truth, and cost no less there than the truth does.
+    rng = np.random.default_rng(0)
+    truth_shape = _true_shape(body, rng)
+    poses = _poses(body, 4, rng)
+    start_shape = np.clip(truth_shape + rng.normal(0.0, 0.05, body.n_shape), 0.8, 1.2)
+    tracker = Tracker(body)
+    frames = []
+    for k, pose in enumerate(poses):
+        observations = _model_observations(body, pose, truth_shape, rng)
+        start = np.clip(pose + np.r_[rng.normal(0, 0.02, 6), rng.normal(0, 0.05, body.n_dof - 6)],
+                        body.lower, body.upper)
+        frames.append(TrackedFrame(k, tracker.terms(observations, start, start_shape), start))
+    names = {term.name for term in frames[0].terms}
+    assert names == {'points', 'silhouette', 'coverage', 'inside', 'interpenetration'}
+    config = RefineConfig(smooth_sigma_m=100.0, smooth_sigma_root_rad=100.0,
+                          smooth_sigma_joint_rad=100.0, anchor_sigma_m=100.0,
+                          anchor_sigma_rad=100.0, width_sigma=10.0, length_sigma=10.0,
+                          max_iterations=60, cost_tol=1e-9)
+    result = refine_sequence(body, frames, start_shape, config)
+    truth_kp = body.keypoints_batch(poses, truth_shape)
+    start_kp = body.keypoints_batch(np.array([f.pose for f in frames]), start_shape)
+    error_mm = 1e3 * np.linalg.norm(body.keypoints_batch(result.poses, result.shape)
+                                    - truth_kp, axis=2).mean()
+    assert 1e3 * np.linalg.norm(start_kp - truth_kp, axis=2).mean() > 30.0
+    assert error_mm < 2.0, result.message
+    before = np.median(np.abs(start_shape - truth_shape))
+    assert np.median(np.abs(result.shape - truth_shape)) < 0.1 * before
+    problem = BatchProblem(body, frames, start_shape, config)
+    at_truth = problem.prepare_linearize(problem.layout.pack(poses, truth_shape)).cost
+    at_result = problem.prepare_linearize(problem.layout.pack(result.poses, result.shape)).cost
+    assert at_truth <= 1.01 * at_result          # equal to the rays' grazing precision
+    assert result.frame_costs_after.sum() < 1e-3 * result.frame_costs_before.sum()
 
 
 def _tiny_problem(body, at_truth: bool):
@@ -209,3 +295,51 @@ def test_layout_and_bad_input(body):
     np.testing.assert_array_equal(layout.frame_vector(x, 1), np.r_[poses[1], shape])
     with pytest.raises(FitError):
         refine_sequence(body, [], body.default_shape())
+
+
+def test_the_widths_that_place_joints_are_held_like_the_lengths(body):
+    skeleton = skeleton_coefficients(body)
+    names = np.array(body.shape_names)
+    assert all(skeleton[body.n_parts:])
+    assert set(names[:body.n_parts][skeleton[:body.n_parts]]) == {
+        'width.pelvis', 'width.torso', 'width.head'}
+    problem = BatchProblem(body, [TrackedFrame(0, [], facing_pose(body))],
+                           body.default_shape(), RefineConfig(width_sigma=0.3,
+                                                              length_sigma=0.01))
+    np.testing.assert_array_equal(problem.shape_sigma, np.where(skeleton, 0.01, 0.3))
+
+
+def test_the_defaults_smooth_noisy_frames_toward_the_truth_and_hold_the_skeleton(body):
+    # A slow, smooth motion seen through few noisy stereo points a frame (2 cm): each
+    # frame's data alone scatter the pose and, over many frames, would re-fit the shared
+    # skeleton to the noise. The defaults (a smoother's σ, the skeleton held near the
+    # tracked one) must bring the keypoints closer to the truth than the track and than the
+    # former defaults (the tracker's step σ 0.25 rad, lengths free to σ 0.05).
+    rng = np.random.default_rng(3)
+    shape = body.default_shape()
+    base = facing_pose(body)
+    direction = rng.normal(0.0, 1.0, body.n_dof - 6)
+    truth = np.array([np.r_[base[:6] + [0.01 * k, 0, 0, 0, 0, 0],
+                            np.clip(base[6:] + 0.25 * np.sin(0.15 * k) * direction,
+                                    body.lower[6:], body.upper[6:])] for k in range(10)])
+    frames = []
+    for k, pose in enumerate(truth):
+        points = skin_samples(body, pose, shape, 60, rng) + rng.normal(0.0, 0.02, (60, 3))
+        jitter = np.r_[rng.normal(0, 0.01, 6), rng.normal(0, 0.08, body.n_dof - 6)]
+        tracked = np.clip(pose + jitter, body.lower, body.upper)
+        frames.append(TrackedFrame(k, [PointObservations(points, sigma=0.02)], tracked))
+    former = RefineConfig(smooth_sigma_m=0.05, smooth_sigma_root_rad=0.15,
+                          smooth_sigma_joint_rad=0.25, width_sigma=0.10, length_sigma=0.05)
+    truth_kp = body.keypoints_batch(truth, shape)
+
+    def error_mm(poses, fitted_shape):
+        return 1e3 * np.linalg.norm(body.keypoints_batch(poses, fitted_shape) - truth_kp,
+                                    axis=2).mean()
+
+    track = error_mm(np.array([f.pose for f in frames]), shape)
+    now = refine_sequence(body, frames, shape, RefineConfig())
+    before = refine_sequence(body, frames, shape, former)
+    skeleton = skeleton_coefficients(body)
+    assert error_mm(now.poses, now.shape) < 0.8 * track
+    assert error_mm(now.poses, now.shape) < 0.9 * error_mm(before.poses, before.shape)
+    assert np.max(np.abs(now.shape - shape)[skeleton]) < 0.01
