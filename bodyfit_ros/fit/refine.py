@@ -101,13 +101,13 @@ class RefineConfig:
         'short first steps, which keep the frozen metric scales and ray closest points '
         'valid).', min=1e-12, max=1e6)
     max_points: int = setting(
-        4000, "Stereo points per frame in the batch fit: an even subsample of the frame's, "
-        'each weighted to stand for those it replaces (the cost keeps its scale). The '
-        "default keeps the tracker's 4000: 1000 made the fit 2-3x faster and less "
-        'accurate (BENCHMARKS.md).', min=1, max=1000000)
+        1000, "Stereo points per frame in the batch fit: an even subsample of the frame's, "
+        'each weighted to stand for those it replaces (the cost keeps its scale). 1000 '
+        "(with 150 rays) halves the fit's time at the accuracy of the tracker's 4000 "
+        'under the session-8 priors (BENCHMARKS.md, session 8).', min=1, max=1000000)
     max_rays: int = setting(
-        300, 'Outline rays per silhouette term and frame in the batch fit (an even, '
-        "weighted subsample as for the points; the default keeps the tracker's 300).",
+        150, 'Outline rays per silhouette term and frame in the batch fit (an even, '
+        "weighted subsample as for the points; the tracker's is 300).",
         min=1, max=1000000)
     width_sigma: float = setting(
         0.01, 'Pull of the width coefficients toward the tracked shape (relative sigma; '
