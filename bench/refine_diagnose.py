@@ -6,10 +6,11 @@ refinement, and with ``--terms`` the batch cost term by term (every observation 
 over the frames, the smoothness, the anchor and the shape pull) at the tracked state and
 at the refined one. ``--oracle`` also fits every frame's pose to the true keypoints (the
 tracked shape held) and reports the batch cost there: an objective whose minimum lies near
-the truth costs less there than at the track.
+the truth costs less there than at the track. ``--segments`` prints every row's signed
+segment-length errors (where the joints between parts moved).
 
 Run: ``PYTHONPATH=.:bench .venv/bin/python bench/refine_diagnose.py out/diag/*_640x480_s0.pkl
---refine '{}' '{"length_sigma": 0.01}' [--terms] [--oracle]``.
+--refine '{}' '{"length_sigma": 0.01}' [--terms] [--oracle] [--segments]``.
 """
 
 import os
@@ -36,7 +37,9 @@ def score(body, data, poses, shape):
     table = KeypointTable.from_arrays(data['stamps'], body.keypoints_batch(poses, shape),
                                       source='pred')
     e = evaluate_keypoints(data['truth'], table, data['segments'])
-    return e.mpjpe_mm, e.pa_mpjpe_mm, e.limb_length_error_pct
+    signed = {s: 100.0 * (e.segment_pred_m[s] - t) / t for s, t in e.segment_true_m.items()
+              if s in e.segment_errors_pct}
+    return e.mpjpe_mm, e.pa_mpjpe_mm, e.limb_length_error_pct, signed
 
 
 def breakdown(problem, x) -> dict:
@@ -87,6 +90,8 @@ def main() -> None:
     parser.add_argument('--refine', nargs='*', default=['{}'])
     parser.add_argument('--terms', action='store_true')
     parser.add_argument('--oracle', action='store_true')
+    parser.add_argument('--segments', action='store_true',
+                        help='every row: signed error of each segment length, %%')
     args = parser.parse_args()
     body = default_body()
     configs = [json.loads(c) for c in args.refine]
@@ -143,10 +148,12 @@ def main() -> None:
                 rows.append((f'orc->{k}', score(body, data, poses, shape), lm.iterations,
                              cpu / len(poses), (breakdown(problem, problem.x0),
                                                 breakdown(problem, lm.x))))
-        for variant, (mpjpe, pa, limb), steps, cpu, terms in rows:
+        for variant, (mpjpe, pa, limb, signed), steps, cpu, terms in rows:
             scores.setdefault(variant, []).append((mpjpe, pa, limb))
             print(f'{name:<32s} {variant:<9s} {mpjpe:6.1f} {pa:6.1f} {limb:6.2f} '
                   f'{steps:4d} {cpu:6.2f}', flush=True)
+            if args.segments:
+                print('  segments %: ' + ' '.join(f'{s} {v:+.1f}' for s, v in signed.items()))
             if terms:
                 for label, t in zip(('  at track', '  at result'), terms, strict=True):
                     print(label + ': ' + ', '.join(f'{n} {v:.1f}' for n, v in t.items()))
