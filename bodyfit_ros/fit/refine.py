@@ -38,7 +38,7 @@ the inside and interpenetration terms' the points and radii the shape moves.
 """
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -70,7 +70,10 @@ class RefineConfig:
     sequence: the smoothness σ are those of a smoother (0.05 rad a frame for the joints),
     not the tracker's prediction σ (0.25 rad, which let each frame keep its jitter), and
     the shape moves only a little from the clicked frame's (σ 0.01 / 0.002), the widths
-    that place joints (:func:`skeleton_coefficients`) as little as the lengths.
+    that place joints (:func:`skeleton_coefficients`) as little as the lengths. The
+    outline rays weigh twice what they do in the tracker (``outline_sigma_scale`` 0.7):
+    measured better on all 5 sequences at seed 0 (MPJPE 24.3 → 23.8 mm, limb
+    2.27 → 2.19 %), seed 1 and 320×240; 0.5 lengthened the tall body's skeleton.
     """
 
     max_iterations: int = setting(15, 'Accepted LM steps of the batch fit at most.', min=1,
@@ -109,6 +112,11 @@ class RefineConfig:
         150, 'Outline rays per silhouette term and frame in the batch fit (an even, '
         "weighted subsample as for the points; the tracker's is 300).",
         min=1, max=1000000)
+    outline_sigma_scale: float = setting(
+        0.7, "The outline rays' sigma in the batch, relative to the tracker's (the "
+        "'silhouette' term; coverage rays keep theirs): 0.7 weights the person's occluding "
+        'contour twice as much against the stereo points, whose depth the metaball '
+        "shape's mismatch biases (BENCHMARKS.md, session 8).", min=1e-3, max=1e3)
     width_sigma: float = setting(
         0.01, 'Pull of the width coefficients toward the tracked shape (relative sigma; '
         "0.10 let the surface data trade widths against the poses, see the notes). The "
@@ -457,11 +465,15 @@ def _batch_term(term, config: RefineConfig):
 
     Each kept observation stands for those it replaces (:meth:`ObservationTerm.subsample`),
     so a frame's cost keeps its scale against the priors; the other types are kept whole.
+    The outline rays' σ is the tracker's times :attr:`RefineConfig.outline_sigma_scale`.
     """
     if isinstance(term, PointObservations):
         return term.subsample(config.max_points)
     if isinstance(term, SilhouetteObservations):
-        return term.subsample(config.max_rays)
+        term = term.subsample(config.max_rays)
+        if term.name == 'silhouette':
+            term = replace(term, sigma=term.sigma * config.outline_sigma_scale)
+        return term
     return term
 
 

@@ -343,3 +343,18 @@ def test_the_defaults_smooth_noisy_frames_toward_the_truth_and_hold_the_skeleton
     assert error_mm(now.poses, now.shape) < 0.8 * track
     assert error_mm(now.poses, now.shape) < 0.9 * error_mm(before.poses, before.shape)
     assert np.max(np.abs(now.shape - shape)[skeleton]) < 0.01
+
+
+def test_the_batch_weights_the_outline_rays_by_outline_sigma_scale(body):
+    pose = facing_pose(body)
+    rng = np.random.default_rng(4)
+    rays = _tangent_rays(body, pose, body.default_shape(), np.zeros(3), rng, 40)
+    outline = SilhouetteObservations(rays, sigma=0.015)
+    coverage = SilhouetteObservations(rays, sigma=0.02, name='coverage')
+    frames = [TrackedFrame(0, [outline, coverage], pose)]
+    problem = BatchProblem(body, frames, body.default_shape(),
+                           RefineConfig(outline_sigma_scale=0.5))
+    kept = {term.name: term for term in problem.frames[0].terms}
+    assert kept['silhouette'].sigma == pytest.approx(0.0075)
+    assert kept['coverage'].sigma == pytest.approx(0.02)
+    assert RefineConfig().outline_sigma_scale < 1.0
