@@ -491,9 +491,11 @@ def make_node():
             if result.state == TrackState.WAITING:
                 self.diagnostics.ok(f'{result.message} (frame at {stamp_s:.6f} s skipped)')
                 return
-            if result.started_from not in (None, 'automatic'):
-                self.get_logger().info(f'track started from the {result.started_from} at '
-                                       f'{stamp_s:.6f} s ({result.estimate.message})')
+            if result.started_from is not None:     # one line per (re)start of the track
+                source = ('automatically' if result.started_from == 'automatic'
+                          else f'from the {result.started_from}')
+                self.get_logger().info(f'track started {source} at {stamp_s:.6f} s '
+                                       f'({result.estimate.message})')
             self._publish_model_masks(result, stereo, cloud_msg.header.stamp)
             self._publish(result, cloud_msg)
             latency_ms = (time.monotonic() - arrival) * 1e3

@@ -66,11 +66,12 @@ def offline(tmp_path_factory):
     return keypoints
 
 
-def play_live(executables: list[str]) -> tuple[list[dict], list[dict], list[dict]]:
+def play_live(executables: list[str]) -> tuple[list[dict], list[dict], list[dict], str]:
     """Play the demo bag at 1× into the executables; what the echo received.
 
     Returns the echoed joint states, keypoints and left silhouettes (a topic the
-    pipeline's nodes exchange in-process).
+    pipeline's nodes exchange in-process), and the nodes' lines that say how they started
+    (the silhouette method chosen, the tracker's initialisation).
     """
     joints_topic, keypoints_topic = f'{NAMESPACE}/joint_states', f'{NAMESPACE}/keypoints'
     silhouette_topic = f'{NAMESPACE}/left/silhouette'
@@ -100,8 +101,10 @@ def play_live(executables: list[str]) -> tuple[list[dict], list[dict], list[dict
         echo_code = echo.stop()
     assert codes == [0] * len(nodes), [n.output()[-3000:] for n in nodes]
     assert echo_code == 0, echo.text()[-2000:]
+    started = '\n'.join(line for node in nodes for line in node.output().splitlines()
+                        if 'method auto' in line or 'initialis' in line)
     return (echo.messages(joints_topic), echo.messages(keypoints_topic),
-            echo.messages(silhouette_topic))
+            echo.messages(silhouette_topic), started)
 
 
 def keypoints_by_stamp(messages: list[dict]) -> dict:
@@ -114,7 +117,8 @@ def keypoints_by_stamp(messages: list[dict]) -> dict:
     return out
 
 
-def check_against_offline(offline: dict, joints: list[dict], keypoints: list[dict]) -> None:
+def check_against_offline(offline: dict, joints: list[dict], keypoints: list[dict],
+                          started: str = '') -> None:
     live = keypoints_by_stamp(keypoints)
     joint_stamps = {msg['stamp_ns'] for msg in joints}
     both = sorted(set(offline) & set(live) & joint_stamps)
@@ -123,7 +127,7 @@ def check_against_offline(offline: dict, joints: list[dict], keypoints: list[dic
         f'{len(joint_stamps)}, keypoints for {len(live)}')
     differences_mm = np.array([1e3 * np.mean(np.linalg.norm(live[s] - offline[s], axis=1))
                                for s in both])
-    assert np.max(differences_mm) <= AGREEMENT_MM, differences_mm
+    assert np.max(differences_mm) <= AGREEMENT_MM, (differences_mm.round(1), started)
 
 
 @pytest.mark.parametrize('executables', [
@@ -131,8 +135,8 @@ def check_against_offline(offline: dict, joints: list[dict], keypoints: list[dic
     ['pipeline'],
 ], ids=['three_nodes', 'pipeline'])
 def test_bag_at_1x_to_echo_matches_track_bag(offline, executables):
-    joints, keypoints, silhouettes = play_live(executables)
-    check_against_offline(offline, joints, keypoints)
+    joints, keypoints, silhouettes, started = play_live(executables)
+    check_against_offline(offline, joints, keypoints, started)
     # what the nodes exchange is still on DDS for other processes (pipeline: forwarded
     # by the in-process publisher once a remote subscriber matched)
     assert set(offline) <= {msg['stamp_ns'] for msg in silhouettes}, len(silhouettes)

@@ -425,7 +425,8 @@ def test_a_tracker_restarted_mid_stream_reinitialises_by_itself(tracker, tdata):
     before = len(rig.statuses())
     sent = feed(tracker, tdata, [4, 5, 6])        # the stream goes on where it was
     assert rig.proc.wait_output('initialised automatically', 10) or any(
-        'initialised automatically' in s['message'] for s in rig.statuses()[before:])
+        'initialised automatically' in s['message'] for s in rig.statuses()[before:]), (
+        '\n'.join(s['message'] for s in rig.statuses()[before:]) + rig.proc.output()[-3000:])
     truth = tdata['frames'][6]['keypoints']
     assert wait_until(lambda: keypoints_at(rig, sent[-1]) is not None, 10)
     assert np.median(np.linalg.norm(keypoints_at(rig, sent[-1]) - truth, axis=1)) < 0.25
