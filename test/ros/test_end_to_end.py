@@ -102,7 +102,8 @@ def play_live(executables: list[str]) -> tuple[list[dict], list[dict], list[dict
     assert codes == [0] * len(nodes), [n.output()[-3000:] for n in nodes]
     assert echo_code == 0, echo.text()[-2000:]
     started = '\n'.join(line for node in nodes for line in node.output().splitlines()
-                        if 'method auto' in line or 'initialis' in line)
+                        if any(text in line for text in ('method auto', 'initialis',
+                                                         'arrived before any', 'dropped')))
     return (echo.messages(joints_topic), echo.messages(keypoints_topic),
             echo.messages(silhouette_topic), started)
 
@@ -127,7 +128,7 @@ def check_against_offline(offline: dict, joints: list[dict], keypoints: list[dic
         f'{len(joint_stamps)}, keypoints for {len(live)}')
     differences_mm = np.array([1e3 * np.mean(np.linalg.norm(live[s] - offline[s], axis=1))
                                for s in both])
-    assert np.max(differences_mm) <= AGREEMENT_MM, (differences_mm.round(1), started)
+    assert np.max(differences_mm) <= AGREEMENT_MM, f'{differences_mm.round(1)}\n{started}'
 
 
 @pytest.mark.parametrize('executables', [
