@@ -127,8 +127,8 @@
     guided.adapt_frames: 30
     # Bits per channel of the colour histograms of person and background.
     guided.histogram_bits: 4
-    # Where the background is unknown: the colours' log odds are clipped to this (a colour the wall also has does not overrule the prior alone).
-    guided.colour_log_odds_clip: 2.0
+    # Where the background is unknown: the colours' log odds are clipped to this (above prior_log_odds: a clearly person-like or wall-like colour overrules the model prior, where the person moved out of the previous fit's projection).
+    guided.colour_log_odds_clip: 3.0
     # Where the background is unknown: the model prior's vote (log odds for the person inside it, against outside) added to the colours' log odds.
     guided.prior_log_odds: 2.5
     # The same for the near region (before a fit: SGBM widens it, the colours must be able to overrule it).

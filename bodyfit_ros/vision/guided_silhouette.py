@@ -138,9 +138,10 @@ class GuidedSilhouetteConfig:
         4, 'Bits per channel of the colour histograms of person and background.', min=1,
         max=6)
     colour_log_odds_clip: float = setting(
-        2.0, 'Where the background is unknown: the colours\' log odds are clipped to this '
-        '(a colour the wall also has does not overrule the prior alone).', min=0.0,
-        max=50.0)
+        3.0, 'Where the background is unknown: the colours\' log odds are clipped to this '
+        '(above prior_log_odds: a clearly person-like or wall-like colour overrules the '
+        'model prior, where the person moved out of the previous fit\'s projection).',
+        min=0.0, max=50.0)
     prior_log_odds: float = setting(
         2.5, 'Where the background is unknown: the model prior\'s vote (log odds for the '
         'person inside it, against outside) added to the colours\' log odds.', min=0.0,
