@@ -5,7 +5,8 @@ Topics (relative; start with ``--ros-args -r __ns:=/stereo`` to match ``/stereo/
 - subscribes ``left/image_raw``, ``right/image_raw`` (or ``left/image_rect``,
   ``right/image_rect`` with ``use_rectified_input:=true``), ``left/camera_info``,
   ``right/camera_info`` (the latest info of each camera is used; infos need not share the
-  images' stamps);
+  images' stamps; a pair that comes before a camera's first info waits for it up to
+  ``FIRST_INFO_WAIT_S``, 1 s, rather than being dropped);
 - publishes ``disparity`` (stereo_msgs/DisparityImage, 32FC1, invalid = min_disparity - 1)
   and ``points2`` (sensor_msgs/PointCloud2, x y z float32 [+ rgb], NaN invalid), both with
   the left image's stamp and ``frame_id``. As in ``stereo_image_proc``, the points are in
@@ -156,7 +157,7 @@ def make_node():
 
     from bodyfit_ros.driver.stages import StereoStage
     from bodyfit_ros.ros import conversions as conv
-    from bodyfit_ros.ros.calibration import StereoCalibration
+    from bodyfit_ros.ros.calibration import FIRST_INFO_WAIT_S, StereoCalibration
     from bodyfit_ros.ros.diagnostics import ERROR, WARN, Diagnostics
     from bodyfit_ros.ros.pace import Pace
     from bodyfit_ros.ros.params import declare_parameters
@@ -302,7 +303,7 @@ def make_node():
             left_msg, right_msg = pair
             stamp = conv.stamp_to_ns(left_msg.header)
             try:
-                stereo = self.calibration.stereo('image')
+                stereo = self.calibration.stereo('image', wait_s=FIRST_INFO_WAIT_S)
                 left = conv.image_to_numpy(left_msg)
                 right = conv.image_to_numpy(right_msg)
                 self._check_images(left_msg, right_msg, left, right, stereo)

@@ -15,6 +15,7 @@ per distinct message).
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -25,6 +26,12 @@ from bodyfit_ros.ros.msgconv import CameraInfoCache
 from bodyfit_ros.vision.camera import StereoCameraModel, StereoModelCache
 
 SIDES = ('left', 'right')
+
+#: How long stereo_node's worker holds a pair that arrived before the first camera_info
+#: of a camera, seconds: a bag's first pair and its camera_infos are published together
+#: (infos first), but which subscription's callback runs first is chance, and a dropped
+#: first pair shortens an empty lead-in the silhouettes and the floor learn from.
+FIRST_INFO_WAIT_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -79,6 +86,7 @@ class StereoCalibration:
         self._models = StereoModelCache()
         self._topic_of = topic_of
         self._last_valid = dict.fromkeys(SIDES)   # across a rejected message in between
+        self._arrived = threading.Condition()
 
     def update(self, side: str, msg) -> InfoUpdate:
         """Take one camera_info message of ``side`` (``'left'`` or ``'right'``)."""
@@ -97,15 +105,20 @@ class StereoCalibration:
                            'rectification rebuilt from the next frame')
         if after is not None:
             self._last_valid[side] = after
+        with self._arrived:
+            self._arrived.notify_all()
         return InfoUpdate(rejected, changed)
 
-    def stereo(self, what: str = 'frame') -> StereoCameraModel:
+    def stereo(self, what: str = 'frame', wait_s: float = 0.0) -> StereoCameraModel:
         """The stereo model of the latest calibrations.
 
         Parameters
         ----------
         what : str
             What needs it, for the message (``'image'``, ``'cloud'``, ``'disparity'``).
+        wait_s : float
+            While a camera has sent no camera_info yet, wait up to this long for it
+            (from a worker thread, never an executor callback), seconds.
 
         Raises
         ------
@@ -113,6 +126,10 @@ class StereoCalibration:
             ``'<what> arrived before any <topic>'`` or ``'<topic> is invalid: <why>'``,
             or the pair does not make a stereo rig.
         """
+        if wait_s > 0:
+            with self._arrived:
+                self._arrived.wait_for(lambda: all(self.infos[side].received
+                                                   for side in SIDES), timeout=wait_s)
         for side in SIDES:
             cache = self.infos[side]
             if cache.calibration is None:

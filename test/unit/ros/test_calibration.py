@@ -73,3 +73,30 @@ def test_calibration_difference_names_what_differs(pair):
     assert text == (f'size {left.width}x{left.height} -> {left.width // 2}x'
                     f"{left.height // 2}, frame '{left.frame_id}' -> 'other'")
     assert calibration_difference(left, left) == 'nothing'
+
+
+def test_a_frame_waits_for_infos_that_come_just_after_it(pair):
+    import threading
+    import time
+
+    left, right = pair
+    cal = StereoCalibration()
+    infos = [conv.calibration_to_camera_info(c) for c in (left, right)]
+
+    def publish_late():
+        time.sleep(0.2)
+        for side, info in zip(('left', 'right'), infos, strict=True):
+            cal.update(side, info)
+
+    late = threading.Thread(target=publish_late)
+    late.start()
+    started = time.monotonic()
+    model = cal.stereo('image', wait_s=5.0)       # the pair arrived first
+    late.join()
+    assert model.size == (left.width, left.height)
+    assert time.monotonic() - started < 5.0        # it went on as soon as both came
+    # infos that never come: the same error as without waiting, after the wait
+    alone = StereoCalibration()
+    alone.update('left', infos[0])
+    with pytest.raises(CalibrationError, match='image arrived before any right/camera_info'):
+        alone.stereo('image', wait_s=0.05)
