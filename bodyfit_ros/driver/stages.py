@@ -467,7 +467,8 @@ class AutoSilhouetteStage:
     62 mm on the demo bag's motions). ``background.learn_frames`` empty pairs settle it on
     the colour background (:class:`CameraSilhouette`, as ``method:=background``). Given
     background images settle it on ``background`` at once. Once settled, the choice holds
-    until :meth:`reset` (a time jump, a new calibration).
+    for the stage's life (silhouette_node builds a new one after a time jump or a new
+    calibration).
 
     Parameters
     ----------
@@ -481,14 +482,13 @@ class AutoSilhouetteStage:
                  config: SilhouetteStageConfig = SilhouetteStageConfig(),
                  backgrounds=(None, None)):
         self.config = config
-        self._backgrounds = tuple(backgrounds)
         self.guided = GuidedSilhouetteStage(stereo, config, backgrounds)
         self.colour = {side: CameraSilhouette(config, image)
                        for side, image in zip(('left', 'right'), backgrounds, strict=True)}
         self.method: str | None = None
         self.reason = 'undecided: learning the background'
         self._empty_pairs = 0
-        if all(image is not None for image in self._backgrounds):
+        if all(image is not None for image in backgrounds):
             self._settle(AUTO_BACKGROUND, 'background images given')
 
     @property

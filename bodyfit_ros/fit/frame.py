@@ -160,11 +160,10 @@ def build_frame_observations(stereo: StereoCameraModel, points, left_mask=None,
         if mask.shape != (camera.height, camera.width):
             raise InputError(f'silhouette is {mask.shape[1]}x{mask.shape[0]}, the camera '
                              f'{camera.width}x{camera.height}')
-        unsure = None if config.use_doubtful_labels else doubtful_pixels(mask)
-        if not masks_rectified:
+        labelled = mask.dtype != bool and not config.use_doubtful_labels
+        if not masks_rectified:   # nearest: the mono8 labels (0, 128, 255) stay as they are
             mask = camera.rectify(mask.astype(np.uint8), cv2.INTER_NEAREST)
-            if unsure is not None:
-                unsure = camera.rectify(unsure.astype(np.uint8), cv2.INTER_NEAREST) > 0
+        unsure = doubtful_pixels(mask) if labelled else None
         masks.append(mask.astype(bool))
         doubtful.append(unsure if unsure is not None and unsure.any() else None)
     organized = cloud.ndim == 3

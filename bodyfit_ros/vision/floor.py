@@ -70,11 +70,11 @@ def fit_floor(points, up=(0.0, -1.0, 0.0), max_tilt_rad: float = 0.35,
     if up.shape != (3,) or not np.linalg.norm(up) > 0:
         raise InputError(f'up must be a nonzero 3-vector, got {up}')
     up = up / np.linalg.norm(up)
+    if not 0.0 < low_fraction <= 1.0:
+        raise InputError(f'low_fraction must be in (0, 1], got {low_fraction}')
     if len(cloud) < max(3, min_inliers):
         return None
     rng = np.random.default_rng(seed)
-    if not 0.0 < low_fraction <= 1.0:
-        raise InputError(f'low_fraction must be in (0, 1], got {low_fraction}')
     sample = cloud if len(cloud) <= 20000 else cloud[rng.choice(len(cloud), 20000, False)]
     heights = sample @ up
     low = sample[heights <= np.quantile(heights, low_fraction)]
