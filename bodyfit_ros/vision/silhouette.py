@@ -557,7 +557,11 @@ def to_mono8(mask, doubtful=None) -> np.ndarray:
     mask = _mask(mask)
     out = np.where(mask, np.uint8(PERSON), np.uint8(NOT_PERSON))
     if doubtful is not None:
-        out[_mask(doubtful, 'doubtful') & mask] = PERSON_DOUBTFUL
+        doubtful = _mask(doubtful, 'doubtful')
+        if doubtful.shape != mask.shape:
+            raise InputError(f'doubtful pixels have shape {doubtful.shape}, the mask '
+                             f'{mask.shape}')
+        out[doubtful & mask] = PERSON_DOUBTFUL
     return out
 
 

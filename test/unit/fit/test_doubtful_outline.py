@@ -1,8 +1,11 @@
 """Doubtful outline pixels (issue 13): a silhouette edge without a depth edge is left out."""
 
 import numpy as np
+import pytest
 
+from bodyfit_ros.errors import InputError
 from bodyfit_ros.fit.frame import FrameConfig, build_frame_observations, depth_edge_near
+from bodyfit_ros.fit.inside import SilhouetteView
 from bodyfit_ros.vision.calibration import CameraCalibration
 from bodyfit_ros.vision.camera import StereoCameraModel
 from bodyfit_ros.vision.silhouette import PERSON_DOUBTFUL, outline_pixels, to_mono8
@@ -101,3 +104,12 @@ def test_outline_pixels_labelled_doubtful_are_left_out_unless_asked_for():
     np.testing.assert_array_equal(kept.views[0].doubtful, doubtful)
     assert kept.views[1].doubtful is None and every.views[0].doubtful is None
     assert len(kept.rays[1]) == len(every.rays[1])
+
+
+def test_doubtful_pixels_of_another_size_are_a_clear_error():
+    mask = np.zeros((240, 320), bool)
+    mask[BOX] = True
+    with pytest.raises(InputError, match='doubtful pixels have shape'):
+        to_mono8(mask, np.zeros((10, 12), bool))
+    with pytest.raises(InputError, match='doubtful pixels have shape'):
+        SilhouetteView.from_mask(P_LEFT, mask, np.zeros((10, 12), bool))
