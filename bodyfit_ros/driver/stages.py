@@ -16,9 +16,11 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
+from bodyfit_ros.compiled import kernel
 from bodyfit_ros.driver.config import SilhouetteStageConfig, StereoStageConfig
 from bodyfit_ros.errors import ImageError
 from bodyfit_ros.fit.inside import model_silhouette
+from bodyfit_ros.fit.kernel_types import F8, I8, IN_F2, OUT_F2, VOID
 from bodyfit_ros.vision.camera import StereoCameraModel
 from bodyfit_ros.vision.guided_silhouette import GuidedMasks, GuidedSilhouettes
 from bodyfit_ros.vision.silhouette import ColorBackground, clean_mask, median_background
@@ -183,21 +185,35 @@ def organize_cloud(points: np.ndarray, stereo: StereoCameraModel) -> np.ndarray:
     if points.ndim == 3 and points.shape[:2] == (height, width):
         return points.astype(float)
     grid = np.full((height, width, 3), np.nan, dtype=float)
-    pts = points.astype(float).reshape(-1, 3)
-    pts = pts[np.isfinite(pts.sum(axis=1))]       # finite sum <=> all three finite
-    if not len(pts):
-        return grid
-    # [u v 1] ~ P [x 1], column by column (faster than a (N, 4) @ (4, 3) product here).
-    P = stereo.left.calibration.P
-    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
-    w = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3]
-    front = w > MIN_GRID_DEPTH_M
-    pts, x, y, z, w = pts[front], x[front], y[front], z[front], w[front]
-    u = np.rint((P[0, 0] * x + P[0, 1] * y + P[0, 2] * z + P[0, 3]) / w)
-    v = np.rint((P[1, 0] * x + P[1, 1] * y + P[1, 2] * z + P[1, 3]) / w)
-    inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
-    grid[v[inside].astype(np.intp), u[inside].astype(np.intp)] = pts[inside]
+    pts = np.ascontiguousarray(points.astype(float).reshape(-1, 3))
+    P = np.ascontiguousarray(stereo.left.calibration.P, dtype=np.float64)
+    _grid_kernel(pts, P, MIN_GRID_DEPTH_M, grid.reshape(-1, 3), int(width))
     return grid
+
+
+@kernel(VOID(IN_F2, IN_F2, F8, OUT_F2, I8))
+def _grid_kernel(points, P, min_depth, grid, width):  # pragma: no cover  (compiled)
+    """Lay finite points in front of the camera on the pixel ``[u v 1] ~ P [x 1]`` rounds to.
+
+    ``grid`` is the (H·W, 3) view of the image grid; of two points on one pixel the later
+    wins; points off the image are dropped.
+    """
+    columns = width
+    rows = grid.shape[0] // columns
+    for i in range(points.shape[0]):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        if not np.isfinite(x + y + z):
+            continue
+        w = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3]
+        if not w > min_depth:
+            continue
+        u = np.rint((P[0, 0] * x + P[0, 1] * y + P[0, 2] * z + P[0, 3]) / w)
+        v = np.rint((P[1, 0] * x + P[1, 1] * y + P[1, 2] * z + P[1, 3]) / w)
+        if u >= 0 and u < columns and v >= 0 and v < rows:
+            k = int(v) * columns + int(u)
+            grid[k, 0] = x
+            grid[k, 1] = y
+            grid[k, 2] = z
 
 
 def read_background_image(path: str) -> np.ndarray:

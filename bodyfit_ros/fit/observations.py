@@ -45,6 +45,13 @@ from bodyfit_ros.fit.rays import (
     ray_quadratics,
     search_along_rays,
 )
+from bodyfit_ros.fit.skin_distance import (
+    G_MIN,
+    MAX_SCALE_M,
+    MIN_FIELD,
+    metric_residual,
+    metric_scale_of_field,
+)
 from bodyfit_ros.model.body import FieldResult
 from bodyfit_ros.vision.camera import Rays
 
@@ -249,17 +256,6 @@ def evaluate_fields(body, pose, shape, point_sets, want_shape: bool) -> list:
     return samples
 
 
-#: Smallest G used for D = sqrt(G) (deep inside the body), dimensionless.
-G_MIN = 0.01
-#: Largest metric scale s = 1/|∇D|, metres (where the field is nearly flat).
-MAX_SCALE_M = 1.0
-#: Smallest field value the model is taken to reach a point with (dimensionless; below
-#: it ``ln F`` and the divisions by F are meaningless).
-MIN_FIELD = 1e-300
-#: Smallest |∇D| the metric scale divides by, per metre.
-MIN_GRAD_D = 1e-12
-
-
 def _field_distance(F: np.ndarray):
     """``(D, valid, clamped)`` of field values: D = sqrt(max(−½ ln F, G_MIN))."""
     valid = F > MIN_FIELD
@@ -276,10 +272,7 @@ def metric_scale(body, points, pose, shape) -> np.ndarray:
 
 def _scale_of_field(result) -> np.ndarray:
     """:func:`metric_scale` from a :class:`FieldResult` that holds ``F`` and ``dF_dx``."""
-    D, valid, _ = _field_distance(result.F)
-    grad_D = np.linalg.norm(result.dF_dx, axis=1) / np.maximum(4.0 * result.F * D, MIN_FIELD)
-    scale = np.where(valid & (grad_D > 0), 1.0 / np.maximum(grad_D, MIN_GRAD_D), 0.0)
-    return np.minimum(scale, MAX_SCALE_M)
+    return metric_scale_of_field(result.F, result.dF_dx)
 
 
 def _residual_of_field(body, sample: FieldSample, kind: str,
@@ -302,11 +295,10 @@ def _residual_of_field(body, sample: FieldSample, kind: str,
                              sample)
     if scale is None:
         scale = _scale_of_field(result)
-    r, valid, D, clamped = _metric_residual(body, F, scale)
+    # dr/dθ = s dD/dθ = −s (dF/dθ) / (4 F D); zero where D is clamped.
+    r, valid, factor = metric_residual(F, scale, _skin_distance(body), jacobians)
     if not jacobians:
         return TermResiduals(r, None, None, valid, sample)
-    # dD/dθ = −(dF/dθ) / (4 F D); zero where D is clamped.
-    factor = np.where(valid & ~clamped, -scale / np.maximum(4.0 * F * D, MIN_FIELD), 0.0)
     jac_pose = result.dF_dpose * factor[:, None]
     jac_shape = None
     if result.dF_dshape is not None:
@@ -351,7 +343,7 @@ def _metric_shape_jacobian(body, result, scale: np.ndarray,
         raise FitError('the metric shape Jacobian needs the field\'s second derivatives')
     D, valid, clamped = _field_distance(F)
     valid &= scale > 0
-    D_T = np.sqrt(-0.5 * np.log(body.threshold))
+    D_T = _skin_distance(body)
     safe_F = np.where(valid, F, 1.0)
     norm = np.linalg.norm(grad, axis=1)
     safe_norm = np.where(norm > 0, norm, 1.0)
@@ -379,13 +371,9 @@ def _metric_shape_jacobian(body, result, scale: np.ndarray,
     return np.where(valid[:, None], scale[:, None] * dD + offset[:, None] * d_scale, 0.0)
 
 
-def _metric_residual(body, F: np.ndarray, scale: np.ndarray):
-    """``(r, valid, D, clamped)``: the metric residual ``s (D − D_T)`` of field values F."""
-    D, valid, clamped = _field_distance(F)
-    valid &= scale > 0
-    D_T = np.sqrt(-0.5 * np.log(body.threshold))
-    r = np.where(valid, scale * (D - D_T), 0.0)
-    return r, valid, D, clamped
+def _skin_distance(body) -> float:
+    """``D_T = sqrt(−½ ln T)``: the pseudo-distance D on the skin."""
+    return float(np.sqrt(-0.5 * np.log(body.threshold)))
 
 
 def _sample(body, points, pose, shape, want_shape: bool) -> FieldSample:
@@ -411,6 +399,18 @@ class _Same:
 
     def __hash__(self):
         return id(self.obj)
+
+
+def _with_constants(term, **constants):
+    """A copy of a frozen term with new per-fit constants (its data unchanged).
+
+    What ``dataclasses.replace`` does, without running the term's validation of its
+    data again (the re-freezes of a fit make thousands of such copies a second).
+    """
+    copy = object.__new__(type(term))
+    copy.__dict__.update(term.__dict__)
+    copy.__dict__.update(constants)
+    return copy
 
 
 def _points_array(points, name: str) -> np.ndarray:
@@ -453,7 +453,7 @@ class _FieldScaled(TermDefaults):
         """The copy whose metric scale comes from the field at :meth:`field_points`."""
         if self.kind != 'metric':
             return self
-        return replace(self, scale=_scale_of_field(sample.result))
+        return _with_constants(self, scale=_scale_of_field(sample.result))
 
 
 @dataclass(frozen=True)
@@ -505,7 +505,7 @@ class PointObservations(_FieldScaled):
         """A copy whose metric scale is frozen at this state (for one fit)."""
         if self.kind != 'metric':
             return self
-        return replace(self, scale=metric_scale(body, self.points, pose, shape))
+        return _with_constants(self, scale=metric_scale(body, self.points, pose, shape))
 
     # The staged form of prepare/evaluate, which lets a problem evaluate the model once
     # for all its terms (:class:`bodyfit_ros.fit.problem.FitProblem`):
@@ -614,7 +614,7 @@ class SilhouetteObservations(_FieldScaled):
         if self.kind != 'metric':
             return staged
         points = staged.field_points(body, pose, shape)
-        return replace(staged, scale=metric_scale(body, points, pose, shape))
+        return _with_constants(staged, scale=metric_scale(body, points, pose, shape))
 
     def stage(self, body, pose, shape) -> 'SilhouetteObservations':
         """What :meth:`prepare` does before it needs the field: the global search."""
@@ -623,7 +623,7 @@ class SilhouetteObservations(_FieldScaled):
                                   self.refine_steps)
         # Where :meth:`field_points` puts x* at this state: one warm step further.
         t = newton_along_rays(quadratics, start, 1)
-        return replace(self, start_t=start,
+        return _with_constants(self, start_t=start,
                        _staged=(_state_key(body, pose, shape), self.rays, self._points(t), t))
 
     def field_points(self, body, pose, shape) -> np.ndarray:
@@ -677,7 +677,8 @@ class SilhouetteObservations(_FieldScaled):
         if self.kind == 'algebraic':
             result = TermResiduals(F - body.threshold, None, None, F > 0.0)
         else:
-            r, valid, _, _ = _metric_residual(body, F, self.scale)
+            r, valid, _ = metric_residual(F, self.scale, _skin_distance(body),
+                                          with_factor=False)
             result = TermResiduals(r, None, None, valid)
         return self._one_sided(result)
 

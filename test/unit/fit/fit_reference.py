@@ -442,3 +442,53 @@ def interpenetration_evaluate(self, body, pose, shape, want_shape: bool) -> Term
     jac_shape = np.zeros((count, body.n_shape)) if want_shape else None
     return TermResiduals(residuals, jac_pose, jac_shape, np.ones(count, bool),
                          active=rows)
+
+
+# ----------------------------------------------------------------- skin distance
+# bodyfit_ros.fit.observations' numpy expressions before bodyfit_ros.fit.skin_distance.
+G_MIN, MAX_SCALE_M, MIN_FIELD, MIN_GRAD_D = 0.01, 1.0, 1e-300, 1e-12
+
+
+def field_distance(F: np.ndarray):
+    """``(D, valid, clamped)`` of field values: D = sqrt(max(−½ ln F, G_MIN))."""
+    valid = F > MIN_FIELD
+    G = -0.5 * np.log(np.where(valid, F, 1.0))
+    clamped = G < G_MIN
+    return np.sqrt(np.maximum(G, G_MIN)), valid, clamped
+
+
+def metric_scale_of_field(F: np.ndarray, grad: np.ndarray) -> np.ndarray:
+    D, valid, _ = field_distance(F)
+    grad_D = np.linalg.norm(grad, axis=1) / np.maximum(4.0 * F * D, MIN_FIELD)
+    scale = np.where(valid & (grad_D > 0), 1.0 / np.maximum(grad_D, MIN_GRAD_D), 0.0)
+    return np.minimum(scale, MAX_SCALE_M)
+
+
+def metric_residual(F: np.ndarray, scale: np.ndarray, threshold: float):
+    """``(r, valid, factor)``: ``s (D − D_T)`` and ``∂r/∂F`` (0 where D is clamped)."""
+    D, valid, clamped = field_distance(F)
+    valid &= scale > 0
+    D_T = np.sqrt(-0.5 * np.log(threshold))
+    r = np.where(valid, scale * (D - D_T), 0.0)
+    factor = np.where(valid & ~clamped, -scale / np.maximum(4.0 * F * D, MIN_FIELD), 0.0)
+    return r, valid, factor
+
+
+# ----------------------------------------------------------------- cloud grid
+def organize_cloud(points: np.ndarray, P: np.ndarray, width: int, height: int,
+                   min_depth: float = 1e-9) -> np.ndarray:
+    """bodyfit_ros.driver.stages.organize_cloud's numpy version (unorganized clouds)."""
+    grid = np.full((height, width, 3), np.nan, dtype=float)
+    pts = points.astype(float).reshape(-1, 3)
+    pts = pts[np.isfinite(pts.sum(axis=1))]
+    if not len(pts):
+        return grid
+    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
+    w = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3]
+    front = w > min_depth
+    pts, x, y, z, w = pts[front], x[front], y[front], z[front], w[front]
+    u = np.rint((P[0, 0] * x + P[0, 1] * y + P[0, 2] * z + P[0, 3]) / w)
+    v = np.rint((P[1, 0] * x + P[1, 1] * y + P[1, 2] * z + P[1, 3]) / w)
+    inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    grid[v[inside].astype(np.intp), u[inside].astype(np.intp)] = pts[inside]
+    return grid

@@ -2,7 +2,14 @@ import numpy as np
 import pytest
 
 from bodyfit_ros.errors import InputError
-from bodyfit_ros.fit.losses import LOSSES, evaluate_loss
+from bodyfit_ros.fit.losses import (
+    LOSS_CODES,
+    LOSSES,
+    evaluate_loss,
+    loss_code,
+    numpy_sum,
+    robust_cost,
+)
 
 
 @pytest.mark.parametrize('name', sorted(LOSSES))
@@ -37,3 +44,36 @@ def test_unknown_loss_and_bad_scale_are_rejected():
         evaluate_loss('tukey_typo', np.ones(2))
     with pytest.raises(InputError, match='scale'):
         evaluate_loss('huber', np.ones(2), scale=0.0)
+
+
+@pytest.mark.parametrize('count', [0, 1, 7, 8, 9, 127, 128, 129, 1000, 4001, 8192, 8193,
+                                   20000])
+def test_numpy_sum_adds_as_numpy_does(count):
+    rng = np.random.default_rng(count)
+    values = rng.normal(size=count) * np.exp(rng.normal(0.0, 5.0, count))
+    assert numpy_sum(values) == np.sum(values)
+
+
+@pytest.mark.parametrize('name', sorted(LOSSES))
+@pytest.mark.parametrize('scale', [0.7, 2.0])
+def test_compiled_robust_cost_is_the_loss_of_the_whitened_residuals(name, scale):
+    rng = np.random.default_rng(3)
+    residuals = rng.normal(0.0, 0.05, 5000) * np.exp(rng.normal(0.0, 2.0, 5000))
+    valid = rng.random(5000) > 0.2
+    sigma = 0.015
+    z, weight, rho = np.empty(5000), np.empty(5000), np.empty(5000)
+    cost = robust_cost(residuals, valid, sigma, loss_code(name), scale, z, weight, rho)
+    # The numpy expressions the fit used before (FitProblem._part): the same numbers.
+    want_z = residuals / sigma
+    value = evaluate_loss(name, want_z * want_z, scale)
+    np.testing.assert_array_equal(z, want_z)
+    np.testing.assert_array_equal(weight, np.where(valid, value.drho, 0.0))
+    np.testing.assert_array_equal(rho, np.where(valid, value.rho, 0.0))
+    assert cost == 0.5 * float(np.sum(np.where(valid, value.rho, 0.0)))
+
+
+def test_every_loss_has_a_compiled_code():
+    assert sorted(LOSS_CODES.values()) == list(range(len(LOSSES)))
+    assert [loss_code(name) for name in LOSSES] == list(range(len(LOSSES)))
+    with pytest.raises(InputError, match='unknown loss'):
+        loss_code('tukey_typo')
