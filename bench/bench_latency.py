@@ -1,7 +1,7 @@
 """End-to-end latency across processes at the camera rate: image → points2, image → joint_states.
 
 Run: .venv/bin/python bench/bench_latency.py [--chain stereo,three,pipeline] [--seconds 10]
-     [--rate 30] [--sizes 320x240,640x480] [--sequence-s 8] [--play-s 40]
+     [--rate 30] [--fps 10,15] [--sizes 320x240,640x480] [--sequence-s 8] [--play-s 40]
 
 ``stereo``: this process publishes raw rgb8 pairs (+ camera infos) stamped with the
 wall-clock time of publication at ``--rate`` Hz; ``stereo_node`` runs in its own process
@@ -12,9 +12,9 @@ rectification, SGBM, points, cloud message, transport back). Frames the node ski
 
 ``three`` / ``pipeline``: the whole live chain on a rendered person. ``make_demo_bag``
 renders a sequence at the size (``walk_wave`` for ``--sequence-s`` s after 4 empty frames,
-10 fps, cached in ``out/bench_latency/``); this process plays it at its own rate (as
-``play_bag`` does: the stored bytes, reliable, 10 fps), once and then its person frames
-back and forth (restamped, so stamps only grow and the motion stays continuous) for
+at each ``--fps`` rate, default 10, cached in ``out/bench_latency/``); this process plays
+it at its own rate (as ``play_bag`` does: the stored bytes, reliable), once and then its
+person frames back and forth (restamped, so stamps only grow and the motion stays continuous) for
 ``--play-s`` s, into ``stereo_node →
 silhouette_node → tracker_node`` (three processes) or the one-process ``pipeline``, all
 with their defaults (latest wins) and the bag's ``clicks.yaml`` as
@@ -105,17 +105,19 @@ def run(width, height, seconds, rate_hz, node_args=(), verbose=False):
     return sent, lat
 
 
-def demo_bag(width, height, seconds, verbose=False):
-    """A rendered sequence at ``width``×``height`` (made once, then reused)."""
+def demo_bag(width, height, seconds, verbose=False, fps=10.0):
+    """A rendered sequence at ``width``×``height`` and ``fps`` (made once, then reused)."""
     import subprocess
 
-    out = REPO / 'out' / 'bench_latency' / f'demo_{width}x{height}_{seconds:g}s'
+    name = f'demo_{width}x{height}_{seconds:g}s' + ('' if fps == 10.0 else f'_{fps:g}fps')
+    out = REPO / 'out' / 'bench_latency' / name
     if not (out / 'stereo' / 'metadata.yaml').is_file():
         env = {k: v for k, v in os.environ.items() if k != '_ROS_WHEELS_BOOTSTRAP_COMPLETE'}
         env.setdefault('PYTHONPATH', str(REPO))
         subprocess.run([sys.executable, '-m', 'bodyfit_ros.tools.make_demo_bag',
                         '--output', str(out), '--overwrite', '--width', str(width),
-                        '--height', str(height), '--motion', f'walk_wave:{seconds:g}'],
+                        '--height', str(height), '--motion', f'walk_wave:{seconds:g}',
+                        '--fps', f'{fps:g}'],
                        check=True, env=env, capture_output=not verbose)
     return out
 
@@ -165,7 +167,7 @@ def schedule(pairs, clicked_ns, play_s):
 
 
 def run_tracked(width, height, executables, sequence_s, play_s, node_args=(),
-                verbose=False):
+                verbose=False, fps=10.0):
     """Play a rendered person into the live chain; per-frame latency to joint_states.
 
     Returns
@@ -186,7 +188,7 @@ def run_tracked(width, height, executables, sequence_s, play_s, node_args=(),
     from bodyfit_ros.ros.qos import make_qos
     from bodyfit_ros.tools.play_bag import message_class
 
-    bag = demo_bag(width, height, sequence_s, verbose)
+    bag = demo_bag(width, height, sequence_s, verbose, fps)
     clicked_ns = int(yaml.safe_load((bag / 'clicks.yaml').read_text())['stamp_ns'])
     pairs = schedule(recorded_pairs(bag), clicked_ns, play_s)
     ros_args = ['-r', '__ns:=/stereo', '-p',
@@ -262,6 +264,9 @@ def main():
     parser.add_argument('--play-s', type=float, default=40.0,
                         help='tracked chains: seconds of playing (the sequence back and '
                              'forth)')
+    parser.add_argument('--fps', default='10',
+                        help='tracked chains: comma list of camera rates, frames/s (each '
+                             'a sequence rendered at that rate and played at it)')
     parser.add_argument('--sizes', default='320x240,640x480')
     parser.add_argument('--verbose', action='store_true', help="print the nodes' logs")
     parser.add_argument('--param', action='append', default=[],
@@ -278,11 +283,13 @@ def main():
                 sent, lat = run(w, h, args.seconds, args.rate, node_args, args.verbose)
                 report(f'stereo_node {size} at {args.rate:g} Hz', len(lat), sent, lat,
                        'points2')
-            else:
+                print(f'  (load average {os.getloadavg()[0]:.2f})', flush=True)
+                continue
+            for fps in (float(f) for f in args.fps.split(',')):
                 served, total, lat = run_tracked(w, h, CHAINS[chain], args.sequence_s,
-                                                 args.play_s, node_args, args.verbose)
-                report(f'{chain} {size} at 10 Hz', served, total, lat, 'joint_states')
-            print(f'  (load average {os.getloadavg()[0]:.2f})', flush=True)
+                                                 args.play_s, node_args, args.verbose, fps)
+                report(f'{chain} {size} at {fps:g} Hz', served, total, lat, 'joint_states')
+                print(f'  (load average {os.getloadavg()[0]:.2f})', flush=True)
 
 
 if __name__ == '__main__':
