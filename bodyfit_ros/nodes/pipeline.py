@@ -21,7 +21,11 @@ from __future__ import annotations
 
 import sys
 
-from bodyfit_ros.nodes import silhouette_node, stereo_node, tracker_node
+from bodyfit_ros.threads import use_one_blas_thread
+
+use_one_blas_thread()   # before numpy is imported: the tracker's (see bodyfit_ros.threads)
+
+from bodyfit_ros.nodes import silhouette_node, stereo_node, tracker_node  # noqa: E402
 
 NODES = (stereo_node, silhouette_node, tracker_node)
 
