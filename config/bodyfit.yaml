@@ -295,6 +295,8 @@
     tracker.retry_screen_keep: 3
     # Arm re-tries stop once the fit explains the silhouettes (their cost at most arm_retry_cost); off = both arms are always re-tried (the default: on cost 4.9 mm on a 320x240 sequence).
     tracker.retry_until_explained: false
+    # The first arm is re-tried once more after the second arm's re-try lowered the cost: always, or only while the fit still leaves the silhouettes unexplained (their cost above arm_retry_cost).
+    tracker.retry_first_arm_again: 'unexplained'
     # Re-try probes (the lowest first) that go on for the rest of max_iterations.
     tracker.retry_continued: 1
     # Widening of the re-started arm joints' temporal sigma (joint_sigma_rad) while probing.

@@ -191,6 +191,11 @@ class TrackerConfig:
         False, 'Arm re-tries stop once the fit explains the silhouettes (their cost at most '
         'arm_retry_cost); off = both arms are always re-tried (the default: on cost 4.9 mm '
         'on a 320x240 sequence).')
+    retry_first_arm_again: str = setting(
+        'unexplained', 'The first arm is re-tried once more after the second arm\'s re-try '
+        'lowered the cost: always, or only while the fit still leaves the silhouettes '
+        'unexplained (their cost above arm_retry_cost).',
+        choices=('always', 'unexplained'))
     retry_continued: int = setting(
         1, 'Re-try probes (the lowest first) that go on for the rest of max_iterations.',
         min=1, max=1000)
@@ -727,9 +732,11 @@ class Tracker:
     def _retry_arms(self, terms, result: FitResult, prediction, free_shape):
         """Re-start each arm from canonical configurations when the silhouettes disagree.
 
-        The left arm, then the right, then the left once more if the cost went down; with
-        ``retry_until_explained`` the next arm is not re-tried once the fit passes the
-        check that started the re-tries (its disagreement at most ``arm_retry_cost``).
+        The left arm, then the right, then the left once more if the cost went down (with
+        ``retry_first_arm_again`` ``'unexplained'``: and the fit still fails the check that
+        started the re-tries, its disagreement above ``arm_retry_cost``); with
+        ``retry_until_explained`` no further arm is re-tried once the fit passes that
+        check.
 
         Returns the best fit (lowest cost) and the LM iterations spent.
         """
@@ -743,6 +750,9 @@ class Tracker:
         for attempt, side in enumerate(('l', 'r', 'l')):
             if attempt == 2 and result.lm.cost >= first_cost:
                 break                      # the second pass only when something changed
+            if attempt == 2 and c.retry_first_arm_again == 'unexplained' \
+                    and self._silhouette_disagreement(result) <= c.arm_retry_cost:
+                break                      # both arms explain the silhouettes now
             if attempt and c.retry_until_explained \
                     and self._silhouette_disagreement(result) <= c.arm_retry_cost:
                 break                      # the re-tried arm explains the silhouettes now

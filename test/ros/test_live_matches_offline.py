@@ -107,8 +107,12 @@ def test_three_nodes_over_dds_give_track_bags_keypoints(tmp_path):
             by_name = {m.ns: (m.pose.position.x, m.pose.position.y, m.pose.position.z)
                        for m in msg.markers}
             live[stamp_to_ns(msg.markers[0])] = np.array([by_name[n] for n in KEYPOINT_NAMES])
-    assert sorted(live) == sorted(offline), 'live and offline tracked different frames'
+    # What the nodes said about the path each frame took, for a failure's message.
+    said = '\n'.join(line for node in nodes for line in node.output().splitlines()
+                     if any(text in line for text in ('WARN', 'ERROR', 'method auto',
+                                                      'initialis', 'track started')))
+    assert sorted(live) == sorted(offline), f'live and offline tracked different frames\n{said}'
     differences_mm = np.array([1e3 * np.mean(np.linalg.norm(live[s] - offline[s], axis=1))
                                for s in sorted(offline)])
-    assert np.median(differences_mm) <= 1.0, differences_mm
-    assert np.percentile(differences_mm, 95) <= 5.0, differences_mm
+    assert np.median(differences_mm) <= 1.0, f'{differences_mm}\n{said}'
+    assert np.percentile(differences_mm, 95) <= 5.0, f'{differences_mm}\n{said}'

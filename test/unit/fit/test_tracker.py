@@ -314,3 +314,30 @@ def test_arm_re_tries_stop_once_the_fit_explains_the_silhouettes(body, until_exp
     result, iterations = tracker._retry_arms([], fit, np.zeros(body.n_dof), False)
     assert result is fit and iterations == arms == len(tried)
     assert len(set(tried)) == arms              # distinct arms
+
+
+@pytest.mark.parametrize('again, explained, passes', [
+    ('unexplained', True, 2), ('unexplained', False, 3), ('always', True, 3)])
+def test_the_first_arm_is_re_tried_again_only_while_unexplained(body, again, explained,
+                                                                passes):
+    """The right arm's re-try lowered the cost; the left goes again unless it explains all."""
+    from types import SimpleNamespace
+
+    config = TrackerConfig(arm_retry_cost=40.0, retry_first_arm_again=again)
+    tracker = Tracker(body, config)
+    after = 10.0 if explained else 100.0
+    tracker._silhouette_disagreement = (
+        lambda result: 100.0 if result.lm.cost >= 1.0 else after)
+    tried = []
+
+    def best_restart(terms, result, starts, prediction, free_shape, checked, loose):
+        tried.append(tuple(checked))
+        if len(tried) == 2:                     # the right arm's re-try wins
+            result = SimpleNamespace(pose=result.pose, lm=SimpleNamespace(cost=0.5))
+        return result, 1
+
+    tracker._best_restart = best_restart
+    fit = SimpleNamespace(pose=np.zeros(body.n_dof), lm=SimpleNamespace(cost=1.0))
+    result, iterations = tracker._retry_arms([], fit, np.zeros(body.n_dof), False)
+    assert result.lm.cost == 0.5 and iterations == passes == len(tried)
+    assert tried[0] != tried[1] and (passes == 2 or tried[2] == tried[0])
