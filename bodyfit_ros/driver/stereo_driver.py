@@ -105,11 +105,14 @@ class StereoFrameDriver:
         Empty-scene images of the left and right camera (raw, RGB); otherwise those of
         ``config.silhouettes.background``'s image files, or the background is learned
         from the first frames.
+    held_shape : ndarray, shape (n_shape,), optional
+        Track with this body shape held instead of fitting it on the first frame
+        (:class:`~bodyfit_ros.driver.tracking.TrackingDriver`).
     """
 
     def __init__(self, body, left: CameraCalibration, right: CameraCalibration,
                  config: DriverConfig = DriverConfig(), clicks: Clicks | None = None,
-                 backgrounds=None):
+                 backgrounds=None, held_shape: np.ndarray | None = None):
         self.config = config
         self.stereo_model = StereoCameraModel(left, right)
         self.stereo = StereoStage(config.stereo)
@@ -127,7 +130,7 @@ class StereoFrameDriver:
         else:
             self.silhouettes = {side: CameraSilhouette(config.silhouettes, image)
                                 for side, image in zip(SIDES, images, strict=True)}
-        self.tracking = TrackingDriver(body, config.tracking, clicks)
+        self.tracking = TrackingDriver(body, config.tracking, clicks, held_shape=held_shape)
 
     @property
     def tracker(self):

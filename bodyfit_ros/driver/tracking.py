@@ -106,13 +106,18 @@ class TrackingDriver:
     clicks : Clicks, optional
         Start the track at the first frame whose stamp is at least ``clicks.stamp_ns``
         (frames before it wait).
+    held_shape : ndarray, shape (n_shape,), optional
+        Track with this shape held from the first start on, instead of fitting it there
+        (:meth:`~bodyfit_ros.fit.tracker.Tracker.hold_shape`; ``refine_shape``'s second
+        pass holds its first batch fit's shape). The clicks still place the first pose.
     """
 
     def __init__(self, body, config: TrackingConfig = TrackingConfig(),
-                 clicks: Clicks | None = None):
+                 clicks: Clicks | None = None, held_shape: np.ndarray | None = None):
         self.body = body
         self.config = config
         self.tracker = Tracker(body, config.tracker)
+        self.tracker.hold_shape(held_shape)
         self.clicks = clicks
         #: The floor plane once found (None: not found, or removal off).
         self.floor: Plane | None = None

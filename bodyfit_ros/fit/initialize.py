@@ -273,13 +273,23 @@ def guess_placement(points: np.ndarray, min_points: int = 200,
     return PlacementGuess(centre, height, up)
 
 
-def heading_hypotheses(body, guess: PlacementGuess, count: int = 4) -> list:
+def heading_hypotheses(body, guess: PlacementGuess, count: int = 4,
+                       shape: np.ndarray | None = None) -> list:
     """Standing poses at the guessed place, turned to ``count`` headings.
+
+    Parameters
+    ----------
+    body : BodyModel
+    guess : PlacementGuess
+    count : int
+    shape : ndarray, shape (n_shape,), optional
+        A known shape (a held one, :meth:`Tracker.hold_shape`): the poses are fitted at
+        it; by default at the default body's lengths scaled to the guessed height.
 
     Returns
     -------
     list of (pose, shape)
-        Pose (n_dof,) and a shape scaled to the guessed height.
+        Pose (n_dof,) and its shape.
     """
     view = guess.pelvis / np.linalg.norm(guess.pelvis)
     # Facing the camera, the person's left is the camera's +x (image right).
@@ -291,10 +301,13 @@ def heading_hypotheses(body, guess: PlacementGuess, count: int = 4) -> list:
         left = (np.cos(angle) * facing_left
                 + np.sin(angle) * np.cross(guess.up, facing_left))
         targets = standing_targets(guess.pelvis, guess.height_m, left, guess.up)
-        shape0 = body.default_shape().copy()
-        shape0[body.n_parts:] *= guess.height_m / _STANDING_HEIGHT_M
-        pose, shape, _ = fit_to_keypoints(body, targets, shape0=shape0, free_shape=False)
-        out.append((pose, shape))
+        if shape is None:
+            shape0 = body.default_shape().copy()
+            shape0[body.n_parts:] *= guess.height_m / _STANDING_HEIGHT_M
+        else:
+            shape0 = body.check_shape(shape)
+        pose, fitted, _ = fit_to_keypoints(body, targets, shape0=shape0, free_shape=False)
+        out.append((pose, fitted))
     return out
 
 

@@ -6,7 +6,9 @@ prediction. A fit can stay in the basin of the previous pose when a limb moved f
 elbows and knees that folded suddenly are re-fitted from their previous value, and when
 the silhouettes disagree with the fit each arm is re-started from canonical
 configurations (the lower cost wins). The track starts from clicked key points
-(:meth:`Tracker.start_from_keypoints`) or automatically. After the fit, the track's health
+(:meth:`Tracker.start_from_keypoints`) or automatically, fitting the shape on that frame,
+unless a shape is held (:meth:`Tracker.hold_shape`: e.g. a batch refinement's, for a
+second tracking pass), which every start and frame then keeps. After the fit, the track's health
 is judged from the fraction of stereo points the model explains and from how far the
 model projects outside the silhouettes; a frame that fails both is *lost*, and the
 tracker re-initialises on it automatically (the heading hypotheses of
@@ -320,6 +322,7 @@ class Tracker:
         self._config: TrackerConfig | None = None
         self._frame_started = time.perf_counter()
         self._interpenetration = None
+        self._held_shape: np.ndarray | None = None
         self.reconfigure(config)
 
     @property
@@ -369,8 +372,41 @@ class Tracker:
             return None
         return self._predict(), self._track.shape.copy()
 
+    @property
+    def held_shape(self) -> np.ndarray | None:
+        """The shape every start and frame keeps (None: fitted on the first frame)."""
+        return None if self._held_shape is None else self._held_shape.copy()
+
+    def hold_shape(self, shape: np.ndarray | None) -> None:
+        """Hold the shape at ``shape`` from the next start on (None: fit it again).
+
+        A held shape is not fitted anywhere: the start from clicked key points
+        (:meth:`start_from_keypoints`) fits the pose alone, as does an automatic start
+        or re-initialisation, and ``shape_frames`` is ignored. It outlives
+        :meth:`reset` (it is the person's, not the track's). A running track keeps its
+        shape until it starts again.
+
+        Parameters
+        ----------
+        shape : ndarray, shape (n_shape,) or None
+            Widths, then lengths (1.0 = default body), e.g. a batch refinement's
+            (:attr:`bodyfit_ros.fit.refine.RefineResult.shape`).
+
+        Raises
+        ------
+        InputError
+            ``shape`` has the wrong size or is not finite.
+        """
+        if shape is None:
+            self._held_shape = None
+            return
+        shape = self.body.check_shape(shape)
+        if not np.all(np.isfinite(shape)):
+            raise InputError('a held shape must be finite')
+        self._held_shape = shape.copy()
+
     def reset(self) -> None:
-        """Forget the track (the next frame initialises automatically)."""
+        """Forget the track (the next frame initialises automatically; a held shape stays)."""
         self._track = _Track()
 
     def initialize(self, pose: np.ndarray, shape: np.ndarray) -> None:
@@ -384,7 +420,8 @@ class Tracker:
 
         The targets give a pose and a first shape (:func:`fit_to_keypoints`); then pose and
         shape are fitted to the frame's data, with the targets kept as observations
-        (``keep_clicks``) under a weak pull toward the keypoint fit.
+        (``keep_clicks``) under a weak pull toward the keypoint fit. With a held shape
+        (:meth:`hold_shape`) both fits are of the pose alone, at that shape.
 
         Parameters
         ----------
@@ -405,19 +442,23 @@ class Tracker:
         across, along = click_sigmas(targets, stereo.f_px, stereo.baseline_m,
                                      c.click_sigma_px, c.click_disparity_sigma_px,
                                      c.click_anatomy_sigma_m)
+        held = self._held_shape
         pose, shape, _ = fit_to_keypoints(self.body, targets, sigma_m=across,
-                                          depth_sigma_m=along)
+                                          depth_sigma_m=along, shape0=held,
+                                          free_shape=held is None)
         terms = self.terms(frame, pose, shape)
         if c.keep_clicks:
             terms.append(KeypointTargets.from_targets(targets, across, along))
+        shape_prior = None
+        if held is None:
+            shape_prior = GaussianPrior(
+                shape, np.r_[np.full(self.body.n_parts, c.init_width_sigma),
+                             np.full(self.body.n_parts, c.init_length_sigma)], name='shape')
         result = fit_pose_and_shape(
-            self.body, terms, pose, shape, free_shape=True,
+            self.body, terms, pose, shape, free_shape=held is None,
             pose_prior=GaussianPrior(pose, np.r_[np.full(6, CLICKED_ROOT_SIGMA),
                                                  np.full(pose.size - 6, CLICKED_JOINT_SIGMA_RAD)]),
-            shape_prior=GaussianPrior(shape, np.r_[np.full(self.body.n_parts, c.init_width_sigma),
-                                                   np.full(self.body.n_parts,
-                                                           c.init_length_sigma)],
-                                      name='shape'),
+            shape_prior=shape_prior,
             options=LMOptions(max_iterations=CLICKED_FIT_ITERATIONS))
         return self._accept(stamp_ns, result, result.lm.iterations, TrackState.INITIALIZED,
                             f'initialised from {len(targets)} key points')
@@ -620,21 +661,23 @@ class Tracker:
         return bad_points or outside > c.lost_outside_px
 
     def _initialize_on(self, frame, terms):
-        """Best of the heading hypotheses, fitted with the shape free."""
+        """Best of the heading hypotheses, fitted with the shape free (unless held)."""
         guess = guess_placement(frame.points, self.config.min_points)
         if guess is None:
             return None, 0
+        held = self._held_shape
         best, iterations = None, 0
-        for pose0, shape0 in heading_hypotheses(self.body, guess):
+        for pose0, shape0 in heading_hypotheses(self.body, guess, shape=held):
             result = self._fit(terms, pose0, shape0, pose0, free_shape=False)
             iterations += result.lm.iterations
             if best is None or result.lm.cost < best.lm.cost:
                 best = result
-        # Settle the shape on the winner.
+        # Settle the shape (or, held, the pose) on the winner.
         refined = fit_pose_and_shape(
-            self.body, terms, best.pose, best.shape, free_shape=True,
+            self.body, terms, best.pose, best.shape, free_shape=held is None,
             pose_prior=self._motion_prior(best.pose),
-            shape_prior=GaussianPrior(best.shape, AUTO_INIT_SHAPE_SIGMA, name='shape'),
+            shape_prior=(GaussianPrior(best.shape, AUTO_INIT_SHAPE_SIGMA, name='shape')
+                         if held is None else None),
             options=LMOptions(max_iterations=2 * self.config.max_iterations))
         return refined, iterations + refined.lm.iterations
 
@@ -672,7 +715,7 @@ class Tracker:
 
         prediction = self._predict()
         terms = self.terms(frame, prediction, track.shape)
-        free_shape = track.frames_since_init < c.shape_frames
+        free_shape = self._held_shape is None and track.frames_since_init < c.shape_frames
         result = self._fit(terms, prediction, track.shape, prediction, free_shape)
         iterations = result.lm.iterations
         result, more = self._unfold_hinges(terms, result, track.poses[-1], prediction,
