@@ -139,7 +139,8 @@ class BagTrack:
                                          [r.index for r in kept], source=source)
 
 
-def track_bag_pairs(args, keep_observations: bool = False, progress=sys.stderr) -> BagTrack:
+def track_bag_pairs(args, keep_observations: bool = False, progress=sys.stderr,
+                    held_shape: np.ndarray | None = None) -> BagTrack:
     """Run the driver over the bag of ``args`` (the :func:`add_tracking_arguments`).
 
     Parameters
@@ -149,6 +150,9 @@ def track_bag_pairs(args, keep_observations: bool = False, progress=sys.stderr) 
         Keep every frame's observations in its record (the batch refinement needs them).
     progress : file or None
         Per-frame lines (None: silent).
+    held_shape : ndarray, shape (n_shape,), optional
+        Track with this shape held (the driver's ``held_shape``: ``refine_shape``'s
+        second pass) instead of fitting it on the first frame.
 
     Returns
     -------
@@ -170,7 +174,7 @@ def track_bag_pairs(args, keep_observations: bool = False, progress=sys.stderr) 
                                      args.stop):
             if driver is None:
                 driver = StereoFrameDriver(body, pair.left_info, pair.right_info, config,
-                                           clicks=clicks)
+                                           clicks=clicks, held_shape=held_shape)
                 frame_id = pair.left_info.frame_id
             t0 = time.perf_counter()
             result = driver.process(pair.left, pair.right, pair.stamp_ns,
@@ -200,10 +204,16 @@ def _print_frame(record: FrameRecord, progress) -> None:
           f'inliers {inliers:4.0%}  {record.elapsed_ms:7.0f} ms', file=progress)
 
 
-def evaluation_report(truth, keypoints_csv: Path) -> str:
-    """The evaluator's report of a keypoints.csv against ``(truth.csv, shape.yaml|None)``."""
+def evaluation_report(truth, keypoints: Path | KeypointTable) -> str:
+    """The evaluator's report of keypoints against ``(truth.csv, shape.yaml|None)``.
+
+    ``keypoints`` is a keypoints.csv or a table in memory (named by its ``source``).
+    """
     truth_csv, shape = truth
     lengths = read_shape_yaml(shape) if shape is not None else None
-    result = evaluate_keypoints(read_keypoints_csv(truth_csv), read_keypoints_csv(keypoints_csv),
-                                segment_truth=lengths)
-    return format_report(result, str(truth_csv), str(keypoints_csv))
+    if isinstance(keypoints, KeypointTable):
+        pred, name = keypoints, keypoints.source
+    else:
+        pred, name = read_keypoints_csv(keypoints), str(keypoints)
+    result = evaluate_keypoints(read_keypoints_csv(truth_csv), pred, segment_truth=lengths)
+    return format_report(result, str(truth_csv), name)
