@@ -20,12 +20,16 @@ With ``--accuracy`` instead (no BAG): the rendered sequences of ``bench_accuracy
 (``--size``, ``--seed``, ``--only``), each tracked once in memory by the driver, then
 refined by every ``--refine`` configuration (:class:`RefineConfig` changes as JSON; the
 defaults when none is given); MPJPE, PA-MPJPE and limb-length error of the track and of
-every refinement, with the batch fit's process time per frame.
+every refinement, with the batch fit's process time per frame. With ``--passes 2`` (the
+default) each refinement is followed by ``refine_shape --passes 2``'s second pass: the
+sequence tracked again by the driver with the refined shape held (rows ``track2 k``,
+the tracking's process time per frame) and a second batch round from that track and
+shape (``refine2 k``).
 
 Run: ``.venv/bin/python bench/bench_refine.py BAG --clicks CLICKS [--truth DIR]
 [--stop N] [--steps 30,60,120] [--repeats 2]``; BAG and ``--stop`` as for ``refine_shape``
 (``--stop`` before that left-image index). ``.venv/bin/python bench/bench_refine.py
---accuracy [--size 640x480] [--seed 0] [--refine JSON ...]``.
+--accuracy [--size 640x480] [--seed 0] [--refine JSON ...] [--passes 2]``.
 """
 
 import os
@@ -166,11 +170,11 @@ def step_times(bag: Path, clicks: Path, sizes: list, repeats: int) -> None:
     print(f'peak RSS {_peak_rss_mb():.0f} MB')
 
 
-def _track_in_memory(sequence, seed: int):
+def _track_in_memory(sequence, seed: int, held_shape=None):
     """Track a rendered sequence with the driver; ``(track, truth table)``.
 
     ``track`` has what :func:`refine_shape._batch_frames` reads (records with their
-    results, the driver).
+    results, the driver). ``held_shape``: the driver holds it (the second pass).
     """
     from types import SimpleNamespace
 
@@ -180,7 +184,8 @@ def _track_in_memory(sequence, seed: int):
         config.silhouettes.background, learn_frames=max(1, sequence.empty_frames))))
     renderer = StereoRenderer(sequence)
     clicks = simulated_clicks(renderer, sequence.empty_frames, 2.0, seed)
-    driver = StereoFrameDriver(default_body(), *renderer.calibration, config, clicks=clicks)
+    driver = StereoFrameDriver(default_body(), *renderer.calibration, config, clicks=clicks,
+                               held_shape=held_shape)
     truth, records = {}, []
     for index in range(sequence.frame_count):
         frame = renderer.render_frame(index)
@@ -192,11 +197,37 @@ def _track_in_memory(sequence, seed: int):
             KeypointTable.from_mapping(truth, source='rendered truth'))
 
 
-def accuracy(size: str, seed: int, only: str, configs: list) -> None:
-    """Track and refine the rendered sequences; one line per sequence and configuration."""
+def _refined_rows(body, batch, shape0, changes, truth, segments, label: str):
+    """One batch round over ``batch``; its row and result."""
+    frames = [frame for _, frame in batch]
+    stamps = [record.stamp_ns for record, _ in batch]
+    cpu = time.process_time()
+    result = refine_sequence(body, frames, shape0, RefineConfig(**changes))
+    cpu = (time.process_time() - cpu) / len(frames)
+    table = KeypointTable.from_arrays(
+        stamps, body.keypoints_batch(result.poses, result.shape), source=label)
+    return (label, evaluate_keypoints(truth, table, segments), result.iterations, cpu), result
+
+
+def _track_row(batch, truth, segments, label: str, cpu: float):
+    """The row of a track's batch frames (their tracked keypoints)."""
+    tracked = KeypointTable.from_arrays(
+        [record.stamp_ns for record, _ in batch],
+        np.array([record.result.keypoints for record, _ in batch]), source=label)
+    return (label, evaluate_keypoints(truth, tracked, segments), 0, cpu)
+
+
+def accuracy(size: str, seed: int, only: str, configs: list, passes: int = 2) -> None:
+    """Track and refine the rendered sequences; one line per sequence and configuration.
+
+    With ``passes`` 2 every refinement's shape is held by a second track of the sequence
+    (the driver's ``held_shape``, as ``refine_shape --passes 2``), refined once more.
+    The ``s/frame`` column is the batch fit's process time per batch frame, for the
+    tracks the tracking's (rendering included) per rendered frame.
+    """
     width, height = (int(v) for v in size.lower().split('x'))
-    print(f'rendered {width}x{height}, click seed {seed}; refine configurations: '
-          + '; '.join(f'{k}: {c}' for k, c in enumerate(configs)))
+    print(f'rendered {width}x{height}, click seed {seed}, passes {passes}; refine '
+          'configurations: ' + '; '.join(f'{k}: {c}' for k, c in enumerate(configs)))
     print(f'{"sequence":<34s} {"variant":<10s} {"MPJPE":>7s} {"PA-MPJPE":>9s} {"limb %":>7s} '
           f'{"steps":>6s} {"s/frame":>8s}')
     scores = {}
@@ -204,23 +235,27 @@ def accuracy(size: str, seed: int, only: str, configs: list) -> None:
     for name, sequence in sequences(False, width, height):
         if only not in name:
             continue
+        cpu = time.process_time()
         track, truth = _track_in_memory(sequence, seed)
+        cpu = (time.process_time() - cpu) / sequence.frame_count
         segments = segment_lengths(sequence.body)
         batch, _ = tool._batch_frames(track)
-        frames = [frame for _, frame in batch]
-        stamps = [record.stamp_ns for record, _ in batch]
         shape0 = np.median([record.result.estimate.shape for record, _ in batch], axis=0)
-        tracked = KeypointTable.from_arrays(
-            stamps, np.array([record.result.keypoints for record, _ in batch]), source='track')
-        rows = [('track', evaluate_keypoints(truth, tracked, segments), 0, 0.0)]
+        rows = [_track_row(batch, truth, segments, 'track', cpu)]
         for k, changes in enumerate(configs):
+            row, result = _refined_rows(body, batch, shape0, changes, truth, segments,
+                                        f'refine {k}')
+            rows.append(row)
+            if passes < 2:
+                continue
             cpu = time.process_time()
-            result = refine_sequence(body, frames, shape0, RefineConfig(**changes))
-            cpu = (time.process_time() - cpu) / len(frames)
-            table = KeypointTable.from_arrays(
-                stamps, body.keypoints_batch(result.poses, result.shape), source='refined')
-            rows.append((f'refine {k}', evaluate_keypoints(truth, table, segments),
-                         result.iterations, cpu))
+            track2, _ = _track_in_memory(sequence, seed, held_shape=result.shape)
+            cpu = (time.process_time() - cpu) / sequence.frame_count
+            batch2, _ = tool._batch_frames(track2)
+            rows.append(_track_row(batch2, truth, segments, f'track2 {k}', cpu))
+            rows.append(_refined_rows(body, batch2, result.shape, changes, truth, segments,
+                                      f'refine2 {k}')[0])
+            del track2, batch2
         for variant, e, steps, cpu in rows:
             scores.setdefault(variant, []).append(
                 (e.mpjpe_mm, e.pa_mpjpe_mm, e.limb_length_error_pct))
@@ -249,9 +284,13 @@ def main() -> None:
     parser.add_argument('--only', default='')
     parser.add_argument('--refine', nargs='*', default=['{}'],
                         help='RefineConfig changes as JSON objects, one refinement each')
+    parser.add_argument('--passes', type=int, choices=(1, 2), default=2,
+                        help='--accuracy: 2 = also the second pass of every refinement '
+                        '(refine_shape --passes 2)')
     args = parser.parse_args()
     if args.accuracy:
-        accuracy(args.size, args.seed, args.only, [json.loads(c) for c in args.refine])
+        accuracy(args.size, args.seed, args.only, [json.loads(c) for c in args.refine],
+                 args.passes)
         return
     if args.bag is None or args.clicks is None:
         parser.error('BAG and --clicks are required (or --accuracy)')
