@@ -24,7 +24,8 @@ every refinement, with the batch fit's process time per frame. With ``--passes 2
 default) each refinement is followed by ``refine_shape --passes 2``'s second pass: the
 sequence tracked again by the driver with the refined shape held (rows ``track2 k``,
 the tracking's process time per frame) and a second batch round from that track and
-shape (``refine2 k``).
+shape (``refine2 k``; ``refine2c k``: the same round with its shape pull centred on the
+first track's shape instead of the first round's).
 
 Run: ``.venv/bin/python bench/bench_refine.py BAG --clicks CLICKS [--truth DIR]
 [--stop N] [--steps 30,60,120] [--repeats 2]``; BAG and ``--stop`` as for ``refine_shape``
@@ -197,12 +198,14 @@ def _track_in_memory(sequence, seed: int, held_shape=None):
             KeypointTable.from_mapping(truth, source='rendered truth'))
 
 
-def _refined_rows(body, batch, shape0, changes, truth, segments, label: str):
+def _refined_rows(body, batch, shape0, changes, truth, segments, label: str,
+                  shape_centre=None):
     """One batch round over ``batch``; its row and result."""
     frames = [frame for _, frame in batch]
     stamps = [record.stamp_ns for record, _ in batch]
     cpu = time.process_time()
-    result = refine_sequence(body, frames, shape0, RefineConfig(**changes))
+    result = refine_sequence(body, frames, shape0, RefineConfig(**changes),
+                             shape_centre=shape_centre)
     cpu = (time.process_time() - cpu) / len(frames)
     table = KeypointTable.from_arrays(
         stamps, body.keypoints_batch(result.poses, result.shape), source=label)
@@ -255,6 +258,8 @@ def accuracy(size: str, seed: int, only: str, configs: list, passes: int = 2) ->
             rows.append(_track_row(batch2, truth, segments, f'track2 {k}', cpu))
             rows.append(_refined_rows(body, batch2, result.shape, changes, truth, segments,
                                       f'refine2 {k}')[0])
+            rows.append(_refined_rows(body, batch2, result.shape, changes, truth, segments,
+                                      f'refine2c {k}', shape_centre=shape0)[0])
             del track2, batch2
         for variant, e, steps, cpu in rows:
             scores.setdefault(variant, []).append(

@@ -256,9 +256,13 @@ class BatchProblem:
     shape0 : ndarray, shape (n_shape,)
         The tracked shape: the start and the centre of the shape pull.
     config : RefineConfig
+    shape_centre : ndarray, shape (n_shape,), optional
+        Another centre of the shape pull than ``shape0`` (a second round started from
+        the first's shape and pulled toward the clicked frame's).
     """
 
-    def __init__(self, body, frames: Sequence[TrackedFrame], shape0, config: RefineConfig):
+    def __init__(self, body, frames: Sequence[TrackedFrame], shape0, config: RefineConfig,
+                 shape_centre=None):
         if not len(frames):
             raise FitError('no tracked frame to refine')
         indices = np.array([f.index for f in frames])
@@ -268,6 +272,9 @@ class BatchProblem:
         self.config = config
         self.indices = indices
         self.shape0 = body.check_shape(shape0).copy()
+        #: The centre of the shape pull, shape (n_shape,).
+        self.shape_centre = (self.shape0 if shape_centre is None
+                             else body.check_shape(shape_centre, 'shape_centre').copy())
         self.layout = BatchLayout(len(frames), body.n_dof, body.n_shape)
         self.frames = [FitProblem(body, [_batch_term(t, config) for t in f.terms],
                                   self.shape0, free_shape=True) for f in frames]
@@ -298,7 +305,7 @@ class BatchProblem:
         poses, shape = self.layout.unpack(x)
         steps = np.diff(poses, axis=0) / self.smooth_sigma
         anchor = (poses - self.poses0) / self.anchor_sigma
-        pull = (shape - self.shape0) / self.shape_sigma
+        pull = (shape - self.shape_centre) / self.shape_sigma
         return 0.5 * float(np.sum(steps ** 2) + np.sum(anchor ** 2) + pull @ pull)
 
     def _assemble(self, x: np.ndarray, frame_lins) -> tuple[np.ndarray, ArrowNormalMatrix]:
@@ -333,7 +340,7 @@ class BatchProblem:
         coupling = np.zeros((F - 1, n, n))
         coupling[:, np.arange(n), np.arange(n)] = -weight
         # The pull toward the tracked shape.
-        grad_shape += (shape - self.shape0) / self.shape_sigma ** 2
+        grad_shape += (shape - self.shape_centre) / self.shape_sigma ** 2
         corner[np.arange(m), np.arange(m)] += 1.0 / self.shape_sigma ** 2
         gradient = np.concatenate([grad_pose.reshape(-1), grad_shape])
         return gradient, ArrowNormalMatrix(blocks, coupling, border, corner)
@@ -392,7 +399,7 @@ class BatchProblem:
 
 
 def refine_sequence(body, frames: Sequence[TrackedFrame], shape0,
-                    config: RefineConfig = RefineConfig()) -> RefineResult:
+                    config: RefineConfig = RefineConfig(), shape_centre=None) -> RefineResult:
     """Refine the shape and every frame's pose of a track in one batch LM (paper §4).
 
     Parameters
@@ -401,8 +408,10 @@ def refine_sequence(body, frames: Sequence[TrackedFrame], shape0,
     frames : sequence of TrackedFrame
         The frames to refine (the caller leaves lost ones out), in sequence order.
     shape0 : ndarray, shape (n_shape,)
-        The tracked shape.
+        The tracked shape (the start, and the centre of the shape pull).
     config : RefineConfig
+    shape_centre : ndarray, shape (n_shape,), optional
+        Another centre of the shape pull (:class:`BatchProblem`).
 
     Returns
     -------
@@ -413,7 +422,7 @@ def refine_sequence(body, frames: Sequence[TrackedFrame], shape0,
     FitError
         No frames.
     """
-    problem = BatchProblem(body, frames, shape0, config)
+    problem = BatchProblem(body, frames, shape0, config, shape_centre)
     options = LMOptions(max_iterations=config.max_iterations, cost_tol=config.cost_tol,
                         initial_damping=config.initial_damping)
     first = problem.prepare_linearize(problem.x0)
