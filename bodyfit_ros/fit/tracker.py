@@ -395,15 +395,12 @@ class Tracker:
         Raises
         ------
         InputError
-            ``shape`` has the wrong size or is not finite.
+            ``shape`` has the wrong size, or a coefficient that is not finite and > 0.
         """
         if shape is None:
             self._held_shape = None
             return
-        shape = self.body.check_shape(shape)
-        if not np.all(np.isfinite(shape)):
-            raise InputError('a held shape must be finite')
-        self._held_shape = shape.copy()
+        self._held_shape = self.body.check_shape(shape, 'held shape').copy()
 
     def reset(self) -> None:
         """Forget the track (the next frame initialises automatically; a held shape stays)."""

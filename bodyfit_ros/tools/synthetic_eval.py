@@ -68,7 +68,7 @@ def simulated_clicks(renderer: StereoRenderer, index: int, noise_px: float,
 
 def track_rendered(sequence, config: DriverConfig = DriverConfig(),
                    init: str = 'clicks', click_noise_px: float = 2.0,
-                   seed: int = 0) -> SyntheticRun:
+                   seed: int = 0, held_shape=None) -> SyntheticRun:
     """Render, track and evaluate one synthetic sequence.
 
     Parameters
@@ -83,6 +83,8 @@ def track_rendered(sequence, config: DriverConfig = DriverConfig(),
     click_noise_px : float
     seed : int
         Seed of the click noise.
+    held_shape : ndarray, shape (n_shape,), optional
+        The driver's ``held_shape``: track with this shape instead of fitting it.
 
     Returns
     -------
@@ -96,7 +98,8 @@ def track_rendered(sequence, config: DriverConfig = DriverConfig(),
     first = sequence.empty_frames
     clicks = simulated_clicks(renderer, first, click_noise_px, seed) if init == 'clicks' \
         else None
-    driver = StereoFrameDriver(default_body(), left, right, config, clicks=clicks)
+    driver = StereoFrameDriver(default_body(), left, right, config, clicks=clicks,
+                               held_shape=held_shape)
     truth, predicted = {}, {}
     states, times, iterations = [], [], []
     ious, used = {'left': [], 'right': []}, []

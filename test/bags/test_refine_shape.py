@@ -105,6 +105,52 @@ def test_writes_every_output_and_they_parse(small_bag, refined):
     assert '<link' not in page and '<script' not in page and 'url(' not in page
 
 
+def summaries(stdout: str) -> dict:
+    """``{label: summary}`` of the evaluation lines ``label: summary: ...``."""
+    return {line.split(' summary:')[0].strip(): line.split(' summary:')[1]
+            for line in stdout.splitlines() if ' summary: ' in line}
+
+
+def test_passes_2_tracks_again_with_the_refined_shape_and_refines_once_more(
+        small_bag, refined, tmp_path):
+    one_pass, one_result = refined
+    out = tmp_path / 'two'
+    result = run(small_bag / 'stereo', '--init-clicks', small_bag / 'clicks.yaml', '--output',
+                 out, '--truth', small_bag, '--background-frames', '2', '--sheet-frames', '0',
+                 '--refine-iterations', '3', '--passes', '2')
+    assert result.returncode == 0, result.stderr
+    assert 'again with the refined shape held (pass 2)' in result.stderr
+    assert re.search(r'refining the shape and \d+ poses in one batch fit \(pass 2\)',
+                     result.stderr)
+    two, one = summaries(result.stdout), summaries(one_result.stdout)
+    assert list(two) == ['tracking alone:', 'after round 1:', 'second track:',
+                         'after refinement:']
+    # The first pass is the one-pass run's: the same track and the same first round.
+    assert two['tracking alone:'] == one['tracking alone:']
+    assert two['after round 1:'] == one['after refinement:']
+    assert (out / 'keypoints_tracked.csv').read_text() == \
+        (one_pass / 'keypoints_tracked.csv').read_text()
+    model = yaml.safe_load((out / 'model.yaml').read_text())
+    model_one = yaml.safe_load((one_pass / 'model.yaml').read_text())
+    assert model['tracked'] == model_one['tracked']        # the first track's shape
+    assert model['parts'] != model_one['parts']            # refined once more
+    table = read_keypoints_csv(out / 'keypoints.csv')
+    assert list(table.stamps) == list(read_keypoints_csv(small_bag / 'truth.csv').stamps)
+
+
+def test_passes_is_one_or_two():
+    from bodyfit_ros.tools.refine_shape import DEFAULT_PASSES, build_parser
+
+    def parse(*args):
+        return build_parser().parse_args(['bag', '--output', 'out', *args])
+
+    assert parse().passes == DEFAULT_PASSES
+    assert parse('--passes', '2').passes == 2
+    assert parse('--passes', '1').passes == 1
+    with pytest.raises(SystemExit):
+        parse('--passes', '3')
+
+
 def test_no_refine_writes_the_track(small_bag, tmp_path):
     out = tmp_path / 'track'
     result = run(small_bag / 'stereo' / 'stereo.mcap', '--init-clicks',
@@ -136,7 +182,9 @@ def test_bad_input_exits_2_with_one_line_and_no_output(small_bag, tmp_path):
     with BagWriter(empty) as bag:
         bag.write_joint_state('/joint_states', 1, ['a'], [0.0])
     one_line_error(run(empty, '--output', tmp_path / 'o4'), 'error')
-    for name in ('o1', 'o2', 'o3', 'o4'):
+    one_line_error(run(small_bag / 'stereo', '--output', tmp_path / 'o5', '--no-refine',
+                       '--passes', '2'), '--passes 2')
+    for name in ('o1', 'o2', 'o3', 'o4', 'o5'):
         assert not (tmp_path / name).exists()
     assert not list(tmp_path.glob('.o*'))
 

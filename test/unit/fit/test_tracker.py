@@ -38,6 +38,42 @@ def test_automatic_initialisation_finds_the_person():
     assert run.states[0] == 'initialized'
 
 
+def _other_shape(body, shape):
+    """``shape`` with the lengths 4 % longer and the widths 3 % slimmer."""
+    held = np.array(shape, dtype=float)
+    held[body.n_parts:] *= 1.04
+    held[:body.n_parts] *= 0.97
+    return held
+
+
+@pytest.mark.parametrize('init', ['clicks', 'auto'])
+def test_a_held_shape_reaches_the_tracker_through_the_driver_and_is_kept(clicked_run, body,
+                                                                         init):
+    held = _other_shape(body, clicked_run.shape)
+    run = track_rendered(STAND, DriverConfig(), init=init, held_shape=held)
+    assert np.array_equal(run.shape, held)          # not fitted anywhere, from the start on
+    assert run.states[0] == 'initialized' and 'lost' not in run.states
+    if init == 'clicks':
+        # The clicks still place the first pose: the track follows the person.
+        assert run.evaluation.mpjpe_mm < 90.0, run.evaluation.summary()
+
+
+def test_hold_shape_checks_the_shape_and_outlives_a_reset(body):
+    tracker = Tracker(body)
+    assert tracker.held_shape is None
+    with pytest.raises(InputError, match='held shape'):
+        tracker.hold_shape(np.ones(3))
+    with pytest.raises(InputError, match='held shape'):
+        tracker.hold_shape(np.full(body.n_shape, np.nan))
+    shape = _other_shape(body, body.default_shape())
+    tracker.hold_shape(shape)
+    shape[0] = 5.0                                   # the tracker keeps its own copy
+    tracker.reset()
+    assert np.array_equal(tracker.held_shape, _other_shape(body, body.default_shape()))
+    tracker.hold_shape(None)
+    assert tracker.held_shape is None
+
+
 def test_silhouettes_keep_the_model_closer_than_points_alone(clicked_run):
     points_only = _with_tracker(use_silhouettes=False, use_coverage=False, use_inside=False)
     run = track_rendered(STAND, points_only, init='clicks')
