@@ -69,8 +69,13 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def run_refine(bag: Path, clicks: Path, truth: Path | None, stop: int | None) -> None:
-    """``refine_shape`` on the bag with every stage clocked; prints the table."""
+def run_refine(bag: Path, clicks: Path, truth: Path | None, stop: int | None,
+               passes: int | None = None) -> None:
+    """``refine_shape`` on the bag with every stage clocked; prints the table.
+
+    ``passes``: ``refine_shape --passes`` (None: the tool's default); with two, the track
+    stages and the batch fit are the sums over both passes.
+    """
     clocks = [
         StageClock(StereoStage, ('process',), clock=time.process_time),
         StageClock(CameraSilhouette, ('mask',), clock=time.process_time),
@@ -95,6 +100,7 @@ def run_refine(bag: Path, clicks: Path, truth: Path | None, stop: int | None) ->
                 '--quiet']
         argv += ['--truth', str(truth)] if truth else []
         argv += ['--stop', str(stop)] if stop is not None else []
+        argv += ['--passes', str(passes)] if passes is not None else []
         wall0, cpu0 = time.perf_counter(), time.process_time()
         status = tool._main(argv)
         wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
@@ -103,9 +109,10 @@ def run_refine(bag: Path, clicks: Path, truth: Path | None, stop: int | None) ->
     seconds = {}
     for clock in clocks:
         seconds.update(clock.seconds)
-    frames = clocks[0].calls['process'] or 1
-    batch = results[0]
-    batch_frames = len(batch.indices)
+    rounds = len(results) or 1
+    # Per frame of a pass: the stereo stage runs once a pair and pass.
+    frames = (clocks[0].calls['process'] or 1) // rounds
+    batch_frames = len(results[0].indices)
     track = seconds['track_bag_pairs']
     staged = {
         'stereo': seconds['process'],
@@ -116,16 +123,20 @@ def run_refine(bag: Path, clicks: Path, truth: Path | None, stop: int | None) ->
     staged['bag reading, driver rest'] = track - sum(staged.values())
     staged['batch fit'] = seconds['refine_sequence']
     staged['write, report, checks'] = cpu - track - seconds['refine_sequence']
-    print(f'{bag}: {frames} stereo pairs tracked, {batch_frames} in the batch')
+    print(f'{bag}: {frames} stereo pairs tracked, {batch_frames} in the batch'
+          + (f'; {rounds} passes (totals summed over them, per frame = per pass)'
+             if rounds > 1 else ''))
     print(f'total: {wall:.1f} s wall, {cpu:.1f} s process time; peak RSS '
           f'{_peak_rss_mb():.0f} MB')
     print(f'{"stage (process time)":<28s} {"total s":>8s} {"ms/frame":>9s}')
     for name, value in staged.items():
         per = batch_frames if name == 'batch fit' else frames
+        per *= 1 if name.startswith('write') else rounds
         print(f'{name:<28s} {value:8.1f} {1e3 * value / per:9.0f}')
-    print(f'batch fit: {batch.message}')
-    steps = max(batch.iterations, 1)
-    print(f'  per accepted step ({batch.iterations}): {seconds["refine_sequence"] / steps:.2f} s;'
+    for number, result in enumerate(results, 1):
+        print(f'batch fit, round {number}: {result.message}')
+    steps = max(sum(result.iterations for result in results), 1)
+    print(f'  per accepted step ({steps}): {seconds["refine_sequence"] / steps:.2f} s;'
           f' re-frozen evaluations {seconds["prepare_linearize"]:.1f} s '
           f'({clocks[5].calls["prepare_linearize"]} calls), Jacobian products and '
           f'assembly {seconds["_assemble"]:.1f} s, Schur solves {seconds["solve"]:.2f} s '
@@ -289,18 +300,18 @@ def main() -> None:
     parser.add_argument('--only', default='')
     parser.add_argument('--refine', nargs='*', default=['{}'],
                         help='RefineConfig changes as JSON objects, one refinement each')
-    parser.add_argument('--passes', type=int, choices=(1, 2), default=2,
-                        help='--accuracy: 2 = also the second pass of every refinement '
-                        '(refine_shape --passes 2)')
+    parser.add_argument('--passes', type=int, choices=(1, 2), default=None,
+                        help='--accuracy: 2 (the default there) = also the second pass of '
+                        'every refinement; BAG: refine_shape --passes (default: the tool\'s)')
     args = parser.parse_args()
     if args.accuracy:
         accuracy(args.size, args.seed, args.only, [json.loads(c) for c in args.refine],
-                 args.passes)
+                 2 if args.passes is None else args.passes)
         return
     if args.bag is None or args.clicks is None:
         parser.error('BAG and --clicks are required (or --accuracy)')
     if not args.no_run:
-        run_refine(args.bag, args.clicks, args.truth, args.stop)
+        run_refine(args.bag, args.clicks, args.truth, args.stop, args.passes)
     if args.steps:
         step_times(args.bag, args.clicks, [int(v) for v in args.steps.split(',')],
                    args.repeats)
