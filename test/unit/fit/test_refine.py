@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from fit_helpers import facing_pose, skin_samples
 
-from bodyfit_ros.errors import FitError
+from bodyfit_ros.errors import FitError, InputError
 from bodyfit_ros.fit.block_normal import ArrowNormalMatrix
 from bodyfit_ros.fit.frame import FrameObservations
 from bodyfit_ros.fit.inside import SilhouetteView, model_silhouette
@@ -358,3 +358,18 @@ def test_the_batch_weights_the_outline_rays_by_outline_sigma_scale(body):
     assert kept['silhouette'].sigma == pytest.approx(0.0075)
     assert kept['coverage'].sigma == pytest.approx(0.02)
     assert RefineConfig().outline_sigma_scale < 1.0
+
+
+def test_a_shape_centre_apart_from_the_start_is_what_the_pull_holds(body):
+    rng = np.random.default_rng(11)
+    truth = _true_shape(body, rng)
+    frames = _frames(body, _poses(body, 2, rng), truth, rng, 300)
+    start = truth * (1 + rng.normal(0, 0.03, body.n_shape))
+    tight = RefineConfig(width_sigma=1e-4, length_sigma=1e-4, max_iterations=8)
+    held = refine_sequence(body, frames, start, tight)
+    centred = refine_sequence(body, frames, start, tight, shape_centre=truth)
+    assert np.array_equal(centred.initial_shape, start)          # it starts at shape0
+    assert np.max(np.abs(held.shape - start)) < 0.005            # pulled to the start
+    assert np.max(np.abs(centred.shape - truth)) < 0.005         # pulled to the centre
+    with pytest.raises(InputError, match='shape_centre'):
+        BatchProblem(body, frames, start, tight, shape_centre=np.ones(3))
