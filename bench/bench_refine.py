@@ -30,7 +30,8 @@ first track's shape instead of the first round's).
 Run: ``.venv/bin/python bench/bench_refine.py BAG --clicks CLICKS [--truth DIR]
 [--stop N] [--steps 30,60,120] [--repeats 2]``; BAG and ``--stop`` as for ``refine_shape``
 (``--stop`` before that left-image index). ``.venv/bin/python bench/bench_refine.py
---accuracy [--size 640x480] [--seed 0] [--refine JSON ...] [--passes 2]``.
+--accuracy [--size 640x480] [--seed 0] [--refine JSON ...] [--passes 2]
+[--held-control]``.
 """
 
 import os
@@ -231,13 +232,16 @@ def _track_row(batch, truth, segments, label: str, cpu: float):
     return (label, evaluate_keypoints(truth, tracked, segments), 0, cpu)
 
 
-def accuracy(size: str, seed: int, only: str, configs: list, passes: int = 2) -> None:
+def accuracy(size: str, seed: int, only: str, configs: list, passes: int = 2,
+             held_control: bool = False) -> None:
     """Track and refine the rendered sequences; one line per sequence and configuration.
 
     With ``passes`` 2 every refinement's shape is held by a second track of the sequence
     (the driver's ``held_shape``, as ``refine_shape --passes 2``), refined once more.
     The ``s/frame`` column is the batch fit's process time per batch frame, for the
-    tracks the tracking's (rendering included) per rendered frame.
+    tracks the tracking's (rendering included) per rendered frame. ``held_control``
+    adds the row ``track held``: the sequence tracked with the first track's own shape
+    held (what holding a shape changes by itself, apart from the refined shape).
     """
     width, height = (int(v) for v in size.lower().split('x'))
     print(f'rendered {width}x{height}, click seed {seed}, passes {passes}; refine '
@@ -256,6 +260,13 @@ def accuracy(size: str, seed: int, only: str, configs: list, passes: int = 2) ->
         batch, _ = tool._batch_frames(track)
         shape0 = np.median([record.result.estimate.shape for record, _ in batch], axis=0)
         rows = [_track_row(batch, truth, segments, 'track', cpu)]
+        if held_control:
+            cpu = time.process_time()
+            control, _ = _track_in_memory(sequence, seed, held_shape=shape0)
+            cpu = (time.process_time() - cpu) / sequence.frame_count
+            rows.append(_track_row(tool._batch_frames(control)[0], truth, segments,
+                                   'track held', cpu))
+            del control
         for k, changes in enumerate(configs):
             row, result = _refined_rows(body, batch, shape0, changes, truth, segments,
                                         f'refine {k}')
@@ -300,13 +311,15 @@ def main() -> None:
     parser.add_argument('--only', default='')
     parser.add_argument('--refine', nargs='*', default=['{}'],
                         help='RefineConfig changes as JSON objects, one refinement each')
+    parser.add_argument('--held-control', action='store_true',
+                        help='--accuracy: also track with the first track\'s own shape held')
     parser.add_argument('--passes', type=int, choices=(1, 2), default=None,
                         help='--accuracy: 2 (the default there) = also the second pass of '
                         'every refinement; BAG: refine_shape --passes (default: the tool\'s)')
     args = parser.parse_args()
     if args.accuracy:
         accuracy(args.size, args.seed, args.only, [json.loads(c) for c in args.refine],
-                 2 if args.passes is None else args.passes)
+                 2 if args.passes is None else args.passes, args.held_control)
         return
     if args.bag is None or args.clicks is None:
         parser.error('BAG and --clicks are required (or --accuracy)')

@@ -14,7 +14,9 @@ Stages (each announced on stderr unless ``--quiet``):
    first pose; :meth:`bodyfit_ros.fit.tracker.Tracker.hold_shape`), and a second batch
    round starts from that track and shape. Its outputs are the second round's;
    ``track.csv`` and ``keypoints_tracked.csv`` stay the first track's (the track alone).
-   Not the default: measured in BENCHMARKS.md ("Session 10");
+   Not the default: it measured better on some sequences and worse on others (worse on
+   the means of the 640×480 seed-0 and 320×240 sequences, better MPJPE on the demo bag)
+   at about twice the time (BENCHMARKS.md, "Session 10");
 3. *write* — into ``--output`` atomically (:func:`bodyfit_ros.atomic.atomic_directory`):
    ``keypoints.csv`` (DESIGN.md §5), ``model.yaml``, ``body.urdf``, ``motion.bvh``,
    ``body.ply``, ``refined/`` (rosbag2 MCAP bag of JointState), ``report.html``, and
@@ -90,7 +92,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--passes', type=int, choices=PASSES, default=DEFAULT_PASSES,
                    help='tracking passes, each followed by a batch fit: 2 tracks the bag '
                    'again with the refined shape held from the clicked frame on, then '
-                   'refines once more (about twice the time; default %(default)s)')
+                   'refines once more (about twice the time, not better everywhere: see '
+                   'BENCHMARKS.md; default %(default)s)')
     p.add_argument('--sheet-frames', type=int, default=6,
                    help='frames in the report\'s contact sheet (default 6)')
     p.add_argument('--overwrite', action='store_true', help='replace an existing output')
