@@ -20,12 +20,18 @@ With ``--accuracy`` instead (no BAG): the rendered sequences of ``bench_accuracy
 (``--size``, ``--seed``, ``--only``), each tracked once in memory by the driver, then
 refined by every ``--refine`` configuration (:class:`RefineConfig` changes as JSON; the
 defaults when none is given); MPJPE, PA-MPJPE and limb-length error of the track and of
-every refinement, with the batch fit's process time per frame.
+every refinement, with the batch fit's process time per frame. With ``--passes 2`` (the
+default) each refinement is followed by ``refine_shape --passes 2``'s second pass: the
+sequence tracked again by the driver with the refined shape held (rows ``track2 k``,
+the tracking's process time per frame) and a second batch round from that track and
+shape (``refine2 k``; ``refine2c k``: the same round with its shape pull centred on the
+first track's shape instead of the first round's).
 
 Run: ``.venv/bin/python bench/bench_refine.py BAG --clicks CLICKS [--truth DIR]
 [--stop N] [--steps 30,60,120] [--repeats 2]``; BAG and ``--stop`` as for ``refine_shape``
 (``--stop`` before that left-image index). ``.venv/bin/python bench/bench_refine.py
---accuracy [--size 640x480] [--seed 0] [--refine JSON ...]``.
+--accuracy [--size 640x480] [--seed 0] [--refine JSON ...] [--passes 2]
+[--held-control]``.
 """
 
 import os
@@ -64,8 +70,13 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def run_refine(bag: Path, clicks: Path, truth: Path | None, stop: int | None) -> None:
-    """``refine_shape`` on the bag with every stage clocked; prints the table."""
+def run_refine(bag: Path, clicks: Path, truth: Path | None, stop: int | None,
+               passes: int | None = None) -> None:
+    """``refine_shape`` on the bag with every stage clocked; prints the table.
+
+    ``passes``: ``refine_shape --passes`` (None: the tool's default); with two, the track
+    stages and the batch fit are the sums over both passes.
+    """
     clocks = [
         StageClock(StereoStage, ('process',), clock=time.process_time),
         StageClock(CameraSilhouette, ('mask',), clock=time.process_time),
@@ -90,6 +101,7 @@ def run_refine(bag: Path, clicks: Path, truth: Path | None, stop: int | None) ->
                 '--quiet']
         argv += ['--truth', str(truth)] if truth else []
         argv += ['--stop', str(stop)] if stop is not None else []
+        argv += ['--passes', str(passes)] if passes is not None else []
         wall0, cpu0 = time.perf_counter(), time.process_time()
         status = tool._main(argv)
         wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
@@ -98,9 +110,10 @@ def run_refine(bag: Path, clicks: Path, truth: Path | None, stop: int | None) ->
     seconds = {}
     for clock in clocks:
         seconds.update(clock.seconds)
-    frames = clocks[0].calls['process'] or 1
-    batch = results[0]
-    batch_frames = len(batch.indices)
+    rounds = len(results) or 1
+    # Per frame of a pass: the stereo stage runs once a pair and pass.
+    frames = (clocks[0].calls['process'] or 1) // rounds
+    batch_frames = len(results[0].indices)
     track = seconds['track_bag_pairs']
     staged = {
         'stereo': seconds['process'],
@@ -111,16 +124,20 @@ def run_refine(bag: Path, clicks: Path, truth: Path | None, stop: int | None) ->
     staged['bag reading, driver rest'] = track - sum(staged.values())
     staged['batch fit'] = seconds['refine_sequence']
     staged['write, report, checks'] = cpu - track - seconds['refine_sequence']
-    print(f'{bag}: {frames} stereo pairs tracked, {batch_frames} in the batch')
+    print(f'{bag}: {frames} stereo pairs tracked, {batch_frames} in the batch'
+          + (f'; {rounds} passes (totals summed over them, per frame = per pass)'
+             if rounds > 1 else ''))
     print(f'total: {wall:.1f} s wall, {cpu:.1f} s process time; peak RSS '
           f'{_peak_rss_mb():.0f} MB')
     print(f'{"stage (process time)":<28s} {"total s":>8s} {"ms/frame":>9s}')
     for name, value in staged.items():
         per = batch_frames if name == 'batch fit' else frames
+        per *= 1 if name.startswith('write') else rounds
         print(f'{name:<28s} {value:8.1f} {1e3 * value / per:9.0f}')
-    print(f'batch fit: {batch.message}')
-    steps = max(batch.iterations, 1)
-    print(f'  per accepted step ({batch.iterations}): {seconds["refine_sequence"] / steps:.2f} s;'
+    for number, result in enumerate(results, 1):
+        print(f'batch fit, round {number}: {result.message}')
+    steps = max(sum(result.iterations for result in results), 1)
+    print(f'  per accepted step ({steps}): {seconds["refine_sequence"] / steps:.2f} s;'
           f' re-frozen evaluations {seconds["prepare_linearize"]:.1f} s '
           f'({clocks[5].calls["prepare_linearize"]} calls), Jacobian products and '
           f'assembly {seconds["_assemble"]:.1f} s, Schur solves {seconds["solve"]:.2f} s '
@@ -166,11 +183,11 @@ def step_times(bag: Path, clicks: Path, sizes: list, repeats: int) -> None:
     print(f'peak RSS {_peak_rss_mb():.0f} MB')
 
 
-def _track_in_memory(sequence, seed: int):
+def _track_in_memory(sequence, seed: int, held_shape=None):
     """Track a rendered sequence with the driver; ``(track, truth table)``.
 
     ``track`` has what :func:`refine_shape._batch_frames` reads (records with their
-    results, the driver).
+    results, the driver). ``held_shape``: the driver holds it (the second pass).
     """
     from types import SimpleNamespace
 
@@ -180,7 +197,8 @@ def _track_in_memory(sequence, seed: int):
         config.silhouettes.background, learn_frames=max(1, sequence.empty_frames))))
     renderer = StereoRenderer(sequence)
     clicks = simulated_clicks(renderer, sequence.empty_frames, 2.0, seed)
-    driver = StereoFrameDriver(default_body(), *renderer.calibration, config, clicks=clicks)
+    driver = StereoFrameDriver(default_body(), *renderer.calibration, config, clicks=clicks,
+                               held_shape=held_shape)
     truth, records = {}, []
     for index in range(sequence.frame_count):
         frame = renderer.render_frame(index)
@@ -192,11 +210,42 @@ def _track_in_memory(sequence, seed: int):
             KeypointTable.from_mapping(truth, source='rendered truth'))
 
 
-def accuracy(size: str, seed: int, only: str, configs: list) -> None:
-    """Track and refine the rendered sequences; one line per sequence and configuration."""
+def _refined_rows(body, batch, shape0, changes, truth, segments, label: str,
+                  shape_centre=None):
+    """One batch round over ``batch``; its row and result."""
+    frames = [frame for _, frame in batch]
+    stamps = [record.stamp_ns for record, _ in batch]
+    cpu = time.process_time()
+    result = refine_sequence(body, frames, shape0, RefineConfig(**changes),
+                             shape_centre=shape_centre)
+    cpu = (time.process_time() - cpu) / len(frames)
+    table = KeypointTable.from_arrays(
+        stamps, body.keypoints_batch(result.poses, result.shape), source=label)
+    return (label, evaluate_keypoints(truth, table, segments), result.iterations, cpu), result
+
+
+def _track_row(batch, truth, segments, label: str, cpu: float):
+    """The row of a track's batch frames (their tracked keypoints)."""
+    tracked = KeypointTable.from_arrays(
+        [record.stamp_ns for record, _ in batch],
+        np.array([record.result.keypoints for record, _ in batch]), source=label)
+    return (label, evaluate_keypoints(truth, tracked, segments), 0, cpu)
+
+
+def accuracy(size: str, seed: int, only: str, configs: list, passes: int = 2,
+             held_control: bool = False) -> None:
+    """Track and refine the rendered sequences; one line per sequence and configuration.
+
+    With ``passes`` 2 every refinement's shape is held by a second track of the sequence
+    (the driver's ``held_shape``, as ``refine_shape --passes 2``), refined once more.
+    The ``s/frame`` column is the batch fit's process time per batch frame, for the
+    tracks the tracking's (rendering included) per rendered frame. ``held_control``
+    adds the row ``track held``: the sequence tracked with the first track's own shape
+    held (what holding a shape changes by itself, apart from the refined shape).
+    """
     width, height = (int(v) for v in size.lower().split('x'))
-    print(f'rendered {width}x{height}, click seed {seed}; refine configurations: '
-          + '; '.join(f'{k}: {c}' for k, c in enumerate(configs)))
+    print(f'rendered {width}x{height}, click seed {seed}, passes {passes}; refine '
+          'configurations: ' + '; '.join(f'{k}: {c}' for k, c in enumerate(configs)))
     print(f'{"sequence":<34s} {"variant":<10s} {"MPJPE":>7s} {"PA-MPJPE":>9s} {"limb %":>7s} '
           f'{"steps":>6s} {"s/frame":>8s}')
     scores = {}
@@ -204,23 +253,36 @@ def accuracy(size: str, seed: int, only: str, configs: list) -> None:
     for name, sequence in sequences(False, width, height):
         if only not in name:
             continue
+        cpu = time.process_time()
         track, truth = _track_in_memory(sequence, seed)
+        cpu = (time.process_time() - cpu) / sequence.frame_count
         segments = segment_lengths(sequence.body)
         batch, _ = tool._batch_frames(track)
-        frames = [frame for _, frame in batch]
-        stamps = [record.stamp_ns for record, _ in batch]
         shape0 = np.median([record.result.estimate.shape for record, _ in batch], axis=0)
-        tracked = KeypointTable.from_arrays(
-            stamps, np.array([record.result.keypoints for record, _ in batch]), source='track')
-        rows = [('track', evaluate_keypoints(truth, tracked, segments), 0, 0.0)]
-        for k, changes in enumerate(configs):
+        rows = [_track_row(batch, truth, segments, 'track', cpu)]
+        if held_control:
             cpu = time.process_time()
-            result = refine_sequence(body, frames, shape0, RefineConfig(**changes))
-            cpu = (time.process_time() - cpu) / len(frames)
-            table = KeypointTable.from_arrays(
-                stamps, body.keypoints_batch(result.poses, result.shape), source='refined')
-            rows.append((f'refine {k}', evaluate_keypoints(truth, table, segments),
-                         result.iterations, cpu))
+            control, _ = _track_in_memory(sequence, seed, held_shape=shape0)
+            cpu = (time.process_time() - cpu) / sequence.frame_count
+            rows.append(_track_row(tool._batch_frames(control)[0], truth, segments,
+                                   'track held', cpu))
+            del control
+        for k, changes in enumerate(configs):
+            row, result = _refined_rows(body, batch, shape0, changes, truth, segments,
+                                        f'refine {k}')
+            rows.append(row)
+            if passes < 2:
+                continue
+            cpu = time.process_time()
+            track2, _ = _track_in_memory(sequence, seed, held_shape=result.shape)
+            cpu = (time.process_time() - cpu) / sequence.frame_count
+            batch2, _ = tool._batch_frames(track2)
+            rows.append(_track_row(batch2, truth, segments, f'track2 {k}', cpu))
+            rows.append(_refined_rows(body, batch2, result.shape, changes, truth, segments,
+                                      f'refine2 {k}')[0])
+            rows.append(_refined_rows(body, batch2, result.shape, changes, truth, segments,
+                                      f'refine2c {k}', shape_centre=shape0)[0])
+            del track2, batch2
         for variant, e, steps, cpu in rows:
             scores.setdefault(variant, []).append(
                 (e.mpjpe_mm, e.pa_mpjpe_mm, e.limb_length_error_pct))
@@ -249,14 +311,20 @@ def main() -> None:
     parser.add_argument('--only', default='')
     parser.add_argument('--refine', nargs='*', default=['{}'],
                         help='RefineConfig changes as JSON objects, one refinement each')
+    parser.add_argument('--held-control', action='store_true',
+                        help='--accuracy: also track with the first track\'s own shape held')
+    parser.add_argument('--passes', type=int, choices=(1, 2), default=None,
+                        help='--accuracy: 2 (the default there) = also the second pass of '
+                        'every refinement; BAG: refine_shape --passes (default: the tool\'s)')
     args = parser.parse_args()
     if args.accuracy:
-        accuracy(args.size, args.seed, args.only, [json.loads(c) for c in args.refine])
+        accuracy(args.size, args.seed, args.only, [json.loads(c) for c in args.refine],
+                 2 if args.passes is None else args.passes, args.held_control)
         return
     if args.bag is None or args.clicks is None:
         parser.error('BAG and --clicks are required (or --accuracy)')
     if not args.no_run:
-        run_refine(args.bag, args.clicks, args.truth, args.stop)
+        run_refine(args.bag, args.clicks, args.truth, args.stop, args.passes)
     if args.steps:
         step_times(args.bag, args.clicks, [int(v) for v in args.steps.split(',')],
                    args.repeats)
