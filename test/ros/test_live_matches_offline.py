@@ -2,11 +2,11 @@
 
 The demo bag's first frames are played, pair by pair, into ``stereo_node →
 silhouette_node → tracker_node`` (separate processes, loopback DDS, all defaults but
-reliable subscriptions, the same clicks file), each pair only after the tracker answered
-the previous one, so nothing is dropped; ``track_bag`` tracks the same frames offline.
-Both must track the same frames and their keypoints must agree per frame to well under a
-millimetre (median ≤ 1 mm, 95th percentile ≤ 5 mm: what rounding in a chaotic fit may
-leave).
+reliable subscriptions and no silhouette timeout, the same clicks file), each pair only
+after the tracker answered the previous one, so nothing is dropped; ``track_bag`` tracks
+the same frames offline. Both must track the same frames and their keypoints must agree
+per frame to well under a millimetre (median ≤ 1 mm, 95th percentile ≤ 5 mm: what
+rounding in a chaotic fit may leave).
 """
 
 import time
@@ -65,9 +65,13 @@ def test_three_nodes_over_dds_give_track_bags_keypoints(tmp_path):
     # its background learning by a frame, which is a dropped frame, not a difference of
     # the two programs (what this test measures).
     remap = ['-r', f'__ns:={NAMESPACE}', '-p', 'qos.subscriber.reliability:=reliable']
+    # The tracker waits for every cloud's silhouettes: under load a silhouette later than
+    # silhouettes.timeout_s (1 s) would have that frame tracked on points only -- a
+    # timeout, not a difference of the two programs.
     nodes = [NodeProcess('stereo_node', remap),
              NodeProcess('silhouette_node', remap),
-             NodeProcess('tracker_node', remap + ['-p', f'init.clicks_file:={BAG}/clicks.yaml'])]
+             NodeProcess('tracker_node', remap + ['-p', f'init.clicks_file:={BAG}/clicks.yaml',
+                                                  '-p', 'silhouettes.timeout_s:=0.0'])]
     try:
         with TestNode('player') as test:
             received = test.collect(MarkerArray, f'{NAMESPACE}/keypoints')
