@@ -94,7 +94,7 @@ def ray_quadratics(body, rays: Rays, pose, shape) -> RayQuadratics:
     Q, centres = ray_coefficients(body, pose, shape)
     origins = np.ascontiguousarray(rays.origins, dtype=np.float64)
     directions = np.ascontiguousarray(rays.directions, dtype=np.float64)
-    count, balls = len(directions), len(centres)
+    count, balls = len(directions), centres.shape[1]
     t_min = np.empty((count, balls))
     d_min = np.empty((count, balls))
     ray = np.empty(count * balls, dtype=np.int64)
@@ -111,10 +111,10 @@ def ray_coefficients(body, pose, shape) -> tuple[np.ndarray, np.ndarray]:
 
     Returns
     -------
-    Q : ndarray, shape (M, 9)
-        ``Q_i = A_iᵀ A_i`` row-major, 1/m² (:class:`RayQuadratics`).
-    centres : ndarray, shape (M, 3)
-        World centres, metres.
+    Q : ndarray, shape (9, M)
+        Column i is ``Q_i = A_iᵀ A_i`` row-major, 1/m² (:class:`RayQuadratics`).
+    centres : ndarray, shape (3, M)
+        Column i is metaball i's world centre, metres.
     """
     return body.per_state('ray_quadratic_forms', pose, shape,
                           lambda: _make_ray_coefficients(body, pose, shape))
@@ -126,27 +126,36 @@ def _make_ray_coefficients(body, pose, shape) -> tuple[np.ndarray, np.ndarray]:
     inv_radii = np.sqrt(-0.5 * np.log(body.threshold)) / ell.radii             # (M, 3)
     scaled = ell.rotations * inv_radii[:, None, :]                              # R diag(1/sl)
     Q = np.einsum('mij,mkj->mik', scaled, scaled)                               # (M, 3, 3)
-    return (np.ascontiguousarray(Q.reshape(len(Q), 9)),
-            np.ascontiguousarray(ell.centres, dtype=np.float64))
+    return (np.ascontiguousarray(Q.reshape(len(Q), 9).T),
+            np.ascontiguousarray(np.asarray(ell.centres, dtype=np.float64).T))
 
 
 @kernel(I8(IN_F2, IN_F2, IN_F2, IN_F2, F8, OUT_F2, OUT_F2, OUT_I1, OUT_F1, OUT_F1, OUT_F1,
            OUT_I1))
 def _quadratics_kernel(origins, directions, Q, centres, cutoff_d, t_min, d_min,
                        ray, aa, ab, bb, first):
-    """Fill :class:`RayQuadratics`' arrays (pairs up to the returned count)."""
-    count, balls = directions.shape[0], centres.shape[0]
+    """Fill :class:`RayQuadratics`' arrays (pairs up to the returned count).
+
+    ``Q`` (9, M) and ``centres`` (3, M) hold one metaball per column, so that the loop
+    over the metaballs reads them contiguously and runs in SIMD (it has no branch); a
+    second loop keeps the pairs the field reaches.
+    """
+    count, balls = directions.shape[0], centres.shape[1]
     pairs = 0
+    a_row = np.empty(balls)
+    h_row = np.empty(balls)
+    b_row = np.empty(balls)
     for r in range(count):
         first[r] = pairs
         ux, uy, uz = directions[r, 0], directions[r, 1], directions[r, 2]
+        ox, oy, oz = origins[r, 0], origins[r, 1], origins[r, 2]
         for m in range(balls):
-            wx = origins[r, 0] - centres[m, 0]
-            wy = origins[r, 1] - centres[m, 1]
-            wz = origins[r, 2] - centres[m, 2]
-            q0, q1, q2 = Q[m, 0], Q[m, 1], Q[m, 2]
-            q3, q4, q5 = Q[m, 3], Q[m, 4], Q[m, 5]
-            q6, q7, q8 = Q[m, 6], Q[m, 7], Q[m, 8]
+            wx = ox - centres[0, m]
+            wy = oy - centres[1, m]
+            wz = oz - centres[2, m]
+            q0, q1, q2 = Q[0, m], Q[1, m], Q[2, m]
+            q3, q4, q5 = Q[3, m], Q[4, m], Q[5, m]
+            q6, q7, q8 = Q[6, m], Q[7, m], Q[8, m]
             qux = q0 * ux + q1 * uy + q2 * uz                         # Q u
             quy = q3 * ux + q4 * uy + q5 * uz
             quz = q6 * ux + q7 * uy + q8 * uz
@@ -157,14 +166,17 @@ def _quadratics_kernel(origins, directions, Q, centres, cutoff_d, t_min, d_min,
             h = wx * qux + wy * quy + wz * quz
             a = wx * qwx + wy * qwy + wz * qwz
             t = -h / b
-            d = a + t * h
             t_min[r, m] = t
-            d_min[r, m] = d
-            if d < cutoff_d:
+            d_min[r, m] = a + t * h
+            a_row[m] = a
+            h_row[m] = h
+            b_row[m] = b
+        for m in range(balls):
+            if d_min[r, m] < cutoff_d:
                 ray[pairs] = r
-                aa[pairs] = a
-                ab[pairs] = h
-                bb[pairs] = b
+                aa[pairs] = a_row[m]
+                ab[pairs] = h_row[m]
+                bb[pairs] = b_row[m]
                 pairs += 1
     first[count] = pairs
     return pairs
