@@ -24,8 +24,15 @@ same model mask by stamp in both). The default ``auto`` silhouettes
 (:class:`~bodyfit_ros.driver.stages.AutoSilhouetteStage`) take the same path: while the
 background is learned they wait as ``background`` does, then give the colour background's
 masks (the scene started empty) or the guided ones (the person was in view first).
+
+A tool that knows the next pair hands it to :meth:`StereoFrameDriver.process` as
+``next_pair``: its stereo is computed in a worker thread while this pair's silhouettes
+and fit run (OpenCV's matcher releases the interpreter lock), as stereo_node computes
+the next pair while tracker_node fits this one. Not with ``stereo.region.enabled``
+(the region comes from this pair's fit); the results are the same either way.
 """
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -131,6 +138,9 @@ class StereoFrameDriver:
             self.silhouettes = {side: CameraSilhouette(config.silhouettes, image)
                                 for side, image in zip(SIDES, images, strict=True)}
         self.tracking = TrackingDriver(body, config.tracking, clicks, held_shape=held_shape)
+        self._worker: ThreadPoolExecutor | None = None
+        #: Pairs whose stereo the worker computes: (left, right, stamp, color order, future).
+        self._ahead: list = []
 
     @property
     def tracker(self):
@@ -138,7 +148,8 @@ class StereoFrameDriver:
         return self.tracking.tracker
 
     def process(self, left_raw: np.ndarray, right_raw: np.ndarray, stamp_ns: int,
-                frame_id: str = '', color_order: str = 'rgb') -> PairResult:
+                frame_id: str = '', color_order: str = 'rgb',
+                next_pair: tuple | None = None) -> PairResult:
         """Track one raw stereo pair.
 
         Parameters
@@ -150,11 +161,21 @@ class StereoFrameDriver:
         frame_id : str
             The left camera's frame (the cloud's).
         color_order : {'rgb', 'bgr'}
+        next_pair : (ndarray, ndarray, int), optional
+            The raw images and stamp of the pair that comes next (same color order):
+            its stereo starts in a worker thread (see the module doc). The images must
+            not change until that pair is processed.
 
         Returns
         -------
         PairResult
         """
+        stamp_ns = int(stamp_ns)
+        self._ahead = [entry for entry in self._ahead if entry[2] >= stamp_ns]
+        if next_pair is not None and not self.config.stereo.region.enabled:
+            if not any(entry[2] == stamp_ns for entry in self._ahead):
+                self._start_ahead(left_raw, right_raw, stamp_ns, color_order)
+            self._start_ahead(*next_pair, color_order)
         if self.guided is not None and self.config.use_silhouettes:
             return self._process_guided(left_raw, right_raw, int(stamp_ns), frame_id,
                                         color_order)
@@ -172,8 +193,7 @@ class StereoFrameDriver:
         if self.tracking.waiting_for_clicks(stamp_ns):
             return PairResult(self.tracking.waiting_result(stamp_ns), None, left_mask,
                               right_mask)
-        stereo = self.stereo.process(self.stereo_model, left_raw, right_raw,
-                                     color_order=color_order, stamp_ns=int(stamp_ns))
+        stereo = self._stereo(left_raw, right_raw, int(stamp_ns), color_order)
         frame = self.tracking.track(self.stereo_model, self._cloud(stereo, left_mask),
                                     left_mask, right_mask, stamp_ns, frame_id)
         if frame.has_pose and self.config.stereo.region.enabled:
@@ -181,6 +201,41 @@ class StereoFrameDriver:
                 self.tracking.body, frame.estimate.pose, frame.estimate.shape,
                 self.stereo_model)[0])
         return PairResult(frame, stereo, left_mask, right_mask)
+
+    def _start_ahead(self, left_raw, right_raw, stamp_ns: int, color_order: str) -> None:
+        """Queue the stereo of a later pair in the worker (after what it has queued)."""
+        if self._worker is None:
+            self._worker = ThreadPoolExecutor(max_workers=1,
+                                              thread_name_prefix='bodyfit-stereo')
+        future = self._worker.submit(self._stereo_now, left_raw, right_raw, int(stamp_ns),
+                                     color_order)
+        self._ahead.append((left_raw, right_raw, int(stamp_ns), color_order, future))
+
+    def _stereo(self, left_raw, right_raw, stamp_ns: int, color_order: str) -> StereoResult:
+        """The stereo of the pair given: from the worker when it was queued there, else here.
+
+        The stereo stage is used by one thread at a time: what the worker has queued is
+        finished before the stage runs here.
+        """
+        for k, entry in enumerate(self._ahead):
+            if (entry[2] == stamp_ns and entry[0] is left_raw and entry[1] is right_raw
+                    and entry[3] == color_order):
+                del self._ahead[k]
+                return entry[4].result()
+        if self._worker is not None:
+            self._worker.submit(lambda: None).result()      # the worker is idle now
+        return self._stereo_now(left_raw, right_raw, stamp_ns, color_order)
+
+    def _stereo_now(self, left_raw, right_raw, stamp_ns: int, color_order: str):
+        return self.stereo.process(self.stereo_model, left_raw, right_raw,
+                                   color_order=color_order, stamp_ns=stamp_ns)
+
+    def close(self) -> None:
+        """Stop the stereo worker thread (a driver that was given ``next_pair``)."""
+        if self._worker is not None:
+            self._worker.shutdown(wait=True)
+            self._worker = None
+            self._ahead = []
 
     def _cloud(self, stereo, left_mask) -> np.ndarray:
         """The cloud for the tracking stage, as stereo_node publishes it (float32).
@@ -196,8 +251,7 @@ class StereoFrameDriver:
     def _process_guided(self, left_raw, right_raw, stamp_ns: int, frame_id: str,
                         color_order: str) -> PairResult:
         """One pair with the ``guided`` or ``auto`` silhouettes: stereo, silhouettes, tracking."""
-        stereo = self.stereo.process(self.stereo_model, left_raw, right_raw,
-                                     color_order=color_order, stamp_ns=stamp_ns)
+        stereo = self._stereo(left_raw, right_raw, stamp_ns, color_order)
         if isinstance(self.guided, AutoSilhouetteStage):
             clicks = self.tracking.clicks
             out = self.guided.masks(left_raw, right_raw, stereo.disparity, stamp_ns,
