@@ -169,32 +169,36 @@ def track_bag_pairs(args, keep_observations: bool = False, progress=sys.stderr,
     topics = StereoTopics.under(args.namespace)
     driver, frame_id, records = None, '', []
     started = time.perf_counter()
-    with open_bag(args.bag) as bag:
-        pairs = bag.stereo_pairs(topics, int(args.sync_tolerance_ms * 1e6), args.start,
-                                 args.stop)
-        following = next(pairs, None)
-        while following is not None:
-            # One pair ahead: its stereo runs in the driver's worker while this one is
-            # tracked (the same results; StereoFrameDriver.process's next_pair).
-            pair, following = following, next(pairs, None)
-            if driver is None:
-                driver = StereoFrameDriver(body, pair.left_info, pair.right_info, config,
-                                           clicks=clicks, held_shape=held_shape)
-                frame_id = pair.left_info.frame_id
-            ahead = (None if following is None
-                     else (following.left, following.right, following.stamp_ns))
-            t0 = time.perf_counter()
-            result = driver.process(pair.left, pair.right, pair.stamp_ns,
-                                    frame_id=pair.left_info.frame_id, next_pair=ahead).frame
-            elapsed_ms = 1e3 * (time.perf_counter() - t0)
-            if not keep_observations:
-                result = replace(result, observations=None)
-            records.append(FrameRecord(pair.index, pair.stamp_ns, result, elapsed_ms))
-            if progress is not None:
-                _print_frame(records[-1], progress)
+    try:
+        with open_bag(args.bag) as bag:
+            pairs = bag.stereo_pairs(topics, int(args.sync_tolerance_ms * 1e6), args.start,
+                                     args.stop)
+            following = next(pairs, None)
+            while following is not None:
+                # One pair ahead: its stereo runs in the driver's worker while this one is
+                # tracked (the same results; StereoFrameDriver.process's next_pair).
+                pair, following = following, next(pairs, None)
+                if driver is None:
+                    driver = StereoFrameDriver(body, pair.left_info, pair.right_info, config,
+                                               clicks=clicks, held_shape=held_shape)
+                    frame_id = pair.left_info.frame_id
+                ahead = (None if following is None
+                         else (following.left, following.right, following.stamp_ns))
+                t0 = time.perf_counter()
+                result = driver.process(pair.left, pair.right, pair.stamp_ns,
+                                        frame_id=pair.left_info.frame_id,
+                                        next_pair=ahead).frame
+                elapsed_ms = 1e3 * (time.perf_counter() - t0)
+                if not keep_observations:
+                    result = replace(result, observations=None)
+                records.append(FrameRecord(pair.index, pair.stamp_ns, result, elapsed_ms))
+                if progress is not None:
+                    _print_frame(records[-1], progress)
+    finally:
+        if driver is not None:
+            driver.close()
     if driver is None:
         raise InputError(f'{args.bag}: no stereo pairs on {", ".join(topics.as_tuple())}')
-    driver.close()
     seconds = time.perf_counter() - started
     if progress is not None:
         print(f'{len(records)} frames in {seconds:.1f} s', file=progress)
