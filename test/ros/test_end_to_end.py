@@ -17,7 +17,9 @@ with the default latest-wins hand-off it serves only a part of the frames (that 
 live design: bounded latency, stale frames dropped). Here the nodes subscribe reliably
 and hand frames to their workers through a queue as long as the bag
 (``-p worker.queue_depth:=64``, ``qos.subscriber.depth:=64``), the synchronizers buffer
-as much (``sync.queue_size:=64``: the silhouettes run up to seconds ahead of the cloud),
+as much (``sync.queue_size:=64``: the silhouettes run up to seconds ahead of the cloud;
+``disparity.sync_queue_size:=64``: silhouette_node holds the images until their
+disparity comes, which on a fresh start can be more than a second late),
 the tracker does not take that lead for a bag restart (``sync.time_jump_s:=0``) and waits
 for late silhouettes (``silhouettes.timeout_s``), so every frame is tracked and the
 tracker catches up after the bag ends: the test proves the path and the agreement, not
@@ -52,6 +54,7 @@ ROS_ARGS = ['-r', f'__ns:={NAMESPACE}',
             '-p', f'qos.subscriber.depth:={QUEUE}',
             '-p', f'worker.queue_depth:={QUEUE}',
             '-p', f'sync.queue_size:={QUEUE}',
+            '-p', f'disparity.sync_queue_size:={QUEUE}',
             '-p', 'sync.time_jump_s:=0.0',
             '-p', f'silhouettes.timeout_s:={QUIET_S:.1f}',
             '-p', f'init.clicks_file:={BAG / "clicks.yaml"}']
