@@ -86,8 +86,12 @@ def play_live(executables: list[str]) -> tuple[list[dict], list[dict], list[dict
         for node in nodes:
             assert node.wait_output('tracker_node:' if node.name == 'tracker_node' else
                                     'Fast DDS profile', 120), node.output()[-3000:]
+        # --delay: after every topic has a subscriber, time for the other nodes'
+        # subscriptions to match too (a fresh clone's failure: the tracker's camera_info
+        # subscription matched after the first pairs were played, so the clicked pair's
+        # cloud came "before any camera_info" and the track started two frames late).
         player = NodeProcess('play_bag', args=[str(BAG / 'stereo'), '--wait-subscribers',
-                                               '60', '--delay', '2',
+                                               '60', '--delay', '5',
                                                '--depth', str(QUEUE)])
         assert player.process.wait(180) == 0, player.output()[-3000:]
 
