@@ -229,10 +229,10 @@ class TestNode:
 
         return self.node.create_publisher(msg_type, topic, qos or make_qos('reliable', 10))
 
-    def wait_for_subscribers(self, publishers, timeout_s: float = 20.0) -> bool:
-        """Wait until every publisher has at least one matched subscription."""
-        return wait_until(lambda: all(p.get_subscription_count() > 0 for p in publishers),
-                          timeout_s)
+    def wait_for_subscribers(self, publishers, timeout_s: float = 20.0, count: int = 1) -> bool:
+        """Wait until every publisher has at least ``count`` matched subscriptions."""
+        return wait_until(lambda: all(p.get_subscription_count() >= count
+                                      for p in publishers), timeout_s)
 
     def close(self) -> None:
         """Stop spinning and shut the context down."""

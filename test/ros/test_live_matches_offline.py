@@ -78,7 +78,14 @@ def test_three_nodes_over_dds_give_track_bags_keypoints(tmp_path):
             types = {'sensor_msgs/msg/Image': Image, 'sensor_msgs/msg/CameraInfo': CameraInfo}
             pubs = {topic: test.publisher(types[msgtype], topic)
                     for topic, (msgtype, _) in pairs[0].items()}
-            assert test.wait_for_subscribers(list(pubs.values()), 60.0), \
+            # Every node's subscriptions matched, not just the first one's: the images go
+            # to stereo_node and silhouette_node, the camera infos to all three (a pair
+            # played before silhouette_node matched was a lead-in pair it never saw).
+            images = [pubs[topics.left_image], pubs[topics.right_image]]
+            infos = [pubs[topics.left_info], pubs[topics.right_info]]
+            assert test.wait_for_subscribers(images, 60.0, count=2), \
+                [n.output()[-2000:] for n in nodes]
+            assert test.wait_for_subscribers(infos, 60.0, count=3), \
                 [n.output()[-2000:] for n in nodes]
             # The tracker subscribes to the silhouettes and points2 too: wait for the graph.
             assert wait_until(lambda: test.node.count_publishers(
