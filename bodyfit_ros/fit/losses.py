@@ -84,6 +84,20 @@ def loss_code(name: str) -> int:
         raise InputError(f'unknown loss {name!r}; known: {", ".join(LOSSES)}') from None
 
 
+def check_loss(name: str, scale: float) -> int:
+    """The :data:`LOSS_CODES` entry of a loss, checking its soft threshold (> 0).
+
+    Raises
+    ------
+    InputError
+        An unknown loss (the known ones named) or a scale that is not positive.
+    """
+    code = loss_code(name)
+    if not scale > 0:
+        raise InputError(f'loss scale must be > 0, got {scale}')
+    return code
+
+
 def evaluate_loss(name: str, s: np.ndarray, scale: float = 1.0) -> LossValue:
     """Evaluate a robust loss on squared whitened residuals.
 
@@ -101,12 +115,8 @@ def evaluate_loss(name: str, s: np.ndarray, scale: float = 1.0) -> LossValue:
     LossValue
         ``ρ(s) = c² ρ₁(s / c²)`` and its derivatives with respect to ``s``.
     """
-    try:
-        loss = LOSSES[name]
-    except KeyError:
-        raise InputError(f'unknown loss {name!r}; known: {", ".join(LOSSES)}') from None
-    if not scale > 0:
-        raise InputError(f'loss scale must be > 0, got {scale}')
+    check_loss(name, scale)
+    loss = LOSSES[name]
     c2 = float(scale) ** 2
     value = loss(np.asarray(s, dtype=float) / c2)
     return LossValue(value.rho * c2, value.drho, value.d2rho / c2)

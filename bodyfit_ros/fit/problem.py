@@ -24,7 +24,7 @@ from bodyfit_ros.fit.lm import (
     LMStatus,
     levenberg_marquardt,
 )
-from bodyfit_ros.fit.losses import loss_code, robust_cost
+from bodyfit_ros.fit.losses import check_loss, robust_cost
 from bodyfit_ros.fit.observations import ObservationTerm, evaluate_fields
 from bodyfit_ros.model.state import SHAPE_LOWER, SHAPE_UPPER, StateLayout  # noqa: F401
 
@@ -264,13 +264,12 @@ class FitProblem:
 
     def _part(self, term, res) -> _TermPart:
         """One term's whitened, robust share of the cost (:meth:`_products` adds the rest)."""
-        if not term.loss_scale > 0:
-            raise InputError(f'loss scale must be > 0, got {term.loss_scale}')
+        code = check_loss(term.loss, term.loss_scale)
         count = len(res.residuals)
         z, weight, rho = np.empty(count), np.empty(count), np.empty(count)
         cost = robust_cost(np.ascontiguousarray(res.residuals, dtype=np.float64),
                            np.ascontiguousarray(res.valid, dtype=np.bool_),
-                           float(term.sigma), loss_code(term.loss), float(term.loss_scale),
+                           float(term.sigma), code, float(term.loss_scale),
                            z, weight, rho)
         return _TermPart(term, res, cost, z, weight)
 

@@ -5,6 +5,7 @@ from bodyfit_ros.errors import InputError
 from bodyfit_ros.fit.losses import (
     LOSS_CODES,
     LOSSES,
+    check_loss,
     evaluate_loss,
     loss_code,
     numpy_sum,
@@ -77,3 +78,11 @@ def test_every_loss_has_a_compiled_code():
     assert [loss_code(name) for name in LOSSES] == list(range(len(LOSSES)))
     with pytest.raises(InputError, match='unknown loss'):
         loss_code('tukey_typo')
+
+
+def test_check_loss_names_the_losses_and_wants_a_positive_scale():
+    assert check_loss('cauchy', 2.0) == LOSS_CODES['cauchy']
+    with pytest.raises(InputError, match='unknown loss'):
+        check_loss('tukey_typo', 1.0)
+    with pytest.raises(InputError, match='loss scale must be > 0'):
+        check_loss('huber', 0.0)
